@@ -1,0 +1,32 @@
+# mcstudy: `make report` and `make test` are all a newcomer needs.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+SCENARIO ?= scenarios/paper.toml
+
+.PHONY: venv test test-slow report bench clean
+
+venv: $(STAMP)
+
+# Re-installs only when the dependency pins or the package metadata change.
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade -c constraints.txt pip setuptools
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test]'
+	touch $(STAMP)
+
+test: venv
+	$(BIN)/python -m pytest
+
+test-slow: venv
+	$(BIN)/python -m pytest -m slow
+
+report: venv
+	$(BIN)/mcstudy report $(SCENARIO)
+
+bench: venv
+	$(BIN)/python bench/bench.py
+
+clean:
+	rm -rf $(VENV) reports/*/ .pytest_cache .hypothesis

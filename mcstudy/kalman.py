@@ -1,0 +1,261 @@
+"""Kalman filter linear algebra for constant-parameter models: no navigation in here.
+
+The models here have ``n`` states whose first ``p`` (the dynamic states) move with a
+known one-step transition and whose other ``n - p`` are constants, with no process noise.
+A one-step transition is therefore given by its first ``p`` rows, ``phi_dyn`` (p x n); the
+remaining rows are the identity. Measurements are ``z_k = H_k x_k + v_k`` with
+independent noise of variance ``r`` per component.
+
+Covariance updates use the Joseph form ``(I - K H) P (I - K H)^T + K R K^T``, which stays
+symmetric positive semi-definite under round-off and is first-order insensitive to errors
+in ``K`` (Bucy and Joseph, 1968; Grewal and Andrews, "Kalman Filtering", sec. 7.1). It is
+evaluated as ``M = P - K (H P)``, ``P+ = M - (M H^T) K^T + K R K^T``, which is the same
+product without forming ``I - K H``. Callers should pass well-scaled coordinates (for
+example states divided by their prior sigma) so that ``P`` has entries of order one.
+"""
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+
+class NumericalHealthError(ArithmeticError):
+    """The covariance lost symmetry or positive definiteness, or became non-finite."""
+
+
+@dataclass(frozen=True)
+class CovariancePass:
+    """Result of :func:`covariance_pass` (in the caller's coordinates).
+
+    Attributes
+    ----------
+    p_final : ndarray, shape (n, n)
+        Posterior covariance after the last measurement.
+    variances : ndarray, shape (N + 1, n)
+        Diagonal of the covariance at t_0 (prior) and after each update.
+    gains : ndarray, shape (N, n, m)
+        Kalman gain of each update (applied to the innovation of the predicted state).
+    p_grid : ndarray, shape (len(grid), n, n)
+        Posterior covariance at the requested grid steps.
+    min_eigenvalue : float
+        Smallest eigenvalue of the covariance seen at the grid steps and the end.
+    """
+
+    p_final: np.ndarray
+    variances: np.ndarray
+    gains: np.ndarray
+    p_grid: np.ndarray
+    min_eigenvalue: float
+
+
+def _check(p, k):
+    """Raise if ``p`` (after step k) is non-finite or not positive definite."""
+    if not np.all(np.isfinite(p)):
+        raise NumericalHealthError(f"covariance became non-finite at step {k}")
+    lam = np.linalg.eigvalsh(p)[0]
+    if lam <= 0.0:
+        raise NumericalHealthError(
+            f"covariance lost positive definiteness at step {k}: min eigenvalue {lam:.3e}")
+    return lam
+
+
+@numba.njit(cache=True)
+def _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid):
+    """Compiled recursion of :func:`covariance_pass`; ``P`` is updated in place.
+
+    Written as explicit loops over the structure (only ``p`` rows move in the
+    prediction; ``m`` is small), since a per-step numpy loop of 23 x 23 products is
+    dominated by call overhead.
+    """
+    n_steps, p_dyn, n = phi_dyn.shape
+    m = h.shape[1]
+    top = np.empty((p_dyn, n))
+    pht = np.empty((n, m))
+    s = np.empty((m, m))
+    K = np.empty((n, m))
+    M = np.empty((n, n))
+    mh = np.empty((n, m))
+    paa = np.empty((p_dyn, p_dyn))
+    g = 0
+    for i in range(n):
+        variances[0, i] = P[i, i]
+    for k in range(n_steps):
+        F = phi_dyn[k]
+        # predict: top = [F G] P, then P_aa = top [F G]^T, P_ac = top_c
+        for a in range(p_dyn):
+            for j in range(n):
+                acc = 0.0
+                for q in range(n):
+                    acc += F[a, q] * P[q, j]
+                top[a, j] = acc
+        for a in range(p_dyn):
+            for b in range(p_dyn):
+                acc = 0.0
+                for q in range(n):
+                    acc += top[a, q] * F[b, q]
+                paa[a, b] = acc
+        for a in range(p_dyn):
+            for j in range(p_dyn, n):
+                P[a, j] = top[a, j]
+                P[j, a] = top[a, j]
+            for b in range(p_dyn):
+                P[a, b] = paa[a, b]
+        # update, Joseph form
+        H = h[k]
+        for i in range(n):
+            for c in range(m):
+                acc = 0.0
+                for q in range(n):
+                    acc += P[i, q] * H[c, q]
+                pht[i, c] = acc
+        for c in range(m):
+            for d in range(m):
+                acc = 0.0
+                for q in range(n):
+                    acc += H[c, q] * pht[q, d]
+                s[c, d] = acc
+            s[c, c] += r[c]
+        sinv = np.linalg.inv(s)
+        for i in range(n):
+            for c in range(m):
+                acc = 0.0
+                for d in range(m):
+                    acc += pht[i, d] * sinv[d, c]
+                K[i, c] = acc
+        for i in range(n):                 # M = (I - K H) P = P - K (P H^T)^T
+            for j in range(n):
+                acc = P[i, j]
+                for c in range(m):
+                    acc -= K[i, c] * pht[j, c]
+                M[i, j] = acc
+        for i in range(n):                 # M H^T
+            for c in range(m):
+                acc = 0.0
+                for q in range(n):
+                    acc += M[i, q] * H[c, q]
+                mh[i, c] = acc
+        for i in range(n):                 # P = M (I - K H)^T + K R K^T, symmetrized
+            for j in range(i + 1):
+                a1 = M[i, j]
+                a2 = M[j, i]
+                for c in range(m):
+                    kk = K[i, c] * K[j, c] * r[c]
+                    a1 += kk - mh[i, c] * K[j, c]
+                    a2 += kk - mh[j, c] * K[i, c]
+                v = 0.5 * (a1 + a2)
+                P[i, j] = v
+                P[j, i] = v
+        for i in range(n):
+            variances[k + 1, i] = P[i, i]
+            for c in range(m):
+                gains[k, i, c] = K[i, c]
+        if keep[k]:
+            p_grid[g] = P
+            g += 1
+
+
+def covariance_pass(phi_dyn, h, r, p0, grid_steps=()):
+    """Covariance and gains of the Kalman filter over every step, Joseph form.
+
+    Parameters
+    ----------
+    phi_dyn : ndarray, shape (N, p, n)
+        First ``p`` rows of each one-step transition ``Phi_k`` (from t_{k-1} to t_k).
+    h : ndarray, shape (N, m, n)
+        Measurement matrix at t_k.
+    r : array_like, shape (m,)
+        Measurement noise variance of each component.
+    p0 : ndarray, shape (n, n)
+        Prior covariance at t_0.
+    grid_steps : sequence of int
+        Steps k (1..N) after whose update the full covariance is kept (in increasing
+        order); the final step is always checked.
+
+    Returns
+    -------
+    CovariancePass
+
+    Raises
+    ------
+    NumericalHealthError
+        If the covariance becomes non-finite or loses positive definiteness at a grid
+        step or at the end.
+    """
+    phi_dyn = np.ascontiguousarray(phi_dyn, dtype=float)
+    h = np.ascontiguousarray(h, dtype=float)
+    n_steps, _, n = phi_dyn.shape
+    m = h.shape[1]
+    steps = np.unique(np.asarray(grid_steps, dtype=int))
+    if steps.size and (steps[0] < 1 or steps[-1] > n_steps):
+        raise ValueError(f"grid steps must lie in 1..{n_steps}")
+    keep = np.zeros(n_steps, dtype=np.bool_)
+    keep[steps - 1] = True
+    P = np.array(p0, dtype=float)
+    variances = np.empty((n_steps + 1, n))
+    gains = np.empty((n_steps, n, m))
+    p_grid = np.empty((steps.size, n, n))
+    _joseph_pass(phi_dyn, h, np.asarray(r, dtype=float), P, keep, variances, gains, p_grid)
+    min_eig = np.inf
+    for k, pk in zip(list(steps) + [n_steps], list(p_grid) + [P]):
+        min_eig = min(min_eig, _check(pk, k))
+    return CovariancePass(P, variances, gains, p_grid, float(min_eig))
+
+
+def joseph_loop_dense(phi, h, r, p0):
+    """Textbook per-step Kalman covariance loop with full matrices (reference, benchmark).
+
+    Parameters
+    ----------
+    phi : ndarray, shape (N, n, n)
+        Full one-step transitions.
+    h : ndarray, shape (N, m, n)
+    r : array_like, shape (m,)
+    p0 : ndarray, shape (n, n)
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        Posterior covariance after the last update.
+    """
+    R = np.diag(np.asarray(r, dtype=float))
+    eye = np.eye(p0.shape[0])
+    P = np.array(p0, dtype=float)
+    for k in range(phi.shape[0]):
+        P = phi[k] @ P @ phi[k].T
+        H = h[k]
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        A = eye - K @ H
+        P = A @ P @ A.T + K @ R @ K.T
+    return P
+
+
+def cumulative_transition(phi_dyn):
+    """Transitions from t_0 to every t_k for the constant-parameter structure.
+
+    Returns ``Phi(t_k, t_0)`` for k = 1..N, shape (N, n, n): ``Phi(t_k, t_0) = Phi_k
+    Phi(t_{k-1}, t_0)``, of which only the first ``p`` rows change.
+    """
+    n_steps, p_dyn, n = phi_dyn.shape
+    out = np.empty((n_steps, n, n))
+    cur = np.eye(n)
+    for k in range(n_steps):
+        cur = cur.copy()
+        cur[:p_dyn] = phi_dyn[k] @ cur
+        out[k] = cur
+    return out
+
+
+def information_posterior(phi_dyn, h, r, p0):
+    """Posterior covariance at t_N from the information form (cross-check of the pass).
+
+    ``P_N = Phi(t_N, t_0) (P0^-1 + sum_k Phi_k0^T H_k^T R^-1 H_k Phi_k0)^-1 Phi(t_N, t_0)^T``,
+    valid because there is no process noise.
+    """
+    phi0 = cumulative_transition(phi_dyn)
+    hk = h @ phi0                                  # (N, m, n)
+    r = np.asarray(r, dtype=float)
+    info = np.linalg.inv(p0) + np.einsum("kmi,m,kmj->ij", hk, 1.0 / r, hk)
+    p_start = np.linalg.inv(info)
+    return phi0[-1] @ p_start @ phi0[-1].T

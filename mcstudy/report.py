@@ -1,0 +1,122 @@
+"""Reports: tables (CSV, Markdown) and seaborn figures written atomically to a folder.
+
+A report is assembled in a temporary folder beside its destination and moved into
+place at the end, so an interrupted run never leaves a half-written report.
+"""
+
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import seaborn as sns  # noqa: E402
+
+from . import units  # noqa: E402
+from .errormodel import LAYOUT  # noqa: E402
+
+
+def parameter_table(result):
+    """Per-parameter table of a covariance analysis, in scenario-file units.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``label, group, unit, prior_sd, posterior_sd, ratio`` in state order.
+    """
+    return pd.DataFrame({
+        "label": LAYOUT.labels,
+        "group": [LAYOUT.group_of(lbl) for lbl in LAYOUT.labels],
+        "unit": LAYOUT.units,
+        "prior_sd": result.prior_sd / LAYOUT.to_si,
+        "posterior_sd": result.posterior_sd / LAYOUT.to_si,
+        "ratio": result.ratio,
+    })
+
+
+def ratio_history_frame(result, every_s=60.0):
+    """Tidy sigma/prior history on a grid of ``every_s`` (plus the end).
+
+    Columns ``time_s, time_h, label, group, ratio``.
+    """
+    t = result.times_s
+    step = max(1, int(round(every_s / (t[1] - t[0]))))
+    idx = np.unique(np.r_[np.arange(0, len(t), step), len(t) - 1])
+    wide = pd.DataFrame(result.ratio_history[idx], columns=LAYOUT.labels)
+    wide["time_s"] = t[idx]
+    tidy = wide.melt(id_vars="time_s", var_name="label", value_name="ratio")
+    tidy["time_h"] = tidy["time_s"] / units.HOUR
+    tidy["group"] = tidy["label"].map({lbl: LAYOUT.group_of(lbl) for lbl in LAYOUT.labels})
+    return tidy
+
+
+def plot_ratio_history(result, path):
+    """Figure: sigma/prior of every parameter versus time, one panel per group."""
+    tidy = ratio_history_frame(result)
+    sns.set_theme(style="whitegrid", context="notebook")
+    grid = sns.relplot(data=tidy, x="time_h", y="ratio", hue="label", col="group",
+                       col_wrap=4, kind="line", height=2.8, aspect=1.2,
+                       facet_kws={"sharey": True, "legend_out": True})
+    grid.set(yscale="log")
+    for ax in grid.axes.flat:
+        for b in result.segment_boundaries_s[1:-1]:
+            ax.axvline(b / units.HOUR, color="0.4", ls="--", lw=0.8)
+    grid.set_axis_labels("time [h]", "filter sigma / prior sigma")
+    grid.set_titles("{col_name}")
+    grid.figure.suptitle("How far the calibration shrinks each parameter's uncertainty "
+                         "(dashed: segment boundaries; lower is better)", y=1.02)
+    grid.figure.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(grid.figure)
+
+
+def markdown_table(df, floatfmt=".4g"):
+    """A pandas frame as a GitHub Markdown table (no optional dependency needed)."""
+    def fmt(v):
+        return format(v, floatfmt) if isinstance(v, (float, np.floating)) else str(v)
+    lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
+    lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines) + "\n"
+
+
+@contextmanager
+def atomic_directory(dest):
+    """Yield a temporary folder that replaces ``dest`` only if the block succeeds."""
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    if dest.exists():
+        old = dest.parent / f".{dest.name}.old.{os.getpid()}"
+        os.replace(dest, old)
+    os.replace(tmp, dest)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_report(scenario, result, out_dir):
+    """Write the covariance analysis of a scenario to ``out_dir``.
+
+    Files: ``covariance.csv`` and ``covariance.md`` (the per-parameter table) and
+    ``sigma_over_prior.png`` (the ratio history).
+    """
+    table = parameter_table(result)
+    with atomic_directory(out_dir) as tmp:
+        table.to_csv(tmp / "covariance.csv", index=False)
+        head = (f"# Covariance analysis: {scenario.name}\n\n{scenario.description}\n\n"
+                f"- duration: {result.duration_s:g} s ({result.steps} steps)\n"
+                f"- maximum tilt: {np.degrees(result.max_tilt_rad):.2f} deg\n"
+                f"- scenario hash: `{scenario.hash}`\n\n"
+                "Sigmas in scenario-file units; ratio = posterior / prior sigma.\n\n")
+        (tmp / "covariance.md").write_text(head + markdown_table(table))
+        plot_ratio_history(result, tmp / "sigma_over_prior.png")

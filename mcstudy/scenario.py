@@ -1,0 +1,277 @@
+"""Scenario files: TOML in, validated frozen dataclasses in SI out.
+
+A scenario is data: it is parsed with the standard library's ``tomllib`` and nothing in
+it is evaluated or imported. Every mistake raises :class:`ScenarioError` with one line
+naming the file, the section and the key (see :func:`load_scenario`).
+"""
+
+import difflib
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import units
+from .earth import EARTH_RATE, Site, normal_gravity
+from .errormodel import LAYOUT, Prior, Sensors
+from .program import Program, Segment
+
+SCHEMA_VERSION = 1
+
+#: Paper defaults of the prior, in scenario-file units: key -> (value, number of axes).
+PRIOR_KEYS = {
+    "misalignment_rad": ("beta", 0.01),
+    "gyro_matrix": ("gamma", 1e-4),
+    "gyro_drift_deg_per_h": ("nu", 0.1),
+    "debalance_deg_per_h_per_g": ("rho", 1e-3),
+    "accel_scale": ("delta", 1e-4),
+    "accel_bias_mgal": ("df", 10.0),
+    "accel_nonorthogonality_rad": ("alpha", 1e-4),
+}
+TOP_KEYS = ("schema_version", "name", "description", "site", "sensors", "prior", "program")
+SITE_KEYS = ("latitude_deg", "gravity_m_per_s2", "earth_rate_rad_per_s")
+SENSOR_KEYS = ("step_s", "accel_noise_mgal_per_rthz")
+SEGMENT_KEYS = ("axis", "rate_deg_per_h", "rate_vector_deg_per_h", "duration_h", "duration_s")
+#: Sections that later parts of mcstudy read; accepted here and kept as given.
+OTHER_SECTIONS = ("montecarlo", "flight", "calibration", "sweep", "design", "report")
+AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+
+
+class ScenarioError(ValueError):
+    """A scenario file is invalid; the message is one line naming file, section and key."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A loaded scenario, in SI.
+
+    Attributes
+    ----------
+    name, description : str
+    site : mcstudy.earth.Site
+    sensors : mcstudy.errormodel.Sensors
+    prior : mcstudy.errormodel.Prior
+    program : mcstudy.program.Program
+    sections : dict
+        The other sections (``montecarlo``, ``flight``, ...) as parsed, not yet validated.
+    source : str
+        Path of the file it was read from ('' when built in code).
+    """
+
+    name: str
+    description: str
+    site: Site
+    sensors: Sensors
+    prior: Prior
+    program: Program
+    sections: dict = field(default_factory=dict)
+    source: str = ""
+
+    @property
+    def hash(self):
+        """SHA-256 of the physical content (not of names, comments or formatting)."""
+        content = {
+            "site": [self.site.latitude_rad, self.site.gravity_m_per_s2,
+                     self.site.earth_rate_rad_per_s],
+            "sensors": [self.sensors.step_s, self.sensors.accel_noise_m_per_s2_per_rthz],
+            "prior": list(self.prior.sd),
+            "program": [[list(s.rate_rad_per_s), s.duration_s] for s in self.program.segments],
+            "sections": self.sections,
+        }
+        text = json.dumps(content, sort_keys=True, default=repr)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+class _Reader:
+    """Validation helpers bound to one file, so every error names it."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def fail(self, section, key, what):
+        where = f"[{section}]" if section else "(top level)"
+        raise ScenarioError(f"{self.path}: {where} {key}: {what}")
+
+    def check_keys(self, section, table, allowed):
+        for key in table:
+            if key not in allowed:
+                close = difflib.get_close_matches(key, allowed, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                self.fail(section, key, f"unknown key{hint}")
+
+    def number(self, section, key, value, *, positive=False, nonnegative=False):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(section, key, f"expected a number, got {type(value).__name__} {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            self.fail(section, key, f"must be finite, got {value!r}")
+        if positive and value <= 0.0:
+            self.fail(section, key, f"must be > 0, got {value!r}")
+        if nonnegative and value < 0.0:
+            self.fail(section, key, f"must be >= 0, got {value!r}")
+        return value
+
+    def vector(self, section, key, value, size, **kw):
+        """A scalar (same for all axes) or a list of ``size`` numbers (nested lists ok)."""
+        if isinstance(value, list):
+            flat = [v for row in value for v in (row if isinstance(row, list) else [row])]
+            if len(flat) != size:
+                self.fail(section, key, f"expected a number or {size} numbers, got {len(flat)}")
+            return [self.number(section, key, v, **kw) for v in flat]
+        return [self.number(section, key, value, **kw)] * size
+
+    def table(self, doc, key):
+        value = doc.get(key, {})
+        if not isinstance(value, dict):
+            self.fail("", key, f"expected a table [{key}], got {type(value).__name__}")
+        return value
+
+
+def _read_toml(path):
+    p = Path(path)
+    if not p.exists():
+        raise ScenarioError(f"{path}: no such file")
+    if p.is_dir():
+        raise ScenarioError(f"{path}: is a directory, not a scenario file")
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {e.start})") from None
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read ({e.strerror})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        msg = str(e).splitlines()[0]
+        raise ScenarioError(f"{path}: invalid TOML: {msg}") from None
+
+
+def _segment(rd, i, seg, step_s):
+    sec = f"program #{i + 1}"
+    if not isinstance(seg, dict):
+        rd.fail(sec, "(segment)", "expected a table [[program]]")
+    rd.check_keys(sec, seg, SEGMENT_KEYS)
+    if "rate_vector_deg_per_h" in seg:
+        for other in ("axis", "rate_deg_per_h"):
+            if other in seg:
+                rd.fail(sec, other, "give either axis with rate_deg_per_h, "
+                        "or rate_vector_deg_per_h, not both")
+        rate = rd.vector(sec, "rate_vector_deg_per_h", seg["rate_vector_deg_per_h"], 3)
+        if not isinstance(seg["rate_vector_deg_per_h"], list):
+            rd.fail(sec, "rate_vector_deg_per_h", "expected a list of 3 numbers")
+    else:
+        if "axis" not in seg:
+            rd.fail(sec, "axis", "missing (give axis and rate_deg_per_h, "
+                    "or rate_vector_deg_per_h)")
+        axis = seg["axis"]
+        if not isinstance(axis, str) or axis not in AXES:
+            rd.fail(sec, "axis", f"expected \"x\", \"y\" or \"z\", got {axis!r}")
+        if "rate_deg_per_h" not in seg:
+            rd.fail(sec, "rate_deg_per_h", "missing")
+        r = rd.number(sec, "rate_deg_per_h", seg["rate_deg_per_h"])
+        rate = [r * a for a in AXES[axis]]
+    if ("duration_h" in seg) == ("duration_s" in seg):
+        rd.fail(sec, "duration_h", "give exactly one of duration_h or duration_s")
+    if "duration_h" in seg:
+        duration = rd.number(sec, "duration_h", seg["duration_h"], positive=True) * units.HOUR
+        dkey = "duration_h"
+    else:
+        duration = rd.number(sec, "duration_s", seg["duration_s"], positive=True)
+        dkey = "duration_s"
+    if duration < step_s:
+        rd.fail(sec, dkey, f"segment of {duration:g} s is shorter than the step of {step_s:g} s")
+    count = duration / step_s
+    if abs(count - round(count)) > 1e-9 * count:
+        rd.fail(sec, dkey, f"segment of {duration:g} s is not a whole number of "
+                f"{step_s:g} s steps")
+    return Segment(tuple(v * units.DEG_PER_H for v in rate), duration)
+
+
+def parse_scenario(doc, path="<scenario>"):
+    """Validate a parsed TOML document and build a :class:`Scenario`.
+
+    Raises
+    ------
+    ScenarioError
+    """
+    rd = _Reader(path)
+    for key, value in doc.items():
+        if key not in TOP_KEYS and key not in OTHER_SECTIONS:
+            close = difflib.get_close_matches(key, TOP_KEYS + OTHER_SECTIONS, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            rd.fail("", key, f"unknown section or key{hint}")
+    version = doc.get("schema_version", SCHEMA_VERSION)
+    if isinstance(version, bool) or version != SCHEMA_VERSION:
+        rd.fail("", "schema_version", f"this mcstudy reads schema_version = {SCHEMA_VERSION}, "
+                f"got {version!r}")
+    name = doc.get("name", Path(path).stem)
+    if not isinstance(name, str) or not name or "/" in name or name.startswith("."):
+        rd.fail("", "name", f"expected a non-empty file-name-safe string, got {name!r}")
+    description = doc.get("description", "")
+    if not isinstance(description, str):
+        rd.fail("", "description", f"expected a string, got {type(description).__name__}")
+
+    site_t = rd.table(doc, "site")
+    rd.check_keys("site", site_t, SITE_KEYS)
+    if "latitude_deg" not in site_t:
+        rd.fail("site", "latitude_deg", "missing")
+    lat = rd.number("site", "latitude_deg", site_t["latitude_deg"])
+    if abs(lat) > 90.0:
+        rd.fail("site", "latitude_deg", f"must lie within -90..90, got {lat!r}")
+    lat_rad = lat * units.DEG
+    g = (rd.number("site", "gravity_m_per_s2", site_t["gravity_m_per_s2"], positive=True)
+         if "gravity_m_per_s2" in site_t else float(normal_gravity(lat_rad)))
+    u = (rd.number("site", "earth_rate_rad_per_s", site_t["earth_rate_rad_per_s"],
+                   nonnegative=True) if "earth_rate_rad_per_s" in site_t else EARTH_RATE)
+    site = Site(lat_rad, g, u)
+
+    sens_t = rd.table(doc, "sensors")
+    rd.check_keys("sensors", sens_t, SENSOR_KEYS)
+    step = rd.number("sensors", "step_s", sens_t.get("step_s", 1.0), positive=True)
+    noise = rd.number("sensors", "accel_noise_mgal_per_rthz",
+                      sens_t.get("accel_noise_mgal_per_rthz", 10.0), positive=True)
+    sensors = Sensors(step, noise * units.MGAL_PER_RTHZ)
+
+    prior_t = rd.table(doc, "prior")
+    rd.check_keys("prior", prior_t, tuple(PRIOR_KEYS))
+    sd = []
+    for key, (group, default) in PRIOR_KEYS.items():
+        sl = LAYOUT.group_slices[group]
+        values = rd.vector("prior", key, prior_t.get(key, default), sl.stop - sl.start,
+                           positive=True)
+        sd += [v * f for v, f in zip(values, LAYOUT.to_si[sl])]
+    prior = Prior(tuple(sd))
+
+    segs = doc.get("program")
+    if segs is None or segs == []:
+        rd.fail("program", "(segments)", "empty program: give at least one [[program]] segment")
+    if not isinstance(segs, list):
+        rd.fail("", "program", "expected an array of tables [[program]]")
+    program = Program(tuple(_segment(rd, i, s, step) for i, s in enumerate(segs)))
+
+    sections = {k: doc[k] for k in OTHER_SECTIONS if k in doc}
+    for k, v in sections.items():
+        if not isinstance(v, dict):
+            rd.fail("", k, f"expected a table [{k}], got {type(v).__name__}")
+    return Scenario(name, description, site, sensors, prior, program, sections, str(path))
+
+
+def load_scenario(path):
+    """Read and validate a scenario file.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        One line: ``FILE: [section] key: what is wrong``.
+    """
+    return parse_scenario(_read_toml(path), str(path))
