@@ -26,7 +26,7 @@ report: venv
 	$(BIN)/mcstudy report $(SCENARIO)
 
 bench: venv
-	$(BIN)/python bench/bench.py
+	$(BIN)/python -m mcstudy.bench
 
 clean:
 	rm -rf $(VENV) reports/*/ .pytest_cache .hypothesis

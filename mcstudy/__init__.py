@@ -1,4 +1,44 @@
 """mcstudy: Monte Carlo reliability and observability of platform INS calibration.
-(placeholder docstring, conventions to follow)
+
+Conventions (written once, here)
+--------------------------------
+Frames (all right-handed):
+
+- ``x``: local geographic frame at the site, ENU (x1 east, x2 north, x3 up). Absolute
+  rate ``omega_x = (0, u cos phi, u sin phi)``; specific force at rest ``f_x = (0, 0, g)``.
+- ``y``: the model (commanded) frame, ``p_y = L p_x``, ``dL/dt = -[W0 x] L``, ``L(0) = E``.
+- ``z``: the real platform, ``p_z = C p_x``; accelerometer 1 along z1, accelerometer 2 in
+  the z1-z2 plane. ``beta`` is the small rotation of ``z`` from ``y``:
+  ``C L^T = exp(-[beta x]) ~ E - [beta x]``.
+- the inertial frame is ``x`` at t = 0; ``X(t) = exp(-[omega_x x] t)`` maps it to ``x``.
+
+A direction cosine matrix ``mat_ab`` maps coordinates in ``b`` to ``a``
+(``p_a = mat_ab p_b``); ``[v x]`` is the skew matrix of ``v`` (:func:`mcstudy.rotation.skew`).
+
+States, in this order (:data:`mcstudy.errormodel.LAYOUT` owns labels, slices, units):
+``beta_1..3`` (rad), ``gamma_11..gamma_33`` (row-major, 1), ``nu_1..3`` (gyro drift),
+``rho_1..3`` (debalance), ``delta_1, delta_2`` (1), ``df_1, df_2`` (accelerometer zero
+offsets), ``alpha`` (rad).
+
+Units: SI everywhere inside (rad, s, m/s^2, rad/s). Scenario files, tables, JSON and
+reports use the units named in their keys or columns (``rate_deg_per_h``,
+``accel_bias_mgal``, ...); :mod:`mcstudy.units` holds every conversion constant, and
+conversion happens once, at the edges (:mod:`mcstudy.scenario`, :mod:`mcstudy.cli`,
+:mod:`mcstudy.report`). White noise is given as a root-PSD; the per-sample standard
+deviation is ``root_psd / sqrt(step_s)``.
+
+Arrays: seeds first, time next, matrix axes last; never squeezed.
+
+Time grid: ``t_k = k * step_s``, k = 0..N. Filter step k predicts from ``t_{k-1}`` to
+``t_k`` and then takes the measurement at ``t_k`` (there is none at t_0).
+
+Randomness: functions that draw take a ``numpy.random.Generator``; nothing uses the
+global numpy state.
+
+Layers (imports point one way, down this list):
+physics (``units``, ``rotation``, ``earth``) -> model (``program``, ``errormodel``) ->
+simulation (``truth``) -> estimation (``kalman``, ``covariance``) -> edges
+(``scenario``, ``report``, ``cli``, ``bench``). ``kalman`` is pure linear algebra.
 """
+
 __version__ = "0.1.0"

@@ -120,8 +120,12 @@ def commanded(program, site, t):
 
 
 def tilt_rad(L):
-    """Angle between the platform axis z3 (here y3) and the local vertical, rad, shape (n,)."""
-    return np.arccos(np.clip(L[..., 2, 2], -1.0, 1.0))
+    """Angle between the platform axis z3 (here y3) and the local vertical, rad, shape (n,).
+
+    Row 3 of ``L`` is the y3 axis in ``x`` axes; ``atan2`` of its horizontal and vertical
+    parts keeps full precision near level, where ``arccos`` would not.
+    """
+    return np.arctan2(np.hypot(L[..., 2, 0], L[..., 2, 1]), L[..., 2, 2])
 
 
 def max_tilt_rad(program, resolution_s=1.0):

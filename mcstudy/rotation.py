@@ -44,8 +44,8 @@ def vee(m):
 def exp_so3(v):
     """Matrix exponential ``exp([v x])`` of a rotation vector by Rodrigues' formula.
 
-    Accurate to round-off for all angles: the coefficients use their Taylor series
-    below 1e-4 rad, where the closed forms lose digits.
+    Accurate to round-off for all angles: ``1 - cos`` is written ``2 sin^2(theta/2)`` to
+    avoid cancellation, and below 1e-4 rad the coefficients use their Taylor series.
 
     Parameters
     ----------
@@ -64,7 +64,7 @@ def exp_so3(v):
     safe = np.where(small, 1.0, theta)
     a = np.where(small, 1.0 - theta2 / 6.0 + theta2**2 / 120.0, np.sin(safe) / safe)
     b = np.where(
-        small, 0.5 - theta2 / 24.0 + theta2**2 / 720.0, (1.0 - np.cos(safe)) / safe**2
+        small, 0.5 - theta2 / 24.0 + theta2**2 / 720.0, 2.0 * (np.sin(0.5 * safe) / safe) ** 2
     )
     k = skew(v)
     eye = np.broadcast_to(np.eye(3), k.shape)

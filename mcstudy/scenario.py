@@ -10,6 +10,7 @@ import hashlib
 import json
 import math
 import tomllib
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -84,6 +85,12 @@ class Scenario:
         return hashlib.sha256(text.encode()).hexdigest()
 
 
+def _one_line(text):
+    """Escape line breaks and control characters (quoted TOML keys may contain them)."""
+    return "".join(repr(c)[1:-1] if unicodedata.category(c) in ("Cc", "Zl", "Zp") else c
+                   for c in text)
+
+
 class _Reader:
     """Validation helpers bound to one file, so every error names it."""
 
@@ -92,7 +99,7 @@ class _Reader:
 
     def fail(self, section, key, what):
         where = f"[{section}]" if section else "(top level)"
-        raise ScenarioError(f"{self.path}: {where} {key}: {what}")
+        raise ScenarioError(_one_line(f"{self.path}: {where} {key}: {what}"))
 
     def check_keys(self, section, table, allowed):
         for key in table:
@@ -132,20 +139,20 @@ class _Reader:
 def _read_toml(path):
     p = Path(path)
     if not p.exists():
-        raise ScenarioError(f"{path}: no such file")
+        raise ScenarioError(_one_line(f"{path}: no such file"))
     if p.is_dir():
-        raise ScenarioError(f"{path}: is a directory, not a scenario file")
+        raise ScenarioError(_one_line(f"{path}: is a directory, not a scenario file"))
     try:
         text = p.read_bytes().decode("utf-8")
     except UnicodeDecodeError as e:
-        raise ScenarioError(f"{path}: not UTF-8 text (byte {e.start})") from None
+        raise ScenarioError(_one_line(f"{path}: not UTF-8 text (byte {e.start})")) from None
     except OSError as e:
-        raise ScenarioError(f"{path}: cannot read ({e.strerror})") from None
+        raise ScenarioError(_one_line(f"{path}: cannot read ({e.strerror})")) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         msg = str(e).splitlines()[0]
-        raise ScenarioError(f"{path}: invalid TOML: {msg}") from None
+        raise ScenarioError(_one_line(f"{path}: invalid TOML: {msg}")) from None
 
 
 def _segment(rd, i, seg, step_s):

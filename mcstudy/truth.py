@@ -11,10 +11,11 @@ rotation, closed form), ``dC_i/dt = -[omega_z x] C_i``, by a fourth-order Magnus
 
     theta = h/2 (w1 + w2) + sqrt(3) h^2 / 12 (w1 x w2),   C_i <- exp(-[theta x]) C_i,
 
-which keeps ``C_i`` orthogonal to round-off and has a local error of order
-``h^5 |omega|^2 |d omega/dt|^... `` far below any error the filter can see. The small
-dependence of ``omega_z`` on ``C`` (debalance) is evaluated at the nodes with ``C``
-advanced to first order.
+which keeps ``C_i`` orthogonal to round-off and is fourth order in the step. The small
+dependence of ``omega_z`` on ``C`` (debalance, ``rho x f_z``) is evaluated at the nodes
+with ``f_z`` advanced from the start of the step to second order in ``omega h``. Against
+an 8th-order Runge-Kutta reference at 900 deg/h with ten times the paper's errors the
+measurements agree to 1e-11 m/s^2 (tests/test_truth.py).
 
 Accelerometers: ``f1' = (1 + delta_1) f_z1 + df_1 + n1``,
 ``f2' = (1 + delta_2) f_z2 + alpha f_z1 + df_2 + n2``; measurement ``z = f' - f_y[:2]``.
@@ -162,7 +163,8 @@ def simulate_nonlinear(inputs, params, noise):
     for k in range(n):
         base = np.einsum("sij,qj->sqi", ig, inputs.w_nodes[k]) + nu[:, None, :]
         f_n = np.einsum("sij,qj->sqi", ci, inputs.g_nodes[k])  # f_z with C_i at t_{k-1}
-        f_n = f_n - tau * _cross(base, f_n)                   # advanced to the nodes
+        c = _cross(base, f_n)                                 # advanced to the nodes,
+        f_n = f_n - tau * c + (0.5 * tau * tau) * _cross(base, c)  # to second order
         w = base + _cross(rho[:, None, :], f_n)
         theta = c1 * (w[:, 0] + w[:, 1]) + c2 * _cross(w[:, 0], w[:, 1])
         ci = exp_so3(-theta) @ ci

@@ -1,0 +1,264 @@
+"""The console script, run as a real subprocess: stdout, stderr and exit status."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mcstudy.errormodel import LAYOUT
+from mcstudy.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = "scenarios/paper.toml"
+
+#: A fast scenario: two segments of 600 s at 600 deg/h (1200 steps of 1 s).
+SMALL = """\
+schema_version = 1
+name = "small"
+description = "two fast segments for CLI tests"
+
+[site]
+latitude_deg = 50.0
+
+[sensors]
+step_s = 1.0
+
+[[program]]
+axis = "x"
+rate_deg_per_h = 600.0
+duration_s = 600.0
+
+[[program]]
+axis = "z"
+rate_deg_per_h = 600.0
+duration_s = 600.0
+"""
+
+#: paper.toml's prior in scenario-file units, state order.
+PAPER_PRIOR = ([0.01] * 3 + [1e-4] * 9 + [0.1] * 3 + [1e-3] * 3 + [1e-4] * 2 + [10.0] * 2
+               + [1e-4])
+
+
+def mcstudy(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "mcstudy", *map(str, args)], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+def assert_input_error(proc, *words):
+    """Exit status 2, one line on stderr naming ``words``, no traceback, nothing on stdout."""
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert proc.stdout == ""
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert proc.stderr == lines[0] + "\n"
+    assert lines[0].startswith("mcstudy"), lines[0]
+    for w in words:
+        assert str(w) in lines[0], (w, lines[0])
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    path = tmp_path_factory.mktemp("small") / "small.toml"
+    path.write_text(SMALL)
+    return path
+
+
+@pytest.fixture(scope="module")
+def paper_json():
+    proc = mcstudy("analyze", PAPER, "--json")
+    assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+# --------------------------------------------------------------------------------------
+# analyze --json
+
+
+def test_analyze_json_is_exactly_one_object(paper_json):
+    out = paper_json.stdout
+    assert out.endswith("\n") and out.count("\n") == 1
+    assert paper_json.stderr == ""
+    doc = json.loads(out)
+    assert isinstance(doc, dict)
+    assert set(doc) == {"scenario", "duration_s", "steps", "max_tilt_deg", "parameters"}
+
+
+def test_analyze_json_program_summary(paper_json):
+    doc = json.loads(paper_json.stdout)
+    assert doc["scenario"] == "paper"
+    assert doc["duration_s"] == 10800.0
+    assert doc["steps"] == 10800 and isinstance(doc["steps"], int)
+    assert doc["max_tilt_deg"] == pytest.approx(45.0, abs=0.01)
+
+
+def test_analyze_json_parameters(paper_json):
+    params = json.loads(paper_json.stdout)["parameters"]
+    assert len(params) == 23
+    assert [p["label"] for p in params] == list(LAYOUT.labels)
+    assert [p["unit"] for p in params] == list(LAYOUT.units)
+    for p, prior in zip(params, PAPER_PRIOR):
+        assert set(p) == {"label", "unit", "prior_sd", "posterior_sd", "ratio"}
+        assert p["prior_sd"] == pytest.approx(prior, rel=1e-12), p
+        assert p["ratio"] == pytest.approx(p["posterior_sd"] / p["prior_sd"], rel=1e-12), p
+        assert 0.0 < p["ratio"] <= 1.0, p
+    by_label = {p["label"]: p for p in params}
+    assert by_label["df_1"]["prior_sd"] == pytest.approx(10.0)
+    assert by_label["df_1"]["unit"] == "mGal"
+    assert by_label["nu_1"]["prior_sd"] == pytest.approx(0.1)
+    assert by_label["nu_1"]["unit"] == "deg/h"
+    assert by_label["beta_1"]["prior_sd"] == pytest.approx(0.01)
+    # the calibration does shrink the well-observed states a lot
+    assert by_label["beta_1"]["ratio"] < 0.01 and by_label["nu_1"]["ratio"] < 0.1
+
+
+# --------------------------------------------------------------------------------------
+# analyze (table)
+
+
+@pytest.fixture(scope="module")
+def small_table(small):
+    proc = mcstudy("analyze", small)
+    assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+def test_analyze_table_lists_every_label(small_table):
+    proc = small_table
+    assert proc.stderr == ""
+    lines = proc.stdout.splitlines()
+    assert "small" in lines[0] and "two fast segments" in lines[0]
+    assert "1200 s" in proc.stdout and "2 segments" in proc.stdout
+    header = next(i for i, ln in enumerate(lines) if ln.split()[:1] == ["label"])
+    assert lines[header].split() == ["label", "unit", "prior", "posterior", "ratio"]
+    rows = lines[header + 1:]
+    assert [r.split()[0] for r in rows] == list(LAYOUT.labels)
+    for row, unit in zip(rows, LAYOUT.units):
+        fields = row.split()
+        assert " ".join(fields[1:-3]) == unit
+        prior, posterior, ratio = map(float, fields[-3:])
+        assert prior > 0 and 0 < posterior <= prior and 0 < ratio <= 1
+    with pytest.raises(json.JSONDecodeError):
+        json.loads(proc.stdout)
+
+
+def test_analyze_table_matches_json(small, small_table):
+    proc = mcstudy("analyze", small, "--json")
+    assert proc.returncode == 0, proc.stderr
+    params = json.loads(proc.stdout)["parameters"]
+    rows = {ln.split()[0]: ln.split() for ln in small_table.stdout.splitlines() if ln.strip()}
+    for p in params:
+        fields = rows[p["label"]]
+        assert float(fields[-3]) == pytest.approx(p["prior_sd"], rel=1e-3)
+        assert float(fields[-2]) == pytest.approx(p["posterior_sd"], rel=1e-3)
+        assert float(fields[-1]) == pytest.approx(p["ratio"], abs=1e-4)
+
+
+# --------------------------------------------------------------------------------------
+# Bad input: exit status 2, one line on stderr, nothing on stdout.
+
+
+def test_analyze_unknown_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMALL.replace("latitude_deg", "latitude_dg"))
+    line = assert_input_error(mcstudy("analyze", bad), bad, "latitude_dg")
+    assert "[site]" in line and "unknown key" in line
+
+
+def test_analyze_missing_file(tmp_path):
+    missing = tmp_path / "nope.toml"
+    assert_input_error(mcstudy("analyze", missing, "--json"), missing, "no such file")
+
+
+def test_analyze_relative_path_is_reported_as_given(tmp_path):
+    (tmp_path / "bad.toml").write_text(SMALL.replace("step_s = 1.0", "step_s = -1.0"))
+    line = assert_input_error(mcstudy("analyze", "bad.toml", cwd=tmp_path), "step_s")
+    assert "bad.toml: [sensors] step_s" in line
+
+
+@pytest.mark.parametrize("args, word", [
+    (["frobnicate", PAPER], "frobnicate"),
+    (["analyze", PAPER, "--bogus"], "--bogus"),
+    (["analyze"], "scenario"),
+    ([], "command"),
+    (["report", PAPER, "--out"], "--out"),
+], ids=["unknown-command", "unknown-option", "missing-scenario", "no-command",
+        "option-without-value"])
+def test_bad_command_line(args, word):
+    assert_input_error(mcstudy(*args), "error", word)
+
+
+# --------------------------------------------------------------------------------------
+# report
+
+
+@pytest.fixture(scope="module")
+def small_report(small, tmp_path_factory):
+    parent = tmp_path_factory.mktemp("report")
+    out = parent / "out"
+    proc = mcstudy("report", small, "--out", out)
+    return proc, parent, out
+
+
+def test_report_writes_its_files(small_report):
+    proc, parent, out = small_report
+    assert proc.returncode == 0, proc.stderr
+    assert str(out) in proc.stdout
+    assert sorted(p.name for p in out.iterdir()) == [
+        "covariance.csv", "covariance.md", "sigma_over_prior.png"]
+    # assembled beside the destination and moved into place: no temporary folder left
+    assert [p.name for p in parent.iterdir()] == ["out"]
+
+
+def test_report_csv(small_report):
+    _, _, out = small_report
+    with open(out / "covariance.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["label", "group", "unit", "prior_sd", "posterior_sd", "ratio"]
+    assert [r["label"] for r in rows] == list(LAYOUT.labels)
+    assert [r["unit"] for r in rows] == list(LAYOUT.units)
+    for r, prior in zip(rows, PAPER_PRIOR):  # SMALL has the paper's default prior
+        assert float(r["prior_sd"]) == pytest.approx(prior, rel=1e-12)
+        assert float(r["ratio"]) == pytest.approx(
+            float(r["posterior_sd"]) / float(r["prior_sd"]), rel=1e-9)
+        assert 0 < float(r["ratio"]) <= 1
+
+
+def test_report_markdown(small_report, small):
+    _, _, out = small_report
+    md = (out / "covariance.md").read_text()
+    assert md.startswith("# Covariance analysis: small")
+    assert load_scenario(small).hash in md
+    assert "1200 s (1200 steps)" in md
+    for label in LAYOUT.labels:
+        assert f"| {label} |" in md
+
+
+def test_report_figure_is_a_png(small_report):
+    _, _, out = small_report
+    data = (out / "sigma_over_prior.png").read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_report_bad_scenario_writes_nothing(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMALL.replace('axis = "z"', 'axis = "w"'))
+    out = tmp_path / "reports" / "out"
+    assert_input_error(mcstudy("report", bad, "--out", out), bad, "axis")
+    assert not out.exists() and not out.parent.exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["bad.toml"]
+
+
+@pytest.mark.parametrize("inside", ["sub/deeper", "."], ids=["inside", "the-file-itself"])
+def test_report_out_inside_a_regular_file(small, tmp_path, inside):
+    blocker = tmp_path / "afile"
+    blocker.write_text("keep me\n")
+    out = blocker / inside if inside != "." else blocker
+    line = assert_input_error(mcstudy("report", small, "--out", out), out)
+    assert "file" in line
+    assert blocker.read_text() == "keep me\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["afile"]

@@ -1,0 +1,48 @@
+"""Covariance analysis of whole programs: the paper program and structural properties."""
+
+import numpy as np
+import pytest
+
+from mcstudy.covariance import analyze, normalized_model
+from mcstudy.errormodel import LAYOUT
+from mcstudy.kalman import information_posterior
+
+
+@pytest.fixture(scope="module")
+def paper_result(paper):
+    return analyze(paper.site, paper.sensors, paper.prior, paper.program)
+
+
+def test_kalman_equals_information_form_on_paper_program(paper, paper_result):
+    m = normalized_model(paper.site, paper.sensors, paper.prior, paper.program)
+    info = information_posterior(m.phi_dyn, m.h, m.r, np.eye(23))
+    sd_info = np.sqrt(np.diag(info)) * m.prior_sd
+    # two algebraically equal forms; the information form loses ~1e-8 relative here
+    np.testing.assert_allclose(paper_result.posterior_sd, sd_info, rtol=1e-6, atol=0)
+
+
+def test_result_shapes_units_and_bounds(paper, paper_result):
+    r = paper_result
+    assert r.steps == 10800 and r.duration_s == 10800.0
+    assert r.sd_history.shape == (10801, 23)
+    np.testing.assert_allclose(r.sd_history[0], paper.prior.sd_si, rtol=1e-15)
+    assert np.all(r.ratio > 0) and np.all(r.ratio <= 1.0 + 1e-12)
+    np.testing.assert_allclose(r.p_final, r.p_final.T, rtol=0, atol=0)
+    assert np.linalg.eigvalsh(r.correlation)[0] > 0
+    np.testing.assert_allclose(np.diag(r.correlation), 1.0, rtol=1e-12)
+    assert r.min_eigenvalue > 0
+    assert abs(np.degrees(r.max_tilt_rad) - 45.0) < 1e-6
+
+
+def test_constant_parameters_never_lose_information(paper_result):
+    const = paper_result.ratio_history[:, 3:]
+    assert np.all(np.diff(const, axis=0) <= 1e-12)
+
+
+def test_level_tilts_are_seen_at_once(paper_result):
+    """Physics check: at t = 1 s a level platform's tilts are measured to about
+    noise / (g * sqrt(1 + (noise... ))) -- bounded by the zero offset they trade against."""
+    r = paper_result.ratio_history[1]
+    i1, i2, i3 = (LAYOUT.index(lbl) for lbl in ("beta_1", "beta_2", "beta_3"))
+    assert r[i1] < 0.1 and r[i2] < 0.1          # horizontal tilts: from gravity at once
+    assert r[i3] > 0.99                           # azimuth: not from one sample

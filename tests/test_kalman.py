@@ -1,0 +1,103 @@
+"""Kalman linear algebra: the compiled Joseph pass against filterpy and closed forms."""
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mcstudy.covariance import normalized_model
+from mcstudy.kalman import (NumericalHealthError, covariance_pass, cumulative_transition,
+                            information_posterior, joseph_loop_dense)
+
+
+@pytest.fixture(scope="module")
+def short_model(site, sensors, prior, short_program):
+    return normalized_model(site, sensors, prior, short_program)
+
+
+def test_pass_equals_filterpy_step_by_step(short_model):
+    m = short_model
+    n_steps = m.phi_dyn.shape[0]
+    phi = np.broadcast_to(np.eye(23), (n_steps, 23, 23)).copy()
+    phi[:, :3, :] = m.phi_dyn
+    ours = covariance_pass(m.phi_dyn, m.h, m.r, np.eye(23), grid_steps=[1, 37, 600, n_steps])
+    kf = KalmanFilter(dim_x=23, dim_z=2)
+    kf.P = np.eye(23)
+    kf.R = np.diag(m.r)
+    kf.Q = np.zeros((23, 23))
+    grid = {1: 0, 37: 1, 600: 2, n_steps: 3}
+    for k in range(n_steps):
+        kf.F = phi[k]
+        kf.H = m.h[k]
+        kf.predict()
+        kf.update(np.zeros(2))          # covariance and gain do not depend on z
+        # filterpy's update is the Joseph form too: same algebra, other evaluation order.
+        # Both agree with an 80-bit reference to ~1e-9 relative, so allow 1e-7.
+        scale = np.abs(kf.K).max()
+        np.testing.assert_allclose(ours.gains[k], kf.K, rtol=0, atol=1e-7 * scale)
+        np.testing.assert_allclose(ours.variances[k + 1], np.diag(kf.P), rtol=1e-7, atol=0)
+        if k + 1 in grid:
+            np.testing.assert_allclose(ours.p_grid[grid[k + 1]], kf.P, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ours.p_final, kf.P, rtol=0, atol=1e-9)
+
+
+def test_pass_equals_dense_loop_and_information_form(short_model):
+    m = short_model
+    phi = np.broadcast_to(np.eye(23), (m.phi_dyn.shape[0], 23, 23)).copy()
+    phi[:, :3, :] = m.phi_dyn
+    ours = covariance_pass(m.phi_dyn, m.h, m.r, np.eye(23)).p_final
+    # P entries are at most 1 (normalized coordinates); round-off floor ~1e-10
+    np.testing.assert_allclose(ours, joseph_loop_dense(phi, m.h, m.r, np.eye(23)),
+                               rtol=0, atol=1e-9)
+    info = information_posterior(m.phi_dyn, m.h, m.r, np.eye(23))
+    sd_ours, sd_info = np.sqrt(np.diag(ours)), np.sqrt(np.diag(info))
+    np.testing.assert_allclose(sd_ours, sd_info, rtol=1e-7, atol=0)
+
+
+def test_cumulative_transition_is_product(short_model):
+    m = short_model
+    phi0 = cumulative_transition(m.phi_dyn[:50])
+    prod = np.eye(23)
+    for k in range(50):
+        step = np.eye(23)
+        step[:3] = m.phi_dyn[k]
+        prod = step @ prod
+        np.testing.assert_allclose(phi0[k], prod, rtol=0, atol=1e-13)
+
+
+def test_loss_of_positive_definiteness_is_an_error(short_model):
+    m = short_model
+    bad = np.eye(23)
+    bad[5, 5] = -1e-3
+    with pytest.raises(NumericalHealthError, match="positive definiteness"):
+        covariance_pass(m.phi_dyn[:10], m.h[:10], m.r, bad)
+    with pytest.raises(ValueError, match="non-finite"):
+        covariance_pass(m.phi_dyn[:10], m.h[:10], np.array([np.nan, 1.0]), np.eye(23))
+    with pytest.raises(ValueError, match="> 0"):
+        covariance_pass(m.phi_dyn[:10], m.h[:10], np.array([0.0, 1.0]), np.eye(23))
+    with pytest.raises(ValueError, match="grid steps"):
+        covariance_pass(m.phi_dyn[:10], m.h[:10], m.r, np.eye(23), grid_steps=[11])
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 6), st.integers(1, 3))
+def test_measurements_never_increase_variance(seed, n, p):
+    """Invariants on random small systems: symmetric PD covariance, variances of constant
+    states never grow (there is no process noise)."""
+    rng = np.random.default_rng(seed)
+    p = min(p, n)
+    steps = 20
+    q, _ = np.linalg.qr(rng.standard_normal((p, p)))
+    phi = np.zeros((steps, p, n))
+    phi[:, :, :p] = q
+    phi[:, :, p:] = 0.1 * rng.standard_normal((steps, p, n - p))
+    h = rng.standard_normal((steps, 2, n))
+    a = rng.standard_normal((n, n))
+    p0 = a @ a.T + n * np.eye(n)
+    res = covariance_pass(phi, h, np.array([0.5, 2.0]), p0, grid_steps=range(1, steps + 1))
+    for pk in res.p_grid:
+        np.testing.assert_array_equal(pk, pk.T)
+        assert np.linalg.eigvalsh(pk)[0] > 0
+    const = res.variances[:, p:]
+    assert np.all(np.diff(const, axis=0) <= 1e-12 * const[:-1])
