@@ -110,3 +110,23 @@ def test_states_at_a_step(short_program, site, prior):
     np.testing.assert_array_equal(x[:, :3], rec.beta[:, -1])
     with pytest.raises(IndexError):
         rec.states(disc.steps + 1)
+
+
+def test_each_parameter_column_matches_finite_differences(short_program, site, prior):
+    """Central differences of the nonlinear truth, one parameter at a time (23 seeds in
+    one batch), against the linear model's response to the same unit perturbation."""
+    disc = discretize(site, short_program, 1.0)
+    ti = truth_inputs(site, short_program, 1.0)
+    eps = 1e-2 * np.diag(prior.sd_si)                      # 1 % of each prior sigma
+    zero = np.zeros((23, disc.steps, 2))
+    plus = simulate_nonlinear(ti, eps, zero)
+    minus = simulate_nonlinear(ti, -eps, zero)
+    fd_z = (plus.z - minus.z) / 2.0
+    fd_beta = (plus.beta - minus.beta) / 2.0
+    lin = simulate_linear(disc, eps, zero)
+    for i in range(23):
+        scale = np.abs(lin.z[i]).max()
+        # central differences cancel the second-order term; what is left is third order
+        np.testing.assert_allclose(fd_z[i], lin.z[i], rtol=0, atol=1e-6 * scale + 1e-15)
+        bscale = np.abs(lin.beta[i]).max()
+        np.testing.assert_allclose(fd_beta[i], lin.beta[i], rtol=0, atol=1e-6 * bscale + 1e-16)
