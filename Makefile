@@ -18,6 +18,7 @@ $(STAMP): pyproject.toml constraints.txt
 
 test: venv
 	$(BIN)/python -m pytest
+	$(BIN)/mcstudy check scenarios/ci-consistency.toml --jobs 2
 
 test-slow: venv
 	$(BIN)/python -m pytest -m slow

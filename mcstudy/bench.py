@@ -46,13 +46,94 @@ def bench_covariance(scenario, repeats=5):
     return {"pass_s": t_pass, "loop_s": t_loop, "ratio": t_loop / t_pass, "analyze_s": t_full}
 
 
+def _peak_rss_mb(code):
+    """Run ``code`` in a fresh interpreter; peak RSS (MB) of its largest process
+    (itself or a joblib worker, reaped before it reports) and wall time (s)."""
+    import subprocess
+    import sys
+    tail = ("\nimport resource\nfrom joblib.externals.loky import get_reusable_executor\n"
+            "get_reusable_executor().shutdown(wait=True)\n"
+            "print(max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,"
+            " resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss))\n")
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", code + tail], check=True, cwd=ROOT,
+                         capture_output=True, text=True)
+    return int(out.stdout.split()[-1]) / 1024.0, time.perf_counter() - t0
+
+
+def bench_montecarlo(scenario, seeds=1000, jobs=2, baseline_seeds=2):
+    """Monte Carlo throughput and memory against a plain per-seed filterpy loop."""
+    from dataclasses import replace
+
+    from filterpy.kalman import KalmanFilter
+
+    from .montecarlo import run_montecarlo
+    from .rng import draw_seed
+    from .truth import simulate_nonlinear_reference, truth_inputs
+
+    cfg = scenario.montecarlo
+    run_montecarlo(scenario, replace(cfg, seeds=4, chunk_size=2), jobs=1)  # compile/load
+    print(f"Monte Carlo, {scenario.name}, nonlinear truth, {jobs} workers:")
+    t_lin = t_both = None
+    for ests in (("linear",), ("linear", "iterated")):
+        c = replace(cfg, seeds=seeds, estimators=ests)
+        t0 = time.perf_counter()
+        run_montecarlo(scenario, c, jobs=jobs)
+        t = time.perf_counter() - t0
+        target = 10 if ests == ("linear",) else 60
+        print(f"  {seeds} seeds, {' + '.join(ests):<18} {t:8.1f} s   (target < {target} s)")
+        if ests == ("linear",):
+            t_lin = t
+        else:
+            t_both = t
+    # baseline: per seed, the numpy truth and filterpy's KalmanFilter step by step
+    st_model = normalized_model(scenario.site, scenario.sensors, scenario.prior,
+                                scenario.program)
+    ti = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
+    n = st_model.phi_dyn.shape[0]
+    phi = np.broadcast_to(np.eye(23), (n, 23, 23)).copy()
+    phi[:, :3, :] = st_model.phi_dyn
+    t0 = time.perf_counter()
+    for i in range(baseline_seeds):
+        p, noise = draw_seed(st_model.prior_sd, scenario.sensors.noise_sd_m_per_s2, n,
+                             cfg.master_seed, i)
+        rec = simulate_nonlinear_reference(ti, p[None], noise[None])
+        kf = KalmanFilter(dim_x=23, dim_z=2)
+        kf.x, kf.P, kf.R, kf.Q = np.zeros(23), np.eye(23), np.diag(st_model.r), np.zeros((23, 23))
+        for k in range(n):
+            kf.F, kf.H = phi[k], st_model.h[k]
+            kf.predict()
+            kf.update(rec.z[0, k])
+    t_base = (time.perf_counter() - t0) / baseline_seeds
+    ours = t_lin / seeds
+    print(f"  per seed: mcstudy (linear) {ours * 1e3:7.2f} ms, plain per-seed loop "
+          f"(numpy truth + filterpy) {t_base * 1e3:7.0f} ms on {baseline_seeds} seeds")
+    print(f"  throughput ratio                    {t_base / ours:8.0f} x   (target >= 100)")
+    # peak memory of a whole run (parent and workers), for two seed counts
+    code = ("from dataclasses import replace\n"
+            "from mcstudy.scenario import load_scenario\n"
+            "from mcstudy.montecarlo import run_montecarlo\n"
+            f"s = load_scenario({str(scenario.source)!r})\n"
+            "run_montecarlo(s, replace(s.montecarlo, seeds={n}), jobs=%d)\n" % jobs)
+    for n_seeds in (seeds // 5, seeds):
+        mb, wall = _peak_rss_mb(code.format(n=n_seeds))
+        print(f"  peak RSS, {n_seeds:5d} seeds, both estimators   {mb:8.0f} MB  "
+              f"({wall:.0f} s; target < 1024 MB, flat in seeds)")
+    return {"linear_s": t_lin, "both_s": t_both, "ratio": t_base / ours}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m mcstudy.bench", description=__doc__)
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=1000)
+    parser.add_argument("--only", choices=("covariance", "montecarlo"))
     args = parser.parse_args(argv)
     scenario = load_scenario(args.scenario)
-    bench_covariance(scenario, args.repeats)
+    if args.only in (None, "covariance"):
+        bench_covariance(scenario, args.repeats)
+    if args.only in (None, "montecarlo"):
+        bench_montecarlo(scenario, seeds=args.seeds)
 
 
 if __name__ == "__main__":

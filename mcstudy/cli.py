@@ -87,6 +87,96 @@ def cmd_report(args):
     return 0
 
 
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}")
+    return value
+
+
+def _montecarlo_config(scenario, args):
+    """The scenario's [montecarlo] settings with the command line's overrides."""
+    from dataclasses import replace
+    cfg = scenario.montecarlo
+    over = {}
+    if getattr(args, "seeds", None):
+        over["seeds"] = args.seeds
+    if getattr(args, "estimator", None):
+        over["estimators"] = tuple(dict.fromkeys(args.estimator))
+    if getattr(args, "truth", None):
+        over["truth"] = args.truth
+    if getattr(args, "chunk_size", None):
+        over["chunk_size"] = args.chunk_size
+    return replace(cfg, **over)
+
+
+def _run_with_progress(scenario, cfg, args):
+    from tqdm import tqdm
+
+    from .montecarlo import run_montecarlo
+    show = not args.quiet and sys.stderr.isatty()
+    with tqdm(total=cfg.seeds, unit="seed", file=sys.stderr, disable=not show,
+              desc=f"{scenario.name} ({cfg.truth} truth)") as bar:
+        return run_montecarlo(scenario, cfg, jobs=args.jobs, progress=bar.update)
+
+
+def cmd_run(args):
+    from .montecarlo import summary_dict
+    from .report import write_montecarlo
+    scenario = load_scenario(args.scenario)
+    cfg = _montecarlo_config(scenario, args)
+    out = Path(args.out) if args.out else Path("reports") / scenario.name / "montecarlo"
+    _writable_parent(out)
+    result = _run_with_progress(scenario, cfg, args)
+    write_montecarlo(result, out)
+    doc = summary_dict(result)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"scenario {scenario.name}: {cfg.seeds} seeds, master seed {cfg.master_seed}, "
+          f"{cfg.truth} truth, {result.wall_time_s:.1f} s; results in {out}/")
+    for line in verdict_lines(doc):
+        print(line)
+    return 0
+
+
+def verdict_lines(doc):
+    """One line per estimator: ANEES, its band, verdict, and what was expected."""
+    lines = []
+    for name, e in doc["estimators"].items():
+        lo, hi = e["anees_band"]
+        word = "consistent" if e["consistent"] else "INCONSISTENT"
+        expect = " (expected consistent)" if e["expected_consistent"] else ""
+        bad = [g for g, v in e["groups"].items() if not v["consistent"]]
+        groups = f"; groups outside their band: {', '.join(bad)}" if bad else ""
+        div = f"; {e['diverged']} seeds diverged" if e["diverged"] else ""
+        lines.append(f"{name}: ANEES {e['anees']:.4g} vs 95% band [{lo:.3f}, {hi:.3f}] "
+                     f"over {doc['seeds']} seeds: {word}{expect}{groups}{div}")
+    return lines
+
+
+def cmd_check(args):
+    from .montecarlo import run_montecarlo, summary_dict
+    scenario = load_scenario(args.scenario)
+    cfg = _montecarlo_config(scenario, args)
+    result = run_montecarlo(scenario, cfg, jobs=args.jobs)
+    doc = summary_dict(result)
+    for line in verdict_lines(doc):
+        print(line)
+    failed = [n for n, e in doc["estimators"].items()
+              if e["expected_consistent"] and (not e["consistent"] or e["diverged"])]
+    expected = [n for n, e in doc["estimators"].items() if e["expected_consistent"]]
+    if not expected:
+        print("check: no estimator is expected to be consistent; nothing to check")
+        return 1
+    print("check: " + ("FAILED: " + ", ".join(failed) if failed else
+                       "passed: " + ", ".join(expected) + " consistent"))
+    return 1 if failed else 0
+
+
 def build_parser():
     parser = _Parser(prog="mcstudy", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"mcstudy {__version__}")
@@ -99,6 +189,25 @@ def build_parser():
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", help="output folder (default reports/<scenario name>)")
     p.set_defaults(func=cmd_report)
+
+    from .estimators import ESTIMATORS
+    from .montecarlo import TRUTHS
+    for name, func, text in (("run", cmd_run, "Monte Carlo run with consistency statistics"),
+                             ("check", cmd_check, "exit 0 when the expected estimators are "
+                                                  "consistent, 1 otherwise")):
+        p = sub.add_parser(name, help=text)
+        p.add_argument("scenario", help="scenario TOML file")
+        p.add_argument("--seeds", type=_positive_int, help="number of seeds (default: scenario)")
+        p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
+        p.add_argument("--estimator", action="append", choices=ESTIMATORS,
+                       help="estimator to run (repeatable; default: scenario)")
+        p.add_argument("--truth", choices=TRUTHS, help="truth model (default: scenario)")
+        p.add_argument("--chunk-size", type=_positive_int, help="seeds per unit of work")
+        p.set_defaults(func=func)
+        if name == "run":
+            p.add_argument("--out", help="output folder (default reports/<scenario>/montecarlo)")
+            p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+            p.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 

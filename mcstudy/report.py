@@ -120,3 +120,74 @@ def write_report(scenario, result, out_dir):
                 "Sigmas in scenario-file units; ratio = posterior / prior sigma.\n\n")
         (tmp / "covariance.md").write_text(head + markdown_table(table))
         plot_ratio_history(result, tmp / "sigma_over_prior.png")
+
+
+def montecarlo_tables(result):
+    """Tidy tables of a Monte Carlo result, in scenario-file units.
+
+    Returns
+    -------
+    dict of pandas.DataFrame
+        ``parameters`` (final time, one row per estimator and parameter), ``timegrid``
+        (one row per estimator, grid time and parameter), ``nees`` (ANEES per estimator,
+        grid time and group, with its band), ``seeds`` (one row per estimator and seed:
+        final NEES, group NEES, iterations, status).
+    """
+    from .consistency import anees_band, rms_ratio_interval
+    from .montecarlo import summary_dict
+
+    doc = summary_dict(result)
+    rows = []
+    for name, e in doc["estimators"].items():
+        for p in e["parameters"]:
+            rows.append({"estimator": name, "group": LAYOUT.group_of(p["label"]), **{
+                k: v for k, v in p.items() if k != "rms_over_sd_ci"},
+                "rms_over_sd_ci_low": p["rms_over_sd_ci"][0],
+                "rms_over_sd_ci_high": p["rms_over_sd_ci"][1]})
+    parameters = pd.DataFrame(rows)
+    grid, nees_rows, seed_frames = [], [], []
+    t = result.times_s
+    sizes = {g: s.stop - s.start for g, s in LAYOUT.group_slices.items()}
+    for name, s in result.estimators.items():
+        lo, hi = rms_ratio_interval(s.rms_over_sd, s.n_seeds)
+        for i, label in enumerate(LAYOUT.labels):
+            f = LAYOUT.to_si[i]
+            grid.append(pd.DataFrame({
+                "estimator": name, "time_s": t, "label": label, "group": LAYOUT.group_of(label),
+                "mean_error": s.mean_error[:, i] / f, "rms_error": s.rms_error[:, i] / f,
+                "mean_sd": s.mean_sd[:, i] / f, "rms_over_sd": s.rms_over_sd[:, i],
+                "rms_over_sd_ci_low": lo[:, i], "rms_over_sd_ci_high": hi[:, i]}))
+        band = anees_band(s.n_seeds, LAYOUT.n)
+        nees_rows.append(pd.DataFrame({"estimator": name, "time_s": t, "group": "all",
+                                       "dof": LAYOUT.n, "anees": s.anees,
+                                       "band_low": band[0], "band_high": band[1]}))
+        for j, g in enumerate(LAYOUT.groups):
+            b = anees_band(s.n_seeds, sizes[g])
+            nees_rows.append(pd.DataFrame({"estimator": name, "time_s": t, "group": g,
+                                           "dof": sizes[g], "anees": s.group_anees[:, j],
+                                           "band_low": b[0], "band_high": b[1]}))
+        sf = pd.DataFrame({"estimator": name, "seed": np.arange(s.n_seeds),
+                           "nees_final": s.nees_final, "iterations": s.iterations,
+                           "converged": s.converged, "finite": s.finite})
+        for j, g in enumerate(LAYOUT.groups):
+            sf[f"nees_{g}"] = s.group_nees_final[:, j]
+        seed_frames.append(sf)
+    nees_t = pd.concat(nees_rows, ignore_index=True)
+    nees_t["inside_band"] = (nees_t["anees"] >= nees_t["band_low"]) & (
+        nees_t["anees"] <= nees_t["band_high"])
+    return {"parameters": parameters, "timegrid": pd.concat(grid, ignore_index=True),
+            "nees": nees_t, "seeds": pd.concat(seed_frames, ignore_index=True)}
+
+
+def write_montecarlo(result, out_dir):
+    """Write a Monte Carlo result: ``summary.json`` and the tables of
+    :func:`montecarlo_tables` as CSV, atomically into ``out_dir``."""
+    import json
+
+    from .montecarlo import summary_dict
+
+    tables = montecarlo_tables(result)
+    with atomic_directory(out_dir) as tmp:
+        (tmp / "summary.json").write_text(json.dumps(summary_dict(result), indent=1) + "\n")
+        for name, df in tables.items():
+            df.to_csv(tmp / f"{name}.csv", index=False)

@@ -17,6 +17,8 @@ from pathlib import Path
 from . import units
 from .earth import EARTH_RATE, Site, normal_gravity
 from .errormodel import LAYOUT, Prior, Sensors
+from .estimators import ESTIMATORS
+from .montecarlo import TRUTHS, MonteCarloConfig
 from .program import Program, Segment
 
 SCHEMA_VERSION = 1
@@ -31,12 +33,15 @@ PRIOR_KEYS = {
     "accel_bias_mgal": ("df", 10.0),
     "accel_nonorthogonality_rad": ("alpha", 1e-4),
 }
-TOP_KEYS = ("schema_version", "name", "description", "site", "sensors", "prior", "program")
+TOP_KEYS = ("schema_version", "name", "description", "site", "sensors", "prior", "program",
+            "montecarlo")
 SITE_KEYS = ("latitude_deg", "gravity_m_per_s2", "earth_rate_rad_per_s")
 SENSOR_KEYS = ("step_s", "accel_noise_mgal_per_rthz")
 SEGMENT_KEYS = ("axis", "rate_deg_per_h", "rate_vector_deg_per_h", "duration_h", "duration_s")
+MONTECARLO_KEYS = ("seeds", "master_seed", "estimators", "truth", "grid_every_s",
+                   "chunk_size", "expect_consistent", "max_iterations")
 #: Sections that later parts of mcstudy read; accepted here and kept as given.
-OTHER_SECTIONS = ("montecarlo", "flight", "calibration", "sweep", "design", "report")
+OTHER_SECTIONS = ("flight", "calibration", "sweep", "design", "report")
 AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
 
@@ -55,6 +60,8 @@ class Scenario:
     sensors : mcstudy.errormodel.Sensors
     prior : mcstudy.errormodel.Prior
     program : mcstudy.program.Program
+    montecarlo : mcstudy.montecarlo.MonteCarloConfig
+        Settings of Monte Carlo runs (defaults when the section is absent).
     sections : dict
         The other sections (``montecarlo``, ``flight``, ...) as parsed, not yet validated.
     source : str
@@ -67,6 +74,7 @@ class Scenario:
     sensors: Sensors
     prior: Prior
     program: Program
+    montecarlo: MonteCarloConfig = MonteCarloConfig()
     sections: dict = field(default_factory=dict)
     source: str = ""
 
@@ -79,6 +87,7 @@ class Scenario:
             "sensors": [self.sensors.step_s, self.sensors.accel_noise_m_per_s2_per_rthz],
             "prior": list(self.prior.sd),
             "program": [[list(s.rate_rad_per_s), s.duration_s] for s in self.program.segments],
+            "montecarlo": repr(self.montecarlo),
             "sections": self.sections,
         }
         text = json.dumps(content, sort_keys=True, default=repr)
@@ -128,6 +137,31 @@ class _Reader:
                 self.fail(section, key, f"expected a number or {size} numbers, got {len(flat)}")
             return [self.number(section, key, v, **kw) for v in flat]
         return [self.number(section, key, value, **kw)] * size
+
+    def integer(self, section, key, value, *, minimum=1):
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(section, key, f"expected a whole number, got {type(value).__name__} "
+                      f"{value!r}")
+        if value < minimum:
+            self.fail(section, key, f"must be >= {minimum}, got {value!r}")
+        return value
+
+    def names(self, section, key, value, allowed):
+        if not isinstance(value, list) or not value:
+            self.fail(section, key, f"expected a non-empty list of names from {list(allowed)}")
+        for v in value:
+            if not isinstance(v, str) or v not in allowed:
+                close = difflib.get_close_matches(str(v), allowed, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                self.fail(section, key, f"unknown name {v!r}{hint}; choose from {list(allowed)}")
+        if len(set(value)) != len(value):
+            self.fail(section, key, "names must not repeat")
+        return tuple(value)
+
+    def choice(self, section, key, value, allowed):
+        if not isinstance(value, str) or value not in allowed:
+            self.fail(section, key, f"expected one of {list(allowed)}, got {value!r}")
+        return value
 
     def table(self, doc, key):
         value = doc.get(key, {})
@@ -196,6 +230,36 @@ def _segment(rd, i, seg, step_s):
     return Segment(tuple(v * units.DEG_PER_H for v in rate), duration)
 
 
+def _montecarlo(rd, t, step_s):
+    sec = "montecarlo"
+    rd.check_keys(sec, t, MONTECARLO_KEYS)
+    d = MonteCarloConfig()
+    kw = {}
+    if "seeds" in t:
+        kw["seeds"] = rd.integer(sec, "seeds", t["seeds"])
+    if "master_seed" in t:
+        kw["master_seed"] = rd.integer(sec, "master_seed", t["master_seed"], minimum=0)
+    if "estimators" in t:
+        kw["estimators"] = rd.names(sec, "estimators", t["estimators"], ESTIMATORS)
+    if "truth" in t:
+        kw["truth"] = rd.choice(sec, "truth", t["truth"], TRUTHS)
+    if "grid_every_s" in t:
+        g = rd.number(sec, "grid_every_s", t["grid_every_s"], positive=True)
+        c = g / step_s
+        if abs(c - round(c)) > 1e-9 * c or round(c) < 1:
+            rd.fail(sec, "grid_every_s", f"must be a whole number of {step_s:g} s steps")
+        kw["grid_every_s"] = g
+    if "chunk_size" in t:
+        kw["chunk_size"] = rd.integer(sec, "chunk_size", t["chunk_size"])
+    if "expect_consistent" in t:
+        v = t["expect_consistent"]
+        kw["expect_consistent"] = () if v == [] else rd.names(sec, "expect_consistent", v,
+                                                              ESTIMATORS)
+    if "max_iterations" in t:
+        kw["max_iterations"] = rd.integer(sec, "max_iterations", t["max_iterations"])
+    return MonteCarloConfig(**{**d.__dict__, **kw})
+
+
 def parse_scenario(doc, path="<scenario>"):
     """Validate a parsed TOML document and build a :class:`Scenario`.
 
@@ -258,11 +322,13 @@ def parse_scenario(doc, path="<scenario>"):
         rd.fail("", "program", "expected an array of tables [[program]]")
     program = Program(tuple(_segment(rd, i, s, step) for i, s in enumerate(segs)))
 
+    montecarlo = _montecarlo(rd, rd.table(doc, "montecarlo"), step)
     sections = {k: doc[k] for k in OTHER_SECTIONS if k in doc}
     for k, v in sections.items():
         if not isinstance(v, dict):
             rd.fail("", k, f"expected a table [{k}], got {type(v).__name__}")
-    return Scenario(name, description, site, sensors, prior, program, sections, str(path))
+    return Scenario(name, description, site, sensors, prior, program, montecarlo, sections,
+                    str(path))
 
 
 def load_scenario(path):

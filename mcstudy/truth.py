@@ -24,6 +24,7 @@ The true misalignment is the rotation vector ``beta`` with ``C L^T = exp(-[beta 
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .errormodel import ALPHA, BETA, DELTA, DF, GAMMA, NU, RHO, step_times
@@ -84,20 +85,32 @@ class TruthRecord:
     ----------
     z : ndarray, shape (S, N, 2)
         Filter measurements at t_1..t_N, m/s^2.
-    beta : ndarray, shape (S, N + 1, 3)
-        True misalignment at t_0..t_N, rad.
+    beta : ndarray, shape (S, len(steps), 3)
+        True misalignment at the recorded steps, rad.
     params : ndarray, shape (S, 23)
         True parameters (beta at t_0 and the constants), SI.
+    steps : ndarray of int
+        Grid steps k (times t_k) at which ``beta`` is recorded.
     """
 
     z: np.ndarray
     beta: np.ndarray
     params: np.ndarray
+    steps: np.ndarray
 
     def states(self, k):
-        """True 23-state vectors at grid step k (beta at t_k, constants), shape (S, 23)."""
+        """True 23-state vectors at recorded grid step k (beta at t_k), shape (S, 23)."""
+        where = np.flatnonzero(self.steps == k)
+        if where.size == 0:
+            raise IndexError(f"step {k} was not recorded")
         x = self.params.copy()
-        x[:, BETA] = self.beta[:, k]
+        x[:, BETA] = self.beta[:, where[0]]
+        return x
+
+    def all_states(self):
+        """True states at every recorded step, shape (S, len(steps), 23)."""
+        x = np.repeat(self.params[:, None, :], len(self.steps), axis=1)
+        x[:, :, BETA] = self.beta
         return x
 
 
@@ -134,8 +147,11 @@ def accelerometers(f_z, params):
     return np.stack([f1, f2], axis=-1)
 
 
-def simulate_nonlinear(inputs, params, noise):
-    """Simulate the nonlinear truth for a batch of seeds.
+def simulate_nonlinear_reference(inputs, params, noise):
+    """Readable numpy version of :func:`simulate_nonlinear` (all steps recorded).
+
+    Vectorized over seeds, looping over time in Python: the reference the compiled
+    kernel is tested against, and the per-seed truth of the benchmark's baseline.
 
     Parameters
     ----------
@@ -171,10 +187,46 @@ def simulate_nonlinear(inputs, params, noise):
         f_z = ci @ inputs.g_steps[k + 1]
         z[:, k] = accelerometers(f_z, params) + noise[:, k] - inputs.f_y[k + 1, :2]
         beta[:, k + 1] = -log_so3(ci @ inputs.m_steps[k + 1].T)
-    return TruthRecord(z=z, beta=beta, params=params)
+    return TruthRecord(z=z, beta=beta, params=params, steps=np.arange(n + 1))
 
 
-def simulate_linear(disc, params, noise):
+@numba.njit(cache=True)
+def _linear_kernel(phi_dyn, h, params, noise, record, z, beta):
+    n_steps, p_dyn, n = phi_dyn.shape
+    x = np.empty(n)
+    xb = np.empty(p_dyn)
+    for s in range(params.shape[0]):
+        for i in range(n):
+            x[i] = params[s, i]
+        r = 0
+        if record[0]:
+            beta[s, 0] = x[:p_dyn]
+            r = 1
+        for k in range(n_steps):
+            for a in range(p_dyn):
+                acc = 0.0
+                for j in range(n):
+                    acc += phi_dyn[k, a, j] * x[j]
+                xb[a] = acc
+            x[:p_dyn] = xb
+            for c in range(2):
+                acc = 0.0
+                for j in range(n):
+                    acc += h[k, c, j] * x[j]
+                z[s, k, c] = acc + noise[s, k, c]
+            if record[k + 1]:
+                beta[s, r] = x[:p_dyn]
+                r += 1
+
+
+def _record_mask(n_steps, record_steps):
+    steps = np.arange(n_steps + 1) if record_steps is None else np.unique(record_steps)
+    mask = np.zeros(n_steps + 1, dtype=np.bool_)
+    mask[steps] = True
+    return steps, mask
+
+
+def simulate_linear(disc, params, noise, record_steps=None):
     """Simulate the linear model itself as the truth (the control case).
 
     Parameters
@@ -183,18 +235,170 @@ def simulate_linear(disc, params, noise):
         SI discretization.
     params : ndarray, shape (S, 23)
     noise : ndarray, shape (S, N, 2)
+    record_steps : array_like of int, optional
+        Grid steps at which to record beta (default: all).
 
     Returns
     -------
     TruthRecord
     """
-    x = np.array(params, dtype=float)
-    S, n = x.shape[0], disc.steps
+    params = np.ascontiguousarray(params, dtype=float)
+    S, n = params.shape[0], disc.steps
+    steps, mask = _record_mask(n, record_steps)
     z = np.empty((S, n, 2))
-    beta = np.empty((S, n + 1, 3))
-    beta[:, 0] = x[:, BETA]
-    for k in range(n):
-        x[:, BETA] = x @ disc.phi_dyn[k].T
-        z[:, k] = x @ disc.h[k].T + noise[:, k]
-        beta[:, k + 1] = x[:, BETA]
-    return TruthRecord(z=z, beta=beta, params=np.asarray(params, dtype=float))
+    beta = np.empty((S, len(steps), 3))
+    _linear_kernel(np.ascontiguousarray(disc.phi_dyn), np.ascontiguousarray(disc.h), params,
+                   np.ascontiguousarray(noise, dtype=float), mask, z, beta)
+    return TruthRecord(z=z, beta=beta, params=params, steps=steps)
+
+
+# --- compiled nonlinear truth -------------------------------------------------------
+
+@numba.njit(cache=True)
+def exp_neg_into(theta, out):
+    """``out = exp(-[theta x])`` (Rodrigues, as :func:`mcstudy.rotation.exp_so3`)."""
+    t2 = theta[0] * theta[0] + theta[1] * theta[1] + theta[2] * theta[2]
+    t = np.sqrt(t2)
+    if t < 1e-4:
+        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+        b = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
+    else:
+        a = np.sin(t) / t
+        b = 2.0 * (np.sin(0.5 * t) / t) ** 2
+    v0, v1, v2 = -theta[0], -theta[1], -theta[2]
+    out[0, 0] = 1.0 + b * (v0 * v0 - t2)
+    out[1, 1] = 1.0 + b * (v1 * v1 - t2)
+    out[2, 2] = 1.0 + b * (v2 * v2 - t2)
+    out[0, 1] = -a * v2 + b * v0 * v1
+    out[1, 0] = a * v2 + b * v0 * v1
+    out[0, 2] = a * v1 + b * v0 * v2
+    out[2, 0] = -a * v1 + b * v0 * v2
+    out[1, 2] = -a * v0 + b * v1 * v2
+    out[2, 1] = a * v0 + b * v1 * v2
+
+
+@numba.njit(cache=True)
+def log_into(m, out):
+    """``out`` = rotation vector of the rotation matrix ``m`` (as ``log_so3``)."""
+    w0 = 0.5 * (m[2, 1] - m[1, 2])
+    w1 = 0.5 * (m[0, 2] - m[2, 0])
+    w2 = 0.5 * (m[1, 0] - m[0, 1])
+    s = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    c = 0.5 * (m[0, 0] + m[1, 1] + m[2, 2] - 1.0)
+    theta = np.arctan2(s, c)
+    f = 1.0 + theta * theta / 6.0 if s < 1e-8 else theta / s
+    out[0], out[1], out[2] = f * w0, f * w1, f * w2
+
+
+@numba.njit(cache=True)
+def _cross_into(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@numba.njit(cache=True)
+def attitude_step(ci, ig, nu, rho, w2, g2, tau, c1, c2, rot, wq, fq, work):
+    """Advance ``C_i`` in place by one Magnus step (see the module docstring).
+
+    Parameters
+    ----------
+    ci : (3, 3) platform attitude relative to inertial space, updated in place.
+    ig, nu, rho : ``E + Gamma`` (3, 3), drift (3,), debalance (3,), SI.
+    w2, g2 : (2, 3) torque command and inertial specific force at the two nodes.
+    tau : (2,) node offsets from the start of the step, s; ``c1, c2`` Magnus weights.
+    rot : (3, 3) out: the step rotation ``exp(-[theta x])``.
+    wq, fq : (2, 3) out: platform rate and specific force at the nodes.
+    work : (4, 3) scratch.
+    """
+    base, fp, c, cc = work[0], work[1], work[2], work[3]
+    for q in range(2):
+        for i in range(3):
+            base[i] = ig[i, 0] * w2[q, 0] + ig[i, 1] * w2[q, 1] + ig[i, 2] * w2[q, 2] + nu[i]
+            fp[i] = ci[i, 0] * g2[q, 0] + ci[i, 1] * g2[q, 1] + ci[i, 2] * g2[q, 2]
+        _cross_into(base, fp, c)
+        _cross_into(base, c, cc)
+        t = tau[q]
+        for i in range(3):
+            fq[q, i] = fp[i] - t * c[i] + (0.5 * t * t) * cc[i]
+        _cross_into(rho, fq[q], c)
+        for i in range(3):
+            wq[q, i] = base[i] + c[i]
+    _cross_into(wq[0], wq[1], c)
+    for i in range(3):
+        base[i] = c1 * (wq[0, i] + wq[1, i]) + c2 * c[i]
+    exp_neg_into(base, rot)
+    new = rot @ ci
+    ci[:, :] = new
+
+
+@numba.njit(cache=True)
+def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise, record,
+                  z, beta):
+    n_steps = w_nodes.shape[0]
+    tau = np.empty(2)
+    tau[0] = step_s * 0.5 * (1.0 - 1.0 / np.sqrt(3.0))
+    tau[1] = step_s * 0.5 * (1.0 + 1.0 / np.sqrt(3.0))
+    c1, c2 = 0.5 * step_s, np.sqrt(3.0) * step_s * step_s / 12.0
+    ci = np.empty((3, 3))
+    rot = np.empty((3, 3))
+    wq = np.empty((2, 3))
+    fq = np.empty((2, 3))
+    work = np.empty((4, 3))
+    ig = np.empty((3, 3))
+    fz = np.empty(3)
+    b = np.empty(3)
+    for s in range(params.shape[0]):
+        p = params[s]
+        for i in range(3):
+            for j in range(3):
+                ig[i, j] = (1.0 if i == j else 0.0) + p[3 + 3 * i + j]
+        nu, rho = p[12:15], p[15:18]
+        exp_neg_into(p[0:3], ci)
+        r = 0
+        if record[0]:
+            beta[s, 0] = p[0:3]
+            r = 1
+        for k in range(n_steps):
+            attitude_step(ci, ig, nu, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq, fq,
+                          work)
+            g = g_steps[k + 1]
+            for i in range(3):
+                fz[i] = ci[i, 0] * g[0] + ci[i, 1] * g[1] + ci[i, 2] * g[2]
+            z[s, k, 0] = ((1.0 + p[18]) * fz[0] + p[20]) + noise[s, k, 0] - f_y[k + 1, 0]
+            z[s, k, 1] = (((1.0 + p[19]) * fz[1] + p[22] * fz[0]) + p[21]) + noise[s, k, 1] \
+                - f_y[k + 1, 1]
+            if record[k + 1]:
+                log_into(ci @ m_steps[k + 1].T, b)
+                beta[s, r, 0], beta[s, r, 1], beta[s, r, 2] = -b[0], -b[1], -b[2]
+                r += 1
+
+
+def simulate_nonlinear(inputs, params, noise, record_steps=None):
+    """Simulate the nonlinear truth for a batch of seeds (compiled).
+
+    Each seed is integrated on its own by the same code, so a seed's result does not
+    depend on which or how many other seeds share the batch.
+
+    Parameters
+    ----------
+    inputs : TruthInputs
+    params : ndarray, shape (S, 23)
+        True parameters, SI (beta is the initial misalignment, rad).
+    noise : ndarray, shape (S, N, 2)
+        Accelerometer noise samples at t_1..t_N, m/s^2 (zeros for a noise-free run).
+    record_steps : array_like of int, optional
+        Grid steps at which to record the true beta (default: all, t_0..t_N).
+
+    Returns
+    -------
+    TruthRecord
+    """
+    params = np.ascontiguousarray(params, dtype=float)
+    S, n = params.shape[0], len(inputs.times_s) - 1
+    steps, mask = _record_mask(n, record_steps)
+    z = np.empty((S, n, 2))
+    beta = np.empty((S, len(steps), 3))
+    _truth_kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
+                  inputs.step_s, params, np.ascontiguousarray(noise, dtype=float), mask, z, beta)
+    return TruthRecord(z=z, beta=beta, params=params, steps=steps)

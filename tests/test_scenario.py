@@ -26,7 +26,9 @@ from mcstudy.scenario import (
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper.toml"
-PAPER_TEXT = PAPER.read_text(encoding="utf-8")
+PAPER_FULL = PAPER.read_text(encoding="utf-8")
+# the paper scenario without its [montecarlo] section, so tests can append sections
+PAPER_TEXT = PAPER_FULL[:PAPER_FULL.index("\n[montecarlo]")] + "\n"
 
 # The three [[program]] segments of paper.toml, verbatim, so edits can target one of them.
 SEG1 = 'axis = "x"\nrate_deg_per_h = 60.0\nduration_h = 0.75\n'
@@ -245,8 +247,44 @@ def test_name_defaults_to_file_stem(tmp_path):
 
 
 def test_other_sections_are_kept(tmp_path):
-    s = load_text(tmp_path, PAPER_TEXT + "\n[montecarlo]\nruns = 100\nseed = 7\n")
-    assert s.sections == {"montecarlo": {"runs": 100, "seed": 7}}
+    s = load_text(tmp_path, PAPER_TEXT + "\n[flight]\nspeed_m_per_s = 200.0\n")
+    assert s.sections == {"flight": {"speed_m_per_s": 200.0}}
+
+
+def test_montecarlo_section(tmp_path, paper):
+    assert paper.montecarlo.seeds == 200 and paper.montecarlo.master_seed == 20091
+    assert paper.montecarlo.estimators == ("linear", "iterated")
+    assert paper.montecarlo.expected() == ("iterated",)
+    text = PAPER_TEXT + ("\n[montecarlo]\nseeds = 7\ntruth = \"linear\"\nchunk_size = 3"
+                         "\ngrid_every_s = 120\nexpect_consistent = []\n")
+    s = load_text(tmp_path, text)
+    mc = s.montecarlo
+    assert (mc.seeds, mc.truth, mc.chunk_size, mc.grid_every_s) == (7, "linear", 3, 120.0)
+    assert mc.expected() == ()
+    assert s.hash != paper.hash                   # Monte Carlo settings are in the hash
+    no_mc = load_text(tmp_path, PAPER_TEXT)
+    assert no_mc.montecarlo.expected() == ("iterated",) and no_mc.montecarlo.seeds == 200
+
+
+@pytest.mark.parametrize("line, key, words", [
+    ("seeds = 0", "seeds", ">= 1"),
+    ("seeds = 2.5", "seeds", "whole number"),
+    ("seeds = true", "seeds", "whole number"),
+    ("master_seed = -1", "master_seed", ">= 0"),
+    ("estimators = [\"linear\", \"iterate\"]", "estimators", "did you mean 'iterated'"),
+    ("estimators = []", "estimators", "non-empty"),
+    ("estimators = [\"linear\", \"linear\"]", "estimators", "repeat"),
+    ("truth = \"nonlinar\"", "truth", "expected one of"),
+    ("grid_every_s = 1.5", "grid_every_s", "whole number"),
+    ("chunk_size = -3", "chunk_size", ">= 1"),
+    ("seed = 3", "seed", "did you mean 'seeds'"),
+])
+def test_bad_montecarlo_keys(tmp_path, line, key, words):
+    text = PAPER_TEXT + "\n[montecarlo]\n" + line + "\n"
+    with pytest.raises(ScenarioError) as e:
+        load_text(tmp_path, text)
+    msg = str(e.value)
+    assert len(msg.splitlines()) == 1 and f"[montecarlo] {key}:" in msg and words in msg, msg
 
 
 # --------------------------------------------------------------------------------------
@@ -505,7 +543,8 @@ HASH_CHANGES = {  # id -> one edit (old, new), or a list of edits
     "axis": (SEG2, SEG2.replace('"z"', '"x"')),
     "duration": (SEG2, SEG2.replace("1.5", "1.25")),
     "segment-order": [(SEG1, "@@"), (SEG2, SEG1), ("@@", SEG2)],
-    "extra-section": ("[site]", "[montecarlo]\nruns = 10\n\n[site]"),
+    "extra-section": ("[site]", "[flight]\nspeed_m_per_s = 10.0\n\n[site]"),
+    "montecarlo": ("[site]", "[montecarlo]\nseeds = 10\n\n[site]"),
 }
 
 

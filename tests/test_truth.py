@@ -130,3 +130,34 @@ def test_each_parameter_column_matches_finite_differences(short_program, site, p
         np.testing.assert_allclose(fd_z[i], lin.z[i], rtol=0, atol=1e-6 * scale + 1e-15)
         bscale = np.abs(lin.beta[i]).max()
         np.testing.assert_allclose(fd_beta[i], lin.beta[i], rtol=0, atol=1e-6 * bscale + 1e-16)
+
+
+def test_compiled_kernel_equals_numpy_reference(paper):
+    from mcstudy.truth import simulate_nonlinear_reference
+    ti = truth_inputs(paper.site, paper.program, 1.0)
+    n = len(ti.times_s) - 1
+    rng = np.random.default_rng(2)
+    params = draw_parameters(paper.prior.sd_si, rng, 3)
+    noise = rng.standard_normal((3, n, 2)) * 1e-4
+    fast = simulate_nonlinear(ti, params, noise)
+    ref = simulate_nonlinear_reference(ti, params, noise)
+    # same algorithm, different evaluation order: round-off only (z ~ 1e-2, beta ~ 1e-2)
+    np.testing.assert_allclose(fast.z, ref.z, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fast.beta, ref.beta, rtol=0, atol=1e-14)
+
+
+def test_a_seed_does_not_depend_on_its_batch(paper):
+    """Bit-identical per-seed results whatever the batch (needed for chunk-free MC)."""
+    ti = truth_inputs(paper.site, paper.program, 1.0)
+    disc = discretize(paper.site, paper.program, 1.0)
+    n = len(ti.times_s) - 1
+    rng = np.random.default_rng(4)
+    params = draw_parameters(paper.prior.sd_si, rng, 5)
+    noise = rng.standard_normal((5, n, 2)) * 1e-4
+    grid = np.arange(0, n + 1, 600)
+    for sim, arg in ((simulate_nonlinear, ti), (simulate_linear, disc)):
+        batch = sim(arg, params, noise, record_steps=grid)
+        alone = sim(arg, params[2:3], noise[2:3], record_steps=grid)
+        np.testing.assert_array_equal(batch.z[2:3], alone.z)
+        np.testing.assert_array_equal(batch.beta[2:3], alone.beta)
+        np.testing.assert_array_equal(batch.steps, grid)

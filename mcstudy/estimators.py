@@ -1,0 +1,390 @@
+"""Estimators run on simulated measurements, batched over seeds.
+
+- ``linear``: the paper's Kalman filter, linearized about the program. Its gains are the
+  same for every seed, so they come from one covariance pass
+  (:func:`mcstudy.kalman.covariance_pass`) and the state update runs for all seeds of a
+  batch in one compiled loop.
+- ``iterated``: a Gauss-Newton (iterated, maximum a posteriori) smoother over the whole
+  record, relinearizing the nonlinear model of :mod:`mcstudy.truth` about its own
+  estimate. It minimizes ``|x0|^2_{P0} + sum_k |z_k - h_k(x0)|^2_R`` over the initial
+  misalignment and the 20 constants; each iteration integrates the model along the
+  current estimate together with the sensitivity ``Sigma_k = d eps_k / d x0`` of the
+  platform attitude error ``eps`` (a small rotation in platform axes, ``deps/dt =
+  -omega_z x eps + B(t) dtheta + rho x (f_z x eps)``) and accumulates the normal
+  equations. Its covariance is the Laplace (Gauss-Newton) one,
+  ``(P0^-1 + J^T R^-1 J)^-1`` at the final estimate; its estimate and covariance at
+  intermediate grid times are the smoothed ones (they use the whole record).
+
+Why a batch smoother rather than an EKF: with the paper's priors the azimuth error stays
+near 0.01 rad for the first hour, so an EKF linearized about a still-poor estimate keeps
+second-order errors of tens of mGal in its innovations while it learns; the smoother
+relinearizes the whole record about the final, accurate estimate, which removes them.
+
+Everything is in prior-normalized coordinates (states divided by their prior sigma).
+Each seed is processed by the same compiled code independently of its batch, so results
+are bit-identical for any batching.
+"""
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from .errormodel import LAYOUT, N_DYN
+from .kalman import covariance_pass
+from .truth import attitude_step, exp_neg_into, log_into
+
+ESTIMATORS = ("linear", "iterated")
+
+
+@dataclass(frozen=True)
+class Estimates:
+    """Estimates of one estimator at the grid steps, prior-normalized.
+
+    Attributes
+    ----------
+    estimator : str
+    steps : ndarray of int, shape (G,)
+        Grid steps k of the estimates (state at t_k).
+    x : ndarray, shape (S, G, 23)
+        Estimated states (beta at t_k and the constants) over prior sigma.
+    cov : ndarray, shape (S or 1, G, 23, 23)
+        Estimator covariance in normalized coordinates (leading 1: same for all seeds).
+    iterations : ndarray of int, shape (S,)
+        Iterations used per seed (1 for ``linear``).
+    converged : ndarray of bool, shape (S,)
+    """
+
+    estimator: str
+    steps: np.ndarray
+    x: np.ndarray
+    cov: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+
+
+def grid_steps(n_steps, every):
+    """Grid steps 0, every, 2 every, ..., and always the last step N."""
+    return np.unique(np.r_[np.arange(0, n_steps + 1, max(1, int(every))), n_steps])
+
+
+# --- linear ----------------------------------------------------------------------------
+
+@numba.njit(cache=True)
+def _linear_filter_kernel(phi_dyn, h, gains, z, record, est):
+    n_steps, p_dyn, n = phi_dyn.shape
+    m = h.shape[1]
+    x = np.zeros(n)
+    xb = np.empty(p_dyn)
+    innov = np.empty(m)
+    for s in range(z.shape[0]):
+        x[:] = 0.0
+        r = 0
+        if record[0]:
+            est[s, 0] = x
+            r = 1
+        for k in range(n_steps):
+            for a in range(p_dyn):
+                acc = 0.0
+                for j in range(n):
+                    acc += phi_dyn[k, a, j] * x[j]
+                xb[a] = acc
+            x[:p_dyn] = xb
+            for c in range(m):
+                acc = 0.0
+                for j in range(n):
+                    acc += h[k, c, j] * x[j]
+                innov[c] = z[s, k, c] - acc
+            for i in range(n):
+                acc = 0.0
+                for c in range(m):
+                    acc += gains[k, i, c] * innov[c]
+                x[i] += acc
+            if record[k + 1]:
+                est[s, r] = x
+                r += 1
+
+
+@dataclass(frozen=True)
+class LinearFilter:
+    """The paper's filter prepared once for a scenario: gains and grid covariances."""
+
+    model: object
+    steps: np.ndarray
+    gains: np.ndarray
+    cov: np.ndarray
+
+
+def prepare_linear(model, steps):
+    """Run the covariance pass of a normalized model and keep what the filter needs.
+
+    Parameters
+    ----------
+    model : mcstudy.covariance.NormalizedModel
+    steps : ndarray of int
+        Grid steps (0..N) at which estimates and covariances are wanted.
+    """
+    steps = np.asarray(steps)
+    cp = covariance_pass(model.phi_dyn, model.h, model.r, np.eye(LAYOUT.n),
+                         grid_steps=steps[steps > 0])
+    cov = np.concatenate([np.eye(LAYOUT.n)[None]] * int(steps[0] == 0) + [cp.p_grid])
+    return LinearFilter(model, steps, cp.gains, cov[None])
+
+
+def run_linear(prepared, z):
+    """Estimates of the linear filter for a batch of measurement records (S, N, 2)."""
+    m = prepared.model
+    n = m.phi_dyn.shape[0]
+    mask = np.zeros(n + 1, dtype=np.bool_)
+    mask[prepared.steps] = True
+    est = np.empty((z.shape[0], len(prepared.steps), LAYOUT.n))
+    _linear_filter_kernel(m.phi_dyn, m.h, prepared.gains, np.ascontiguousarray(z), mask, est)
+    S = z.shape[0]
+    return Estimates("linear", prepared.steps, est, prepared.cov,
+                     np.ones(S, dtype=int), np.ones(S, dtype=bool))
+
+
+# --- iterated (Gauss-Newton smoother) ----------------------------------------------------
+
+@numba.njit(cache=True)
+def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, record,
+             Y, g, beta_rec, sens_rec):
+    """One relinearization pass for one seed: normal equations about ``x_si``.
+
+    Fills ``Y`` (23 x 23) and ``g`` (23) with ``J^T R^-1 J`` and ``J^T R^-1 (z - h(x))``
+    in normalized coordinates, and at recorded steps the model's beta and its
+    sensitivity to the normalized initial state.
+    """
+    n_steps = w_nodes.shape[0]
+    n = sd.shape[0]
+    tau = np.empty(2)
+    tau[0] = step_s * 0.5 * (1.0 - 1.0 / np.sqrt(3.0))
+    tau[1] = step_s * 0.5 * (1.0 + 1.0 / np.sqrt(3.0))
+    c1, c2 = 0.5 * step_s, np.sqrt(3.0) * step_s * step_s / 12.0
+    ci = np.empty((3, 3))
+    rot = np.empty((3, 3))
+    wq = np.empty((2, 3))
+    fq = np.empty((2, 3))
+    work = np.empty((4, 3))
+    ig = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            ig[i, j] = (1.0 if i == j else 0.0) + x_si[3 + 3 * i + j]
+    nu, rho = x_si[12:15], x_si[15:18]
+    d1, d2, df1, df2, al = x_si[18], x_si[19], x_si[20], x_si[21], x_si[22]
+    exp_neg_into(x_si[0:3], ci)
+    # Sigma = d eps / d x0_normalized, 3 x 18 (beta0, Gamma, nu, rho; the rest do not move)
+    sig = np.zeros((3, 18))
+    b0 = x_si[0:3]
+    half = np.zeros((3, 3))  # -1/2 [b0 x]: d eps0 / d beta0 = I - [b0 x] / 2
+    half[0, 1], half[0, 2], half[1, 2] = 0.5 * b0[2], -0.5 * b0[1], 0.5 * b0[0]
+    half[1, 0], half[2, 0], half[2, 1] = -0.5 * b0[2], 0.5 * b0[1], -0.5 * b0[0]
+    for i in range(3):
+        for j in range(3):
+            sig[i, j] = ((1.0 if i == j else 0.0) + half[i, j]) * sd[j]
+    new = np.empty((3, 18))
+    bq = np.zeros((3, 18))
+    phq = np.empty((3, 3))
+    fz = np.empty(3)
+    a = np.zeros((2, 3))
+    jac = np.zeros((2, n))
+    bn = np.empty(3)
+    Y[:, :] = 0.0
+    g[:] = 0.0
+    rec = 0
+    if record[0]:
+        beta_rec[0] = b0
+        for i in range(3):
+            for j in range(18):
+                sens_rec[0, i, j] = sig[i, j]
+        rec = 1
+    for k in range(n_steps):
+        attitude_step(ci, ig, nu, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq, fq, work)
+        wb0 = 0.5 * (wq[0, 0] + wq[1, 0])
+        wb1 = 0.5 * (wq[0, 1] + wq[1, 1])
+        wb2 = 0.5 * (wq[0, 2] + wq[1, 2])
+        # Sigma <- rot Sigma + sum_q (h/2) Phi(t_{k+1}, tau_q) B(tau_q)
+        #          + h [rho x][f x] Sigma       (debalance coupling, 1e-9 /s: Euler)
+        fb0 = 0.5 * (fq[0, 0] + fq[1, 0])
+        fb1 = 0.5 * (fq[0, 1] + fq[1, 1])
+        fb2 = 0.5 * (fq[0, 2] + fq[1, 2])
+        for i in range(3):
+            for j in range(18):
+                acc = 0.0
+                for q in range(3):
+                    acc += rot[i, q] * sig[q, j]
+                new[i, j] = acc
+        # [rho x][f x] Sigma: first u = f x Sigma_col, then rho x u
+        for j in range(18):
+            s0, s1, s2 = sig[0, j], sig[1, j], sig[2, j]
+            u0 = fb1 * s2 - fb2 * s1
+            u1 = fb2 * s0 - fb0 * s2
+            u2 = fb0 * s1 - fb1 * s0
+            new[0, j] += step_s * (rho[1] * u2 - rho[2] * u1)
+            new[1, j] += step_s * (rho[2] * u0 - rho[0] * u2)
+            new[2, j] += step_s * (rho[0] * u1 - rho[1] * u0)
+        for q in range(2):
+            dt = step_s - tau[q]     # Phi(t_{k+1}, tau_q) ~ I - dt [w x]
+            phq[0, 0], phq[1, 1], phq[2, 2] = 1.0, 1.0, 1.0
+            phq[0, 1], phq[0, 2], phq[1, 2] = dt * wb2, -dt * wb1, dt * wb0
+            phq[1, 0], phq[2, 0], phq[2, 1] = -dt * wb2, dt * wb1, -dt * wb0
+            for i in range(3):       # B(tau_q): Gamma, nu, rho columns (normalized)
+                for j in range(3):
+                    bq[i, 3 + 3 * i + j] = w_nodes[k, q, j] * sd[3 + 3 * i + j]
+                bq[i, 12 + i] = sd[12 + i]
+            f0, f1, f2 = fq[q, 0], fq[q, 1], fq[q, 2]
+            bq[0, 16], bq[0, 17] = f2 * sd[16], -f1 * sd[17]
+            bq[1, 15], bq[1, 17] = -f2 * sd[15], f0 * sd[17]
+            bq[2, 15], bq[2, 16] = f1 * sd[15], -f0 * sd[16]
+            w = 0.5 * step_s
+            for i in range(3):
+                for j in range(3, 18):
+                    acc = 0.0
+                    for p in range(3):
+                        acc += phq[i, p] * bq[p, j]
+                    new[i, j] += w * acc
+        sig[:, :] = new
+        # measurement at t_{k+1}
+        gk = g_steps[k + 1]
+        for i in range(3):
+            fz[i] = ci[i, 0] * gk[0] + ci[i, 1] * gk[1] + ci[i, 2] * gk[2]
+        res0 = z_s[k, 0] - ((((1.0 + d1) * fz[0] + df1)) - f_y[k + 1, 0])
+        res1 = z_s[k, 1] - ((((1.0 + d2) * fz[1] + al * fz[0]) + df2) - f_y[k + 1, 1])
+        # d f_z / d eps = [f_z x]
+        a[0, 0], a[0, 1], a[0, 2] = 0.0, -fz[2] * (1.0 + d1), fz[1] * (1.0 + d1)
+        a[1, 0] = fz[2] * (1.0 + d2)
+        a[1, 1] = -al * fz[2]
+        a[1, 2] = -fz[0] * (1.0 + d2) + al * fz[1]
+        for c in range(2):
+            for j in range(18):
+                jac[c, j] = a[c, 0] * sig[0, j] + a[c, 1] * sig[1, j] + a[c, 2] * sig[2, j]
+        jac[0, 18], jac[0, 20] = fz[0] * sd[18], sd[20]
+        jac[1, 19], jac[1, 21], jac[1, 22] = fz[1] * sd[19], sd[21], fz[0] * sd[22]
+        for c in range(2):
+            rinv = 1.0 / r[c]
+            res = res0 if c == 0 else res1
+            for i in range(n):
+                ji = jac[c, i] * rinv
+                if ji != 0.0:
+                    g[i] += ji * res
+                    for j in range(i + 1):
+                        Y[i, j] += ji * jac[c, j]
+        if record[k + 1]:
+            log_into(ci @ m_steps[k + 1].T, bn)
+            for i in range(3):
+                beta_rec[rec, i] = -bn[i]
+            # d beta / d eps = I + [beta x] / 2
+            bb0, bb1, bb2 = -bn[0], -bn[1], -bn[2]
+            for j in range(18):
+                s0, s1, s2 = sig[0, j], sig[1, j], sig[2, j]
+                sens_rec[rec, 0, j] = s0 + 0.5 * (bb1 * s2 - bb2 * s1)
+                sens_rec[rec, 1, j] = s1 + 0.5 * (bb2 * s0 - bb0 * s2)
+                sens_rec[rec, 2, j] = s2 + 0.5 * (bb0 * s1 - bb1 * s0)
+            rec += 1
+    for i in range(n):
+        for j in range(i):
+            Y[j, i] = Y[i, j]
+
+
+@numba.njit(cache=True)
+def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record,
+               max_iter, tol, est, cov0, sens, iters, conv):
+    n = sd.shape[0]
+    S = z.shape[0]
+    G = est.shape[1]
+    Y = np.empty((n, n))
+    g = np.empty(n)
+    beta_rec = np.empty((G, 3))
+    sens_rec = np.zeros((G, 3, 18))
+    xn = np.zeros(n)
+    x_si = np.empty(n)
+    eye = np.eye(n)
+    for s in range(S):
+        xn[:] = 0.0
+        conv[s] = False
+        it = 0
+        delta = np.zeros(n)
+        p0 = eye.copy()
+        while it < max_iter:
+            for i in range(n):
+                x_si[i] = xn[i] * sd[i]
+            _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z[s], x_si,
+                     record, Y, g, beta_rec, sens_rec)
+            A = eye + Y
+            L = np.linalg.cholesky(A)
+            rhs = g - xn
+            y = np.linalg.solve(L, rhs)
+            delta = np.linalg.solve(L.T, y)
+            linv = np.linalg.solve(L, eye)
+            p0 = linv.T @ linv
+            for i in range(n):
+                xn[i] += delta[i]
+            it += 1
+            worst = 0.0
+            for i in range(n):
+                v = abs(delta[i]) / np.sqrt(p0[i, i])
+                if v > worst:
+                    worst = v
+            if worst < tol:
+                conv[s] = True
+                break
+        iters[s] = it
+        cov0[s] = p0
+        # estimates at the grid: model beta of the last pass, moved by the last step
+        for q in range(G):
+            for i in range(3):
+                acc = beta_rec[q, i]
+                for j in range(18):
+                    acc += sens_rec[q, i, j] * delta[j]
+                est[s, q, i] = acc / sd[i]
+            for i in range(3, n):
+                est[s, q, i] = xn[i]
+            for i in range(3):
+                for j in range(18):
+                    sens[s, q, i, j] = sens_rec[q, i, j] / sd[i]
+
+
+def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4):
+    """Gauss-Newton smoother estimates for a batch of measurement records.
+
+    Parameters
+    ----------
+    inputs : mcstudy.truth.TruthInputs
+    prior_sd : ndarray, shape (23,)
+        Prior sigmas, SI.
+    noise_var : ndarray, shape (2,)
+        Per-sample measurement noise variances, (m/s^2)^2.
+    z : ndarray, shape (S, N, 2)
+        Measurements, m/s^2.
+    steps : ndarray of int
+        Grid steps for the (smoothed) estimates.
+    max_iter : int
+        Iteration limit.
+    tol : float
+        Converged when every component of the last step is below ``tol`` posterior
+        sigmas.
+
+    Returns
+    -------
+    Estimates
+    """
+    steps = np.asarray(steps)
+    n_steps = z.shape[1]
+    mask = np.zeros(n_steps + 1, dtype=np.bool_)
+    mask[steps] = True
+    S, G, n = z.shape[0], len(steps), LAYOUT.n
+    est = np.empty((S, G, n))
+    cov0 = np.empty((S, n, n))
+    sens = np.empty((S, G, 3, 18))
+    iters = np.empty(S, dtype=np.int64)
+    conv = np.empty(S, dtype=np.bool_)
+    _gn_kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
+               inputs.step_s, np.asarray(prior_sd, dtype=float),
+               np.asarray(noise_var, dtype=float), np.ascontiguousarray(z), mask,
+               int(max_iter), float(tol), est, cov0, sens, iters, conv)
+    # covariance at the grid: T_k P0 T_k^T with T_k = [[sens_k, 0], [0, I]]
+    T = np.broadcast_to(np.eye(n), (S, G, n, n)).copy()
+    T[:, :, :N_DYN, :] = 0.0
+    T[:, :, :N_DYN, :18] = sens
+    cov = T @ cov0[:, None] @ np.swapaxes(T, -1, -2)
+    return Estimates("iterated", steps, est, cov, iters, conv)
