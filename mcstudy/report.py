@@ -131,7 +131,8 @@ def montecarlo_tables(result):
         ``parameters`` (final time, one row per estimator and parameter), ``timegrid``
         (one row per estimator, grid time and parameter), ``nees`` (ANEES per estimator,
         grid time and group, with its band), ``seeds`` (one row per estimator and seed:
-        final NEES, group NEES, iterations, status).
+        final NEES, group NEES, iterations, status), ``nees_by_seed`` (one row per
+        estimator and seed, one column per grid time: the NEES of that seed).
     """
     from .consistency import anees_band, rms_ratio_interval
     from .montecarlo import summary_dict
@@ -145,7 +146,7 @@ def montecarlo_tables(result):
                 "rms_over_sd_ci_low": p["rms_over_sd_ci"][0],
                 "rms_over_sd_ci_high": p["rms_over_sd_ci"][1]})
     parameters = pd.DataFrame(rows)
-    grid, nees_rows, seed_frames = [], [], []
+    grid, nees_rows, seed_frames, by_seed = [], [], [], []
     t = result.times_s
     sizes = {g: s.stop - s.start for g, s in LAYOUT.group_slices.items()}
     for name, s in result.estimators.items():
@@ -172,11 +173,16 @@ def montecarlo_tables(result):
         for j, g in enumerate(LAYOUT.groups):
             sf[f"nees_{g}"] = s.group_nees_final[:, j]
         seed_frames.append(sf)
+        wide = pd.DataFrame(s.nees_grid, columns=[f"t_{x:g}s" for x in t])
+        wide.insert(0, "seed", np.arange(s.n_seeds))
+        wide.insert(0, "estimator", name)
+        by_seed.append(wide)
     nees_t = pd.concat(nees_rows, ignore_index=True)
     nees_t["inside_band"] = (nees_t["anees"] >= nees_t["band_low"]) & (
         nees_t["anees"] <= nees_t["band_high"])
     return {"parameters": parameters, "timegrid": pd.concat(grid, ignore_index=True),
-            "nees": nees_t, "seeds": pd.concat(seed_frames, ignore_index=True)}
+            "nees": nees_t, "seeds": pd.concat(seed_frames, ignore_index=True),
+            "nees_by_seed": pd.concat(by_seed, ignore_index=True)}
 
 
 def write_montecarlo(result, out_dir):

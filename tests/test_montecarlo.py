@@ -133,8 +133,14 @@ def test_run_json_contract(small, tmp_path):
         assert p["label"] == "df_1" and p["unit"] == "mGal"
         assert set(p) >= {"mean_error", "rms_error", "mean_sd", "rms_over_sd", "rms_over_sd_ci"}
         assert p["rms_over_sd_ci"][0] < p["rms_over_sd"] < p["rms_over_sd_ci"][1]
-    for f in ("summary.json", "parameters.csv", "timegrid.csv", "nees.csv", "seeds.csv"):
+    for f in ("summary.json", "parameters.csv", "timegrid.csv", "nees.csv", "seeds.csv",
+              "nees_by_seed.csv"):
         assert (out / f).is_file()
+    import pandas as pd
+    by_seed = pd.read_csv(out / "nees_by_seed.csv")
+    assert len(by_seed) == 8 and by_seed.columns[-1] == "t_720s"
+    seeds = pd.read_csv(out / "seeds.csv")
+    np.testing.assert_allclose(by_seed["t_720s"], seeds["nees_final"], rtol=1e-6)
     assert json.loads((out / "summary.json").read_text())["scenario_hash"] == small.hash
 
 
