@@ -177,6 +177,88 @@ def cmd_check(args):
     return 1 if failed else 0
 
 
+def _mc_for_observability(scenario, args):
+    """Monte Carlo RMS error / prior sigma of the consistent estimator, with its seeds:
+    from a run now (``--seeds``), else from a saved run of the same scenario, else None."""
+    from .montecarlo import run_montecarlo, summary_dict
+    if args.seeds:
+        from dataclasses import replace
+        cfg = replace(scenario.montecarlo, seeds=args.seeds)
+        name = (cfg.expected() or ("iterated",))[0]
+        cfg = replace(cfg, estimators=(name,))
+        doc = summary_dict(run_montecarlo(scenario, cfg, jobs=args.jobs))
+    else:
+        path = Path(args.montecarlo) if args.montecarlo else (
+            Path("reports") / scenario.name / "montecarlo")
+        f = path / "summary.json"
+        if not f.is_file():
+            return None, None, None
+        try:
+            doc = json.loads(f.read_text())
+        except (OSError, ValueError):
+            raise ScenarioError(f"{f}: not a readable Monte Carlo summary") from None
+        if doc.get("scenario_hash") != scenario.hash:
+            print(f"mcstudy: note: {f} is for another version of the scenario; "
+                  "Monte Carlo view left out", file=sys.stderr)
+            return None, None, None
+    est = doc["estimators"]
+    name = next((n for n, e in est.items() if e.get("expected_consistent")), None)
+    if name is None:
+        return None, None, None
+    prior = scenario.prior.sd_si / LAYOUT.to_si
+    rms = np.array([p["rms_error"] for p in est[name]["parameters"]]) / prior
+    return rms, doc["seeds"], name
+
+
+def cmd_observability(args):
+    from .observability import analyze_observability, earth_rate_off, observability_dict
+    scenario = load_scenario(args.scenario)
+    rms, seeds, mc_name = _mc_for_observability(scenario, args)
+    res = analyze_observability(scenario, rms, seeds)
+    structural = analyze_observability(earth_rate_off(scenario))
+    doc = observability_dict(scenario, res, structural)
+    doc["mc_estimator"] = mc_name
+    doc["mc_seeds"] = seeds
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"observability of {scenario.name}: verdicts by posterior/prior sigma "
+          f"(estimated < {res_thr(0)}, partly < {res_thr(1)}, else not estimated)")
+    mc_head = f"MC ({mc_name}, {seeds} seeds)" if mc_name else "MC (none)"
+    print(f"{'label':<10} {'ratio':>7} {'verdict':<14} {'information':<14} {mc_head:<25} "
+          f"agree  {'t<0.5 [h]':>9} {'t<0.1 [h]':>9}")
+
+    def hours(x):
+        return "-" if x is None else f"{x / 3600:.2f}"
+    for p in doc["parameters"]:
+        mc = "-" if p["mc_ratio"] is None else f"{p['mc_ratio']:.3f} {p['verdict_montecarlo']}"
+        print(f"{p['label']:<10} {p['ratio']:>7.3f} {p['verdict']:<14} "
+              f"{p['verdict_information']:<14} {mc:<25} {'yes' if p['views_agree'] else 'NO ':<5}"
+              f"  {hours(p['below_half_prior_s']):>9} {hours(p['below_tenth_prior_s']):>9}")
+    print("weakest directions of the information matrix (prior-normalized states):")
+    for d in doc["weak_directions"]:
+        tag = "exact null" if d["exact_null"] else f"ratio {d['ratio']:.3f}"
+        print(f"  {tag:>12}: {d['combination']}")
+    st = doc["stationary"]
+    n_null = sum(d["exact_null"] for d in doc["weak_directions"])
+    print(f"stationary platform: observability rank {st['rank']} of {st['n_states']} "
+          f"({st['n_states'] - st['rank']} unobservable directions); this program: "
+          f"{n_null} exact null directions")
+    print("strongest posterior correlations: " + ", ".join(
+        f"{c['a']}~{c['b']} {c['correlation']:+.3f}" for c in doc["strongest_correlations"][:5]))
+    for f, v in doc["noise_sensitivity"].items():
+        print(f"noise {f}: verdicts change for {', '.join(v['changed']) or 'none'}")
+    off = doc["earth_rate_off"]
+    print("Earth rate off, exact null directions: " + "; ".join(
+        d["combination"] for d in off["exact_null_directions"]))
+    return 0
+
+
+def res_thr(i):
+    from .observability import THRESHOLDS
+    return THRESHOLDS[i]
+
+
 def build_parser():
     parser = _Parser(prog="mcstudy", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"mcstudy {__version__}")
@@ -189,6 +271,17 @@ def build_parser():
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", help="output folder (default reports/<scenario name>)")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("observability", help="which parameters and combinations the "
+                                            "program pins down: three views")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--seeds", type=_positive_int,
+                   help="run a Monte Carlo of this many seeds for the third view")
+    p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
+    p.add_argument("--montecarlo", help="folder of a saved run (default "
+                                        "reports/<scenario>/montecarlo)")
+    p.set_defaults(func=cmd_observability)
 
     from .estimators import ESTIMATORS
     from .montecarlo import TRUTHS

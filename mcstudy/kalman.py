@@ -268,3 +268,33 @@ def information_posterior(phi_dyn, h, r, p0):
     info = np.linalg.inv(p0) + np.einsum("kmi,m,kmj->ij", hk, 1.0 / r, hk)
     p_start = np.linalg.inv(info)
     return phi0[-1] @ p_start @ phi0[-1].T
+
+
+def information_matrix(phi_dyn, h, r):
+    """Information about the initial state carried by the whole record.
+
+    ``Y = sum_k Phi_k0^T H_k^T R^-1 H_k Phi_k0`` (no prior term), shape (n, n).
+    """
+    phi0 = cumulative_transition(phi_dyn)
+    hk = h @ phi0
+    return np.einsum("kmi,m,kmj->ij", hk, 1.0 / np.asarray(r, dtype=float), hk)
+
+
+def error_transition(phi_dyn, h, gains):
+    """Transition of the estimation error over the whole pass: ``e_N = A e_0 + noise``.
+
+    ``A = prod_k (I - K_k H_k) Phi_k`` for the filter with the given gains. With prior
+    covariance ``P0`` the prior's share of the final covariance is ``A P0 A^T`` and the
+    rest is the measurement noise's (a covariance split in the manner of PSINS
+    ``kfstat`` or ODTBX ``varpiles``).
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+    """
+    n_steps, p_dyn, n = phi_dyn.shape
+    a = np.eye(n)
+    for k in range(n_steps):
+        a[:p_dyn] = phi_dyn[k] @ a
+        a -= gains[k] @ (h[k] @ a)
+    return a

@@ -1,0 +1,342 @@
+"""Observability: which parameters, and which combinations, a program pins down.
+
+Three views, side by side per parameter:
+
+1. Covariance: posterior/prior sigma of the paper's filter at the end, its history, and
+   the time it first falls below 0.5 and 0.1 of the prior.
+2. Information: the eigen-decomposition of the prior-normalized information matrix of
+   the whole record about the initial state, ``Y = sum_k Phi_k0^T H_k^T R^-1 H_k Phi_k0``
+   (states divided by their prior sigma). With the identity prior, the posterior/prior
+   sigma along eigenvector ``v`` is ``1 / sqrt(1 + lambda)``. Directions whose eigenvalue
+   is at round-off, ``lambda <= n eps lambda_max`` (numpy's ``matrix_rank`` rule: the
+   information matrix is a sum of outer products whose entries carry relative round-off
+   of order ``eps``), are *exact null* directions; others with a ratio of at least 0.5
+   are *weak*.
+3. Monte Carlo: RMS error over prior sigma of the consistent estimator, when a Monte
+   Carlo result is given.
+
+Verdicts (the rule is the same for every view's ratio): ``estimated`` below 0.5 (the
+variance shrinks by more than 75 %), ``partly`` from 0.5 to 0.9, ``not estimated`` from
+0.9 (the variance shrinks by less than 19 %). The information view's verdict for a
+parameter asks where most of its unit vector lies: ``not estimated`` when at least half
+of its squared coefficients fall in directions of ratio 0.9 or more, ``partly`` when at
+least half fall in directions of ratio 0.5 or more, else ``estimated``.
+"""
+
+from dataclasses import dataclass, replace
+
+import control
+import numpy as np
+import scipy.linalg
+
+from .consistency import rms_ratio_interval
+from .covariance import analyze, normalized_model
+from .errormodel import LAYOUT, continuous_matrix, measurement_matrix
+from .kalman import covariance_pass, error_transition, information_matrix
+
+THRESHOLDS = (0.5, 0.9)          #: ratio limits of "estimated" and "partly"
+VERDICTS = ("estimated", "partly", "not estimated")
+PARTICIPATION = 0.5              #: share of a parameter's squared coefficients (see below)
+WEAK = THRESHOLDS[0]             #: directions with ratio >= this are reported as weak
+
+
+def verdict_of(ratio):
+    """Verdict of a posterior/prior (or RMS-error/prior) ratio."""
+    return VERDICTS[int(np.searchsorted(THRESHOLDS, ratio, side="right"))]
+
+
+def _class_interval(v):
+    lo = ([0.0] + list(THRESHOLDS))[VERDICTS.index(v)]
+    hi = (list(THRESHOLDS) + [np.inf])[VERDICTS.index(v)]
+    return lo, hi
+
+
+def first_below(times_s, ratio_history, level):
+    """Time, s, at which each ratio first falls below ``level`` (NaN if never)."""
+    below = ratio_history < level
+    hit = below.any(axis=0)
+    first = np.argmax(below, axis=0)
+    return np.where(hit, times_s[first], np.nan)
+
+
+def named_terms(vector, labels=LAYOUT.labels, k=6, min_coef=0.05):
+    """Largest coefficients of a direction as ``(label, coef)``, sign fixed so that the
+    largest coefficient is positive."""
+    v = np.asarray(vector, dtype=float)
+    v = v * np.sign(v[np.argmax(np.abs(v))])
+    order = np.argsort(-np.abs(v))[:k]
+    return [(labels[i], float(v[i])) for i in order if abs(v[i]) >= min_coef]
+
+
+def format_terms(terms):
+    """``0.6 df_1 - 0.5 gamma_13 + ...``"""
+    out = ""
+    for i, (label, c) in enumerate(terms):
+        sign = "-" if c < 0 else ("+" if i else "")
+        out += (f" {sign} " if i else sign) + f"{abs(c):.2g} {label}"
+    return out.strip()
+
+
+@dataclass(frozen=True)
+class Direction:
+    """A direction of the information matrix (unit vector in normalized states)."""
+
+    eigenvalue: float
+    ratio: float
+    exact_null: bool
+    vector: np.ndarray
+
+    @property
+    def terms(self):
+        return named_terms(self.vector)
+
+
+def information_directions(info):
+    """Eigen-decomposition of a prior-normalized information matrix, weakest first."""
+    lam, vec = np.linalg.eigh(0.5 * (info + info.T))
+    tol = info.shape[0] * np.finfo(float).eps * max(lam.max(), 0.0)
+    lam_c = np.clip(lam, 0.0, None)
+    return [Direction(float(lam[i]), float(1.0 / np.sqrt(1.0 + lam_c[i])),
+                      bool(lam[i] <= tol), vec[:, i]) for i in range(len(lam))]
+
+
+def sparse_basis(basis):
+    """An interpretable basis of the span of ``basis`` (n x d): each vector is 1 at its
+    own pivot parameter and 0 at the others (reduced echelon form), then unit length."""
+    if basis.shape[1] == 0:
+        return basis
+    _, _, piv = scipy.linalg.qr(basis.T, pivoting=True)
+    piv = piv[:basis.shape[1]]
+    b = basis @ np.linalg.inv(basis[piv, :])
+    b[np.abs(b) < 1e-12] = 0.0
+    return b / np.linalg.norm(b, axis=0)
+
+
+@dataclass(frozen=True)
+class StationaryBaseline:
+    """The platform held still: a time-invariant system (python-control)."""
+
+    rank: int
+    n_states: int
+    singular_values: np.ndarray
+    unobservable: np.ndarray     # (23, 23 - rank), sparse basis of the unobservable subspace
+
+
+def stationary_baseline(site, prior):
+    """Observability matrix rank and unobservable subspace of the stationary platform.
+
+    The model is written in prior-normalized states and in time units of ``1 / u`` (the
+    Earth rate, or 1 s when it is zero), so that ``A`` has entries of order one and the
+    powers in the observability matrix ``[H; H A; ...; H A^22]`` do not underflow; both
+    scalings leave the rank and the subspace unchanged. The rank uses numpy's
+    ``matrix_rank`` tolerance.
+    """
+    sd = prior.sd_si
+    u = site.earth_rate_rad_per_s or 1.0
+    w_y, f_y = site.omega_x, site.f_x
+    a = continuous_matrix(w_y, f_y) * sd[None, :] / sd[:, None] / u
+    h = measurement_matrix(f_y) * sd
+    sys = control.ss(a, np.zeros((LAYOUT.n, 1)), h, np.zeros((2, 1)))
+    obs = control.obsv(sys.A, sys.C)
+    sv = np.linalg.svd(obs, compute_uv=False)
+    rank = int(np.linalg.matrix_rank(obs))
+    null = scipy.linalg.null_space(obs, rcond=max(obs.shape) * np.finfo(float).eps)
+    return StationaryBaseline(rank, LAYOUT.n, sv, sparse_basis(null))
+
+
+def error_budget(model, gains, p_final_n):
+    """Share of each posterior variance from each group's prior and from the noise.
+
+    Returns
+    -------
+    ndarray, shape (23, n_groups + 1)
+        Fractions (rows sum to 1): columns in ``LAYOUT.groups`` order, then noise.
+    """
+    a = error_transition(model.phi_dyn, model.h, gains)
+    total = np.diagonal(p_final_n)
+    parts = [np.sum(a[:, LAYOUT.group_slices[g]] ** 2, axis=1) for g in LAYOUT.groups]
+    prior_part = np.sum(parts, axis=0)
+    parts.append(total - prior_part)
+    return np.stack(parts, axis=1) / total[:, None]
+
+
+def strongest_pairs(corr, k=10):
+    """The ``k`` parameter pairs with the largest absolute posterior correlation."""
+    i, j = np.triu_indices(corr.shape[0], 1)
+    order = np.argsort(-np.abs(corr[i, j]))[:k]
+    return [(LAYOUT.labels[i[o]], LAYOUT.labels[j[o]], float(corr[i[o], j[o]])) for o in order]
+
+
+@dataclass(frozen=True)
+class ObservabilityResult:
+    """All views of one scenario (normalized ratios; times in s)."""
+
+    ratio: np.ndarray
+    ratio_history: np.ndarray
+    times_s: np.ndarray
+    below_half_s: np.ndarray
+    below_tenth_s: np.ndarray
+    directions: list
+    info_verdicts: tuple
+    cov_verdicts: tuple
+    mc_ratio: np.ndarray           # (23,) or None
+    mc_interval: tuple             # (lo, hi) arrays or None
+    mc_verdicts: tuple             # or None
+    views_agree: tuple
+    correlation: np.ndarray
+    pairs: list
+    budget: np.ndarray
+    noise_verdicts: dict           # factor -> tuple of verdicts
+    stationary: StationaryBaseline
+    segment_boundaries_s: np.ndarray
+
+
+def _info_verdicts(directions):
+    """Per parameter: where does most of its unit vector lie? The squared coefficients
+    of a parameter over all directions sum to one; the verdict is ``not estimated`` when
+    at least half of that mass lies in directions of ratio >= 0.9 (or exact nulls),
+    ``partly`` when at least half lies in directions of ratio >= 0.5, else
+    ``estimated``."""
+    v2 = np.array([d.vector ** 2 for d in directions])            # (directions, 23)
+    ratio = np.array([1.0 if d.exact_null else d.ratio for d in directions])
+    not_est = v2[ratio >= THRESHOLDS[1]].sum(axis=0)
+    weak = v2[ratio >= THRESHOLDS[0]].sum(axis=0)
+    return tuple("not estimated" if a >= PARTICIPATION else "partly" if b >= PARTICIPATION
+                 else "estimated" for a, b in zip(not_est, weak))
+
+
+def analyze_observability(scenario, mc_rms_over_prior=None, mc_seeds=None,
+                          noise_factors=(0.1, 10.0)):
+    """Run the three views, correlations, error budget, noise sensitivity and the
+    stationary baseline for a scenario.
+
+    Parameters
+    ----------
+    scenario : mcstudy.scenario.Scenario
+    mc_rms_over_prior : ndarray, shape (23,), optional
+        Monte Carlo RMS error over prior sigma at the end (consistent estimator).
+    mc_seeds : int, optional
+        Seeds behind ``mc_rms_over_prior`` (for its confidence interval).
+    noise_factors : sequence of float
+        Multipliers of the accelerometer noise for the sensitivity of the verdicts.
+    """
+    site, sensors, prior, program = (scenario.site, scenario.sensors, scenario.prior,
+                                     scenario.program)
+    model = normalized_model(site, sensors, prior, program)
+    cp = covariance_pass(model.phi_dyn, model.h, model.r, np.eye(LAYOUT.n))
+    ratio_hist = np.sqrt(cp.variances)
+    ratio = ratio_hist[-1]
+    times = model.disc.times_s
+    directions = information_directions(information_matrix(model.phi_dyn, model.h, model.r))
+    cov_v = tuple(verdict_of(r) for r in ratio)
+    info_v = _info_verdicts(directions)
+    mc_v, mc_ci = None, None
+    if mc_rms_over_prior is not None:
+        mc_rms_over_prior = np.asarray(mc_rms_over_prior, dtype=float)
+        mc_v = tuple(verdict_of(r) for r in mc_rms_over_prior)
+        mc_ci = rms_ratio_interval(mc_rms_over_prior, mc_seeds)
+    agree = []
+    for i in range(LAYOUT.n):
+        ok = info_v[i] == cov_v[i]
+        if mc_ci is not None:      # Monte Carlo agrees when its interval meets the class
+            lo, hi = _class_interval(cov_v[i])
+            ok = ok and (mc_ci[0][i] < hi and mc_ci[1][i] >= lo)
+        agree.append(bool(ok))
+    p = cp.p_final
+    d = np.sqrt(np.diagonal(p))
+    corr = p / np.outer(d, d)
+    noise_v = {}
+    for f in noise_factors:
+        s2 = replace(sensors, accel_noise_m_per_s2_per_rthz=sensors.accel_noise_m_per_s2_per_rthz * f)
+        r2 = analyze(site, s2, prior, program).ratio
+        noise_v[f] = tuple(verdict_of(r) for r in r2)
+    return ObservabilityResult(
+        ratio=ratio, ratio_history=ratio_hist, times_s=times,
+        below_half_s=first_below(times, ratio_hist, 0.5),
+        below_tenth_s=first_below(times, ratio_hist, 0.1), directions=directions,
+        info_verdicts=info_v, cov_verdicts=cov_v, mc_ratio=mc_rms_over_prior,
+        mc_interval=mc_ci, mc_verdicts=mc_v, views_agree=tuple(agree), correlation=corr,
+        pairs=strongest_pairs(corr), budget=error_budget(model, cp.gains, p),
+        noise_verdicts=noise_v, stationary=stationary_baseline(site, prior),
+        segment_boundaries_s=program.boundaries_s)
+
+
+def null_space_basis(directions):
+    """Interpretable basis (see :func:`sparse_basis`) of the exact null directions."""
+    null = [d.vector for d in directions if d.exact_null]
+    if not null:
+        return np.zeros((LAYOUT.n, 0))
+    return sparse_basis(np.array(null).T)
+
+
+def _null_dicts(directions):
+    return [{"ratio": 1.0, "exact_null": True,
+             "terms": [{"label": lbl, "coef": c} for lbl, c in named_terms(v, k=23, min_coef=1e-6)],
+             "combination": format_terms(named_terms(v, k=23, min_coef=1e-3))}
+            for v in null_space_basis(directions).T]
+
+
+def _direction_dict(d):
+    return {"ratio": d.ratio, "eigenvalue": d.eigenvalue, "exact_null": False,
+            "terms": [{"label": lbl, "coef": c} for lbl, c in d.terms],
+            "combination": format_terms(d.terms)}
+
+
+def _stationary_dict(st):
+    return {"rank": st.rank, "n_states": st.n_states,
+            "unobservable": [[f"{c:.3g} {lbl}" for lbl, c in named_terms(v, k=23, min_coef=1e-6)]
+                             for v in st.unobservable.T]}
+
+
+def observability_dict(scenario, res, structural=None):
+    """The ``mcstudy observability --json`` object."""
+    params = []
+    for i, label in enumerate(LAYOUT.labels):
+        params.append({
+            "label": label, "ratio": float(res.ratio[i]),
+            "mc_ratio": None if res.mc_ratio is None else float(res.mc_ratio[i]),
+            "verdict": res.cov_verdicts[i], "views_agree": res.views_agree[i],
+            "verdict_information": res.info_verdicts[i],
+            "verdict_montecarlo": None if res.mc_verdicts is None else res.mc_verdicts[i],
+            "mc_ratio_ci": None if res.mc_interval is None else
+            [float(res.mc_interval[0][i]), float(res.mc_interval[1][i])],
+            "below_half_prior_s": _nan_none(res.below_half_s[i]),
+            "below_tenth_prior_s": _nan_none(res.below_tenth_s[i]),
+            "budget": {g: float(res.budget[i, j]) for j, g in
+                       enumerate(list(LAYOUT.groups) + ["noise"])},
+        })
+    weak = [d for d in res.directions if not d.exact_null and d.ratio >= WEAK]
+    doc = {
+        "scenario": scenario.name, "parameters": params,
+        "weak_directions": _null_dicts(res.directions) + [_direction_dict(d) for d in weak],
+        "stationary": _stationary_dict(res.stationary),
+        "rules": {"thresholds": list(THRESHOLDS), "verdicts": list(VERDICTS),
+                  "participation": PARTICIPATION, "weak_direction_ratio": WEAK,
+                  "exact_null": "eigenvalue <= n * eps * largest eigenvalue"},
+        "noise_sensitivity": {f"{f:g}x": {
+            "verdicts": list(v),
+            "changed": [LAYOUT.labels[i] for i in range(LAYOUT.n) if v[i] != res.cov_verdicts[i]]}
+            for f, v in res.noise_verdicts.items()},
+        "strongest_correlations": [{"a": a, "b": b, "correlation": c} for a, b, c in res.pairs],
+        "correlation": res.correlation.tolist(),
+    }
+    if structural is not None:
+        doc["earth_rate_off"] = {
+            "parameters": [{"label": lbl, "ratio": float(structural.ratio[i]),
+                            "verdict": structural.cov_verdicts[i]}
+                           for i, lbl in enumerate(LAYOUT.labels)],
+            "exact_null_directions": _null_dicts(structural.directions),
+            "weak_directions": [_direction_dict(d) for d in structural.directions
+                                if not d.exact_null and d.ratio >= WEAK],
+            "stationary": _stationary_dict(structural.stationary),
+        }
+    return doc
+
+
+def _nan_none(x):
+    return None if not np.isfinite(x) else float(x)
+
+
+def earth_rate_off(scenario):
+    """The scenario with Earth rotation switched off (the structural case)."""
+    return replace(scenario, site=replace(scenario.site, earth_rate_rad_per_s=0.0))
