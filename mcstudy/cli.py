@@ -131,8 +131,9 @@ def cmd_run(args):
     out = Path(args.out) if args.out else Path("reports") / scenario.name / "montecarlo"
     _writable_parent(out)
     result = _run_with_progress(scenario, cfg, args)
-    write_montecarlo(result, out)
-    doc = summary_dict(result)
+    flight = _flight_for_run(scenario, result) if scenario.flight else None
+    write_montecarlo(result, out, flight)
+    doc = summary_dict(result, flight)
     if args.json:
         print(json.dumps(doc))
         return 0
@@ -259,6 +260,48 @@ def res_thr(i):
     return THRESHOLDS[i]
 
 
+def cmd_flight(args):
+    from .flight import flight_dict, scenario_flight, validate
+    scenario = load_scenario(args.scenario)
+    res, _ = scenario_flight(scenario)
+    val = validate(res.config, scenario.site, res.model, scenario.prior.sd_si,
+                   draws=args.validate) if args.validate else None
+    doc = flight_dict(scenario, res, val)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    a = doc["assumptions"]
+    print(f"flight of {scenario.name}: {doc['duration_s'] / 3600:g} h snake, platform azimuth "
+          f"{a['platform_azimuth']} ({a['platform_azimuth_deg']:.1f} deg)"
+          + (", program slewed back to level before the flight" if a["slewed_to_level"] else ""))
+    r = doc["rms_position_km"]
+    print(f"RMS horizontal position error at the end: uncalibrated {r['uncalibrated']:.2f} km "
+          f"({a['uncalibrated_attitude']}), calibrated {r['calibrated']:.3f} km "
+          f"({a['calibrated_attitude']}); improvement {doc['improvement']:.1f}x")
+    print(f"paper: {doc['paper_km']['uncalibrated']:g} km and at most "
+          f"{doc['paper_km']['calibrated']:g} km")
+    for case in ("uncalibrated", "calibrated"):
+        b = doc["budget_km"][case]
+        print(f"budget ({case}, each group alone, km): " +
+              ", ".join(f"{k} {v:.3g}" for k, v in b.items()))
+    if val is not None:
+        print(f"linear error model vs nonlinear navigation, {len(val)} prior draws: largest "
+              f"relative difference of the position error {np.max(val):.2%}")
+    return 0
+
+
+def _flight_for_run(scenario, result):
+    """End-to-end flight figures per estimator (when the scenario has [flight])."""
+    from .flight import end_to_end, end_to_end_dict, scenario_flight
+    res, L_end = scenario_flight(scenario)
+    out = {}
+    for name, s in result.estimators.items():
+        e2e = end_to_end(res, result.true_final, s.estimate_final, scenario.prior.sd_si,
+                         L_end, scenario.site)
+        out[name] = end_to_end_dict(e2e)
+    return out
+
+
 def build_parser():
     parser = _Parser(prog="mcstudy", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"mcstudy {__version__}")
@@ -271,6 +314,13 @@ def build_parser():
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", help="output folder (default reports/<scenario name>)")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("flight", help="what the calibration buys in flight (covariance)")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--validate", type=int, default=3, metavar="N",
+                   help="check the error model against N nonlinear flights (0: skip)")
+    p.set_defaults(func=cmd_flight)
 
     p = sub.add_parser("observability", help="which parameters and combinations the "
                                             "program pins down: three views")

@@ -287,8 +287,12 @@ def run_montecarlo(scenario, config, jobs=1, progress=None):
                             np.array(true_final), summaries, time.perf_counter() - t0)
 
 
-def summary_dict(result):
-    """The ``mcstudy run --json`` object (errors and sds in scenario-file units)."""
+def summary_dict(result, flight=None):
+    """The ``mcstudy run --json`` object (errors and sds in scenario-file units).
+
+    ``flight``, when given, maps estimator names to their end-to-end flight figures,
+    added to each estimator as ``"flight"``.
+    """
     to_user = LAYOUT.to_si
     cfg = result.config
     doc = {"scenario": result.scenario, "seeds": cfg.seeds, "master_seed": cfg.master_seed,
@@ -319,4 +323,6 @@ def summary_dict(result):
             "mean_iterations": float(np.mean(s.iterations)),
             "expected_consistent": name in cfg.expected(),
         }
+        if flight is not None:
+            doc["estimators"][name]["flight"] = flight[name]
     return doc

@@ -185,15 +185,22 @@ def montecarlo_tables(result):
             "nees_by_seed": pd.concat(by_seed, ignore_index=True)}
 
 
-def write_montecarlo(result, out_dir):
+def write_montecarlo(result, out_dir, flight=None):
     """Write a Monte Carlo result: ``summary.json`` and the tables of
-    :func:`montecarlo_tables` as CSV, atomically into ``out_dir``."""
+    :func:`montecarlo_tables` as CSV, atomically into ``out_dir``; with end-to-end
+    ``flight`` figures also ``flight_seeds.csv`` (each seed's 1-h error, per estimator)."""
     import json
 
     from .montecarlo import summary_dict
 
     tables = montecarlo_tables(result)
+    if flight is not None:
+        tables["flight_seeds"] = pd.concat([pd.DataFrame({
+            "estimator": name, "rank": np.arange(len(f["ecdf"]["error_km"])),
+            "error_km": f["ecdf"]["error_km"], "ecdf": f["ecdf"]["probability"]})
+            for name, f in flight.items()], ignore_index=True)
     with atomic_directory(out_dir) as tmp:
-        (tmp / "summary.json").write_text(json.dumps(summary_dict(result), indent=1) + "\n")
+        (tmp / "summary.json").write_text(json.dumps(summary_dict(result, flight), indent=1)
+                                          + "\n")
         for name, df in tables.items():
             df.to_csv(tmp / f"{name}.csv", index=False)

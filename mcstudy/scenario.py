@@ -18,6 +18,7 @@ from . import units
 from .earth import EARTH_RATE, Site, normal_gravity
 from .errormodel import LAYOUT, Prior, Sensors
 from .estimators import ESTIMATORS
+from .flight import ATTITUDES_CAL, ATTITUDES_UNCAL, AZIMUTHS, FlightConfig
 from .montecarlo import TRUTHS, MonteCarloConfig
 from .program import Program, Segment
 
@@ -34,14 +35,17 @@ PRIOR_KEYS = {
     "accel_nonorthogonality_rad": ("alpha", 1e-4),
 }
 TOP_KEYS = ("schema_version", "name", "description", "site", "sensors", "prior", "program",
-            "montecarlo")
+            "montecarlo", "flight")
 SITE_KEYS = ("latitude_deg", "gravity_m_per_s2", "earth_rate_rad_per_s")
 SENSOR_KEYS = ("step_s", "accel_noise_mgal_per_rthz")
 SEGMENT_KEYS = ("axis", "rate_deg_per_h", "rate_vector_deg_per_h", "duration_h", "duration_s")
 MONTECARLO_KEYS = ("seeds", "master_seed", "estimators", "truth", "grid_every_s",
                    "chunk_size", "expect_consistent", "max_iterations")
 #: Sections that later parts of mcstudy read; accepted here and kept as given.
-OTHER_SECTIONS = ("flight", "calibration", "sweep", "design", "report")
+FLIGHT_KEYS = ("speed_m_per_s", "heading_mean_rad", "heading_amplitude_rad",
+               "heading_period_s", "duration_h", "uncalibrated_attitude",
+               "calibrated_attitude", "platform_azimuth", "reliability_threshold_km", "step_s")
+OTHER_SECTIONS = ("calibration", "sweep", "design", "report")
 AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
 
@@ -62,6 +66,8 @@ class Scenario:
     program : mcstudy.program.Program
     montecarlo : mcstudy.montecarlo.MonteCarloConfig
         Settings of Monte Carlo runs (defaults when the section is absent).
+    flight : mcstudy.flight.FlightConfig or None
+        The flight check (None when the scenario has no ``[flight]`` section).
     sections : dict
         The other sections (``montecarlo``, ``flight``, ...) as parsed, not yet validated.
     source : str
@@ -75,6 +81,7 @@ class Scenario:
     prior: Prior
     program: Program
     montecarlo: MonteCarloConfig = MonteCarloConfig()
+    flight: FlightConfig = None
     sections: dict = field(default_factory=dict)
     source: str = ""
 
@@ -88,10 +95,20 @@ class Scenario:
             "prior": list(self.prior.sd),
             "program": [[list(s.rate_rad_per_s), s.duration_s] for s in self.program.segments],
             "montecarlo": repr(self.montecarlo),
+            "flight": repr(self.flight),
             "sections": self.sections,
         }
         text = json.dumps(content, sort_keys=True, default=repr)
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _hint(key, allowed):
+    """`` (did you mean 'x'?)`` for the closest valid name, or ''. A name that is the
+    start of a valid one (a key written without its unit suffix) counts as close."""
+    key = str(key)
+    close = difflib.get_close_matches(key, allowed, n=1)
+    close = close or [a for a in allowed if a.startswith(key + "_")][:1]
+    return f" (did you mean '{close[0]}'?)" if close else ""
 
 
 def _one_line(text):
@@ -113,9 +130,7 @@ class _Reader:
     def check_keys(self, section, table, allowed):
         for key in table:
             if key not in allowed:
-                close = difflib.get_close_matches(key, allowed, n=1)
-                hint = f" (did you mean '{close[0]}'?)" if close else ""
-                self.fail(section, key, f"unknown key{hint}")
+                self.fail(section, key, f"unknown key{_hint(key, allowed)}")
 
     def number(self, section, key, value, *, positive=False, nonnegative=False):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -151,9 +166,8 @@ class _Reader:
             self.fail(section, key, f"expected a non-empty list of names from {list(allowed)}")
         for v in value:
             if not isinstance(v, str) or v not in allowed:
-                close = difflib.get_close_matches(str(v), allowed, n=1)
-                hint = f" (did you mean '{close[0]}'?)" if close else ""
-                self.fail(section, key, f"unknown name {v!r}{hint}; choose from {list(allowed)}")
+                self.fail(section, key, f"unknown name {v!r}{_hint(v, allowed)}; "
+                          f"choose from {list(allowed)}")
         if len(set(value)) != len(value):
             self.fail(section, key, "names must not repeat")
         return tuple(value)
@@ -260,6 +274,30 @@ def _montecarlo(rd, t, step_s):
     return MonteCarloConfig(**{**d.__dict__, **kw})
 
 
+def _flight(rd, t):
+    sec = "flight"
+    rd.check_keys(sec, t, FLIGHT_KEYS)
+    kw = {}
+    for key in ("speed_m_per_s", "heading_period_s", "duration_h", "reliability_threshold_km",
+                "step_s"):
+        if key in t:
+            kw[key] = rd.number(sec, key, t[key], positive=True)
+    for key in ("heading_mean_rad", "heading_amplitude_rad"):
+        if key in t:
+            kw[key] = rd.number(sec, key, t[key])
+    for key, allowed in (("uncalibrated_attitude", ATTITUDES_UNCAL),
+                         ("calibrated_attitude", ATTITUDES_CAL),
+                         ("platform_azimuth", AZIMUTHS)):
+        if key in t:
+            kw[key] = rd.choice(sec, key, t[key], allowed)
+    cfg = FlightConfig(**kw)
+    n = cfg.duration_s / cfg.step_s
+    if abs(n - round(n)) > 1e-9 * n:
+        rd.fail(sec, "step_s", f"the flight of {cfg.duration_s:g} s is not a whole number of "
+                f"{cfg.step_s:g} s steps")
+    return cfg
+
+
 def parse_scenario(doc, path="<scenario>"):
     """Validate a parsed TOML document and build a :class:`Scenario`.
 
@@ -270,9 +308,7 @@ def parse_scenario(doc, path="<scenario>"):
     rd = _Reader(path)
     for key, value in doc.items():
         if key not in TOP_KEYS and key not in OTHER_SECTIONS:
-            close = difflib.get_close_matches(key, TOP_KEYS + OTHER_SECTIONS, n=1)
-            hint = f" (did you mean '{close[0]}'?)" if close else ""
-            rd.fail("", key, f"unknown section or key{hint}")
+            rd.fail("", key, f"unknown section or key{_hint(key, TOP_KEYS + OTHER_SECTIONS)}")
     version = doc.get("schema_version", SCHEMA_VERSION)
     if isinstance(version, bool) or version != SCHEMA_VERSION:
         rd.fail("", "schema_version", f"this mcstudy reads schema_version = {SCHEMA_VERSION}, "
@@ -323,12 +359,13 @@ def parse_scenario(doc, path="<scenario>"):
     program = Program(tuple(_segment(rd, i, s, step) for i, s in enumerate(segs)))
 
     montecarlo = _montecarlo(rd, rd.table(doc, "montecarlo"), step)
+    flight = _flight(rd, rd.table(doc, "flight")) if "flight" in doc else None
     sections = {k: doc[k] for k in OTHER_SECTIONS if k in doc}
     for k, v in sections.items():
         if not isinstance(v, dict):
             rd.fail("", k, f"expected a table [{k}], got {type(v).__name__}")
-    return Scenario(name, description, site, sensors, prior, program, montecarlo, sections,
-                    str(path))
+    return Scenario(name, description, site, sensors, prior, program, montecarlo, flight,
+                    sections, str(path))
 
 
 def load_scenario(path):

@@ -247,8 +247,32 @@ def test_name_defaults_to_file_stem(tmp_path):
 
 
 def test_other_sections_are_kept(tmp_path):
-    s = load_text(tmp_path, PAPER_TEXT + "\n[flight]\nspeed_m_per_s = 200.0\n")
-    assert s.sections == {"flight": {"speed_m_per_s": 200.0}}
+    s = load_text(tmp_path, PAPER_TEXT + "\n[calibration]\nscheme = \"open-loop\"\n")
+    assert s.sections == {"calibration": {"scheme": "open-loop"}}
+
+
+@pytest.mark.parametrize("line, key, words", [
+    ("speed_m_per_s = -1.0", "speed_m_per_s", "> 0"),
+    ("duration_h = 0", "duration_h", "> 0"),
+    ("uncalibrated_attitude = \"calibration\"", "uncalibrated_attitude", "expected one of"),
+    ("platform_azimuth = \"south\"", "platform_azimuth", "expected one of"),
+    ("heading_mean_rad = nan", "heading_mean_rad", "finite"),
+    ("step_s = 7.0", "step_s", "whole number"),
+    ("speed = 200.0", "speed", "did you mean 'speed_m_per_s'"),
+])
+def test_bad_flight_keys(tmp_path, line, key, words):
+    with pytest.raises(ScenarioError) as e:
+        load_text(tmp_path, PAPER_TEXT + "\n[flight]\n" + line + "\n")
+    msg = str(e.value)
+    assert len(msg.splitlines()) == 1 and f"[flight] {key}:" in msg and words in msg, msg
+
+
+def test_flight_section(tmp_path, paper):
+    assert paper.flight.speed_m_per_s == 200.0 and paper.flight.duration_s == 3600.0
+    assert load_text(tmp_path, PAPER_TEXT).flight is None
+    f = load_text(tmp_path, PAPER_TEXT + "\n[flight]\ncalibrated_attitude = \"gyrocompass\"\n"
+                  ).flight
+    assert f.calibrated_attitude == "gyrocompass" and f.reliability_threshold_km == 2.0
 
 
 def test_montecarlo_section(tmp_path, paper):
@@ -481,7 +505,7 @@ def test_accepts_str_path():
 def test_hash_is_stable(tmp_path):
     a = load_scenario(PAPER)
     b = load_scenario(PAPER)
-    c = load_text(tmp_path, PAPER_TEXT)  # another path, same content
+    c = load_text(tmp_path, PAPER_FULL)  # another path, same content
     assert a.hash == b.hash == c.hash
     assert len(a.hash) == 64 and int(a.hash, 16) >= 0
 
@@ -517,7 +541,7 @@ duration_s = 2.7e3
 
 
 def test_hash_ignores_comments_formatting_and_name(tmp_path):
-    paper = load_scenario(PAPER)
+    paper = load_text(tmp_path, PAPER_TEXT, "base.toml")   # the paper without its extras
     no_comments = "\n".join(ln.split("#")[0].rstrip() for ln in PAPER_TEXT.splitlines())
     assert "#" not in no_comments
     assert load_text(tmp_path, no_comments, "a.toml").hash == paper.hash
@@ -543,7 +567,8 @@ HASH_CHANGES = {  # id -> one edit (old, new), or a list of edits
     "axis": (SEG2, SEG2.replace('"z"', '"x"')),
     "duration": (SEG2, SEG2.replace("1.5", "1.25")),
     "segment-order": [(SEG1, "@@"), (SEG2, SEG1), ("@@", SEG2)],
-    "extra-section": ("[site]", "[flight]\nspeed_m_per_s = 10.0\n\n[site]"),
+    "extra-section": ("[site]", "[calibration]\nscheme = \"x\"\n\n[site]"),
+    "flight": ("[site]", "[flight]\nspeed_m_per_s = 10.0\n\n[site]"),
     "montecarlo": ("[site]", "[montecarlo]\nseeds = 10\n\n[site]"),
 }
 

@@ -1,0 +1,135 @@
+"""Flight error model: textbook responses, the nonlinear navigation, end to end."""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mcstudy.earth import Site
+from mcstudy.flight import (EARTH_RADIUS_M, N_NAV, FlightConfig, end_to_end, flight_model,
+                            gyrocompass_map, initial_covariance, scenario_flight,
+                            simulate_navigation, system_matrix, trajectory, validate)
+from mcstudy.montecarlo import run_montecarlo
+
+from conftest import ROOT
+
+STILL = FlightConfig(speed_m_per_s=0.0, duration_h=1.0)
+
+
+def test_no_errors_stay_zero(paper):
+    cfg = FlightConfig()
+    m = flight_model(cfg, paper.site, np.radians(90.0))
+    x = m.phi0 @ np.zeros(27)
+    assert np.all(x == 0.0)
+    nl = simulate_navigation(cfg, paper.site, m.c_pn, np.zeros(20), np.zeros(3), m.times_s)
+    assert np.abs(nl[:, :2]).max() * EARTH_RADIUS_M < 1e-3      # m, over an hour
+    assert np.abs(nl[:, 2:4]).max() < 1e-6                       # m/s
+
+
+def test_east_drift_gives_the_textbook_schuler_response():
+    """Earth rate off, vehicle at rest, constant east gyro drift nu: the north position
+    error is R nu (t - sin(w_s t) / w_s), w_s = sqrt(g / R) (Titterton and Weston 12.3)."""
+    site = Site(np.radians(50.0), 9.81, 0.0)
+    m = flight_model(STILL, site, 0.0, grid_every_s=30.0)
+    nu = 1e-7                                                    # rad/s, about 0.02 deg/h
+    x0 = np.zeros(27)
+    x0[N_NAV + 9] = nu                                           # nu_1: east on a north platform
+    north = EARTH_RADIUS_M * (m.phi0 @ x0)[:, 0]
+    t = m.times_s
+    ws = np.sqrt(site.gravity_m_per_s2 / EARTH_RADIUS_M)
+    ref = EARTH_RADIUS_M * nu * (t - np.sin(ws * t) / ws)
+    # 4th-order Magnus with 1 s steps: agreement to 1e-9 of the largest value
+    np.testing.assert_allclose(north, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
+    # and the nonlinear navigation says the same to first order (nu is tiny)
+    nl = simulate_navigation(STILL, site, m.c_pn, x0[N_NAV:], np.zeros(3), t)
+    np.testing.assert_allclose(EARTH_RADIUS_M * nl[:, 0], ref, rtol=0,
+                               atol=1e-5 * np.abs(ref).max())
+
+
+def test_linear_model_agrees_with_nonlinear_navigation_for_small_errors(paper):
+    cfg = FlightConfig()
+    m = flight_model(cfg, paper.site, np.radians(90.0))
+    rng = np.random.default_rng(4)
+    g = gyrocompass_map(paper.site, m.c_pn)
+    for scale, tol in ((0.01, 1e-3), (1.0, 0.1)):
+        theta = rng.standard_normal(20) * paper.prior.sd_si[3:] * scale
+        phi0 = g @ theta
+        lin = m.phi0 @ np.r_[np.zeros(4), phi0, theta]
+        nl = simulate_navigation(cfg, paper.site, m.c_pn, theta, phi0, m.times_s)
+        rel = np.abs(lin[:, :4] - nl[:, :4]).max(axis=0) / np.abs(nl[:, :4]).max(axis=0)
+        # first order: the difference shrinks with the errors (second-order terms)
+        assert rel.max() < tol, (scale, rel)
+    assert validate(cfg, paper.site, m, paper.prior.sd_si, draws=2).max() < 0.1
+
+
+def test_gyrocompass_attitude_is_a_steady_state(paper):
+    """At rest, the gyrocompass attitude nulls the velocity rates (leveling) and the east
+    tilt rate (gyrocompassing). The north tilt still drifts at nu_N - u sin(lat) phi_E:
+    a gyrocompass does not estimate the north drift."""
+    site = paper.site
+    c_pn = np.eye(3)
+    traj = trajectory(STILL, site, np.zeros(1))
+    a = system_matrix(traj, c_pn, site.earth_rate_rad_per_s)[0]
+    theta = np.random.default_rng(0).standard_normal(20) * paper.prior.sd_si[3:]
+    x0 = np.r_[np.zeros(4), gyrocompass_map(site, c_pn) @ theta, theta]
+    rate = a @ x0
+    np.testing.assert_allclose(rate[2:5], 0.0, atol=1e-18)       # dV_E', dV_N', phi_E'
+    lat, u = site.latitude_rad, site.earth_rate_rad_per_s
+    assert rate[5] == pytest.approx(a[5, N_NAV:] @ theta - u * np.sin(lat) * x0[4], rel=1e-9)
+
+
+def test_initial_covariances(paper):
+    cov = np.diag(paper.prior.sd_si ** 2)
+    c_pn = np.eye(3)
+    sd_b = paper.prior.sd_si[:3]
+    p_prior, _ = initial_covariance("prior", cov, paper.site, c_pn, beta_sd=sd_b)
+    np.testing.assert_allclose(np.sqrt(np.diag(p_prior)[4:7]), sd_b)
+    p_lap, _ = initial_covariance("level-azimuth-prior", cov, paper.site, c_pn, beta_sd=sd_b)
+    p_gc, _ = initial_covariance("gyrocompass", cov, paper.site, c_pn, beta_sd=sd_b)
+    np.testing.assert_allclose(p_lap[4:6, 4:6], p_gc[4:6, 4:6])
+    assert p_lap[6, 6] == pytest.approx(sd_b[2] ** 2)
+    # gyrocompass tilt = offset / g: 10 mGal / 9.81 m/s^2 = 1.02e-5 rad
+    assert np.sqrt(p_gc[5, 5]) == pytest.approx(1e-4 / 9.81, rel=1e-3)
+    with pytest.raises(ValueError):
+        initial_covariance("nonsense", cov, paper.site, c_pn, beta_sd=sd_b)
+
+
+def test_end_to_end_rms_matches_the_covariance_prediction():
+    """The consistent estimator's seeds, flown with their own residual errors, give an
+    RMS whose 95 % interval contains the covariance prediction."""
+    from mcstudy.scenario import load_scenario
+    ci = load_scenario(ROOT / "scenarios" / "ci-consistency.toml")
+    ci = replace(ci, flight=FlightConfig())
+    r = run_montecarlo(ci, replace(ci.montecarlo, seeds=120), jobs=2)
+    res, L_end = scenario_flight(ci)
+    e2e = end_to_end(res, r.true_final, r.estimators["iterated"].estimate_final,
+                     ci.prior.sd_si, L_end, ci.site)
+    lo, hi = e2e.rms_interval_m()
+    assert lo <= e2e.predicted_m <= hi, (lo, e2e.predicted_m, hi)
+    rlo, rhi = e2e.reliability_interval()
+    assert rlo <= e2e.reliability <= rhi
+
+
+def test_flight_json_contract(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "mcstudy", "flight",
+                           str(ROOT / "scenarios" / "paper.toml"), "--json", "--validate", "1"],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["scenario"] == "paper" and doc["duration_s"] == 3600.0
+    r = doc["rms_position_km"]
+    assert r["uncalibrated"] > r["calibrated"] > 0
+    assert doc["improvement"] == pytest.approx(r["uncalibrated"] / r["calibrated"])
+    s = doc["series"]
+    assert s["time_s"][0] == 0 and s["time_s"][-1] == 3600.0
+    assert len(s["uncalibrated_km"]) == len(s["time_s"]) == len(s["calibrated_km"])
+    assert s["uncalibrated_km"][-1] == pytest.approx(r["uncalibrated"])
+    assert set(doc["budget_km"]) == {"uncalibrated", "calibrated"} and "nu" in \
+        doc["budget_km"]["uncalibrated"]
+    assert doc["assumptions"] == {**doc["assumptions"], "uncalibrated_attitude": "gyrocompass",
+                                  "calibrated_attitude": "calibration",
+                                  "platform_azimuth": "as-calibrated"}
+    assert doc["validation"]["draws"] == 1
