@@ -122,18 +122,33 @@ def bench_montecarlo(scenario, seeds=1000, jobs=2, baseline_seeds=2):
     return {"linear_s": t_lin, "both_s": t_both, "ratio": t_base / ours}
 
 
+def bench_sweep(scenario, jobs=2):
+    """A 6 x 3 grid (tilt x segments) of covariance and flight analyses, no cache."""
+    from .scenario import sweep_grid
+    from .sweep import run_sweep
+    axes, points = sweep_grid(scenario.source, [5, 10, 20, 30, 45, 60], [1, 2, 3])
+    t0 = time.perf_counter()
+    run_sweep(axes, points, jobs=jobs)
+    t = time.perf_counter() - t0
+    print(f"sweep, {scenario.name}, 6 x 3 grid (tilt x segments), {jobs} workers:")
+    print(f"  covariance + flight analyses        {t:8.1f} s   (target < 30 s)")
+    return {"sweep_s": t}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m mcstudy.bench", description=__doc__)
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--seeds", type=int, default=1000)
-    parser.add_argument("--only", choices=("covariance", "montecarlo"))
+    parser.add_argument("--only", choices=("covariance", "montecarlo", "sweep"))
     args = parser.parse_args(argv)
     scenario = load_scenario(args.scenario)
     if args.only in (None, "covariance"):
         bench_covariance(scenario, args.repeats)
     if args.only in (None, "montecarlo"):
         bench_montecarlo(scenario, seeds=args.seeds)
+    if args.only in (None, "sweep"):
+        bench_sweep(scenario)
 
 
 if __name__ == "__main__":

@@ -302,6 +302,141 @@ def _flight_for_run(scenario, result):
     return out
 
 
+def _number_list(text, kind=float):
+    try:
+        values = [kind(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one value")
+    return values
+
+
+def _set_arg(text):
+    key, sep, vals = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=V1,V2,..., got {text!r}")
+
+    def num(v):
+        try:
+            return int(v)
+        except ValueError:
+            return float(v)
+    return key.strip(), _number_list(vals, num)
+
+
+def cmd_sweep(args):
+    from tqdm import tqdm
+
+    from .report import write_sweep
+    from .sweep import run_sweep, sweep_dict, sweep_frame
+    scenario = load_scenario(args.scenario)
+    from .scenario import sweep_grid
+    axes, points = sweep_grid(args.scenario, args.tilt_deg, args.segments, args.set or ())
+    out = Path(args.out) if args.out else Path("reports") / scenario.name / "sweep"
+    _writable_parent(out)
+    cache = Path("reports") / scenario.name / ".cache" / "sweep"
+    _writable_parent(cache)
+    show = not args.quiet and sys.stderr.isatty()
+    with tqdm(total=len(points), unit="point", file=sys.stderr, disable=not show,
+              desc=f"sweep {scenario.name}") as bar:
+        res = run_sweep(axes, points, seeds=args.seeds, jobs=args.jobs, cache_dir=cache,
+                        progress=bar.update)
+    doc = sweep_dict(scenario.name, res)
+    write_sweep(sweep_frame(res), doc, axes, out)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"sweep of {scenario.name}: {len(points)} points ({res.computed} computed, "
+          f"{len(points) - res.computed} from cache); results in {out}/")
+    names = list(axes)
+    print("  ".join(f"{n:>12}" for n in names) + f"  {'max tilt':>8}  {'uncal km':>8}  "
+          f"{'cal km':>8}  worst ratios")
+    for p in doc["points"]:
+        worst = sorted(p["ratios"].items(), key=lambda kv: -kv[1])[:3]
+        note = "  (slewed to level)" if p["slewed_to_level"] else ""
+        print("  ".join(f"{p[n]:>12}" for n in names) + f"  {p['max_tilt_deg']:>8.2f}  "
+              f"{p['flight_km']['uncalibrated']:>8.2f}  {p['flight_km']['calibrated']:>8.3f}  "
+              + ", ".join(f"{k} {v:.2f}" for k, v in worst) + note)
+    return 0
+
+
+def cmd_design(args):
+    from dataclasses import replace as dreplace
+
+    from . import units
+    from .design import Constraints, constraints_tag, search
+    from .program import max_tilt_rad
+    from .scenario import load_document, write_variant
+    from .sweep import evaluate_point
+    scenario = load_scenario(args.scenario)
+    prog = scenario.program
+    c = Constraints(
+        duration_s=(args.duration_h * units.HOUR if args.duration_h else prog.duration_s),
+        max_rate_rad_per_s=(args.max_rate_deg_per_h * units.DEG_PER_H if args.max_rate_deg_per_h
+                            else max(float(np.linalg.norm(r)) for r in prog.rates)),
+        max_tilt_rad=(np.radians(args.max_tilt_deg) if args.max_tilt_deg
+                      else max_tilt_rad(prog)),
+        step_s=scenario.sensors.step_s)
+    if c.max_rate_rad_per_s <= 0 or c.max_tilt_rad <= 0:
+        raise ScenarioError(f"{args.scenario}: design: the constraints leave no motion "
+                            "(maximum rate or tilt is zero)")
+    tag = constraints_tag(c)
+    out = Path(args.out_scenario) if args.out_scenario else Path("scenarios") / f"best-{tag}.toml"
+    _writable_parent(out)
+    res = search(scenario, c, budget=args.budget, polish=args.polish, jobs=args.jobs)
+    header = (f"Found by `mcstudy design {args.scenario}` (mcstudy {__version__}): the best of "
+              f"{res.evaluated} programs\nunder: duration {c.duration_s / 3600:g} h, rate <= "
+              f"{c.max_rate_rad_per_s / units.DEG_PER_H:g} deg/h, tilt <= "
+              f"{np.degrees(c.max_tilt_rad):g} deg, ending level.\nObjective: calibrated 1-h "
+              f"flight RMS {res.best_km:.4f} km (the scenario's own program: "
+              f"{res.baseline_km:.4f} km).")
+    best_sc = write_variant(out, load_document(args.scenario), f"best-{tag}",
+                            f"Program search result under {tag} (from {scenario.name})",
+                            res.best_program, header)
+    best = evaluate_point(best_sc)
+    base = evaluate_point(scenario)
+    doc = {"scenario": scenario.name, "constraints": {
+        "duration_s": c.duration_s, "max_rate_deg_per_h": c.max_rate_rad_per_s / units.DEG_PER_H,
+        "max_tilt_deg": float(np.degrees(c.max_tilt_rad)), "ends_level": True},
+        "objective": "calibrated 1-h flight RMS, km (covariance analysis)",
+        "evaluated": res.evaluated, "scenario_file": str(out),
+        "baseline": {**base, "objective_km": res.baseline_km, "feasible": res.baseline_feasible},
+        "best": {**best, "objective_km": res.best_km,
+                 "is_baseline": res.best_blocks == "baseline",
+                 "program": [{"rate_vector_deg_per_h": [v / units.DEG_PER_H
+                                                        for v in sg.rate_rad_per_s],
+                              "duration_s": sg.duration_s} for sg in res.best_program.segments]}}
+    if args.seeds:
+        from .montecarlo import run_montecarlo, summary_dict
+        cfg = dreplace(best_sc.montecarlo, seeds=args.seeds, estimators=("iterated",))
+        r = run_montecarlo(best_sc, cfg, jobs=args.jobs)
+        flight = _flight_for_run(best_sc, r)
+        e = summary_dict(r, flight)["estimators"]["iterated"]
+        doc["montecarlo"] = {"seeds": args.seeds, "estimator": "iterated", "anees": e["anees"],
+                             "anees_band": e["anees_band"], "consistent": e["consistent"],
+                             "flight": {k: e["flight"][k] for k in (
+                                 "rms_position_km", "rms_position_ci_km", "predicted_km",
+                                 "reliability")}}
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"design under {tag}: {res.evaluated} programs evaluated; wrote {out}")
+    print(f"calibrated 1-h flight RMS: best {res.best_km:.3f} km, "
+          f"{scenario.name}'s program {res.baseline_km:.3f} km"
+          + ("" if res.baseline_feasible else " (it breaks the constraints)"))
+    print(f"{'label':<10} {scenario.name:>10} {'best':>10}")
+    for lbl in LAYOUT.labels:
+        print(f"{lbl:<10} {base['ratios'][lbl]:>10.3f} {best['ratios'][lbl]:>10.3f}")
+    if "montecarlo" in doc:
+        m = doc["montecarlo"]
+        print(f"Monte Carlo of the best ({m['seeds']} seeds, iterated): ANEES {m['anees']:.2f} "
+              f"in [{m['anees_band'][0]:.2f}, {m['anees_band'][1]:.2f}]: "
+              f"{'consistent' if m['consistent'] else 'INCONSISTENT'}; end-to-end flight RMS "
+              f"{m['flight']['rms_position_km']:.3f} km (predicted {m['flight']['predicted_km']:.3f})")
+    return 0
+
+
 def build_parser():
     parser = _Parser(prog="mcstudy", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"mcstudy {__version__}")
@@ -314,6 +449,36 @@ def build_parser():
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", help="output folder (default reports/<scenario name>)")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("sweep", help="sensitivity study over tilt, segment count or any key")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--tilt-deg", type=_number_list, help="maximum tilts, e.g. 5,10,20,45")
+    p.add_argument("--segments", type=lambda t: _number_list(t, int),
+                   help="segment counts, e.g. 1,2,3")
+    p.add_argument("--set", action="append", type=_set_arg, metavar="KEY=V1,V2",
+                   help="any numeric scenario key, e.g. sensors.accel_noise_mgal_per_rthz=1,10")
+    p.add_argument("--seeds", type=_positive_int, help="Monte Carlo seeds per point")
+    p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
+    p.add_argument("--out", help="output folder (default reports/<scenario>/sweep)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("design", help="search for a program better than the scenario's")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--max-tilt-deg", type=float, help="tilt limit (default: the program's)")
+    p.add_argument("--duration-h", type=float, help="total duration (default: the program's)")
+    p.add_argument("--max-rate-deg-per-h", type=float,
+                   help="rate limit (default: the program's largest rate)")
+    p.add_argument("--budget", type=_positive_int, default=60, help="random candidates")
+    p.add_argument("--polish", type=int, default=20, help="Nelder-Mead evaluations")
+    p.add_argument("--seeds", type=int, default=100,
+                   help="Monte Carlo seeds confirming the best (0: skip)")
+    p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
+    p.add_argument("--out-scenario", help="scenario file to write (default "
+                                          "scenarios/best-<constraints>.toml)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.set_defaults(func=cmd_design)
 
     p = sub.add_parser("flight", help="what the calibration buys in flight (covariance)")
     p.add_argument("scenario", help="scenario TOML file")
@@ -361,6 +526,9 @@ def main(argv=None):
     except ScenarioError as e:
         print(f"mcstudy: error: {e}", file=sys.stderr)
         return EXIT_INPUT
+    except BrokenPipeError:               # output piped into `head` and the like
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -204,3 +204,71 @@ def write_montecarlo(result, out_dir, flight=None):
                                           + "\n")
         for name, df in tables.items():
             df.to_csv(tmp / f"{name}.csv", index=False)
+
+
+def plot_sweep(frame, axes, out_dir):
+    """Figures of a sweep: ratios heat map, ratio lines per group, flight payoff (and a
+    flight heat map for two-axis grids). Returns the file names written."""
+    names = list(axes)
+    first = names[0]
+    out_dir = Path(out_dir)
+    written = []
+    sns.set_theme(style="whitegrid", context="notebook")
+    pts = frame.drop_duplicates(subset=names)
+    point_label = pts[names].astype(str).agg(", ".join, axis=1)
+    key = frame[names].astype(str).agg(", ".join, axis=1)
+    wide = frame.assign(point=key).pivot_table(index="label", columns="point", values="ratio",
+                                               sort=False)
+    wide = wide.reindex(index=list(LAYOUT.labels), columns=list(point_label))
+    fig, ax = plt.subplots(figsize=(1.2 + 0.55 * wide.shape[1], 7.5))
+    sns.heatmap(np.log10(wide), ax=ax, cmap="viridis_r", vmin=-3, vmax=0,
+                cbar_kws={"label": "log10(posterior / prior sigma)"})
+    ax.set_xlabel(", ".join(names))
+    ax.set_ylabel("parameter")
+    ax.set_title("Observability over the grid (dark: well estimated)")
+    fig.savefig(out_dir / "ratios_heatmap.png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    written.append("ratios_heatmap.png")
+    numeric = np.issubdtype(frame[first].dtype, np.number)
+    if numeric:
+        g = sns.relplot(data=frame, x=first, y="ratio", hue="label", col="group", col_wrap=4,
+                        kind="line", height=2.6, aspect=1.2,
+                        style=names[1] if len(names) > 1 else None, marker="o")
+        g.set(yscale="log")
+        g.set_axis_labels(first, "posterior / prior sigma")
+        g.figure.suptitle(f"Posterior/prior sigma against {first} (lower is better)", y=1.02)
+        g.figure.savefig(out_dir / "ratios_lines.png", dpi=110, bbox_inches="tight")
+        plt.close(g.figure)
+        written.append("ratios_lines.png")
+    fl = pts.melt(id_vars=names, value_vars=["flight_uncalibrated_km", "flight_calibrated_km"],
+                  var_name="case", value_name="km")
+    fl["case"] = fl["case"].str.replace("flight_", "").str.replace("_km", "")
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    sns.lineplot(data=fl, x=first, y="km", hue="case",
+                 style=names[1] if len(names) > 1 else None, marker="o", ax=ax)
+    ax.set_yscale("log")
+    ax.set_xlabel(first)
+    ax.set_ylabel("1-h RMS horizontal position error [km]")
+    ax.set_title("Flight payoff of the calibration across the grid")
+    fig.savefig(out_dir / "flight.png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    written.append("flight.png")
+    if len(names) == 2:
+        hm = pts.pivot_table(index=names[1], columns=first, values="flight_calibrated_km")
+        fig, ax = plt.subplots(figsize=(1.5 + 0.9 * hm.shape[1], 1.2 + 0.6 * hm.shape[0]))
+        sns.heatmap(hm, annot=True, fmt=".2f", cmap="magma_r", ax=ax,
+                    cbar_kws={"label": "calibrated 1-h RMS [km]"})
+        ax.set_title("Calibrated flight error over the grid (lower is better)")
+        fig.savefig(out_dir / "flight_heatmap.png", dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        written.append("flight_heatmap.png")
+    return written
+
+
+def write_sweep(frame, doc, axes, out_dir):
+    """Write a sweep: ``sweep.csv`` (tidy), ``summary.json`` and its figures, atomically."""
+    import json
+    with atomic_directory(out_dir) as tmp:
+        frame.to_csv(tmp / "sweep.csv", index=False)
+        (tmp / "summary.json").write_text(json.dumps(doc, indent=1) + "\n")
+        plot_sweep(frame, axes, tmp)

@@ -385,3 +385,123 @@ def load_scenario(path):
         One line: ``FILE: [section] key: what is wrong``.
     """
     return parse_scenario(_read_toml(path), str(path))
+
+
+def load_document(path):
+    """The raw TOML document of a scenario file (for building variants of it)."""
+    return _read_toml(path)
+
+
+def set_value(doc, key, value):
+    """Set ``section.key`` (or ``program.N.key``, N from 1, or a top-level ``key``) in a
+    parsed document, in place; validation happens when the document is parsed.
+
+    Raises
+    ------
+    ScenarioError
+        If the key does not name a place in the document's structure.
+    """
+    parts = key.split(".")
+    if parts[0] == "program" and len(parts) == 3:
+        segs = doc.get("program")
+        try:
+            i = int(parts[1]) - 1
+            if not 0 <= i < len(segs):
+                raise IndexError
+        except (ValueError, IndexError, TypeError):
+            raise ScenarioError(f"--set {key}: no program segment {parts[1]!r} (segments "
+                                f"are numbered from 1)") from None
+        segs[i][parts[2]] = value
+    elif len(parts) == 2:
+        table = doc.setdefault(parts[0], {})
+        if not isinstance(table, dict):
+            raise ScenarioError(f"--set {key}: [{parts[0]}] is not a table")
+        table[parts[1]] = value
+    elif len(parts) == 1:
+        doc[parts[0]] = value
+    else:
+        raise ScenarioError(f"--set {key}: expected SECTION.KEY or program.N.KEY")
+    return doc
+
+
+def program_document(program):
+    """``[[program]]`` tables for a program (``rate_vector_deg_per_h`` and ``duration_s``)."""
+    return [{"rate_vector_deg_per_h": [float(v / units.DEG_PER_H) for v in seg.rate_rad_per_s],
+             "duration_s": float(seg.duration_s)} for seg in program.segments]
+
+
+def write_variant(path, base_doc, name, description, program, header=""):
+    """Write a scenario file: ``base_doc`` with a new name, description and program,
+    atomically, and check that it loads back to the same program.
+
+    Returns
+    -------
+    Scenario
+        The scenario as loaded from the written file.
+    """
+    import os
+    import tempfile
+
+    import tomli_w
+    doc = {k: v for k, v in base_doc.items() if k != "program"}
+    doc.update({"name": name, "description": description,
+                "program": program_document(program)})
+    text = "".join(f"# {line}\n" for line in header.splitlines()) + tomli_w.dumps(doc)
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    try:
+        loaded = load_scenario(tmp)
+    except ScenarioError:
+        os.unlink(tmp)
+        raise
+    os.replace(tmp, path)
+    return replace_source(loaded, str(path))
+
+
+def replace_source(scenario, source):
+    from dataclasses import replace
+    return replace(scenario, source=source)
+
+
+def sweep_grid(path, tilts=None, segments=None, sets=()):
+    """Build the grid of a sweep: every combination of the axes, as scenarios.
+
+    ``sets`` are ``(key, values)`` pairs applied to the file's document before it is
+    validated (so a bad value gets the usual one-line error); then the tilt (the tilting
+    segments' rates scaled to reach each maximum tilt) and the segment count (the first
+    k segments, then a stationary hold) are applied to the program.
+    """
+    import copy
+    import itertools
+    from dataclasses import replace as dreplace
+
+    from .sweep import SweepPoint, first_segments, with_max_tilt
+    doc = load_document(path)
+    axes = {}
+    for key, values in sets:
+        axes[key] = values
+    if tilts:
+        axes["tilt_deg"] = tilts
+    if segments:
+        axes["segments"] = segments
+    if not axes:
+        raise ScenarioError(f"{path}: sweep: give at least one of --tilt-deg, --segments, --set")
+    points = []
+    for combo in itertools.product(*axes.values()):
+        values = dict(zip(axes, combo))
+        d = copy.deepcopy(doc)
+        for key, _ in sets:
+            set_value(d, key, values[key])
+        sc = parse_scenario(d, str(path))
+        prog = sc.program
+        try:
+            if "tilt_deg" in values:
+                prog = with_max_tilt(prog, math.radians(values["tilt_deg"]))
+            if "segments" in values:
+                prog = first_segments(prog, int(values["segments"]))
+        except ValueError as e:
+            raise ScenarioError(f"{path}: [program] sweep {values}: {e}") from None
+        points.append(SweepPoint(values, dreplace(sc, program=prog)))
+    return axes, points

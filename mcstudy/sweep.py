@@ -1,0 +1,192 @@
+"""Sensitivity studies: rebuild a scenario along axes (tilt angle, segment count, any
+numeric key) and evaluate every grid point: covariance ratios, maximum tilt, flight RMS
+uncalibrated and calibrated, and optionally a Monte Carlo consistency verdict.
+
+Grid points run in parallel (joblib) and each result is cached on disk under the hash of
+its scenario (and the package version and Monte Carlo settings), written atomically, so
+an interrupted or extended sweep recomputes only what is missing.
+"""
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from joblib import Parallel, delayed
+from scipy.optimize import brentq
+
+from . import __version__, units
+from .covariance import analyze
+from .errormodel import LAYOUT
+from .flight import scenario_flight
+from .program import Program, Segment, max_tilt_rad
+
+
+def tilting(segment):
+    """True for a segment that turns about a horizontal model axis (any x or y rate)."""
+    return bool(np.any(np.asarray(segment.rate_rad_per_s)[:2] != 0.0))
+
+
+def scale_tilting(program, factor):
+    """The program with the rates of its tilting segments multiplied by ``factor``."""
+    return Program(tuple(Segment(tuple(factor * np.asarray(s.rate_rad_per_s)), s.duration_s)
+                         if tilting(s) else s for s in program.segments))
+
+
+def with_max_tilt(program, tilt_rad):
+    """Scale the tilting segments' rates (durations and the azimuth rate kept) so that the
+    maximum tilt equals ``tilt_rad``.
+
+    Raises
+    ------
+    ValueError
+        If the program has no tilting segment or the tilt cannot be reached.
+    """
+    if not any(tilting(s) for s in program.segments):
+        raise ValueError("the program has no tilting segment to scale")
+
+    def excess(k):
+        return max_tilt_rad(scale_tilting(program, k)) - tilt_rad
+
+    hi = 1.0
+    while excess(hi) < 0:
+        hi *= 2.0
+        if hi > 1e3:
+            raise ValueError(f"a maximum tilt of {np.degrees(tilt_rad):g} deg is not reachable")
+    lo = 0.0
+    # the first crossing: bracket it on a grid (max tilt need not grow monotonically)
+    grid = np.linspace(0.0, hi, 65)
+    vals = [excess(k) for k in grid]
+    i = next(j for j in range(1, len(grid)) if vals[j] >= 0)
+    lo, hi = grid[i - 1], grid[i]
+    k = brentq(excess, lo, hi, xtol=1e-12, rtol=1e-12)
+    return scale_tilting(program, k)
+
+
+def first_segments(program, k):
+    """The first ``k`` segments, then a stationary hold for the rest of the duration."""
+    if not 1 <= k <= len(program.segments):
+        raise ValueError(f"segment count must lie in 1..{len(program.segments)}, got {k}")
+    kept = program.segments[:k]
+    rest = program.duration_s - sum(s.duration_s for s in kept)
+    hold = (Segment((0.0, 0.0, 0.0), rest),) if rest > 0 else ()
+    return Program(tuple(kept) + hold)
+
+
+def evaluate_point(scenario, seeds=None):
+    """Covariance ratios, tilt, duration, flight RMS and (``seeds``) a Monte Carlo verdict.
+
+    Returns a JSON-ready dict (km, deg, s).
+    """
+    from .program import model_attitude, tilt_rad
+    ca = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
+    fr, L_end = scenario_flight(scenario)
+    out = {"max_tilt_deg": float(np.degrees(ca.max_tilt_rad)), "duration_s": ca.duration_s,
+           "ratios": {lbl: float(r) for lbl, r in zip(LAYOUT.labels, ca.ratio)},
+           "flight_km": {"uncalibrated": float(fr.uncalibrated.rms_position_m[-1] / units.KM),
+                         "calibrated": float(fr.calibrated.rms_position_m[-1] / units.KM)},
+           "slewed_to_level": fr.slewed_to_level,
+           "end_tilt_deg": float(np.degrees(tilt_rad(model_attitude(
+               scenario.program, [scenario.program.duration_s]))[0]))}
+    if seeds:
+        from .montecarlo import run_montecarlo, summary_dict
+        doc = summary_dict(run_montecarlo(scenario, replace(scenario.montecarlo, seeds=seeds)))
+        out["montecarlo"] = {n: {"anees": e["anees"], "anees_band": e["anees_band"],
+                                 "consistent": e["consistent"]}
+                             for n, e in doc["estimators"].items()}
+    return out
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One grid point: the axis values and the scenario built from them."""
+
+    values: dict
+    scenario: object
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    axes: dict
+    points: list       # of dicts: axis values + evaluate_point's figures
+    computed: int      # points evaluated in this run (the rest came from the cache)
+
+
+def cache_key(scenario, seeds):
+    return f"{scenario.hash[:32]}-{__version__}-{seeds or 0}"
+
+
+def _write_atomic(path, text):
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def run_sweep(axes, points, seeds=None, jobs=1, cache_dir=None, progress=None):
+    """Evaluate every point, reusing cached ones.
+
+    Parameters
+    ----------
+    axes : dict
+        Axis name to its values (for the output).
+    points : list of SweepPoint
+    seeds : int or None
+        Monte Carlo seeds per point (None: no Monte Carlo).
+    jobs : int
+    cache_dir : path or None
+    progress : callable or None
+        Called with 1 after each point evaluated.
+    """
+    cache = Path(cache_dir) if cache_dir else None
+    if cache:
+        cache.mkdir(parents=True, exist_ok=True)
+    results, todo = {}, []
+    for i, p in enumerate(points):
+        f = cache / f"{cache_key(p.scenario, seeds)}.json" if cache else None
+        if f is not None and f.is_file():
+            try:
+                results[i] = json.loads(f.read_text())
+                continue
+            except ValueError:
+                pass                                  # a damaged entry is recomputed
+        todo.append(i)
+    gen = (Parallel(n_jobs=jobs, return_as="generator")(
+        delayed(evaluate_point)(points[i].scenario, seeds) for i in todo) if jobs > 1 and todo
+        else (evaluate_point(points[i].scenario, seeds) for i in todo))
+    for i, res in zip(todo, gen):
+        results[i] = res
+        if cache:
+            _write_atomic(cache / f"{cache_key(points[i].scenario, seeds)}.json",
+                          json.dumps(res))
+        if progress:
+            progress(1)
+    out = [{**p.values, **results[i]} for i, p in enumerate(points)]
+    return SweepResult(axes, out, len(todo))
+
+
+def sweep_dict(scenario_name, result):
+    """The ``mcstudy sweep --json`` object."""
+    return {"scenario": scenario_name, "axes": result.axes, "points": result.points,
+            "computed": result.computed}
+
+
+def sweep_frame(result):
+    """Tidy table: one row per grid point and parameter."""
+    import pandas as pd
+    rows = []
+    for p in result.points:
+        base = {k: p[k] for k in result.axes}
+        base.update({"max_tilt_deg": p["max_tilt_deg"], "duration_s": p["duration_s"],
+                     "end_tilt_deg": p["end_tilt_deg"], "slewed_to_level": p["slewed_to_level"],
+                     "flight_uncalibrated_km": p["flight_km"]["uncalibrated"],
+                     "flight_calibrated_km": p["flight_km"]["calibrated"]})
+        for name, mc in p.get("montecarlo", {}).items():
+            base[f"{name}_anees"] = mc["anees"]
+            base[f"{name}_consistent"] = mc["consistent"]
+        for lbl in LAYOUT.labels:
+            rows.append({**base, "label": lbl, "group": LAYOUT.group_of(lbl),
+                         "ratio": p["ratios"][lbl]})
+    return pd.DataFrame(rows)

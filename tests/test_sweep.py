@@ -1,0 +1,107 @@
+"""Sweeps: tilt and segment constructions, --set, the on-disk cache, the JSON contract."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import mcstudy.sweep as sweep_mod
+from mcstudy.program import max_tilt_rad
+from mcstudy.scenario import ScenarioError, sweep_grid
+from mcstudy.sweep import first_segments, run_sweep, sweep_frame, tilting, with_max_tilt
+
+from conftest import ROOT
+
+PAPER = ROOT / "scenarios" / "paper.toml"
+
+
+@pytest.mark.parametrize("tilt_deg", [5.0, 10.0, 20.0, 30.0, 45.0, 60.0, 80.0])
+def test_tilt_construction_reaches_the_requested_tilt(paper, tilt_deg):
+    prog = with_max_tilt(paper.program, np.radians(tilt_deg))
+    assert abs(np.degrees(max_tilt_rad(prog)) - tilt_deg) < 0.1
+    # durations kept, the azimuth segment's rate kept
+    assert [s.duration_s for s in prog.segments] == [s.duration_s for s in paper.program.segments]
+    for a, b in zip(prog.segments, paper.program.segments):
+        if not tilting(b):
+            assert a.rate_rad_per_s == b.rate_rad_per_s
+
+
+def test_segment_count_keeps_the_duration(paper):
+    for k in (1, 2, 3):
+        prog = first_segments(paper.program, k)
+        assert prog.duration_s == paper.program.duration_s
+        assert prog.segments[:k] == paper.program.segments[:k]
+        if k < 3:
+            assert prog.segments[-1].rate_rad_per_s == (0.0, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        first_segments(paper.program, 4)
+
+
+def test_grid_of_two_axes_and_set():
+    axes, points = sweep_grid(PAPER, tilts=[10.0, 45.0], segments=[1, 3],
+                              sets=[("sensors.accel_noise_mgal_per_rthz", [1.0, 10.0])])
+    assert list(axes) == ["sensors.accel_noise_mgal_per_rthz", "tilt_deg", "segments"]
+    assert len(points) == 8
+    p = points[0]
+    assert p.values == {"sensors.accel_noise_mgal_per_rthz": 1.0, "tilt_deg": 10.0,
+                        "segments": 1}
+    assert p.scenario.sensors.accel_noise_m_per_s2_per_rthz == pytest.approx(1e-5)
+    assert len({pt.scenario.hash for pt in points}) == 8
+    _, seg = sweep_grid(PAPER, sets=[("program.2.rate_deg_per_h", [30.0])])
+    assert np.linalg.norm(seg[0].scenario.program.segments[1].rate_rad_per_s) == \
+        pytest.approx(np.radians(30.0) / 3600)
+    with pytest.raises(ScenarioError, match="unknown key"):
+        sweep_grid(PAPER, sets=[("sensors.noise", [1.0])])
+    with pytest.raises(ScenarioError, match="must be > 0"):
+        sweep_grid(PAPER, sets=[("prior.gyro_matrix", [-1.0])])
+    with pytest.raises(ScenarioError, match="segment"):
+        sweep_grid(PAPER, sets=[("program.9.rate_deg_per_h", [1.0])])
+
+
+def test_cached_points_are_reused(tmp_path, monkeypatch):
+    axes, points = sweep_grid(PAPER, tilts=[20.0, 45.0])
+    first = run_sweep(axes, points, cache_dir=tmp_path)
+    assert first.computed == 2
+    calls = []
+    real = sweep_mod.evaluate_point
+    monkeypatch.setattr(sweep_mod, "evaluate_point",
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
+    again = run_sweep(axes, points, cache_dir=tmp_path)
+    assert again.computed == 0 and calls == []
+    assert again.points == first.points
+    # an extended sweep computes only the new point
+    axes2, points2 = sweep_grid(PAPER, tilts=[20.0, 30.0, 45.0])
+    ext = run_sweep(axes2, points2, cache_dir=tmp_path)
+    assert ext.computed == 1 and len(calls) == 1
+
+
+def test_smaller_noise_improves_every_ratio():
+    axes, points = sweep_grid(PAPER, sets=[("sensors.accel_noise_mgal_per_rthz", [1.0, 10.0])])
+    res = run_sweep(axes, points)
+    lo, hi = res.points
+    assert all(lo["ratios"][k] <= hi["ratios"][k] + 1e-12 for k in lo["ratios"])
+    df = sweep_frame(res)
+    assert len(df) == 2 * 23 and set(df["label"]) == set(lo["ratios"])
+
+
+def test_sweep_json_contract(tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "mcstudy", "sweep", str(PAPER), "--tilt-deg",
+                           "5,45", "--segments", "2,3", "--json", "--out", str(out)],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["scenario"] == "paper"
+    assert doc["axes"] == {"tilt_deg": [5.0, 45.0], "segments": [2, 3]}
+    assert len(doc["points"]) == 4
+    p = doc["points"][0]
+    assert p["tilt_deg"] == 5.0 and p["segments"] == 2
+    assert abs(p["max_tilt_deg"] - 5.0) < 0.1 and p["duration_s"] == 10800.0
+    assert len(p["ratios"]) == 23 and set(p["flight_km"]) == {"uncalibrated", "calibrated"}
+    assert p["slewed_to_level"] is True                  # two segments end tilted
+    assert doc["points"][1]["slewed_to_level"] is False
+    for f in ("sweep.csv", "summary.json", "ratios_heatmap.png", "flight.png",
+              "flight_heatmap.png", "ratios_lines.png"):
+        assert (out / f).is_file(), f
