@@ -14,9 +14,11 @@ import numpy as np
 from . import __version__
 from .covariance import analyze
 from .errormodel import LAYOUT
+from .kalman import NumericalHealthError
 from .scenario import ScenarioError, load_scenario
 
 EXIT_INPUT = 2
+EXIT_FAILED = 1
 
 
 class _Parser(argparse.ArgumentParser):
@@ -42,7 +44,10 @@ def analysis_json(scenario, result):
         })
     return {"scenario": scenario.name, "duration_s": result.duration_s,
             "steps": result.steps, "max_tilt_deg": float(np.degrees(result.max_tilt_rad)),
-            "parameters": params}
+            "parameters": params,
+            "health": {"min_eigenvalue_normalized": result.min_eigenvalue,
+                       "max_asymmetry_normalized": result.max_asymmetry,
+                       "checked_every_s": 60.0}}
 
 
 def cmd_analyze(args):
@@ -56,6 +61,10 @@ def cmd_analyze(args):
     print(f"program: {len(scenario.program.segments)} segments, {result.duration_s:g} s, "
           f"{result.steps} steps of {scenario.sensors.step_s:g} s, "
           f"maximum tilt {doc['max_tilt_deg']:.2f} deg")
+    h = doc["health"]
+    print(f"numerical health: covariance positive definite throughout (smallest eigenvalue "
+          f"{h['min_eigenvalue_normalized']:.2e} in prior-normalized units), worst asymmetry "
+          f"before symmetrizing {h['max_asymmetry_normalized']:.1e}")
     print(f"{'label':<10} {'unit':<16} {'prior':>11} {'posterior':>11} {'ratio':>8}")
     for p in doc["parameters"]:
         print(f"{p['label']:<10} {p['unit']:<16} {p['prior_sd']:>11.4g} "
@@ -64,16 +73,19 @@ def cmd_analyze(args):
 
 
 def _writable_parent(path):
-    """Refuse an output folder that cannot be created or written."""
+    """Refuse an output folder that cannot be created or written, before computing
+    (by really creating and removing a temporary folder where it would go)."""
+    import tempfile
     p = Path(path).resolve()
     probe = p
     while not probe.exists():
         probe = probe.parent
     if not probe.is_dir():
         raise ScenarioError(f"{path}: output path is inside a file, not a folder")
-    import os
-    if not os.access(probe, os.W_OK):
-        raise ScenarioError(f"{path}: output folder is not writable")
+    try:
+        Path(tempfile.mkdtemp(prefix=".mcstudy-probe-", dir=probe)).rmdir()
+    except OSError as e:
+        raise ScenarioError(f"{path}: output folder is not writable ({e.strerror})") from None
 
 
 def cmd_report(args):
@@ -113,26 +125,54 @@ def _montecarlo_config(scenario, args):
     return replace(cfg, **over)
 
 
-def _run_with_progress(scenario, cfg, args):
+def _run_with_progress(scenario, cfg, args, checkpoint=None):
+    """Run the Monte Carlo with a progress bar, checkpointing to ``checkpoint``."""
+    import shutil
+
     from tqdm import tqdm
 
-    from .montecarlo import run_montecarlo
-    show = not args.quiet and sys.stderr.isatty()
-    with tqdm(total=cfg.seeds, unit="seed", file=sys.stderr, disable=not show,
-              desc=f"{scenario.name} ({cfg.truth} truth)") as bar:
-        return run_montecarlo(scenario, cfg, jobs=args.jobs, progress=bar.update)
+    from .montecarlo import CheckpointMismatch, MonteCarloIncomplete, run_montecarlo
+    if checkpoint is not None and getattr(args, "fresh", False):
+        shutil.rmtree(checkpoint, ignore_errors=True)
+    if args.backend == "dask" and not args.scheduler:
+        raise ScenarioError("--backend dask needs --scheduler tcp://HOST:PORT")
+    show = not getattr(args, "quiet", False) and sys.stderr.isatty()
+    try:
+        with tqdm(total=cfg.seeds, unit="seed", file=sys.stderr, disable=not show,
+                  desc=f"{scenario.name} ({cfg.truth} truth)") as bar:
+            return run_montecarlo(scenario, cfg, jobs=args.jobs, progress=bar.update,
+                                  checkpoint=checkpoint, backend=args.backend,
+                                  scheduler=args.scheduler)
+    except CheckpointMismatch as e:
+        raise ScenarioError(str(e)) from None
+    except MonteCarloIncomplete as e:
+        for seeds, why in e.failures:
+            print(f"mcstudy: seeds {seeds[0]}-{seeds[-1]} failed: {why}", file=sys.stderr)
+        kept = f"; {e.saved} chunks are saved in {checkpoint}, rerun to retry only the " \
+               "failed ones" if checkpoint else ""
+        print(f"mcstudy: error: {len(e.failures)} chunk(s) failed{kept}", file=sys.stderr)
+        raise SystemExit(EXIT_FAILED) from None
+    except KeyboardInterrupt:
+        kept = f"; finished chunks are saved in {checkpoint}, rerun the same command to " \
+               "resume" if checkpoint else ""
+        print(f"mcstudy: interrupted{kept}", file=sys.stderr)
+        raise SystemExit(130) from None
 
 
 def cmd_run(args):
+    import shutil
+
     from .montecarlo import summary_dict
     from .report import write_montecarlo
     scenario = load_scenario(args.scenario)
     cfg = _montecarlo_config(scenario, args)
     out = Path(args.out) if args.out else Path("reports") / scenario.name / "montecarlo"
     _writable_parent(out)
-    result = _run_with_progress(scenario, cfg, args)
+    partial = out.parent / f"{out.name}.partial"
+    result = _run_with_progress(scenario, cfg, args, checkpoint=partial)
     flight = _flight_for_run(scenario, result) if scenario.flight else None
     write_montecarlo(result, out, flight)
+    shutil.rmtree(partial, ignore_errors=True)
     doc = summary_dict(result, flight)
     if args.json:
         print(json.dumps(doc))
@@ -160,10 +200,10 @@ def verdict_lines(doc):
 
 
 def cmd_check(args):
-    from .montecarlo import run_montecarlo, summary_dict
+    from .montecarlo import summary_dict
     scenario = load_scenario(args.scenario)
     cfg = _montecarlo_config(scenario, args)
-    result = run_montecarlo(scenario, cfg, jobs=args.jobs)
+    result = _run_with_progress(scenario, cfg, args)
     doc = summary_dict(result)
     for line in verdict_lines(doc):
         print(line)
@@ -511,11 +551,17 @@ def build_parser():
                        help="estimator to run (repeatable; default: scenario)")
         p.add_argument("--truth", choices=TRUTHS, help="truth model (default: scenario)")
         p.add_argument("--chunk-size", type=_positive_int, help="seeds per unit of work")
+        p.add_argument("--backend", choices=("local", "dask"), default="local",
+                       help="where the chunks run: local processes, or a Dask cluster")
+        p.add_argument("--scheduler", help="Dask scheduler address tcp://HOST:PORT "
+                                           "(with --backend dask)")
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
         p.set_defaults(func=func)
         if name == "run":
             p.add_argument("--out", help="output folder (default reports/<scenario>/montecarlo)")
             p.add_argument("--json", action="store_true", help="one JSON object on stdout")
-            p.add_argument("--quiet", action="store_true", help="no progress bar")
+            p.add_argument("--fresh", action="store_true",
+                           help="discard the saved chunks of an interrupted run")
     return parser
 
 
@@ -529,6 +575,9 @@ def main(argv=None):
     except BrokenPipeError:               # output piped into `head` and the like
         sys.stderr.close()
         return 0
+    except NumericalHealthError as e:
+        print(f"mcstudy: error: numerical failure: {e}", file=sys.stderr)
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":

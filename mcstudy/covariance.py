@@ -66,6 +66,8 @@ class CovarianceResult:
     max_tilt_rad : float
     min_eigenvalue : float
         Smallest eigenvalue of the normalized covariance seen at the checks.
+    max_asymmetry : float
+        Worst asymmetry of an update before symmetrization (normalized coordinates).
     """
 
     times_s: np.ndarray
@@ -77,6 +79,7 @@ class CovarianceResult:
     segment_boundaries_s: np.ndarray
     max_tilt_rad: float
     min_eigenvalue: float
+    max_asymmetry: float = 0.0
 
     @property
     def posterior_sd(self):
@@ -130,4 +133,5 @@ def analyze(site, sensors, prior, program, grid_every_s=60.0):
         times_s=model.disc.times_s, prior_sd=sd, sd_history=ratio_hist * sd,
         p_final=cp.p_final * np.outer(sd, sd), ratio_history=ratio_hist,
         gains_normalized=cp.gains, segment_boundaries_s=program.boundaries_s,
-        max_tilt_rad=max_tilt_rad(program), min_eigenvalue=cp.min_eigenvalue)
+        max_tilt_rad=max_tilt_rad(program), min_eigenvalue=cp.min_eigenvalue,
+        max_asymmetry=cp.max_asymmetry)

@@ -43,6 +43,9 @@ class CovariancePass:
         Posterior covariance at the requested grid steps.
     min_eigenvalue : float
         Smallest eigenvalue of the covariance seen at the grid steps and the end.
+    max_asymmetry : float
+        Largest ``|P_ij - P_ji|`` produced by an update before it was symmetrized (the
+        round-off the Joseph evaluation leaves; it should be near ``eps * |P|``).
     """
 
     p_final: np.ndarray
@@ -50,6 +53,7 @@ class CovariancePass:
     gains: np.ndarray
     p_grid: np.ndarray
     min_eigenvalue: float
+    max_asymmetry: float = 0.0
 
 
 def _check(p, k):
@@ -64,7 +68,7 @@ def _check(p, k):
 
 
 @numba.njit(cache=True)
-def _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid):
+def _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid, worst):
     """Compiled recursion of :func:`covariance_pass`; ``P`` is updated in place.
 
     Written as explicit loops over the structure (only ``p`` rows move in the
@@ -147,6 +151,9 @@ def _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid):
                     a1 += kk - mh[i, c] * K[j, c]
                     a2 += kk - mh[j, c] * K[i, c]
                 v = 0.5 * (a1 + a2)
+                d = abs(a1 - a2)
+                if d > worst[0]:
+                    worst[0] = d
                 P[i, j] = v
                 P[j, i] = v
         for i in range(n):
@@ -204,11 +211,12 @@ def covariance_pass(phi_dyn, h, r, p0, grid_steps=()):
     variances = np.empty((n_steps + 1, n))
     gains = np.empty((n_steps, n, m))
     p_grid = np.empty((steps.size, n, n))
-    _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid)
+    worst = np.zeros(1)
+    _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid, worst)
     min_eig = np.inf
     for k, pk in zip(list(steps) + [n_steps], list(p_grid) + [P]):
         min_eig = min(min_eig, _check(pk, k))
-    return CovariancePass(P, variances, gains, p_grid, float(min_eig))
+    return CovariancePass(P, variances, gains, p_grid, float(min_eig), float(worst[0]))
 
 
 def joseph_loop_dense(phi, h, r, p0):

@@ -9,11 +9,16 @@ statistics are bit-identical for any number of workers and any chunk size, and f
 time histories are never kept.
 """
 
+import dataclasses
+import json
+import os
+import tempfile
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
-from joblib import Parallel, delayed
+from joblib import Parallel, delayed, parallel_config
 
 from . import __version__
 from .consistency import anees_band, group_nees, nees, rms_ratio_interval, verdict
@@ -24,6 +29,10 @@ from .rng import draw_batch
 from .truth import simulate_linear, simulate_nonlinear, truth_inputs
 
 TRUTHS = ("nonlinear", "linear")
+#: a seed diverged when its final NEES exceeds the chi-square quantile of this
+#: probability for 23 degrees of freedom (a false alarm rate of 1e-12 per seed when the
+#: estimator is consistent), or when its estimate is non-finite or did not converge
+DIVERGENCE_PROBABILITY = 1.0 - 1e-12
 GROUP_SLICES = tuple(LAYOUT.group_slices[g] for g in LAYOUT.groups)
 
 
@@ -213,9 +222,26 @@ class EstimatorSummary:
         return verdict(self.anees_final, self.band())
 
     @property
+    def nees_limit(self):
+        """NEES beyond which a seed counts as diverged (see DIVERGENCE_PROBABILITY)."""
+        from scipy import stats
+        return float(stats.chi2.ppf(DIVERGENCE_PROBABILITY, LAYOUT.n))
+
+    @property
+    def divergence(self):
+        """Counts of diverged seeds by cause (a seed may have several)."""
+        beyond = ~(self.nees_final <= self.nees_limit)
+        return {"non_finite": int(np.sum(~self.finite)),
+                "not_converged": int(np.sum(~self.converged)),
+                "nees_beyond_limit": int(np.sum(beyond)), "nees_limit": self.nees_limit,
+                "seeds": [int(i) for i in np.flatnonzero(
+                    ~self.finite | ~self.converged | beyond)][:50]}
+
+    @property
     def diverged(self):
-        """Seeds whose estimate is non-finite or whose iterations did not converge."""
-        return int(np.sum(~(self.finite & self.converged)))
+        """Seeds whose estimate is non-finite, did not converge, or whose final NEES is
+        beyond :attr:`nees_limit`."""
+        return int(np.sum(~self.finite | ~self.converged | ~(self.nees_final <= self.nees_limit)))
 
 
 @dataclass(frozen=True)
@@ -232,12 +258,112 @@ class MonteCarloResult:
     wall_time_s: float
 
 
+class MonteCarloIncomplete(RuntimeError):
+    """Some chunks failed; the others are saved. ``failures``: (seed indices, reason)."""
+
+    def __init__(self, failures, saved):
+        self.failures, self.saved = failures, saved
+        first = failures[0]
+        super().__init__(f"{len(failures)} chunk(s) failed, first seeds "
+                         f"{first[0][0]}-{first[0][-1]}: {first[1]}")
+
+
+class CheckpointMismatch(ValueError):
+    """A checkpoint folder belongs to another scenario, settings or package version."""
+
+
+@dataclass(frozen=True)
+class ChunkFailure:
+    indices: np.ndarray
+    reason: str
+
+
+def _guarded_chunk(scenario, config, indices):
+    """:func:`run_chunk` that returns a :class:`ChunkFailure` instead of raising, so one
+    failing chunk does not stop the others."""
+    try:
+        return run_chunk(scenario, config, indices)
+    except Exception as e:                       # noqa: BLE001 - reported per chunk
+        return ChunkFailure(np.asarray(indices), f"{type(e).__name__}: {e}")
+
+
+def _chunk_file(folder, indices):
+    return Path(folder) / f"chunk-{int(indices[0]):07d}-{int(indices[-1]):07d}.npz"
+
+
+def save_chunk(path, chunk):
+    """Write a chunk result atomically (temporary file in the same folder, then rename)."""
+    arrays = {"indices": chunk.indices, "true_final": chunk.true_final}
+    for name, d in chunk.per_estimator.items():
+        for k, v in d.items():
+            arrays[f"{name}/{k}"] = v
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
+    with os.fdopen(fd, "wb") as f:
+        np.savez(f, **arrays)
+    os.replace(tmp, path)
+
+
+def load_chunk(path):
+    """Read a chunk written by :func:`save_chunk`."""
+    with np.load(path) as z:
+        per = {}
+        for key in z.files:
+            if "/" in key:
+                name, k = key.split("/", 1)
+                per.setdefault(name, {})[k] = z[key]
+        return ChunkResult(z["indices"], z["true_final"], per)
+
+
+def _manifest(scenario, config):
+    return {"scenario": scenario.name, "scenario_hash": scenario.hash, "version": __version__,
+            "config": json.loads(json.dumps(dataclasses.asdict(config)))}
+
+
+def open_checkpoint(folder, scenario, config):
+    """Create a checkpoint folder, or check that an existing one is for the same run.
+
+    Raises
+    ------
+    CheckpointMismatch
+        When the folder holds chunks of another scenario, settings or package version.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    want = _manifest(scenario, config)
+    f = folder / "manifest.json"
+    if f.is_file():
+        try:
+            have = json.loads(f.read_text())
+        except ValueError:
+            have = None
+        if have != want:
+            if have is None:
+                what = "unreadable manifest"
+            elif have.get("scenario_hash") != want["scenario_hash"]:
+                what = (f"scenario hash {str(have.get('scenario_hash'))[:12]}, "
+                        f"now {want['scenario_hash'][:12]}")
+            elif have.get("version") != want["version"]:
+                what = f"mcstudy {have.get('version')}, now {want['version']}"
+            else:
+                what = "the Monte Carlo settings differ"
+            raise CheckpointMismatch(
+                f"{folder}: holds a partial run of another scenario or settings ({what}); "
+                "remove it or run with --fresh")
+    else:
+        fd, tmp = tempfile.mkstemp(prefix=".manifest.", dir=folder)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(json.dumps(want, indent=1))
+        os.replace(tmp, f)
+    return folder
+
+
 def chunks(n_seeds, chunk_size):
     """Consecutive seed-index ranges of at most ``chunk_size``."""
     return [np.arange(a, min(a + chunk_size, n_seeds)) for a in range(0, n_seeds, chunk_size)]
 
 
-def run_montecarlo(scenario, config, jobs=1, progress=None):
+def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
+                   backend="local", scheduler=None):
     """Run a Monte Carlo study.
 
     Parameters
@@ -245,13 +371,29 @@ def run_montecarlo(scenario, config, jobs=1, progress=None):
     scenario : mcstudy.scenario.Scenario
     config : MonteCarloConfig
     jobs : int
-        Worker processes (joblib); results do not depend on it.
+        Worker processes for the local backend (joblib/loky); results do not depend on it.
     progress : callable or None
         Called with the number of seeds finished after each chunk.
+    checkpoint : path or None
+        Folder where each finished chunk is saved atomically as it completes; chunks
+        already there (from an interrupted run of the same scenario and settings) are
+        loaded instead of recomputed. See :func:`open_checkpoint`.
+    backend : {"local", "dask"}
+        ``"dask"`` runs the chunks on the Dask cluster at ``scheduler`` through joblib's
+        dask backend; results are bit-identical to the local backend.
+    scheduler : str
+        Address of the Dask scheduler (``tcp://HOST:PORT``) for ``backend="dask"``.
 
     Returns
     -------
     MonteCarloResult
+
+    Raises
+    ------
+    MonteCarloIncomplete
+        When chunks failed: every other chunk is computed (and saved, with a checkpoint),
+        and a rerun computes only the missing ones.
+    CheckpointMismatch
     """
     t0 = time.perf_counter()
     st = _setup(scenario, config)
@@ -259,18 +401,29 @@ def run_montecarlo(scenario, config, jobs=1, progress=None):
     accs = {name: _Accumulator((len(st.steps), LAYOUT.n)) for name in config.estimators}
     true_final = []
     work = chunks(config.seeds, config.chunk_size)
-    if jobs == 1:
-        results = (run_chunk(scenario, config, idx) for idx in work)
-    else:
-        results = Parallel(n_jobs=jobs, return_as="generator")(
-            delayed(run_chunk)(scenario, config, idx) for idx in work)
-    for chunk in results:
-        for i in range(len(chunk.indices)):
-            for name, acc in accs.items():
-                acc.add(chunk.per_estimator[name], i)
-            true_final.append(chunk.true_final[i])
-        if progress is not None:
-            progress(len(chunk.indices))
+    folder = open_checkpoint(checkpoint, scenario, config) if checkpoint else None
+    done = {i for i, idx in enumerate(work) if folder and _chunk_file(folder, idx).is_file()}
+    todo = [idx for i, idx in enumerate(work) if i not in done]
+    failures = []
+    with _executor(backend, scheduler, jobs) as parallel:
+        computed = (parallel(delayed(_guarded_chunk)(scenario, config, idx) for idx in todo)
+                    if parallel else (_guarded_chunk(scenario, config, idx) for idx in todo))
+        for i, idx in enumerate(work):
+            chunk = load_chunk(_chunk_file(folder, idx)) if i in done else next(computed)
+            if isinstance(chunk, ChunkFailure):
+                failures.append((chunk.indices.tolist(), chunk.reason))
+                continue
+            if folder and i not in done:
+                save_chunk(_chunk_file(folder, idx), chunk)
+            if not failures:
+                for j in range(len(chunk.indices)):
+                    for name, acc in accs.items():
+                        acc.add(chunk.per_estimator[name], j)
+                    true_final.append(chunk.true_final[j])
+            if progress is not None:
+                progress(len(chunk.indices))
+    if failures:
+        raise MonteCarloIncomplete(failures, len(work) - len(failures))
     summaries = {}
     for name, a in accs.items():
         n, f = a.n, a.finals
@@ -285,6 +438,34 @@ def run_montecarlo(scenario, config, jobs=1, progress=None):
     times = st.model.disc.times_s[st.steps]
     return MonteCarloResult(scenario.name, scenario.hash, __version__, config, times,
                             np.array(true_final), summaries, time.perf_counter() - t0)
+
+
+class _executor:
+    """Context manager yielding a joblib ``Parallel`` returning results in order (or None
+    for in-process work): loky workers locally, or a Dask cluster."""
+
+    def __init__(self, backend, scheduler, jobs):
+        self.backend, self.scheduler, self.jobs = backend, scheduler, jobs
+        self.client = None
+        self.cfg = None
+
+    def __enter__(self):
+        if self.backend == "dask":
+            from distributed import Client
+            self.client = Client(self.scheduler)
+            self.cfg = parallel_config(backend="dask")
+            self.cfg.__enter__()
+            return Parallel(n_jobs=-1, return_as="generator")
+        if self.jobs > 1:
+            return Parallel(n_jobs=self.jobs, return_as="generator")
+        return None
+
+    def __exit__(self, *exc):
+        if self.cfg is not None:
+            self.cfg.__exit__(*exc)
+        if self.client is not None:
+            self.client.close()
+        return False
 
 
 def summary_dict(result, flight=None):
@@ -320,6 +501,7 @@ def summary_dict(result, flight=None):
         doc["estimators"][name] = {
             "anees": s.anees_final, "anees_band": list(s.band()), "consistent": s.consistent,
             "parameters": params, "groups": groups, "diverged": s.diverged,
+            "divergence": s.divergence,
             "mean_iterations": float(np.mean(s.iterations)),
             "expected_consistent": name in cfg.expected(),
         }

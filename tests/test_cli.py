@@ -85,7 +85,9 @@ def test_analyze_json_is_exactly_one_object(paper_json):
     assert paper_json.stderr == ""
     doc = json.loads(out)
     assert isinstance(doc, dict)
-    assert set(doc) == {"scenario", "duration_s", "steps", "max_tilt_deg", "parameters"}
+    # the contract: these keys at least (later parts may add keys, never rename them)
+    assert set(doc) >= {"scenario", "duration_s", "steps", "max_tilt_deg", "parameters"}
+    assert doc["health"]["min_eigenvalue_normalized"] > 0
 
 
 def test_analyze_json_program_summary(paper_json):
