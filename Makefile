@@ -4,6 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 SCENARIO ?= scenarios/paper.toml
+JOBS ?= 2
 
 .PHONY: venv test test-slow report bench clean
 
@@ -23,8 +24,10 @@ test: venv
 test-slow: venv
 	$(BIN)/python -m pytest -m slow
 
+# The whole study of one scenario into reports/<name>/index.html (cached: a rerun on an
+# unchanged tree takes seconds).
 report: venv
-	$(BIN)/mcstudy report $(SCENARIO)
+	$(BIN)/mcstudy report $(SCENARIO) --jobs $(JOBS)
 
 bench: venv
 	$(BIN)/python -m mcstudy.bench

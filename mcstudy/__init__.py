@@ -35,10 +35,12 @@ Time grid: ``t_k = k * step_s``, k = 0..N. Filter step k predicts from ``t_{k-1}
 Randomness: functions that draw take a ``numpy.random.Generator``; nothing uses the
 global numpy state.
 
-Layers (imports point one way, down this list):
-physics (``units``, ``rotation``, ``earth``) -> model (``program``, ``errormodel``) ->
-simulation (``truth``) -> estimation (``kalman``, ``covariance``) -> edges
-(``scenario``, ``report``, ``cli``, ``bench``). ``kalman`` is pure linear algebra.
+Layers (imports point one way, down this list; import-linter checks it):
+physics (``units``, ``rotation``, ``earth``) -> model (``program``, ``errormodel``,
+``loop``) -> simulation (``truth``, ``rng``) -> estimation (``kalman``, ``covariance``,
+``estimators``) -> studies (``consistency``, ``montecarlo``, ``observability``,
+``flight``, ``closedloop``, ``sweep``, ``design``) -> edges (``scenario``, ``report``,
+``cli``, ``bench``). ``kalman`` is pure linear algebra.
 """
 
 __version__ = "0.1.0"

@@ -135,12 +135,33 @@ def bench_sweep(scenario, jobs=2):
     return {"sweep_s": t}
 
 
+def bench_report(scenario, jobs=2):
+    """Wall time of a cold ``mcstudy report`` (empty cache, fresh output folder) and of the
+    warm rerun that follows, each in a fresh interpreter as ``make report`` runs it."""
+    import subprocess
+    import sys
+    import tempfile
+    print(f"report, {scenario.name}, {scenario.montecarlo.seeds} seeds, {jobs} workers:")
+    walls = {}
+    with tempfile.TemporaryDirectory(prefix="mcstudy-bench-report-") as tmp:
+        out = Path(tmp) / scenario.name
+        for kind in ("cold", "warm"):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "mcstudy", "report", str(scenario.source),
+                            "--out", str(out), "--jobs", str(jobs), "--quiet"], check=True,
+                           cwd=ROOT, capture_output=True, text=True)
+            walls[kind] = time.perf_counter() - t0
+    print(f"  cold report (nothing cached)         {walls['cold']:8.1f} s   (target < 300 s)")
+    print(f"  warm report (all cached)             {walls['warm']:8.1f} s")
+    return {"cold_s": walls["cold"], "warm_s": walls["warm"]}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m mcstudy.bench", description=__doc__)
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--seeds", type=int, default=1000)
-    parser.add_argument("--only", choices=("covariance", "montecarlo", "sweep"))
+    parser.add_argument("--only", choices=("covariance", "montecarlo", "sweep", "report"))
     args = parser.parse_args(argv)
     scenario = load_scenario(args.scenario)
     if args.only in (None, "covariance"):
@@ -149,6 +170,8 @@ def main(argv=None):
         bench_montecarlo(scenario, seeds=args.seeds)
     if args.only in (None, "sweep"):
         bench_sweep(scenario)
+    if args.only in (None, "report"):
+        bench_report(scenario)
 
 
 if __name__ == "__main__":

@@ -44,7 +44,11 @@ def analysis_json(scenario, result):
         })
     return {"scenario": scenario.name, "duration_s": result.duration_s,
             "steps": result.steps, "max_tilt_deg": float(np.degrees(result.max_tilt_rad)),
-            "parameters": params,
+            "parameters": params, "scheme": scenario.calibration.scheme,
+            **({"note": "closed loop: the covariance shown is the expected one (loop "
+                        "corrections of zero mean); each seed's own depends on its corrections "
+                        "through Gamma, see compare-schemes"}
+               if scenario.calibration.closed else {}),
             "health": {"min_eigenvalue_normalized": result.min_eigenvalue,
                        "max_asymmetry_normalized": result.max_asymmetry,
                        "checked_every_s": 60.0}}
@@ -61,6 +65,8 @@ def cmd_analyze(args):
     print(f"program: {len(scenario.program.segments)} segments, {result.duration_s:g} s, "
           f"{result.steps} steps of {scenario.sensors.step_s:g} s, "
           f"maximum tilt {doc['max_tilt_deg']:.2f} deg")
+    if "note" in doc:
+        print(f"scheme: {doc['scheme']}; {doc['note']}")
     h = doc["health"]
     print(f"numerical health: covariance positive definite throughout (smallest eigenvalue "
           f"{h['min_eigenvalue_normalized']:.2e} in prior-normalized units), worst asymmetry "
@@ -89,13 +95,19 @@ def _writable_parent(path):
 
 
 def cmd_report(args):
-    from .report import write_report
+    from .report import build_report, report_settings
     scenario = load_scenario(args.scenario)
+    settings = report_settings(scenario)
     out = Path(args.out) if args.out else Path("reports") / scenario.name
     _writable_parent(out)
-    result = _analysis(scenario)
-    write_report(scenario, result, out)
-    print(f"wrote {out}/")
+    show = not args.quiet and sys.stderr.isatty()
+    res = build_report(scenario, out, settings, jobs=args.jobs, progress=show)
+    print(f"wrote {out}/ (index.html: {res.figures} figures, {res.tables} tables, also as "
+          f"PNG and CSV) in {res.wall_time_s:.1f} s")
+    for row in res.steps.itertuples(index=False):
+        how = ("computed" if row.source == "computed" else "from cache" + (
+            f" (computed in {row.compute_wall_s:.1f} s)" if row.compute_wall_s >= 0 else ""))
+        print(f"  {row.step:<14} {row.this_run_s:7.1f} s  {how}")
     return 0
 
 
@@ -258,6 +270,7 @@ def cmd_observability(args):
     res = analyze_observability(scenario, rms, seeds)
     structural = analyze_observability(earth_rate_off(scenario))
     doc = observability_dict(scenario, res, structural)
+    doc["scheme"] = scenario.calibration.scheme
     doc["mc_estimator"] = mc_name
     doc["mc_seeds"] = seeds
     if args.json:
@@ -477,6 +490,29 @@ def cmd_design(args):
     return 0
 
 
+def cmd_compare_schemes(args):
+    from .closedloop import compare_schemes
+    scenario = load_scenario(args.scenario)
+    doc = compare_schemes(scenario, seeds=args.seeds, jobs=args.jobs)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"open loop against closed loop, {scenario.name}, {args.seeds} seeds, leveling "
+          f"period {doc['loop']['leveling_period_s']:g} s, azimuth {doc['loop']['azimuth']}")
+    info = doc["information"]
+    print(f"information: largest relative difference of the linear filter's sigmas "
+          f"{info['max_relative_difference']:.2%} ({info['worst_parameter']})")
+    for scheme, d in doc["schemes"].items():
+        print(f"{scheme}: linearization residual {d['residual_rms_mgal']:.1f} mGal RMS "
+              f"(small initial tilts {d['small_tilts']['residual_rms_mgal']:.1f})")
+        for case, an in (("paper priors", d["anees"]), ("small tilts", d["small_tilts"]["anees"])):
+            print(f"  {case}: " + "; ".join(
+                f"{n} ANEES {a['anees']:.4g} in [{a['anees_band'][0]:.2f}, "
+                f"{a['anees_band'][1]:.2f}] {'consistent' if a['consistent'] else 'INCONSISTENT'}"
+                for n, a in an.items()))
+    return 0
+
+
 def build_parser():
     parser = _Parser(prog="mcstudy", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"mcstudy {__version__}")
@@ -485,10 +521,20 @@ def build_parser():
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=cmd_analyze)
-    p = sub.add_parser("report", help="write the report of a scenario to reports/<name>/")
+    p = sub.add_parser("report", help="run a scenario end to end and write its HTML "
+                                      "report to reports/<name>/")
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", help="output folder (default reports/<scenario name>)")
+    p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("compare-schemes", help="open-loop against closed-loop calibration")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--seeds", type=_positive_int, default=100, help="Monte Carlo seeds")
+    p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.set_defaults(func=cmd_compare_schemes)
 
     p = sub.add_parser("sweep", help="sensitivity study over tilt, segment count or any key")
     p.add_argument("scenario", help="scenario TOML file")

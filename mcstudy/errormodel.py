@@ -187,12 +187,16 @@ class Discretization:
         Measurement matrix at ``t_k``.
     f_y : ndarray, shape (N + 1, 3)
         Specific force in ``y`` axes at ``t_k``, m/s^2.
+    b_u : ndarray, shape (N, 3, 3)
+        Input matrix ``int Phi_bb(t_k, tau) dtau`` of a platform rate held constant over
+        the step (the closed-loop scheme's correction enters beta through it), s.
     """
 
     times_s: np.ndarray
     phi_dyn: np.ndarray
     h: np.ndarray
     f_y: np.ndarray
+    b_u: np.ndarray = None
 
     @property
     def steps(self):
@@ -245,16 +249,20 @@ def discretize(site, program, step_s):
     # A node strictly inside a step lies in the step's own segment.
     half = 0.5 * step_s
     g = np.zeros((n, 3, N_FORCED))
+    b_u = np.zeros((n, 3, 3))
     mid = 0.5 * (t[1:] + t[:-1])
     for node, weight in zip(_GL_NODES, _GL_WEIGHTS):
         tau = mid + node * half
         Lq, wq, fq = commanded(program, site, tau)
         Mq = Lq @ earth_attitude(site, tau)
-        g += (weight * half) * (M[1:] @ np.swapaxes(Mq, -1, -2)) @ forcing_matrix(wq, fq)
+        phi_q = M[1:] @ np.swapaxes(Mq, -1, -2)
+        g += (weight * half) * phi_q @ forcing_matrix(wq, fq)
+        b_u += (weight * half) * phi_q
     phi_dyn = np.zeros((n, N_DYN, LAYOUT.n))
     phi_dyn[:, :, BETA] = phi_bb
     phi_dyn[:, :, N_DYN:N_DYN + N_FORCED] = g
-    return Discretization(times_s=t, phi_dyn=phi_dyn, h=measurement_matrix(f_y[1:]), f_y=f_y)
+    return Discretization(times_s=t, phi_dyn=phi_dyn, h=measurement_matrix(f_y[1:]), f_y=f_y,
+                          b_u=b_u)
 
 
 def params_to_user(x_si):

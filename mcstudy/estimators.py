@@ -32,7 +32,7 @@ import numpy as np
 
 from .errormodel import LAYOUT, N_DYN
 from .kalman import covariance_pass
-from .truth import attitude_step, exp_neg_into, log_into
+from .truth import attitude_step, exp_neg_into, gyro_matrix_into, log_into, step_workspace
 
 ESTIMATORS = ("linear", "iterated")
 
@@ -71,7 +71,7 @@ def grid_steps(n_steps, every):
 # --- linear ----------------------------------------------------------------------------
 
 @numba.njit(cache=True)
-def _linear_filter_kernel(phi_dyn, h, gains, z, record, est):
+def _linear_filter_kernel(phi_dyn, h, gains, z, record, est, inp, has_input):
     n_steps, p_dyn, n = phi_dyn.shape
     m = h.shape[1]
     x = np.zeros(n)
@@ -88,6 +88,8 @@ def _linear_filter_kernel(phi_dyn, h, gains, z, record, est):
                 acc = 0.0
                 for j in range(n):
                     acc += phi_dyn[k, a, j] * x[j]
+                if has_input:
+                    acc += inp[s, k, a]
                 xb[a] = acc
             x[:p_dyn] = xb
             for c in range(m):
@@ -131,16 +133,52 @@ def prepare_linear(model, steps):
     return LinearFilter(model, steps, cp.gains, cov[None])
 
 
-def run_linear(prepared, z):
-    """Estimates of the linear filter for a batch of measurement records (S, N, 2)."""
+def closed_loop_model(model, u):
+    """One seed's linear model with the closed loop's known input ``u`` (N, 3), rad/s.
+
+    The correction reaches the platform through the gyros, ``(E + Gamma) u``: the input
+    ``B_u u`` enters beta, and ``B_u Gamma u`` adds ``u`` to the torque command that
+    multiplies Gamma. Returns the normalized ``phi_dyn`` and the normalized input
+    (N, 3) added to beta after each prediction.
+    """
+    sd = model.prior_sd
+    b_u = model.disc.b_u
+    phi = model.phi_dyn.copy()
+    for i in range(3):                 # Gamma_ij multiplies u_j in rate component i
+        cols = slice(3 + 3 * i, 6 + 3 * i)
+        phi[:, :, cols] += (b_u[:, :, i:i + 1] * u[:, None, :]) * sd[None, None, cols] \
+            / sd[None, :N_DYN, None]
+    inp = np.einsum("kai,ki->ka", b_u, u) / sd[None, :N_DYN]
+    return phi, inp
+
+
+def run_linear(prepared, z, u=None):
+    """Estimates of the linear filter for a batch of measurement records (S, N, 2).
+
+    With closed-loop corrections ``u`` (S, N, 3) the model depends on each seed's known
+    input through Gamma, so every seed gets its own covariance pass (Joseph form).
+    """
     m = prepared.model
     n = m.phi_dyn.shape[0]
     mask = np.zeros(n + 1, dtype=np.bool_)
     mask[prepared.steps] = True
-    est = np.empty((z.shape[0], len(prepared.steps), LAYOUT.n))
-    _linear_filter_kernel(m.phi_dyn, m.h, prepared.gains, np.ascontiguousarray(z), mask, est)
     S = z.shape[0]
-    return Estimates("linear", prepared.steps, est, prepared.cov,
+    est = np.empty((S, len(prepared.steps), LAYOUT.n))
+    z = np.ascontiguousarray(z)
+    if u is None:
+        _linear_filter_kernel(m.phi_dyn, m.h, prepared.gains, z, mask, est,
+                              np.zeros((1, 1, N_DYN)), False)
+        cov = prepared.cov
+    else:
+        cov = np.empty((S, len(prepared.steps), LAYOUT.n, LAYOUT.n))
+        steps = prepared.steps
+        for s in range(S):
+            phi, inp = closed_loop_model(m, u[s])
+            cp = covariance_pass(phi, m.h, m.r, np.eye(LAYOUT.n), grid_steps=steps[steps > 0])
+            cov[s] = np.concatenate([np.eye(LAYOUT.n)[None]] * int(steps[0] == 0) + [cp.p_grid])
+            _linear_filter_kernel(np.ascontiguousarray(phi), m.h, cp.gains, z[s:s + 1], mask,
+                                  est[s:s + 1], np.ascontiguousarray(inp[None]), True)
+    return Estimates("linear", prepared.steps, est, cov,
                      np.ones(S, dtype=int), np.ones(S, dtype=bool))
 
 
@@ -148,7 +186,7 @@ def run_linear(prepared, z):
 
 @numba.njit(cache=True)
 def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, record,
-             Y, g, beta_rec, sens_rec):
+             Y, g, beta_rec, sens_rec, u_s, closed):
     """One relinearization pass for one seed: normal equations about ``x_si``.
 
     Fills ``Y`` (23 x 23) and ``g`` (23) with ``J^T R^-1 J`` and ``J^T R^-1 (z - h(x))``
@@ -157,19 +195,9 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
     """
     n_steps = w_nodes.shape[0]
     n = sd.shape[0]
-    tau = np.empty(2)
-    tau[0] = step_s * 0.5 * (1.0 - 1.0 / np.sqrt(3.0))
-    tau[1] = step_s * 0.5 * (1.0 + 1.0 / np.sqrt(3.0))
-    c1, c2 = 0.5 * step_s, np.sqrt(3.0) * step_s * step_s / 12.0
-    ci = np.empty((3, 3))
-    rot = np.empty((3, 3))
-    wq = np.empty((2, 3))
-    fq = np.empty((2, 3))
-    work = np.empty((4, 3))
-    ig = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            ig[i, j] = (1.0 if i == j else 0.0) + x_si[3 + 3 * i + j]
+    zero3 = np.zeros(3)
+    tau, c1, c2, ci, rot, wq, fq, work, ig = step_workspace(step_s)
+    gyro_matrix_into(x_si, ig)
     nu, rho = x_si[12:15], x_si[15:18]
     d1, d2, df1, df2, al = x_si[18], x_si[19], x_si[20], x_si[21], x_si[22]
     exp_neg_into(x_si[0:3], ci)
@@ -194,12 +222,14 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
     rec = 0
     if record[0]:
         beta_rec[0] = b0
-        for i in range(3):
+        for i in range(3):             # d beta_0 / d x0_normalized: the prior sigma itself
             for j in range(18):
-                sens_rec[0, i, j] = sig[i, j]
+                sens_rec[0, i, j] = sd[j] if i == j else 0.0
         rec = 1
     for k in range(n_steps):
-        attitude_step(ci, ig, nu, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq, fq, work)
+        uk = u_s[k] if closed else zero3
+        attitude_step(ci, ig, nu, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq, fq, work,
+                      uk)
         wb0 = 0.5 * (wq[0, 0] + wq[1, 0])
         wb1 = 0.5 * (wq[0, 1] + wq[1, 1])
         wb2 = 0.5 * (wq[0, 2] + wq[1, 2])
@@ -230,7 +260,7 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
             phq[1, 0], phq[2, 0], phq[2, 1] = -dt * wb2, dt * wb1, -dt * wb0
             for i in range(3):       # B(tau_q): Gamma, nu, rho columns (normalized)
                 for j in range(3):
-                    bq[i, 3 + 3 * i + j] = w_nodes[k, q, j] * sd[3 + 3 * i + j]
+                    bq[i, 3 + 3 * i + j] = (w_nodes[k, q, j] + uk[j]) * sd[3 + 3 * i + j]
                 bq[i, 12 + i] = sd[12 + i]
             f0, f1, f2 = fq[q, 0], fq[q, 1], fq[q, 2]
             bq[0, 16], bq[0, 17] = f2 * sd[16], -f1 * sd[17]
@@ -288,7 +318,7 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
 
 @numba.njit(cache=True)
 def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record,
-               max_iter, tol, est, cov0, sens, iters, conv):
+               max_iter, tol, est, cov0, sens, iters, conv, u, closed):
     n = sd.shape[0]
     S = z.shape[0]
     G = est.shape[1]
@@ -309,7 +339,7 @@ def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record
             for i in range(n):
                 x_si[i] = xn[i] * sd[i]
             _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z[s], x_si,
-                     record, Y, g, beta_rec, sens_rec)
+                     record, Y, g, beta_rec, sens_rec, u[s if closed else 0], closed)
             A = eye + Y
             L = np.linalg.cholesky(A)
             rhs = g - xn
@@ -344,7 +374,7 @@ def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record
                     sens[s, q, i, j] = sens_rec[q, i, j] / sd[i]
 
 
-def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4):
+def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=None):
     """Gauss-Newton smoother estimates for a batch of measurement records.
 
     Parameters
@@ -363,6 +393,8 @@ def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4):
     tol : float
         Converged when every component of the last step is below ``tol`` posterior
         sigmas.
+    u : ndarray, shape (S, N, 3), optional
+        Closed-loop rate corrections (known inputs, from the measurements), rad/s.
 
     Returns
     -------
@@ -381,7 +413,8 @@ def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4):
     _gn_kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
                inputs.step_s, np.asarray(prior_sd, dtype=float),
                np.asarray(noise_var, dtype=float), np.ascontiguousarray(z), mask,
-               int(max_iter), float(tol), est, cov0, sens, iters, conv)
+               int(max_iter), float(tol), est, cov0, sens, iters, conv,
+               np.zeros((1, 1, 3)) if u is None else np.ascontiguousarray(u), u is not None)
     # covariance at the grid: T_k P0 T_k^T with T_k = [[sens_k, 0], [0, I]]
     T = np.broadcast_to(np.eye(n), (S, G, n, n)).copy()
     T[:, :, :N_DYN, :] = 0.0

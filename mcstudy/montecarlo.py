@@ -92,6 +92,7 @@ _SETUPS = {}
 def _setup(scenario, config):
     """Seed-independent preparation, cached per process (workers reuse it across chunks)."""
     key = (scenario.hash, config.grid_every_s, "linear" in config.estimators)
+    # (the hash covers the calibration scheme: closed-loop setups are cached apart)
     if key not in _SETUPS:
         model = normalized_model(scenario.site, scenario.sensors, scenario.prior,
                                  scenario.program)
@@ -120,18 +121,21 @@ def run_chunk(scenario, config, indices):
     n = m.phi_dyn.shape[0]
     params, noise = draw_batch(m.prior_sd, scenario.sensors.noise_sd_m_per_s2, n,
                                config.master_seed, indices)
+    gains = scenario.calibration.gains(scenario.site)
     if config.truth == "nonlinear":
-        rec = simulate_nonlinear(st.inputs, params, noise, record_steps=st.steps)
+        rec = simulate_nonlinear(st.inputs, params, noise, record_steps=st.steps,
+                                 loop_gains=gains)
     else:
-        rec = simulate_linear(m.disc, params, noise, record_steps=st.steps)
+        rec = simulate_linear(m.disc, params, noise, record_steps=st.steps, loop_gains=gains,
+                              gravity=scenario.site.gravity_m_per_s2)
     x_true = rec.all_states() / m.prior_sd                      # (S, G, 23)
     out = {}
     for name in config.estimators:
         if name == "linear":
-            est = run_linear(st.linear, rec.z)
+            est = run_linear(st.linear, rec.z, u=rec.u)
         else:
             est = run_iterated(st.inputs, m.prior_sd, m.r, rec.z, st.steps,
-                               max_iter=config.max_iterations)
+                               max_iter=config.max_iterations, u=rec.u)
         err = est.x - x_true
         cov = np.broadcast_to(est.cov, err.shape + (LAYOUT.n,))
         sd = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))
@@ -256,6 +260,7 @@ class MonteCarloResult:
     true_final: np.ndarray
     estimators: dict
     wall_time_s: float
+    scheme: str = "open-loop"
 
 
 class MonteCarloIncomplete(RuntimeError):
@@ -437,7 +442,8 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
             finite=np.array(f["finite"]))
     times = st.model.disc.times_s[st.steps]
     return MonteCarloResult(scenario.name, scenario.hash, __version__, config, times,
-                            np.array(true_final), summaries, time.perf_counter() - t0)
+                            np.array(true_final), summaries, time.perf_counter() - t0,
+                            scenario.calibration.scheme)
 
 
 class _executor:
@@ -477,7 +483,8 @@ def summary_dict(result, flight=None):
     to_user = LAYOUT.to_si
     cfg = result.config
     doc = {"scenario": result.scenario, "seeds": cfg.seeds, "master_seed": cfg.master_seed,
-           "truth": cfg.truth, "estimators": {}, "scenario_hash": result.scenario_hash,
+           "truth": cfg.truth, "estimators": {}, "scheme": result.scheme,
+           "scenario_hash": result.scenario_hash,
            "version": result.version, "wall_time_s": result.wall_time_s,
            "final_time_s": float(result.times_s[-1])}
     for name, s in result.estimators.items():

@@ -19,6 +19,7 @@ from .earth import EARTH_RATE, Site, normal_gravity
 from .errormodel import LAYOUT, Prior, Sensors
 from .estimators import ESTIMATORS
 from .flight import ATTITUDES_CAL, ATTITUDES_UNCAL, AZIMUTHS, FlightConfig
+from .loop import AZIMUTH_MODES, SCHEMES, LoopConfig
 from .montecarlo import TRUTHS, MonteCarloConfig
 from .program import Program, Segment
 
@@ -35,7 +36,7 @@ PRIOR_KEYS = {
     "accel_nonorthogonality_rad": ("alpha", 1e-4),
 }
 TOP_KEYS = ("schema_version", "name", "description", "site", "sensors", "prior", "program",
-            "montecarlo", "flight")
+            "montecarlo", "flight", "calibration")
 SITE_KEYS = ("latitude_deg", "gravity_m_per_s2", "earth_rate_rad_per_s")
 SENSOR_KEYS = ("step_s", "accel_noise_mgal_per_rthz")
 SEGMENT_KEYS = ("axis", "rate_deg_per_h", "rate_vector_deg_per_h", "duration_h", "duration_s")
@@ -45,7 +46,9 @@ MONTECARLO_KEYS = ("seeds", "master_seed", "estimators", "truth", "grid_every_s"
 FLIGHT_KEYS = ("speed_m_per_s", "heading_mean_rad", "heading_amplitude_rad",
                "heading_period_s", "duration_h", "uncalibrated_attitude",
                "calibrated_attitude", "platform_azimuth", "reliability_threshold_km", "step_s")
-OTHER_SECTIONS = ("calibration", "sweep", "design", "report")
+CALIBRATION_KEYS = ("scheme", "leveling_period_s", "damping", "azimuth",
+                    "azimuth_time_constant_s", "gain_scale")
+OTHER_SECTIONS = ("sweep", "design", "report")
 AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
 
@@ -68,6 +71,8 @@ class Scenario:
         Settings of Monte Carlo runs (defaults when the section is absent).
     flight : mcstudy.flight.FlightConfig or None
         The flight check (None when the scenario has no ``[flight]`` section).
+    calibration : mcstudy.loop.LoopConfig
+        The calibration scheme (open loop unless ``[calibration]`` says otherwise).
     sections : dict
         The other sections (``montecarlo``, ``flight``, ...) as parsed, not yet validated.
     source : str
@@ -82,6 +87,7 @@ class Scenario:
     program: Program
     montecarlo: MonteCarloConfig = MonteCarloConfig()
     flight: FlightConfig = None
+    calibration: LoopConfig = LoopConfig()
     sections: dict = field(default_factory=dict)
     source: str = ""
 
@@ -96,6 +102,7 @@ class Scenario:
             "program": [[list(s.rate_rad_per_s), s.duration_s] for s in self.program.segments],
             "montecarlo": repr(self.montecarlo),
             "flight": repr(self.flight),
+            "calibration": repr(self.calibration),
             "sections": self.sections,
         }
         text = json.dumps(content, sort_keys=True, default=repr)
@@ -298,6 +305,22 @@ def _flight(rd, t):
     return cfg
 
 
+def _calibration(rd, t):
+    sec = "calibration"
+    rd.check_keys(sec, t, CALIBRATION_KEYS)
+    kw = {}
+    if "scheme" in t:
+        kw["scheme"] = rd.choice(sec, "scheme", t["scheme"], SCHEMES)
+    if "azimuth" in t:
+        kw["azimuth"] = rd.choice(sec, "azimuth", t["azimuth"], AZIMUTH_MODES)
+    for key in ("leveling_period_s", "damping", "azimuth_time_constant_s"):
+        if key in t:
+            kw[key] = rd.number(sec, key, t[key], positive=True)
+    if "gain_scale" in t:
+        kw["gain_scale"] = rd.number(sec, "gain_scale", t["gain_scale"], nonnegative=True)
+    return LoopConfig(**kw)
+
+
 def parse_scenario(doc, path="<scenario>"):
     """Validate a parsed TOML document and build a :class:`Scenario`.
 
@@ -360,12 +383,13 @@ def parse_scenario(doc, path="<scenario>"):
 
     montecarlo = _montecarlo(rd, rd.table(doc, "montecarlo"), step)
     flight = _flight(rd, rd.table(doc, "flight")) if "flight" in doc else None
+    calibration = _calibration(rd, rd.table(doc, "calibration"))
     sections = {k: doc[k] for k in OTHER_SECTIONS if k in doc}
     for k, v in sections.items():
         if not isinstance(v, dict):
             rd.fail("", k, f"expected a table [{k}], got {type(v).__name__}")
     return Scenario(name, description, site, sensors, prior, program, montecarlo, flight,
-                    sections, str(path))
+                    calibration, sections, str(path))
 
 
 def load_scenario(path):
@@ -489,6 +513,7 @@ def sweep_grid(path, tilts=None, segments=None, sets=()):
     if not axes:
         raise ScenarioError(f"{path}: sweep: give at least one of --tilt-deg, --segments, --set")
     points = []
+    tilted = {}                        # (scenario hash, tilt) -> program: one root-find each
     for combo in itertools.product(*axes.values()):
         values = dict(zip(axes, combo))
         d = copy.deepcopy(doc)
@@ -498,7 +523,10 @@ def sweep_grid(path, tilts=None, segments=None, sets=()):
         prog = sc.program
         try:
             if "tilt_deg" in values:
-                prog = with_max_tilt(prog, math.radians(values["tilt_deg"]))
+                key = (sc.hash, values["tilt_deg"])
+                if key not in tilted:
+                    tilted[key] = with_max_tilt(prog, math.radians(values["tilt_deg"]))
+                prog = tilted[key]
             if "segments" in values:
                 prog = first_segments(prog, int(values["segments"]))
         except ValueError as e:

@@ -52,6 +52,8 @@ class TruthInputs:
         Model frame attitude relative to inertial space ``M = L X`` at the grid times.
     f_y : ndarray, shape (N + 1, 3)
         Specific force in ``y`` axes at the grid times, m/s^2.
+    gravity : float
+        Magnitude of gravity, m/s^2 (the closed loop's tilt scale).
     """
 
     times_s: np.ndarray
@@ -61,6 +63,7 @@ class TruthInputs:
     g_steps: np.ndarray
     m_steps: np.ndarray
     f_y: np.ndarray
+    gravity: float = 9.81
 
 
 def truth_inputs(site, program, step_s):
@@ -74,7 +77,7 @@ def truth_inputs(site, program, step_s):
     return TruthInputs(
         times_s=t, step_s=float(step_s), w_nodes=w_n.reshape(-1, 2, 3),
         g_nodes=g_n.reshape(-1, 2, 3), g_steps=np.swapaxes(X, -1, -2) @ site.f_x,
-        m_steps=L @ X, f_y=f_y)
+        m_steps=L @ X, f_y=f_y, gravity=float(site.gravity_m_per_s2))
 
 
 @dataclass(frozen=True)
@@ -91,12 +94,16 @@ class TruthRecord:
         True parameters (beta at t_0 and the constants), SI.
     steps : ndarray of int
         Grid steps k (times t_k) at which ``beta`` is recorded.
+    u : ndarray, shape (S, N, 3) or None
+        Closed-loop rate correction applied over each step (from t_k to t_{k+1}), rad/s,
+        in platform axes; None for the open-loop scheme.
     """
 
     z: np.ndarray
     beta: np.ndarray
     params: np.ndarray
     steps: np.ndarray
+    u: np.ndarray = None
 
     def states(self, k):
         """True 23-state vectors at recorded grid step k (beta at t_k), shape (S, 23)."""
@@ -191,13 +198,20 @@ def simulate_nonlinear_reference(inputs, params, noise):
 
 
 @numba.njit(cache=True)
-def _linear_kernel(phi_dyn, h, params, noise, record, z, beta):
+def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravity, step_s,
+                   u_out):
     n_steps, p_dyn, n = phi_dyn.shape
     x = np.empty(n)
     xb = np.empty(p_dyn)
+    u = np.zeros(3)
+    integ = np.zeros(2)
+    rate = np.zeros(3)
+    closed = gains[0] != 0.0 or gains[1] != 0.0 or gains[2] != 0.0
     for s in range(params.shape[0]):
         for i in range(n):
             x[i] = params[s, i]
+        u[:] = 0.0
+        integ[:] = 0.0
         r = 0
         if record[0]:
             beta[s, 0] = x[:p_dyn]
@@ -208,12 +222,22 @@ def _linear_kernel(phi_dyn, h, params, noise, record, z, beta):
                 for j in range(n):
                     acc += phi_dyn[k, a, j] * x[j]
                 xb[a] = acc
+            if closed:
+                u_out[s, k] = u
+                for i in range(3):       # the correction through the gyros: (E + Gamma) u
+                    rate[i] = u[i] + (x[3 + 3 * i] * u[0] + x[4 + 3 * i] * u[1]
+                                      + x[5 + 3 * i] * u[2])
+                for a in range(p_dyn):
+                    for i in range(3):
+                        xb[a] += b_u[k, a, i] * rate[i]
             x[:p_dyn] = xb
             for c in range(2):
                 acc = 0.0
                 for j in range(n):
                     acc += h[k, c, j] * x[j]
                 z[s, k, c] = acc + noise[s, k, c]
+            if closed:
+                _loop_update(z[s, k, 0], z[s, k, 1], integ, gains, gravity, step_s, u)
             if record[k + 1]:
                 beta[s, r] = x[:p_dyn]
                 r += 1
@@ -226,7 +250,7 @@ def _record_mask(n_steps, record_steps):
     return steps, mask
 
 
-def simulate_linear(disc, params, noise, record_steps=None):
+def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gravity=9.81):
     """Simulate the linear model itself as the truth (the control case).
 
     Parameters
@@ -237,6 +261,11 @@ def simulate_linear(disc, params, noise, record_steps=None):
     noise : ndarray, shape (S, N, 2)
     record_steps : array_like of int, optional
         Grid steps at which to record beta (default: all).
+    loop_gains : array_like, shape (3,), optional
+        Closed-loop gains (see :func:`simulate_nonlinear`); the loop acts on the linear
+        measurements and its correction enters through ``disc.b_u`` and ``(E + Gamma)``.
+    gravity : float
+        The loop's tilt scale, m/s^2.
 
     Returns
     -------
@@ -247,9 +276,14 @@ def simulate_linear(disc, params, noise, record_steps=None):
     steps, mask = _record_mask(n, record_steps)
     z = np.empty((S, n, 2))
     beta = np.empty((S, len(steps), 3))
+    gains = np.zeros(3) if loop_gains is None else np.asarray(loop_gains, dtype=float)
+    closed = bool(np.any(gains != 0))
+    u = np.zeros((S, n, 3) if closed else (1, 1, 3))
     _linear_kernel(np.ascontiguousarray(disc.phi_dyn), np.ascontiguousarray(disc.h), params,
-                   np.ascontiguousarray(noise, dtype=float), mask, z, beta)
-    return TruthRecord(z=z, beta=beta, params=params, steps=steps)
+                   np.ascontiguousarray(noise, dtype=float), mask, z, beta,
+                   np.ascontiguousarray(disc.b_u), gains, float(gravity), float(
+                       disc.times_s[1] - disc.times_s[0]), u)
+    return TruthRecord(z=z, beta=beta, params=params, steps=steps, u=u if closed else None)
 
 
 # --- compiled nonlinear truth -------------------------------------------------------
@@ -298,7 +332,7 @@ def _cross_into(a, b, out):
 
 
 @numba.njit(cache=True)
-def attitude_step(ci, ig, nu, rho, w2, g2, tau, c1, c2, rot, wq, fq, work):
+def attitude_step(ci, ig, nu, rho, w2, g2, tau, c1, c2, rot, wq, fq, work, u):
     """Advance ``C_i`` in place by one Magnus step (see the module docstring).
 
     Parameters
@@ -310,11 +344,13 @@ def attitude_step(ci, ig, nu, rho, w2, g2, tau, c1, c2, rot, wq, fq, work):
     rot : (3, 3) out: the step rotation ``exp(-[theta x])``.
     wq, fq : (2, 3) out: platform rate and specific force at the nodes.
     work : (4, 3) scratch.
+    u : (3,) rate correction added to the torque command over the step (closed loop).
     """
     base, fp, c, cc = work[0], work[1], work[2], work[3]
     for q in range(2):
         for i in range(3):
-            base[i] = ig[i, 0] * w2[q, 0] + ig[i, 1] * w2[q, 1] + ig[i, 2] * w2[q, 2] + nu[i]
+            base[i] = (ig[i, 0] * (w2[q, 0] + u[0]) + ig[i, 1] * (w2[q, 1] + u[1])
+                       + ig[i, 2] * (w2[q, 2] + u[2]) + nu[i])
             fp[i] = ci[i, 0] * g2[q, 0] + ci[i, 1] * g2[q, 1] + ci[i, 2] * g2[q, 2]
         _cross_into(base, fp, c)
         _cross_into(base, c, cc)
@@ -333,26 +369,52 @@ def attitude_step(ci, ig, nu, rho, w2, g2, tau, c1, c2, rot, wq, fq, work):
 
 
 @numba.njit(cache=True)
-def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise, record,
-                  z, beta):
-    n_steps = w_nodes.shape[0]
+def step_workspace(step_s):
+    """Magnus node offsets and weights of a step, and the buffers of
+    :func:`attitude_step`: ``tau, c1, c2, ci, rot, wq, fq, work, ig``."""
     tau = np.empty(2)
     tau[0] = step_s * 0.5 * (1.0 - 1.0 / np.sqrt(3.0))
     tau[1] = step_s * 0.5 * (1.0 + 1.0 / np.sqrt(3.0))
     c1, c2 = 0.5 * step_s, np.sqrt(3.0) * step_s * step_s / 12.0
-    ci = np.empty((3, 3))
-    rot = np.empty((3, 3))
-    wq = np.empty((2, 3))
-    fq = np.empty((2, 3))
-    work = np.empty((4, 3))
-    ig = np.empty((3, 3))
+    return (tau, c1, c2, np.empty((3, 3)), np.empty((3, 3)), np.empty((2, 3)),
+            np.empty((2, 3)), np.empty((4, 3)), np.empty((3, 3)))
+
+
+@numba.njit(cache=True)
+def gyro_matrix_into(p, ig):
+    """``ig = E + Gamma`` from a 23-state parameter vector ``p`` (SI)."""
+    for i in range(3):
+        for j in range(3):
+            ig[i, j] = (1.0 if i == j else 0.0) + p[3 + 3 * i + j]
+
+
+@numba.njit(cache=True)
+def _loop_update(z0, z1, integ, gains, g, step_s, u):
+    """One update of the closed loop after a measurement (see :mod:`mcstudy.loop`)."""
+    e1 = z1 / g
+    e2 = -z0 / g
+    integ[0] += e1 * step_s
+    integ[1] += e2 * step_s
+    u[0] = -(gains[0] * e1 + gains[1] * integ[0])
+    u[1] = -(gains[0] * e2 + gains[1] * integ[1])
+    u[2] = gains[2] * integ[0]
+
+
+@numba.njit(cache=True)
+def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise, record,
+                  z, beta, gains, gravity, u_out):
+    n_steps = w_nodes.shape[0]
+    tau, c1, c2, ci, rot, wq, fq, work, ig = step_workspace(step_s)
     fz = np.empty(3)
     b = np.empty(3)
+    u = np.zeros(3)
+    integ = np.zeros(2)
+    closed = gains[0] != 0.0 or gains[1] != 0.0 or gains[2] != 0.0
     for s in range(params.shape[0]):
         p = params[s]
-        for i in range(3):
-            for j in range(3):
-                ig[i, j] = (1.0 if i == j else 0.0) + p[3 + 3 * i + j]
+        u[:] = 0.0
+        integ[:] = 0.0
+        gyro_matrix_into(p, ig)
         nu, rho = p[12:15], p[15:18]
         exp_neg_into(p[0:3], ci)
         r = 0
@@ -360,21 +422,25 @@ def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise
             beta[s, 0] = p[0:3]
             r = 1
         for k in range(n_steps):
+            if closed:
+                u_out[s, k] = u
             attitude_step(ci, ig, nu, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq, fq,
-                          work)
+                          work, u)
             g = g_steps[k + 1]
             for i in range(3):
                 fz[i] = ci[i, 0] * g[0] + ci[i, 1] * g[1] + ci[i, 2] * g[2]
             z[s, k, 0] = ((1.0 + p[18]) * fz[0] + p[20]) + noise[s, k, 0] - f_y[k + 1, 0]
             z[s, k, 1] = (((1.0 + p[19]) * fz[1] + p[22] * fz[0]) + p[21]) + noise[s, k, 1] \
                 - f_y[k + 1, 1]
+            if closed:
+                _loop_update(z[s, k, 0], z[s, k, 1], integ, gains, gravity, step_s, u)
             if record[k + 1]:
                 log_into(ci @ m_steps[k + 1].T, b)
                 beta[s, r, 0], beta[s, r, 1], beta[s, r, 2] = -b[0], -b[1], -b[2]
                 r += 1
 
 
-def simulate_nonlinear(inputs, params, noise, record_steps=None):
+def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None):
     """Simulate the nonlinear truth for a batch of seeds (compiled).
 
     Each seed is integrated on its own by the same code, so a seed's result does not
@@ -389,6 +455,9 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None):
         Accelerometer noise samples at t_1..t_N, m/s^2 (zeros for a noise-free run).
     record_steps : array_like of int, optional
         Grid steps at which to record the true beta (default: all, t_0..t_N).
+    loop_gains : array_like, shape (3,), optional
+        Closed-loop gains ``(k1, k2, c)`` (:meth:`mcstudy.loop.LoopConfig.gains`); None
+        or zeros: open loop.
 
     Returns
     -------
@@ -399,6 +468,10 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None):
     steps, mask = _record_mask(n, record_steps)
     z = np.empty((S, n, 2))
     beta = np.empty((S, len(steps), 3))
+    gains = np.zeros(3) if loop_gains is None else np.asarray(loop_gains, dtype=float)
+    closed = bool(np.any(gains != 0))
+    u = np.zeros((S, n, 3) if closed else (1, 1, 3))
     _truth_kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
-                  inputs.step_s, params, np.ascontiguousarray(noise, dtype=float), mask, z, beta)
-    return TruthRecord(z=z, beta=beta, params=params, steps=steps)
+                  inputs.step_s, params, np.ascontiguousarray(noise, dtype=float), mask, z, beta,
+                  gains, inputs.gravity, u)
+    return TruthRecord(z=z, beta=beta, params=params, steps=steps, u=u if closed else None)

@@ -210,8 +210,8 @@ def test_report_writes_its_files(small_report):
     proc, parent, out = small_report
     assert proc.returncode == 0, proc.stderr
     assert str(out) in proc.stdout
-    assert sorted(p.name for p in out.iterdir()) == [
-        "covariance.csv", "covariance.md", "sigma_over_prior.png"]
+    assert {"covariance.csv", "covariance.md", "sigma_over_prior.png", "index.html"} <= {
+        p.name for p in out.iterdir()}          # the full report: tests/test_report.py
     # assembled beside the destination and moved into place: no temporary folder left
     assert [p.name for p in parent.iterdir()] == ["out"]
 

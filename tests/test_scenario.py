@@ -247,8 +247,8 @@ def test_name_defaults_to_file_stem(tmp_path):
 
 
 def test_other_sections_are_kept(tmp_path):
-    s = load_text(tmp_path, PAPER_TEXT + "\n[calibration]\nscheme = \"open-loop\"\n")
-    assert s.sections == {"calibration": {"scheme": "open-loop"}}
+    s = load_text(tmp_path, PAPER_TEXT + "\n[sweep]\nnote = \"for later\"\n")
+    assert s.sections == {"sweep": {"note": "for later"}}
 
 
 @pytest.mark.parametrize("line, key, words", [
@@ -265,6 +265,33 @@ def test_bad_flight_keys(tmp_path, line, key, words):
         load_text(tmp_path, PAPER_TEXT + "\n[flight]\n" + line + "\n")
     msg = str(e.value)
     assert len(msg.splitlines()) == 1 and f"[flight] {key}:" in msg and words in msg, msg
+
+
+@pytest.mark.parametrize("line, key, words", [
+    ("scheme = \"closed\"", "scheme", "expected one of"),
+    ("leveling_period_s = 0", "leveling_period_s", "> 0"),
+    ("azimuth = \"fixed\"", "azimuth", "expected one of"),
+    ("gain_scale = -1", "gain_scale", ">= 0"),
+    ("period = 600", "period", "unknown key"),
+])
+def test_bad_calibration_keys(tmp_path, line, key, words):
+    with pytest.raises(ScenarioError) as e:
+        load_text(tmp_path, PAPER_TEXT + "\n[calibration]\n" + line + "\n")
+    msg = str(e.value)
+    assert len(msg.splitlines()) == 1 and f"[calibration] {key}:" in msg and words in msg, msg
+
+
+def test_calibration_section(tmp_path):
+    s = load_text(tmp_path, PAPER_TEXT + "\n[calibration]\nscheme = \"closed-loop\"\n"
+                  "leveling_period_s = 300\nazimuth = \"held\"\n")
+    c = s.calibration
+    assert (c.scheme, c.leveling_period_s, c.azimuth, c.damping) == ("closed-loop", 300.0,
+                                                                     "held", 1.0)
+    k1, k2, cz = c.gains(s.site)
+    assert k2 == pytest.approx((2 * np.pi / 300) ** 2) and k1 == pytest.approx(4 * np.pi / 300)
+    assert cz > 0
+    assert load_text(tmp_path, PAPER_TEXT).calibration.scheme == "open-loop"
+    assert np.all(load_text(tmp_path, PAPER_TEXT).calibration.gains(s.site) == 0)
 
 
 def test_flight_section(tmp_path, paper):
@@ -567,7 +594,8 @@ HASH_CHANGES = {  # id -> one edit (old, new), or a list of edits
     "axis": (SEG2, SEG2.replace('"z"', '"x"')),
     "duration": (SEG2, SEG2.replace("1.5", "1.25")),
     "segment-order": [(SEG1, "@@"), (SEG2, SEG1), ("@@", SEG2)],
-    "extra-section": ("[site]", "[calibration]\nscheme = \"x\"\n\n[site]"),
+    "extra-section": ("[site]", "[sweep]\nnote = \"x\"\n\n[site]"),
+    "calibration": ("[site]", "[calibration]\nscheme = \"closed-loop\"\n\n[site]"),
     "flight": ("[site]", "[flight]\nspeed_m_per_s = 10.0\n\n[site]"),
     "montecarlo": ("[site]", "[montecarlo]\nseeds = 10\n\n[site]"),
 }

@@ -1,0 +1,118 @@
+"""Open loop against closed loop: information, linearization residual, consistency.
+
+In the linear model the closed loop's correction ``u_k`` is a known input (computed from
+measurements already taken), so the covariance recursion of the Kalman filter, which
+does not involve the inputs, is the open-loop one except for one thing: the correction
+reaches the platform through the gyros, ``(E + Gamma) u``, so ``u`` joins the torque
+command that multiplies Gamma and the model of each seed depends on its own
+corrections. With ``E[u] = 0`` the expected covariance is the open-loop one: the schemes
+are informationally equivalent to first order, and the difference measured here is
+what ``Gamma u`` adds. What the loop does change is the trajectory: it holds the tilts
+near the program, which shrinks the terms the linear filter neglects.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+
+from . import units
+from .covariance import analyze, normalized_model
+from .errormodel import LAYOUT, N_DYN
+from .montecarlo import run_montecarlo, summary_dict
+from .rng import draw_batch
+from .truth import simulate_nonlinear, truth_inputs
+
+SMALL_TILT_RAD = 1e-4  #: prior sigma of the initial tilts in the "small initial tilts" case
+
+
+def with_scheme(scenario, scheme):
+    """The scenario under ``scheme``, keeping its loop parameters."""
+    return replace(scenario, calibration=replace(scenario.calibration, scheme=scheme))
+
+
+def with_small_tilts(scenario, tilt_rad=SMALL_TILT_RAD):
+    """The scenario with the initial tilts' prior sigma set to ``tilt_rad`` (azimuth kept)."""
+    sd = list(scenario.prior.sd)
+    sd[0] = sd[1] = tilt_rad
+    return replace(scenario, prior=replace(scenario.prior, sd=tuple(sd)))
+
+
+def linearization_residual(scenario, seeds=20, master_seed=1):
+    """RMS over seeds and time of the noise-free truth minus the linear model's
+    prediction of the measurements, m/s^2 (closed loop: the linear model driven by the
+    truth's own corrections, as the filter is)."""
+    m = normalized_model(scenario.site, scenario.sensors, scenario.prior, scenario.program)
+    n = m.phi_dyn.shape[0]
+    params, _ = draw_batch(m.prior_sd, 0.0, n, master_seed, range(seeds))
+    ti = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
+    gains = scenario.calibration.gains(scenario.site)
+    rec = simulate_nonlinear(ti, params, np.zeros((seeds, n, 2)), loop_gains=gains)
+    disc = m.disc
+    x = params.copy()
+    z = np.empty((seeds, n, 2))
+    gam = params[:, 3:12].reshape(seeds, 3, 3)
+    for k in range(n):
+        beta = x @ disc.phi_dyn[k].T
+        if rec.u is not None:
+            rate = rec.u[:, k] + np.einsum("sij,sj->si", gam, rec.u[:, k])
+            beta += rate @ disc.b_u[k].T
+        x[:, :N_DYN] = beta
+        z[:, k] = x @ disc.h[k].T
+    return float(np.sqrt(np.mean((rec.z - z) ** 2)))
+
+
+def _anees(doc):
+    return {n: {"anees": e["anees"], "anees_band": e["anees_band"],
+                "consistent": e["consistent"], "diverged": e["diverged"]}
+            for n, e in doc["estimators"].items()}
+
+
+def compare_schemes(scenario, seeds=100, jobs=1, residual_seeds=20):
+    """Run both schemes on the same program, noise and seeds.
+
+    Returns
+    -------
+    dict
+        Per scheme: the 23 ratios (the ``linear`` filter's mean sigma over prior at the
+        end, which for the open loop is the covariance analysis), the ``iterated``
+        estimator's ratios, the linearization residual RMS (mGal), and the ANEES of each
+        estimator on the paper's priors and on small initial tilts.
+    """
+    out = {"scenario": scenario.name, "seeds": seeds, "schemes": {},
+           "loop": {"leveling_period_s": scenario.calibration.leveling_period_s,
+                    "damping": scenario.calibration.damping,
+                    "azimuth": scenario.calibration.azimuth,
+                    "azimuth_time_constant_s": scenario.calibration.azimuth_time_constant_s,
+                    "gains_k1_k2_c": replace(scenario.calibration, scheme="closed-loop").gains(
+                        scenario.site).tolist()},
+           "small_tilt_rad": SMALL_TILT_RAD}
+    prior = scenario.prior.sd_si
+    for scheme in ("open-loop", "closed-loop"):
+        sc = with_scheme(scenario, scheme)
+        cfg = replace(sc.montecarlo, seeds=seeds, estimators=("linear", "iterated"),
+                      truth="nonlinear")
+        r = run_montecarlo(sc, cfg, jobs=jobs)
+        doc = summary_dict(r)
+        small = with_small_tilts(sc)
+        doc_small = summary_dict(run_montecarlo(small, cfg, jobs=jobs))
+        lin = r.estimators["linear"].mean_sd[-1] / prior
+        it = r.estimators["iterated"].mean_sd[-1] / prior
+        out["schemes"][scheme] = {
+            "ratios": {lbl: float(v) for lbl, v in zip(LAYOUT.labels, lin)},
+            "ratios_iterated": {lbl: float(v) for lbl, v in zip(LAYOUT.labels, it)},
+            "residual_rms_mgal": linearization_residual(sc, residual_seeds) / units.MGAL,
+            "anees": _anees(doc),
+            "small_tilts": {"residual_rms_mgal":
+                            linearization_residual(small, residual_seeds) / units.MGAL,
+                            "anees": _anees(doc_small)},
+        }
+    o, c = out["schemes"]["open-loop"]["ratios"], out["schemes"]["closed-loop"]["ratios"]
+    rel = np.array([c[k] / o[k] - 1.0 for k in o])
+    out["information"] = {"max_relative_difference": float(np.max(np.abs(rel))),
+                          "worst_parameter": LAYOUT.labels[int(np.argmax(np.abs(rel)))],
+                          "covariance_analysis_ratios": {
+                              lbl: float(v) for lbl, v in zip(LAYOUT.labels, analyze(
+                                  scenario.site, scenario.sensors, scenario.prior,
+                                  scenario.program).ratio)}}
+    return out
+

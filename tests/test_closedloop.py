@@ -1,0 +1,127 @@
+"""Closed-loop calibration: zero gains, bounded tilts, the known-input model, the
+comparison of the schemes."""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mcstudy.closedloop import linearization_residual, with_scheme, with_small_tilts
+from mcstudy.covariance import normalized_model
+from mcstudy.estimators import grid_steps, prepare_linear, run_linear
+from mcstudy.loop import LoopConfig
+from mcstudy.montecarlo import run_montecarlo, summary_dict
+from mcstudy.program import max_tilt_rad
+from mcstudy.rng import draw_batch
+from mcstudy.scenario import load_scenario
+from mcstudy.truth import simulate_nonlinear, truth_inputs
+
+from conftest import ROOT
+
+
+@pytest.fixture(scope="module")
+def ci():
+    return load_scenario(ROOT / "scenarios" / "ci-consistency.toml")
+
+
+def test_zero_gains_reproduce_the_open_loop_exactly(ci):
+    cfg = replace(ci.montecarlo, seeds=6, chunk_size=3)
+    open_ = run_montecarlo(ci, cfg)
+    zero = replace(ci, calibration=LoopConfig(scheme="closed-loop", gain_scale=0.0))
+    closed = run_montecarlo(zero, cfg)
+    a, b = summary_dict(open_), summary_dict(closed)
+    for d in (a, b):
+        d.pop("wall_time_s"), d.pop("scheme"), d.pop("scenario_hash")
+    assert a == b
+    # and the closed-loop code path with zero corrections is the open-loop filter
+    m = normalized_model(ci.site, ci.sensors, ci.prior, ci.program)
+    steps = grid_steps(m.phi_dyn.shape[0], 600)
+    prep = prepare_linear(m, steps)
+    ti = truth_inputs(ci.site, ci.program, 1.0)
+    params, noise = draw_batch(m.prior_sd, ci.sensors.noise_sd_m_per_s2, m.phi_dyn.shape[0],
+                               3, range(2))
+    rec = simulate_nonlinear(ti, params, noise, record_steps=steps)
+    e0 = run_linear(prep, rec.z)
+    e1 = run_linear(prep, rec.z, u=np.zeros(rec.z.shape[:2] + (3,)))
+    np.testing.assert_array_equal(e0.x, e1.x)
+    np.testing.assert_array_equal(np.broadcast_to(e0.cov, e1.cov.shape), e1.cov)
+
+
+def test_closed_loop_keeps_the_tilts_bounded(ci):
+    """Bound, per seed: the initial tilt, plus what the loop leaves of the azimuth error
+    when it nulls the accelerometers at a tilt (|beta_3| tan(theta_max)), plus twice the
+    peak response of a critically damped loop to the drift-like rate D,
+    ``D / (e w_n cos(theta_max))``, with ``D = |nu| + |Gamma| |W|_max + |rho| g``."""
+    cl = replace(ci, calibration=LoopConfig(scheme="closed-loop"))
+    gains = cl.calibration.gains(cl.site)
+    wn = np.sqrt(gains[1])
+    ti = truth_inputs(cl.site, cl.program, 1.0)
+    n = len(ti.times_s) - 1
+    params, noise = draw_batch(cl.prior.sd_si, cl.sensors.noise_sd_m_per_s2, n, 5, range(16))
+    rec = simulate_nonlinear(ti, params, noise, loop_gains=gains)
+    theta = max_tilt_rad(cl.program)
+    w_max = np.max(np.linalg.norm(ti.w_nodes, axis=-1))
+    g = cl.site.gravity_m_per_s2
+    for s in range(16):
+        p = params[s]
+        drift = (np.linalg.norm(p[12:15]) + np.linalg.norm(p[3:12]) * w_max
+                 + np.linalg.norm(p[15:18]) * g)
+        b3 = np.abs(rec.beta[s, :, 2]).max()
+        bound = (np.abs(p[:2]).max() + b3 * np.tan(theta)
+                 + 2 * drift / (np.e * wn * np.cos(theta)))
+        assert np.abs(rec.beta[s, :, :2]).max() <= bound, (s, bound)
+        # back level, three loop periods after the end of the last tilt: settled
+        assert np.abs(rec.beta[s, -1, :2]).max() < 1e-4
+    assert rec.u is not None and np.all(np.isfinite(rec.u))
+
+
+def test_known_input_model_matches_the_closed_loop_truth_to_first_order(ci):
+    """The linear model driven by the truth's own corrections: the residual against the
+    noise-free closed-loop truth is second order (halving the errors quarters it)."""
+    cl = replace(ci, calibration=LoopConfig(scheme="closed-loop"))
+    res = []
+    for scale in (0.2, 0.1, 0.05):
+        sc = replace(cl, prior=replace(cl.prior, sd=tuple(np.array(cl.prior.sd) * scale)))
+        res.append(linearization_residual(sc, seeds=4, master_seed=2))
+    ratios = np.array(res[:-1]) / np.array(res[1:])
+    np.testing.assert_allclose(ratios, 4.0, rtol=0.1)
+
+
+def test_linear_filter_is_consistent_against_the_linear_closed_loop_truth(ci):
+    """The control case with the loop closed: the filter with the known-input term
+    (including Gamma u) is consistent; the test can fail."""
+    cl = replace(ci, calibration=LoopConfig(scheme="closed-loop"))
+    r = run_montecarlo(cl, replace(cl.montecarlo, truth="linear", estimators=("linear",)),
+                       jobs=2)
+    s = r.estimators["linear"]
+    assert s.consistent, (s.anees_final, s.band())
+
+
+def test_closed_loop_halves_the_linearization_residual(paper):
+    open_ = linearization_residual(with_scheme(paper, "open-loop"), seeds=6)
+    closed = linearization_residual(with_scheme(paper, "closed-loop"), seeds=6)
+    assert closed < 0.7 * open_
+    assert linearization_residual(with_small_tilts(paper), seeds=6) < 0.5 * open_
+
+
+def test_compare_schemes_json_contract(tmp_path):
+    small = tmp_path / "s.toml"
+    small.write_text((ROOT / "scenarios" / "ci-consistency.toml").read_text())
+    proc = subprocess.run([sys.executable, "-m", "mcstudy", "compare-schemes", str(small),
+                           "--seeds", "6", "--json"], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert set(doc["schemes"]) == {"open-loop", "closed-loop"}
+    for d in doc["schemes"].values():
+        assert len(d["ratios"]) == 23 and d["residual_rms_mgal"] > 0
+        assert set(d["anees"]) == {"linear", "iterated"}
+        assert {"anees", "anees_band", "consistent"} <= set(d["anees"]["iterated"])
+    for cmd in (["analyze", "--json"], ["run", "--json", "--seeds", "2", "--out",
+                                        str(tmp_path / "o")]):
+        out = subprocess.run([sys.executable, "-m", "mcstudy", cmd[0], str(small)] + cmd[1:],
+                             capture_output=True, text=True, cwd=ROOT)
+        assert out.returncode == 0, out.stderr
+        assert json.loads(out.stdout)["scheme"] == "open-loop"
