@@ -254,13 +254,8 @@ def _mc_for_observability(scenario, args):
             print(f"mcstudy: note: {f} is for another version of the scenario; "
                   "Monte Carlo view left out", file=sys.stderr)
             return None, None, None
-    est = doc["estimators"]
-    name = next((n for n, e in est.items() if e.get("expected_consistent")), None)
-    if name is None:
-        return None, None, None
-    prior = scenario.prior.sd_si / LAYOUT.to_si
-    rms = np.array([p["rms_error"] for p in est[name]["parameters"]]) / prior
-    return rms, doc["seeds"], name
+    from .observability import montecarlo_ratios
+    return montecarlo_ratios(scenario, doc)
 
 
 def cmd_observability(args):

@@ -333,6 +333,19 @@ def observability_dict(scenario, res, structural=None):
     return doc
 
 
+def montecarlo_ratios(scenario, summary):
+    """The Monte Carlo view from a ``mcstudy run --json`` object: RMS error over prior
+    sigma of the estimator expected to be consistent, its seed count and name (or three
+    Nones when no estimator is expected to be consistent)."""
+    est = summary["estimators"]
+    name = next((n for n, e in est.items() if e.get("expected_consistent")), None)
+    if name is None:
+        return None, None, None
+    prior = scenario.prior.sd_si / LAYOUT.to_si
+    rms = np.array([p["rms_error"] for p in est[name]["parameters"]]) / prior
+    return rms, summary["seeds"], name
+
+
 def _nan_none(x):
     return None if not np.isfinite(x) else float(x)
 

@@ -720,13 +720,8 @@ def step_montecarlo(scenario, settings, ctx, steps):
 def montecarlo_view(scenario, mc_doc):
     """RMS error / prior sigma of the estimator expected to be consistent, its seeds and
     name (or three Nones)."""
-    est = mc_doc["estimators"]
-    name = next((n for n, e in est.items() if e.get("expected_consistent")), None)
-    if name is None:
-        return None, None, None
-    prior = scenario.prior.sd_si / LAYOUT.to_si
-    rms = np.array([p["rms_error"] for p in est[name]["parameters"]]) / prior
-    return rms, mc_doc["seeds"], name
+    from .observability import montecarlo_ratios
+    return montecarlo_ratios(scenario, mc_doc)
 
 
 def step_observability(scenario, settings, ctx, steps):
