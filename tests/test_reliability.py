@@ -241,4 +241,5 @@ def test_dask_cluster_gives_the_local_result():
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address=None) as cluster:
         remote = run_montecarlo(sc, cfg, backend="dask", scheduler=cluster.scheduler_address)
-    _same(local, remote)
+    assert set(remote.estimators) == set(local.estimators) == {"linear", "iterated"}
+    _same(local, remote)                  # bit-identical statistics and per-seed NEES
