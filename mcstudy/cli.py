@@ -174,6 +174,7 @@ def _run_with_progress(scenario, cfg, args, checkpoint=None):
 def cmd_run(args):
     import shutil
 
+    from .flight import scenario_end_to_end
     from .montecarlo import summary_dict
     from .report import write_montecarlo
     scenario = load_scenario(args.scenario)
@@ -182,7 +183,7 @@ def cmd_run(args):
     _writable_parent(out)
     partial = out.parent / f"{out.name}.partial"
     result = _run_with_progress(scenario, cfg, args, checkpoint=partial)
-    flight = _flight_for_run(scenario, result) if scenario.flight else None
+    flight = scenario_end_to_end(scenario, result) if scenario.flight else None
     write_montecarlo(result, out, flight)
     shutil.rmtree(partial, ignore_errors=True)
     doc = summary_dict(result, flight)
@@ -338,18 +339,6 @@ def cmd_flight(args):
     return 0
 
 
-def _flight_for_run(scenario, result):
-    """End-to-end flight figures per estimator (when the scenario has [flight])."""
-    from .flight import end_to_end, end_to_end_dict, scenario_flight
-    res, L_end = scenario_flight(scenario)
-    out = {}
-    for name, s in result.estimators.items():
-        e2e = end_to_end(res, result.true_final, s.estimate_final, scenario.prior.sd_si,
-                         L_end, scenario.site)
-        out[name] = end_to_end_dict(e2e)
-    return out
-
-
 def _number_list(text, kind=float):
     try:
         values = [kind(v) for v in text.split(",") if v.strip()]
@@ -456,10 +445,11 @@ def cmd_design(args):
                                                         for v in sg.rate_rad_per_s],
                               "duration_s": sg.duration_s} for sg in res.best_program.segments]}}
     if args.seeds:
+        from .flight import scenario_end_to_end
         from .montecarlo import run_montecarlo, summary_dict
         cfg = dreplace(best_sc.montecarlo, seeds=args.seeds, estimators=("iterated",))
         r = run_montecarlo(best_sc, cfg, jobs=args.jobs)
-        flight = _flight_for_run(best_sc, r)
+        flight = scenario_end_to_end(best_sc, r)
         e = summary_dict(r, flight)["estimators"]["iterated"]
         doc["montecarlo"] = {"seeds": args.seeds, "estimator": "iterated", "anees": e["anees"],
                              "anees_band": e["anees_band"], "consistent": e["consistent"],

@@ -32,7 +32,8 @@ import numpy as np
 
 from .errormodel import LAYOUT, N_DYN
 from .kalman import covariance_pass
-from .truth import attitude_step, exp_neg_into, gyro_matrix_into, log_into, step_workspace
+from .truth import (attitude_step, exp_neg_into, gyro_matrix_into, log_into,
+                    predict_dynamic_into, step_workspace)
 
 ESTIMATORS = ("linear", "iterated")
 
@@ -84,13 +85,10 @@ def _linear_filter_kernel(phi_dyn, h, gains, z, record, est, inp, has_input):
             est[s, 0] = x
             r = 1
         for k in range(n_steps):
-            for a in range(p_dyn):
-                acc = 0.0
-                for j in range(n):
-                    acc += phi_dyn[k, a, j] * x[j]
-                if has_input:
-                    acc += inp[s, k, a]
-                xb[a] = acc
+            predict_dynamic_into(phi_dyn[k], x, xb)
+            if has_input:
+                for a in range(p_dyn):
+                    xb[a] += inp[s, k, a]
             x[:p_dyn] = xb
             for c in range(m):
                 acc = 0.0

@@ -554,16 +554,28 @@ def end_to_end_dict(e2e):
                      "probability": (np.arange(1, len(srt) + 1) / len(srt)).tolist()}}
 
 
-def scenario_flight(scenario, cfg=None, grid_every_s=60.0):
+def scenario_flight(scenario, cfg=None, grid_every_s=60.0, covariance=None):
     """Flight covariance analysis of a scenario (its ``[flight]``, or ``cfg``, or the
-    defaults), from its calibration covariance analysis."""
+    defaults), from its calibration covariance analysis (``covariance``, a
+    :class:`mcstudy.covariance.CovarianceResult` of the same scenario, when the caller
+    has it already; computed otherwise)."""
     from .covariance import analyze
     from .program import model_attitude
     cfg = cfg or scenario.flight or FlightConfig()
-    ca = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
+    ca = covariance or analyze(scenario.site, scenario.sensors, scenario.prior,
+                               scenario.program)
     L_end = model_attitude(scenario.program, [scenario.program.duration_s])[0]
     return flight_analysis(cfg, scenario.site, scenario.prior.sd_si, ca.p_final, L_end,
                            grid_every_s), L_end
+
+
+def scenario_end_to_end(scenario, mc_result):
+    """End-to-end flight figures (:func:`end_to_end_dict`) of every estimator of a Monte
+    Carlo result of ``scenario``, under its ``[flight]`` (or the defaults)."""
+    res, L_end = scenario_flight(scenario)
+    return {name: end_to_end_dict(end_to_end(res, mc_result.true_final, s.estimate_final,
+                                             scenario.prior.sd_si, L_end, scenario.site))
+            for name, s in mc_result.estimators.items()}
 
 
 PAPER_FIGURES_KM = {"uncalibrated": 30.0, "calibrated": 1.2}  #: the paper's 1-h RMS

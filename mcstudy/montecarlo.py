@@ -162,7 +162,7 @@ class _Accumulator:
     sum_group: np.ndarray = None
     finals: dict = field(default_factory=lambda: {k: [] for k in (
         "nees", "group_nees", "nees_grid", "estimate_final", "iterations", "converged",
-        "finite", "z_final")})
+        "finite")})
 
     def add(self, r, i):
         g, n = self.shape

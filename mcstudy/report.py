@@ -111,13 +111,6 @@ def ratio_history_figure(tidy, boundaries_s):
     return grid.figure
 
 
-def plot_ratio_history(result, path):
-    """Figure file: sigma/prior of every parameter versus time, one panel per group."""
-    fig = ratio_history_figure(ratio_history_frame(result), result.segment_boundaries_s)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-
-
 def markdown_table(df, floatfmt=".4g"):
     """A pandas frame as a GitHub Markdown table (no optional dependency needed)."""
     def fmt(v):
@@ -197,17 +190,6 @@ def analysis_doc(scenario, result):
     return {"scenario": scenario.name, "duration_s": result.duration_s, "steps": result.steps,
             "max_tilt_deg": float(np.degrees(result.max_tilt_rad)), "parameters": params,
             "segment_boundaries_s": [float(b) for b in result.segment_boundaries_s]}
-
-
-def write_report(scenario, result, out_dir):
-    """Write the covariance analysis of a scenario to ``out_dir`` (the short report).
-
-    Files: ``covariance.csv`` and ``covariance.md`` (the per-parameter table) and
-    ``sigma_over_prior.png`` (the ratio history). :func:`build_report` writes the full one.
-    """
-    with atomic_directory(out_dir) as tmp:
-        write_legacy_files(scenario, parameter_table(result), ratio_history_frame(result),
-                           analysis_doc(scenario, result), tmp)
 
 
 def montecarlo_tables(result):
@@ -692,23 +674,14 @@ def step_covariance(scenario, settings, ctx, steps):
         "segments": segment_frame(scenario.program)})
 
 
-def end_to_end_flights(scenario, result):
-    """End-to-end flight figures per estimator (the scenario's ``[flight]`` or the
-    defaults), as in ``mcstudy run``."""
-    from .flight import end_to_end, end_to_end_dict, scenario_flight
-    res, L_end = scenario_flight(scenario)
-    return {name: end_to_end_dict(end_to_end(res, result.true_final, s.estimate_final,
-                                             scenario.prior.sd_si, L_end, scenario.site))
-            for name, s in result.estimators.items()}
-
-
 def step_montecarlo(scenario, settings, ctx, steps):
     """Monte Carlo with the scenario's ``[montecarlo]`` settings and the end-to-end flight."""
     from .montecarlo import run_montecarlo, summary_dict
     cfg = scenario.montecarlo
     with _bar(ctx, cfg.seeds, "seed", f"Monte Carlo {scenario.name}") as bar:
         result = run_montecarlo(scenario, cfg, jobs=ctx.jobs, progress=bar.update)
-    flight = end_to_end_flights(scenario, result)
+    from .flight import scenario_end_to_end
+    flight = scenario_end_to_end(scenario, result)
     tables = montecarlo_tables(result)
     frames = {k: tables[k] for k in ("parameters", "timegrid", "nees", "seeds")}
     frames["flight_seeds"] = flight_seeds_frame(flight)

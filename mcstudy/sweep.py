@@ -82,7 +82,7 @@ def evaluate_point(scenario, seeds=None):
     """
     from .program import model_attitude, tilt_rad
     ca = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
-    fr, L_end = scenario_flight(scenario)
+    fr, L_end = scenario_flight(scenario, covariance=ca)
     out = {"max_tilt_deg": float(np.degrees(ca.max_tilt_rad)), "duration_s": ca.duration_s,
            "ratios": {lbl: float(r) for lbl, r in zip(LAYOUT.labels, ca.ratio)},
            "flight_km": {"uncalibrated": float(fr.uncalibrated.rms_position_m[-1] / units.KM),

@@ -198,6 +198,18 @@ def simulate_nonlinear_reference(inputs, params, noise):
 
 
 @numba.njit(cache=True)
+def predict_dynamic_into(phi_k, x, out):
+    """``out = phi_k @ x``: the dynamic states after one step (the other states are
+    constant), for ``phi_k`` the first rows of a transition, shape (p, n)."""
+    p_dyn, n = phi_k.shape
+    for a in range(p_dyn):
+        acc = 0.0
+        for j in range(n):
+            acc += phi_k[a, j] * x[j]
+        out[a] = acc
+
+
+@numba.njit(cache=True)
 def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravity, step_s,
                    u_out):
     n_steps, p_dyn, n = phi_dyn.shape
@@ -217,11 +229,7 @@ def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravi
             beta[s, 0] = x[:p_dyn]
             r = 1
         for k in range(n_steps):
-            for a in range(p_dyn):
-                acc = 0.0
-                for j in range(n):
-                    acc += phi_dyn[k, a, j] * x[j]
-                xb[a] = acc
+            predict_dynamic_into(phi_dyn[k], x, xb)
             if closed:
                 u_out[s, k] = u
                 for i in range(3):       # the correction through the gyros: (E + Gamma) u
