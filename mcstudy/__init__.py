@@ -13,9 +13,9 @@ Frames (all right-handed):
 - the inertial frame is ``x`` at t = 0; ``X(t) = exp(-[omega_x x] t)`` maps it to ``x``.
 
 A direction cosine matrix ``mat_ab`` maps coordinates in ``b`` to ``a``
-(``p_a = mat_ab p_b``); ``[v x]`` is the skew matrix of ``v`` (:func:`mcstudy.rotation.skew`).
+(``p_a = mat_ab p_b``); ``[v x]`` is the skew matrix of ``v`` (:func:`mcstudy.physics.rotation.skew`).
 
-States, in this order (:data:`mcstudy.errormodel.LAYOUT` owns labels, slices, units):
+States, in this order (:data:`mcstudy.model.errormodel.LAYOUT` owns labels, slices, units):
 ``beta_1..3`` (rad), ``gamma_11..gamma_33`` (row-major, 1), ``nu_1..3`` (gyro drift),
 ``rho_1..3`` (debalance), ``delta_1, delta_2`` (1), ``df_1, df_2`` (accelerometer zero
 offsets), ``alpha`` (rad).
@@ -23,7 +23,7 @@ offsets), ``alpha`` (rad).
 Units: SI everywhere inside (rad, s, m/s^2, rad/s). Scenario files, tables, JSON and
 reports use the units named in their keys or columns (``rate_deg_per_h``,
 ``accel_bias_mgal``, ...); :mod:`mcstudy.units` holds every conversion constant, and
-conversion happens once, at the edges (:mod:`mcstudy.scenario`, :mod:`mcstudy.cli`,
+conversion happens once, at the edges (:mod:`mcstudy.io`, :mod:`mcstudy.cli`,
 :mod:`mcstudy.report`). White noise is given as a root-PSD; the per-sample standard
 deviation is ``root_psd / sqrt(step_s)``.
 
@@ -35,12 +35,13 @@ Time grid: ``t_k = k * step_s``, k = 0..N. Filter step k predicts from ``t_{k-1}
 Randomness: functions that draw take a ``numpy.random.Generator``; nothing uses the
 global numpy state.
 
-Layers (imports point one way, down this list; import-linter checks it):
-physics (``units``, ``rotation``, ``earth``) -> model (``program``, ``errormodel``,
-``loop``) -> simulation (``truth``, ``rng``) -> estimation (``kalman``, ``covariance``,
-``estimators``) -> studies (``consistency``, ``montecarlo``, ``observability``,
-``flight``, ``closedloop``, ``sweep``, ``design``) -> edges (``scenario``, ``report``,
-``cli``, ``bench``). ``kalman`` is pure linear algebra.
+Layers (subpackages; imports point one way, down this list; import-linter checks it):
+``cli`` (and ``bench``) -> ``report`` -> ``plotting`` -> ``studies`` (montecarlo,
+observability, flight, schemes, sweep, design) -> ``estimation`` (kalman, covariance,
+estimators, consistency) -> ``sim`` (rng, truth, navigation) -> ``io`` (scenario files)
+-> ``model`` (program, errormodel, flight error model) -> ``physics`` (rotation, earth)
+-> ``config`` (every section as a dataclass) -> ``units``. ``estimation.kalman`` is pure
+linear algebra.
 """
 
 __version__ = "0.1.0"

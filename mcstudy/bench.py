@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .covariance import analyze, normalized_model
-from .kalman import covariance_pass, joseph_loop_dense
-from .scenario import load_scenario
+from mcstudy.estimation.covariance import analyze, normalized_model
+from mcstudy.estimation.kalman import covariance_pass, joseph_loop_dense
+from mcstudy.io.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -67,9 +67,9 @@ def bench_montecarlo(scenario, seeds=1000, jobs=2, baseline_seeds=2):
 
     from filterpy.kalman import KalmanFilter
 
-    from .montecarlo import run_montecarlo
-    from .rng import draw_seed
-    from .truth import simulate_nonlinear_reference, truth_inputs
+    from mcstudy.sim.rng import draw_seed
+    from mcstudy.sim.truth import simulate_nonlinear_reference, truth_inputs
+    from mcstudy.studies.montecarlo import run_montecarlo
 
     cfg = scenario.montecarlo
     run_montecarlo(scenario, replace(cfg, seeds=4, chunk_size=2), jobs=1)  # compile/load
@@ -124,8 +124,7 @@ def bench_montecarlo(scenario, seeds=1000, jobs=2, baseline_seeds=2):
 
 def bench_sweep(scenario, jobs=2):
     """A 6 x 3 grid (tilt x segments) of covariance and flight analyses, no cache."""
-    from .scenario import sweep_grid
-    from .sweep import run_sweep
+    from mcstudy.studies.sweep import run_sweep, sweep_grid
     axes, points = sweep_grid(scenario.source, [5, 10, 20, 30, 45, 60], [1, 2, 3])
     t0 = time.perf_counter()
     run_sweep(axes, points, jobs=jobs)

@@ -14,3 +14,6 @@ G0 = 9.80665  #: standard gravity in m/s^2, used only for the unit (deg/h)/g
 DEG_PER_H_PER_G = DEG_PER_H / G0  #: one (deg/h)/g in (rad/s)/(m/s^2)
 MGAL_PER_RTHZ = MGAL  #: one mGal/sqrt(Hz) in (m/s^2)/sqrt(Hz)
 KM = 1000.0  #: one km in m
+
+#: Physical constants used as defaults (SI).
+EARTH_RATE = 7.292115e-5  #: rad/s, Earth's sidereal rotation rate (WGS-84)

@@ -6,10 +6,8 @@ import numpy as np
 import pytest
 
 from mcstudy import units
-from mcstudy.earth import Site
-from mcstudy.errormodel import Prior, Sensors
-from mcstudy.program import Program, Segment
-from mcstudy.scenario import load_scenario
+from mcstudy.config.scenario import Program, Segment, Sensors, Site
+from mcstudy.io.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 

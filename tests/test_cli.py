@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from mcstudy.errormodel import LAYOUT
-from mcstudy.scenario import load_scenario
+from mcstudy.io.scenario import load_scenario
+from mcstudy.model.errormodel import LAYOUT
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = "scenarios/paper.toml"

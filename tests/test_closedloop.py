@@ -8,18 +8,21 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from mcstudy.closedloop import linearization_residual, with_scheme, with_small_tilts
-from mcstudy.covariance import normalized_model
-from mcstudy.estimators import grid_steps, prepare_linear, run_linear
-from mcstudy.loop import LoopConfig
-from mcstudy.montecarlo import run_montecarlo, summary_dict
-from mcstudy.program import max_tilt_rad
-from mcstudy.rng import draw_batch
-from mcstudy.scenario import load_scenario
-from mcstudy.truth import simulate_nonlinear, truth_inputs
-
 from conftest import ROOT
+
+from mcstudy.config.scenario import LoopConfig
+from mcstudy.estimation.covariance import normalized_model
+from mcstudy.estimation.estimators import grid_steps, prepare_linear, run_linear
+from mcstudy.io.scenario import load_scenario
+from mcstudy.model.program import max_tilt_rad
+from mcstudy.sim.rng import draw_batch
+from mcstudy.sim.truth import simulate_nonlinear, truth_inputs
+from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
+from mcstudy.studies.schemes import (
+    linearization_residual,
+    with_scheme,
+    with_small_tilts,
+)
 
 
 @pytest.fixture(scope="module")

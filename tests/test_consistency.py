@@ -4,8 +4,14 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mcstudy.consistency import (anees_band, binomial_interval, group_nees, nees,
-                                 rms_ratio_interval, verdict)
+from mcstudy.estimation.consistency import (
+    anees_band,
+    binomial_interval,
+    group_nees,
+    nees,
+    rms_ratio_interval,
+    verdict,
+)
 
 
 def test_nees_is_mahalanobis_distance():

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from mcstudy.covariance import analyze, normalized_model
-from mcstudy.errormodel import LAYOUT
-from mcstudy.kalman import information_posterior
+from mcstudy.estimation.covariance import analyze, normalized_model
+from mcstudy.estimation.kalman import information_posterior
+from mcstudy.model.errormodel import LAYOUT
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from mcstudy import units
-from mcstudy.design import Constraints, block_program, random_blocks, search
-from mcstudy.program import max_tilt_rad, model_attitude, tilt_rad
+from mcstudy.model.program import max_tilt_rad, model_attitude, tilt_rad
+from mcstudy.studies.design import Constraints, block_program, random_blocks, search
 
 
 @pytest.fixture(scope="module")

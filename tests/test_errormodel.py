@@ -5,9 +5,17 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from mcstudy import units
-from mcstudy.errormodel import (LAYOUT, continuous_matrix, discretize, measurement_matrix,
-                                params_to_si, params_to_user, step_times)
-from mcstudy.program import Program, Segment, commanded
+from mcstudy.config.scenario import Program, Segment
+from mcstudy.model.errormodel import (
+    LAYOUT,
+    continuous_matrix,
+    discretize,
+    measurement_matrix,
+    params_to_si,
+    params_to_user,
+    step_times,
+)
+from mcstudy.model.program import commanded
 
 LABELS = (["beta_1", "beta_2", "beta_3"]
           + [f"gamma_{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)]

@@ -5,10 +5,15 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
-from mcstudy.covariance import analyze, normalized_model
-from mcstudy.estimators import grid_steps, prepare_linear, run_iterated, run_linear
-from mcstudy.rng import draw_batch
-from mcstudy.truth import simulate_nonlinear, truth_inputs
+from mcstudy.estimation.covariance import analyze, normalized_model
+from mcstudy.estimation.estimators import (
+    grid_steps,
+    prepare_linear,
+    run_iterated,
+    run_linear,
+)
+from mcstudy.sim.rng import draw_batch
+from mcstudy.sim.truth import simulate_nonlinear, truth_inputs
 
 
 @pytest.fixture(scope="module")

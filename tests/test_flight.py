@@ -7,14 +7,21 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from mcstudy.earth import Site
-from mcstudy.flight import (EARTH_RADIUS_M, N_NAV, FlightConfig, end_to_end, flight_model,
-                            gyrocompass_map, initial_covariance, scenario_flight,
-                            simulate_navigation, system_matrix, trajectory, validate)
-from mcstudy.montecarlo import run_montecarlo
-
 from conftest import ROOT
+
+from mcstudy.config.scenario import FlightConfig, Site
+from mcstudy.model.flight import (
+    N_NAV,
+    flight_model,
+    gyrocompass_map,
+    initial_covariance,
+    system_matrix,
+    trajectory,
+)
+from mcstudy.physics.earth import EARTH_RADIUS_M
+from mcstudy.sim.navigation import simulate_navigation
+from mcstudy.studies.flight import end_to_end, scenario_flight, validate
+from mcstudy.studies.montecarlo import run_montecarlo
 
 STILL = FlightConfig(speed_m_per_s=0.0, duration_h=1.0)
 
@@ -100,7 +107,7 @@ def test_initial_covariances(paper):
 def test_end_to_end_rms_matches_the_covariance_prediction():
     """The consistent estimator's seeds, flown with their own residual errors, give an
     RMS whose 95 % interval contains the covariance prediction."""
-    from mcstudy.scenario import load_scenario
+    from mcstudy.io.scenario import load_scenario
     ci = load_scenario(ROOT / "scenarios" / "ci-consistency.toml")
     ci = replace(ci, flight=FlightConfig())
     r = run_montecarlo(ci, replace(ci.montecarlo, seeds=120), jobs=2)

@@ -6,9 +6,14 @@ from filterpy.kalman import KalmanFilter
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mcstudy.covariance import normalized_model
-from mcstudy.kalman import (NumericalHealthError, covariance_pass, cumulative_transition,
-                            information_posterior, joseph_loop_dense)
+from mcstudy.estimation.covariance import normalized_model
+from mcstudy.estimation.kalman import (
+    NumericalHealthError,
+    covariance_pass,
+    cumulative_transition,
+    information_posterior,
+    joseph_loop_dense,
+)
 
 
 @pytest.fixture(scope="module")

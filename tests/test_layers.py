@@ -15,5 +15,5 @@ def test_imports_point_one_way():
 
 
 def test_kalman_is_pure_linear_algebra():
-    src = (ROOT / "mcstudy" / "kalman.py").read_text()
+    src = (ROOT / "mcstudy" / "estimation" / "kalman.py").read_text()
     assert "from ." not in src and "import mcstudy" not in src

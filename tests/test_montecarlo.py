@@ -7,12 +7,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from mcstudy.consistency import anees_band
-from mcstudy.montecarlo import chunks, run_chunk, run_montecarlo, summary_dict
-from mcstudy.scenario import load_scenario
-
 from conftest import ROOT
+
+from mcstudy.estimation.consistency import anees_band
+from mcstudy.io.scenario import load_scenario
+from mcstudy.studies.montecarlo import chunks, run_chunk, run_montecarlo, summary_dict
 
 SMALL = """
 schema_version = 1
@@ -174,7 +173,7 @@ def test_consistency_verdict_is_not_one_lucky_seed(ci, truth, estimator):
 def test_paper_scenario_iterated_is_consistent_at_the_covariance_sigmas(paper):
     """The paper scenario at its default 200 seeds: the relinearizing estimator is
     consistent and its sigmas are the covariance analysis' (within 1 %)."""
-    from mcstudy.covariance import analyze
+    from mcstudy.estimation.covariance import analyze
     r = run_montecarlo(paper, replace(paper.montecarlo, estimators=("iterated",)), jobs=2)
     s = r.estimators["iterated"]
     assert s.consistent, (s.anees_final, s.band())

@@ -6,16 +6,23 @@ import sys
 
 import numpy as np
 import pytest
-
-from mcstudy.covariance import normalized_model
-from mcstudy.errormodel import LAYOUT
-from mcstudy.kalman import covariance_pass, information_matrix
-from mcstudy.observability import (analyze_observability, earth_rate_off, first_below,
-                                   format_terms, information_directions, null_space_basis,
-                                   sparse_basis, stationary_baseline, verdict_of)
-from mcstudy.program import Program, Segment
-
 from conftest import ROOT
+
+from mcstudy.config.scenario import Program, Segment
+from mcstudy.estimation.covariance import normalized_model
+from mcstudy.estimation.kalman import covariance_pass, information_matrix
+from mcstudy.model.errormodel import LAYOUT
+from mcstudy.studies.observability import (
+    analyze_observability,
+    earth_rate_off,
+    first_below,
+    format_terms,
+    information_directions,
+    null_space_basis,
+    sparse_basis,
+    stationary_baseline,
+    verdict_of,
+)
 
 
 def test_hand_made_system_with_a_sum_null_space():
@@ -108,7 +115,7 @@ def test_error_budget_splits_the_variance(paper):
 
 def test_error_budget_noise_share_by_direct_propagation(site, sensors, prior, short_program):
     """Noise share = covariance propagated from zero prior with the same gains."""
-    from mcstudy.observability import error_budget
+    from mcstudy.studies.observability import error_budget
     m = normalized_model(site, sensors, prior, short_program)
     cp = covariance_pass(m.phi_dyn, m.h, m.r, np.eye(23))
     budget = error_budget(m, cp.gains, cp.p_final)

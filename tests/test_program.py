@@ -4,9 +4,16 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from mcstudy import units
-from mcstudy.program import (Program, Segment, commanded, earth_attitude, max_tilt_rad,
-                             model_attitude, segment_index, tilt_rad)
-from mcstudy.rotation import skew
+from mcstudy.config.scenario import Program, Segment
+from mcstudy.model.program import (
+    commanded,
+    earth_attitude,
+    max_tilt_rad,
+    model_attitude,
+    segment_index,
+    tilt_rad,
+)
+from mcstudy.physics.rotation import skew
 
 
 def _integrate_L(program, t_eval):

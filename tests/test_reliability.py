@@ -2,7 +2,6 @@
 against a changed scenario, divergence counts, and the Dask backend."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -11,14 +10,17 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-import mcstudy.montecarlo as mc
-from mcstudy.cli import main
-from mcstudy.montecarlo import (CheckpointMismatch, MonteCarloIncomplete, run_montecarlo,
-                                summary_dict)
-from mcstudy.scenario import load_scenario
-
 from conftest import ROOT
+
+import mcstudy.studies.montecarlo as mc
+from mcstudy.cli.main import main
+from mcstudy.io.scenario import load_scenario
+from mcstudy.studies.montecarlo import (
+    CheckpointMismatch,
+    MonteCarloIncomplete,
+    run_montecarlo,
+    summary_dict,
+)
 
 CI = ROOT / "scenarios" / "ci-consistency.toml"
 PAPER_TEXT = (ROOT / "scenarios" / "paper.toml").read_text()

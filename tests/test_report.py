@@ -17,9 +17,10 @@ from pathlib import Path
 
 import pytest
 
-from mcstudy import report
-from mcstudy.errormodel import LAYOUT
-from mcstudy.scenario import ScenarioError, load_scenario
+import mcstudy.report.core as report
+from mcstudy.config.scenario import ScenarioError
+from mcstudy.io.scenario import load_scenario
+from mcstudy.model.errormodel import LAYOUT
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from mcstudy.rng import draw_batch, draw_seed, seed_generator
+from mcstudy.sim.rng import draw_batch, draw_seed, seed_generator
 
 
 def test_children_are_reproducible_and_distinct():

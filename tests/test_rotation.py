@@ -7,7 +7,14 @@ from hypothesis.extra.numpy import arrays
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
-from mcstudy.rotation import exp_so3, frame_rotation, log_so3, orthonormalize, skew, vee
+from mcstudy.physics.rotation import (
+    exp_so3,
+    frame_rotation,
+    log_so3,
+    orthonormalize,
+    skew,
+    vee,
+)
 
 finite = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False)
 vec3 = arrays(np.float64, 3, elements=finite)

@@ -10,19 +10,19 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mcstudy import units
-from mcstudy.earth import normal_gravity
-from mcstudy.errormodel import LAYOUT
-from mcstudy.scenario import (
+from mcstudy.config.scenario import ScenarioError
+from mcstudy.io.scenario import (
     OTHER_SECTIONS,
     PRIOR_KEYS,
     SEGMENT_KEYS,
     SENSOR_KEYS,
     SITE_KEYS,
     TOP_KEYS,
-    ScenarioError,
     load_scenario,
     parse_scenario,
 )
+from mcstudy.model.errormodel import LAYOUT
+from mcstudy.physics.earth import normal_gravity
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper.toml"

@@ -6,13 +6,19 @@ import sys
 
 import numpy as np
 import pytest
-
-import mcstudy.sweep as sweep_mod
-from mcstudy.program import max_tilt_rad
-from mcstudy.scenario import ScenarioError, sweep_grid
-from mcstudy.sweep import first_segments, run_sweep, sweep_frame, tilting, with_max_tilt
-
 from conftest import ROOT
+
+import mcstudy.studies.sweep as sweep_mod
+from mcstudy.config.scenario import ScenarioError
+from mcstudy.model.program import max_tilt_rad
+from mcstudy.studies.sweep import (
+    first_segments,
+    run_sweep,
+    sweep_frame,
+    sweep_grid,
+    tilting,
+    with_max_tilt,
+)
 
 PAPER = ROOT / "scenarios" / "paper.toml"
 

@@ -4,10 +4,15 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from mcstudy.errormodel import BETA, DELTA, DF, GAMMA, NU, RHO, ALPHA, discretize
-from mcstudy.program import commanded
-from mcstudy.rotation import exp_so3, log_so3, skew
-from mcstudy.truth import draw_parameters, simulate_linear, simulate_nonlinear, truth_inputs
+from mcstudy.model.errormodel import ALPHA, BETA, DELTA, DF, GAMMA, NU, RHO, discretize
+from mcstudy.model.program import commanded
+from mcstudy.physics.rotation import exp_so3, log_so3, skew
+from mcstudy.sim.truth import (
+    draw_parameters,
+    simulate_linear,
+    simulate_nonlinear,
+    truth_inputs,
+)
 
 
 def _reference_truth(program, site, params, times):
@@ -133,7 +138,7 @@ def test_each_parameter_column_matches_finite_differences(short_program, site, p
 
 
 def test_compiled_kernel_equals_numpy_reference(paper):
-    from mcstudy.truth import simulate_nonlinear_reference
+    from mcstudy.sim.truth import simulate_nonlinear_reference
     ti = truth_inputs(paper.site, paper.program, 1.0)
     n = len(ti.times_s) - 1
     rng = np.random.default_rng(2)

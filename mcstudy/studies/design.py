@@ -18,8 +18,9 @@ import numpy as np
 from joblib import Parallel, delayed
 from scipy.optimize import minimize
 
-from . import units
-from .program import Program, Segment, max_tilt_rad, model_attitude, tilt_rad
+from mcstudy import units
+from mcstudy.config.scenario import Program, Segment
+from mcstudy.model.program import max_tilt_rad, model_attitude, tilt_rad
 
 LEVEL_TOL_RAD = 1e-6  #: a program "ends level" when its final tilt is below this
 
@@ -113,7 +114,7 @@ def random_blocks(rng, c, n_blocks):
 
 def objective(scenario):
     """Calibrated 1-h flight RMS, km (the covariance analysis)."""
-    from .flight import scenario_flight
+    from mcstudy.studies.flight import scenario_flight
     fr, _ = scenario_flight(scenario)
     return float(fr.calibrated.rms_position_m[-1] / units.KM)
 

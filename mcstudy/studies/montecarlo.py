@@ -20,15 +20,26 @@ from pathlib import Path
 import numpy as np
 from joblib import Parallel, delayed, parallel_config
 
-from . import __version__
-from .consistency import anees_band, group_nees, nees, rms_ratio_interval, verdict
-from .covariance import normalized_model
-from .errormodel import LAYOUT
-from .estimators import ESTIMATORS, grid_steps, prepare_linear, run_iterated, run_linear
-from .rng import draw_batch
-from .truth import simulate_linear, simulate_nonlinear, truth_inputs
+from mcstudy import __version__
+from mcstudy.config.scenario import MonteCarloConfig
+from mcstudy.estimation.consistency import (
+    anees_band,
+    group_nees,
+    nees,
+    rms_ratio_interval,
+    verdict,
+)
+from mcstudy.estimation.covariance import normalized_model
+from mcstudy.estimation.estimators import (
+    grid_steps,
+    prepare_linear,
+    run_iterated,
+    run_linear,
+)
+from mcstudy.model.errormodel import LAYOUT
+from mcstudy.sim.rng import draw_batch
+from mcstudy.sim.truth import simulate_linear, simulate_nonlinear, truth_inputs
 
-TRUTHS = ("nonlinear", "linear")
 #: a seed diverged when its final NEES exceeds the chi-square quantile of this
 #: probability for 23 degrees of freedom (a false alarm rate of 1e-12 per seed when the
 #: estimator is consistent), or when its estimate is non-finite or did not converge
@@ -36,46 +47,6 @@ DIVERGENCE_PROBABILITY = 1.0 - 1e-12
 GROUP_SLICES = tuple(LAYOUT.group_slices[g] for g in LAYOUT.groups)
 
 
-@dataclass(frozen=True)
-class MonteCarloConfig:
-    """Settings of a Monte Carlo run (the ``[montecarlo]`` section of a scenario).
-
-    Attributes
-    ----------
-    seeds : int
-        Number of seeds (indices 0..seeds-1).
-    master_seed : int
-    estimators : tuple of str
-        Names from :data:`mcstudy.estimators.ESTIMATORS`.
-    truth : str
-        ``"nonlinear"`` (the real platform) or ``"linear"`` (the filter model itself).
-    grid_every_s : float
-        Interval of the time grid of the statistics, s (the final time is always on it).
-    chunk_size : int
-        Seeds per unit of work.
-    expect_consistent : tuple of str or None
-        Estimators ``mcstudy check`` requires to be consistent; None: the estimator whose
-        model matches the truth (``iterated`` for the nonlinear truth, ``linear`` for the
-        linear one), among those run.
-    max_iterations : int
-        Iteration limit of the ``iterated`` estimator.
-    """
-
-    seeds: int = 200
-    master_seed: int = 20091
-    estimators: tuple = ("linear", "iterated")
-    truth: str = "nonlinear"
-    grid_every_s: float = 60.0
-    chunk_size: int = 20
-    expect_consistent: tuple = None
-    max_iterations: int = 8
-
-    def expected(self):
-        """Estimators expected to be consistent."""
-        if self.expect_consistent is not None:
-            return tuple(e for e in self.expect_consistent if e in self.estimators)
-        match = "iterated" if self.truth == "nonlinear" else "linear"
-        return tuple(e for e in self.estimators if e == match)
 
 
 @dataclass(frozen=True)

@@ -27,9 +27,9 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .errormodel import ALPHA, BETA, DELTA, DF, GAMMA, NU, RHO, step_times
-from .program import commanded, earth_attitude
-from .rotation import exp_so3, log_so3
+from mcstudy.model.errormodel import ALPHA, BETA, DELTA, DF, GAMMA, NU, RHO, step_times
+from mcstudy.model.program import commanded, earth_attitude
+from mcstudy.physics.rotation import exp_so3, log_so3
 
 _GAUSS2 = 0.5 * (1.0 + np.array([-1.0, 1.0]) / np.sqrt(3.0))  # node positions in a step
 

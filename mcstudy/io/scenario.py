@@ -6,24 +6,35 @@ naming the file, the section and the key (see :func:`load_scenario`).
 """
 
 import difflib
-import hashlib
-import json
 import math
 import tomllib
 import unicodedata
-from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import units
-from .earth import EARTH_RATE, Site, normal_gravity
-from .errormodel import LAYOUT, Prior, Sensors
-from .estimators import ESTIMATORS
-from .flight import ATTITUDES_CAL, ATTITUDES_UNCAL, AZIMUTHS, FlightConfig
-from .loop import AZIMUTH_MODES, SCHEMES, LoopConfig
-from .montecarlo import TRUTHS, MonteCarloConfig
-from .program import Program, Segment
-
-SCHEMA_VERSION = 1
+from mcstudy import units
+from mcstudy.config.scenario import (
+    ATTITUDES_CAL,
+    ATTITUDES_UNCAL,
+    AZIMUTH_MODES,
+    AZIMUTHS,
+    ESTIMATORS,
+    SCHEMA_VERSION,
+    SCHEMES,
+    TRUTHS,
+    FlightConfig,
+    LoopConfig,
+    MonteCarloConfig,
+    Prior,
+    Program,
+    Scenario,
+    ScenarioError,
+    Segment,
+    Sensors,
+    Site,
+)
+from mcstudy.model.errormodel import LAYOUT
+from mcstudy.physics.earth import normal_gravity
+from mcstudy.units import EARTH_RATE
 
 #: Paper defaults of the prior, in scenario-file units: key -> (value, number of axes).
 PRIOR_KEYS = {
@@ -52,61 +63,8 @@ OTHER_SECTIONS = ("sweep", "design", "report")
 AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
 
-class ScenarioError(ValueError):
-    """A scenario file is invalid; the message is one line naming file, section and key."""
 
 
-@dataclass(frozen=True)
-class Scenario:
-    """A loaded scenario, in SI.
-
-    Attributes
-    ----------
-    name, description : str
-    site : mcstudy.earth.Site
-    sensors : mcstudy.errormodel.Sensors
-    prior : mcstudy.errormodel.Prior
-    program : mcstudy.program.Program
-    montecarlo : mcstudy.montecarlo.MonteCarloConfig
-        Settings of Monte Carlo runs (defaults when the section is absent).
-    flight : mcstudy.flight.FlightConfig or None
-        The flight check (None when the scenario has no ``[flight]`` section).
-    calibration : mcstudy.loop.LoopConfig
-        The calibration scheme (open loop unless ``[calibration]`` says otherwise).
-    sections : dict
-        The other sections (``montecarlo``, ``flight``, ...) as parsed, not yet validated.
-    source : str
-        Path of the file it was read from ('' when built in code).
-    """
-
-    name: str
-    description: str
-    site: Site
-    sensors: Sensors
-    prior: Prior
-    program: Program
-    montecarlo: MonteCarloConfig = MonteCarloConfig()
-    flight: FlightConfig = None
-    calibration: LoopConfig = LoopConfig()
-    sections: dict = field(default_factory=dict)
-    source: str = ""
-
-    @property
-    def hash(self):
-        """SHA-256 of the physical content (not of names, comments or formatting)."""
-        content = {
-            "site": [self.site.latitude_rad, self.site.gravity_m_per_s2,
-                     self.site.earth_rate_rad_per_s],
-            "sensors": [self.sensors.step_s, self.sensors.accel_noise_m_per_s2_per_rthz],
-            "prior": list(self.prior.sd),
-            "program": [[list(s.rate_rad_per_s), s.duration_s] for s in self.program.segments],
-            "montecarlo": repr(self.montecarlo),
-            "flight": repr(self.flight),
-            "calibration": repr(self.calibration),
-            "sections": self.sections,
-        }
-        text = json.dumps(content, sort_keys=True, default=repr)
-        return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _hint(key, allowed):
@@ -489,47 +447,3 @@ def replace_source(scenario, source):
     return replace(scenario, source=source)
 
 
-def sweep_grid(path, tilts=None, segments=None, sets=()):
-    """Build the grid of a sweep: every combination of the axes, as scenarios.
-
-    ``sets`` are ``(key, values)`` pairs applied to the file's document before it is
-    validated (so a bad value gets the usual one-line error); then the tilt (the tilting
-    segments' rates scaled to reach each maximum tilt) and the segment count (the first
-    k segments, then a stationary hold) are applied to the program.
-    """
-    import copy
-    import itertools
-    from dataclasses import replace as dreplace
-
-    from .sweep import SweepPoint, first_segments, with_max_tilt
-    doc = load_document(path)
-    axes = {}
-    for key, values in sets:
-        axes[key] = values
-    if tilts:
-        axes["tilt_deg"] = tilts
-    if segments:
-        axes["segments"] = segments
-    if not axes:
-        raise ScenarioError(f"{path}: sweep: give at least one of --tilt-deg, --segments, --set")
-    points = []
-    tilted = {}                        # (scenario hash, tilt) -> program: one root-find each
-    for combo in itertools.product(*axes.values()):
-        values = dict(zip(axes, combo))
-        d = copy.deepcopy(doc)
-        for key, _ in sets:
-            set_value(d, key, values[key])
-        sc = parse_scenario(d, str(path))
-        prog = sc.program
-        try:
-            if "tilt_deg" in values:
-                key = (sc.hash, values["tilt_deg"])
-                if key not in tilted:
-                    tilted[key] = with_max_tilt(prog, math.radians(values["tilt_deg"]))
-                prog = tilted[key]
-            if "segments" in values:
-                prog = first_segments(prog, int(values["segments"]))
-        except ValueError as e:
-            raise ScenarioError(f"{path}: [program] sweep {values}: {e}") from None
-        points.append(SweepPoint(values, dreplace(sc, program=prog)))
-    return axes, points

@@ -29,10 +29,14 @@ import control
 import numpy as np
 import scipy.linalg
 
-from .consistency import rms_ratio_interval
-from .covariance import analyze, normalized_model
-from .errormodel import LAYOUT, continuous_matrix, measurement_matrix
-from .kalman import covariance_pass, error_transition, information_matrix
+from mcstudy.estimation.consistency import rms_ratio_interval
+from mcstudy.estimation.covariance import analyze, normalized_model
+from mcstudy.estimation.kalman import (
+    covariance_pass,
+    error_transition,
+    information_matrix,
+)
+from mcstudy.model.errormodel import LAYOUT, continuous_matrix, measurement_matrix
 
 THRESHOLDS = (0.5, 0.9)          #: ratio limits of "estimated" and "partly"
 VERDICTS = ("estimated", "partly", "not estimated")

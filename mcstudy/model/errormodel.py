@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import units
-from .program import commanded, earth_attitude
-from .rotation import skew
+from mcstudy import units
+from mcstudy.model.program import commanded, earth_attitude
+from mcstudy.physics.rotation import skew
 
 GROUPS = (
     # name, size, SI unit, scenario-file unit, scenario unit in SI
@@ -105,22 +105,6 @@ N_FORCED = 15  #: Gamma, nu, rho: the constant states that drive beta, right aft
 BETA, GAMMA, NU, RHO, DELTA, DF, ALPHA = (LAYOUT.group_slices[g] for g in LAYOUT.groups)
 
 
-@dataclass(frozen=True)
-class Prior:
-    """Independent zero-mean prior of the 23 parameters.
-
-    Attributes
-    ----------
-    sd : tuple of 23 floats
-        One-sigma values in SI, state order.
-    """
-
-    sd: tuple
-
-    @property
-    def sd_si(self):
-        """Prior one-sigma in SI, shape (23,)."""
-        return np.asarray(self.sd, dtype=float)
 
 
 def forcing_matrix(w_y, f_y):
@@ -275,27 +259,3 @@ def params_to_si(x_user):
     return np.asarray(x_user) * LAYOUT.to_si
 
 
-@dataclass(frozen=True)
-class Sensors:
-    """Sampling and accelerometer noise.
-
-    Attributes
-    ----------
-    step_s : float
-        Filter step and accelerometer sampling interval, s.
-    accel_noise_m_per_s2_per_rthz : float
-        White-noise root-PSD of each accelerometer, (m/s^2)/sqrt(Hz).
-    """
-
-    step_s: float
-    accel_noise_m_per_s2_per_rthz: float
-
-    @property
-    def noise_sd_m_per_s2(self):
-        """Per-sample noise standard deviation, m/s^2 (root-PSD / sqrt(step))."""
-        return self.accel_noise_m_per_s2_per_rthz / np.sqrt(self.step_s)
-
-    @property
-    def noise_var(self):
-        """Per-sample noise variance of both accelerometers, (m/s^2)^2, shape (2,)."""
-        return np.full(2, self.noise_sd_m_per_s2**2)

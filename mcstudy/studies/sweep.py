@@ -8,6 +8,7 @@ an interrupted or extended sweep recomputes only what is missing.
 """
 
 import json
+import math
 import os
 import tempfile
 from dataclasses import dataclass, replace
@@ -17,11 +18,13 @@ import numpy as np
 from joblib import Parallel, delayed
 from scipy.optimize import brentq
 
-from . import __version__, units
-from .covariance import analyze
-from .errormodel import LAYOUT
-from .flight import scenario_flight
-from .program import Program, Segment, max_tilt_rad
+from mcstudy import __version__, units
+from mcstudy.config.scenario import Program, ScenarioError, Segment
+from mcstudy.estimation.covariance import analyze
+from mcstudy.io.scenario import load_document, parse_scenario, set_value
+from mcstudy.model.errormodel import LAYOUT
+from mcstudy.model.program import max_tilt_rad
+from mcstudy.studies.flight import scenario_flight
 
 
 def tilting(segment):
@@ -80,7 +83,7 @@ def evaluate_point(scenario, seeds=None):
 
     Returns a JSON-ready dict (km, deg, s).
     """
-    from .program import model_attitude, tilt_rad
+    from mcstudy.model.program import model_attitude, tilt_rad
     ca = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
     fr, L_end = scenario_flight(scenario, covariance=ca)
     out = {"max_tilt_deg": float(np.degrees(ca.max_tilt_rad)), "duration_s": ca.duration_s,
@@ -91,7 +94,7 @@ def evaluate_point(scenario, seeds=None):
            "end_tilt_deg": float(np.degrees(tilt_rad(model_attitude(
                scenario.program, [scenario.program.duration_s]))[0]))}
     if seeds:
-        from .montecarlo import run_montecarlo, summary_dict
+        from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
         doc = summary_dict(run_montecarlo(scenario, replace(scenario.montecarlo, seeds=seeds)))
         out["montecarlo"] = {n: {"anees": e["anees"], "anees_band": e["anees_band"],
                                  "consistent": e["consistent"]}
@@ -190,3 +193,50 @@ def sweep_frame(result):
             rows.append({**base, "label": lbl, "group": LAYOUT.group_of(lbl),
                          "ratio": p["ratios"][lbl]})
     return pd.DataFrame(rows)
+
+
+def sweep_grid(path, tilts=None, segments=None, sets=()):
+    """Build the grid of a sweep: every combination of the axes, as scenarios.
+
+    ``sets`` are ``(key, values)`` pairs applied to the file's document before it is
+    validated (so a bad value gets the usual one-line error); then the tilt (the tilting
+    segments' rates scaled to reach each maximum tilt) and the segment count (the first
+    k segments, then a stationary hold) are applied to the program.
+    """
+    import copy
+    import itertools
+    from dataclasses import replace as dreplace
+
+    from mcstudy.studies.sweep import SweepPoint, first_segments, with_max_tilt
+    doc = load_document(path)
+    axes = {}
+    for key, values in sets:
+        axes[key] = values
+    if tilts:
+        axes["tilt_deg"] = tilts
+    if segments:
+        axes["segments"] = segments
+    if not axes:
+        raise ScenarioError(f"{path}: sweep: give at least one of --tilt-deg, --segments, --set")
+    points = []
+    tilted = {}                        # (scenario hash, tilt) -> program: one root-find each
+    for combo in itertools.product(*axes.values()):
+        values = dict(zip(axes, combo))
+        d = copy.deepcopy(doc)
+        for key, _ in sets:
+            set_value(d, key, values[key])
+        sc = parse_scenario(d, str(path))
+        prog = sc.program
+        try:
+            if "tilt_deg" in values:
+                key = (sc.hash, values["tilt_deg"])
+                if key not in tilted:
+                    tilted[key] = with_max_tilt(prog, math.radians(values["tilt_deg"]))
+                prog = tilted[key]
+            if "segments" in values:
+                prog = first_segments(prog, int(values["segments"]))
+        except ValueError as e:
+            raise ScenarioError(f"{path}: [program] sweep {values}: {e}") from None
+        points.append(SweepPoint(values, dreplace(sc, program=prog)))
+    return axes, points
+

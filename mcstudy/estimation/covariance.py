@@ -9,9 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errormodel import LAYOUT, N_DYN, discretize
-from .kalman import covariance_pass
-from .program import max_tilt_rad
+from mcstudy.estimation.kalman import covariance_pass
+from mcstudy.model.errormodel import LAYOUT, N_DYN, discretize
+from mcstudy.model.program import max_tilt_rad
 
 
 @dataclass(frozen=True)

@@ -30,12 +30,16 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .errormodel import LAYOUT, N_DYN
-from .kalman import covariance_pass
-from .truth import (attitude_step, exp_neg_into, gyro_matrix_into, log_into,
-                    predict_dynamic_into, step_workspace)
-
-ESTIMATORS = ("linear", "iterated")
+from mcstudy.estimation.kalman import covariance_pass
+from mcstudy.model.errormodel import LAYOUT, N_DYN
+from mcstudy.sim.truth import (
+    attitude_step,
+    exp_neg_into,
+    gyro_matrix_into,
+    log_into,
+    predict_dynamic_into,
+    step_workspace,
+)
 
 
 @dataclass(frozen=True)

@@ -15,12 +15,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from . import units
-from .covariance import analyze, normalized_model
-from .errormodel import LAYOUT, N_DYN
-from .montecarlo import run_montecarlo, summary_dict
-from .rng import draw_batch
-from .truth import simulate_nonlinear, truth_inputs
+from mcstudy import units
+from mcstudy.estimation.covariance import analyze, normalized_model
+from mcstudy.model.errormodel import LAYOUT, N_DYN
+from mcstudy.sim.rng import draw_batch
+from mcstudy.sim.truth import simulate_nonlinear, truth_inputs
+from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
 
 SMALL_TILT_RAD = 1e-4  #: prior sigma of the initial tilts in the "small initial tilts" case
 

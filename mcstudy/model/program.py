@@ -6,49 +6,10 @@ the commanded rate of ``y`` relative to ``x`` in ``y`` axes, constant within a s
 ``W_y = W0 + L omega_x`` and the specific force in ``y`` axes ``f_y = L f_x``.
 """
 
-from dataclasses import dataclass
 
 import numpy as np
 
-from .rotation import exp_so3, frame_rotation
-
-
-@dataclass(frozen=True)
-class Segment:
-    """One program segment.
-
-    Attributes
-    ----------
-    rate_rad_per_s : tuple of 3 floats
-        Commanded rate ``W0`` of frame ``y`` relative to ``x``, in ``y`` axes, rad/s.
-    duration_s : float
-        Duration, s.
-    """
-
-    rate_rad_per_s: tuple
-    duration_s: float
-
-
-@dataclass(frozen=True)
-class Program:
-    """A sequence of segments starting at t = 0 with the platform level (``L(0) = E``)."""
-
-    segments: tuple
-
-    @property
-    def duration_s(self):
-        """Total duration, s."""
-        return float(sum(s.duration_s for s in self.segments))
-
-    @property
-    def boundaries_s(self):
-        """Segment start times and the end time, s, shape (n_segments + 1,)."""
-        return np.concatenate([[0.0], np.cumsum([s.duration_s for s in self.segments])])
-
-    @property
-    def rates(self):
-        """Commanded rates ``W0`` per segment, rad/s, shape (n_segments, 3)."""
-        return np.array([s.rate_rad_per_s for s in self.segments], dtype=float).reshape(-1, 3)
+from mcstudy.physics.rotation import exp_so3, frame_rotation
 
 
 def _segment_starts(program):

@@ -11,11 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .covariance import analyze
-from .errormodel import LAYOUT
-from .kalman import NumericalHealthError
-from .scenario import ScenarioError, load_scenario
+from mcstudy import __version__
+from mcstudy.config.scenario import ScenarioError
+from mcstudy.estimation.covariance import analyze
+from mcstudy.estimation.kalman import NumericalHealthError
+from mcstudy.io.scenario import load_scenario
+from mcstudy.model.errormodel import LAYOUT
 
 EXIT_INPUT = 2
 EXIT_FAILED = 1
@@ -95,7 +96,7 @@ def _writable_parent(path):
 
 
 def cmd_report(args):
-    from .report import build_report, report_settings
+    from mcstudy.report.core import build_report, report_settings
     scenario = load_scenario(args.scenario)
     settings = report_settings(scenario)
     out = Path(args.out) if args.out else Path("reports") / scenario.name
@@ -143,7 +144,11 @@ def _run_with_progress(scenario, cfg, args, checkpoint=None):
 
     from tqdm import tqdm
 
-    from .montecarlo import CheckpointMismatch, MonteCarloIncomplete, run_montecarlo
+    from mcstudy.studies.montecarlo import (
+        CheckpointMismatch,
+        MonteCarloIncomplete,
+        run_montecarlo,
+    )
     if checkpoint is not None and getattr(args, "fresh", False):
         shutil.rmtree(checkpoint, ignore_errors=True)
     if args.backend == "dask" and not args.scheduler:
@@ -174,9 +179,9 @@ def _run_with_progress(scenario, cfg, args, checkpoint=None):
 def cmd_run(args):
     import shutil
 
-    from .flight import scenario_end_to_end
-    from .montecarlo import summary_dict
-    from .report import write_montecarlo
+    from mcstudy.report.core import write_montecarlo
+    from mcstudy.studies.flight import scenario_end_to_end
+    from mcstudy.studies.montecarlo import summary_dict
     scenario = load_scenario(args.scenario)
     cfg = _montecarlo_config(scenario, args)
     out = Path(args.out) if args.out else Path("reports") / scenario.name / "montecarlo"
@@ -213,7 +218,7 @@ def verdict_lines(doc):
 
 
 def cmd_check(args):
-    from .montecarlo import summary_dict
+    from mcstudy.studies.montecarlo import summary_dict
     scenario = load_scenario(args.scenario)
     cfg = _montecarlo_config(scenario, args)
     result = _run_with_progress(scenario, cfg, args)
@@ -234,7 +239,7 @@ def cmd_check(args):
 def _mc_for_observability(scenario, args):
     """Monte Carlo RMS error / prior sigma of the consistent estimator, with its seeds:
     from a run now (``--seeds``), else from a saved run of the same scenario, else None."""
-    from .montecarlo import run_montecarlo, summary_dict
+    from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
     if args.seeds:
         from dataclasses import replace
         cfg = replace(scenario.montecarlo, seeds=args.seeds)
@@ -255,12 +260,16 @@ def _mc_for_observability(scenario, args):
             print(f"mcstudy: note: {f} is for another version of the scenario; "
                   "Monte Carlo view left out", file=sys.stderr)
             return None, None, None
-    from .observability import montecarlo_ratios
+    from mcstudy.studies.observability import montecarlo_ratios
     return montecarlo_ratios(scenario, doc)
 
 
 def cmd_observability(args):
-    from .observability import analyze_observability, earth_rate_off, observability_dict
+    from mcstudy.studies.observability import (
+        analyze_observability,
+        earth_rate_off,
+        observability_dict,
+    )
     scenario = load_scenario(args.scenario)
     rms, seeds, mc_name = _mc_for_observability(scenario, args)
     res = analyze_observability(scenario, rms, seeds)
@@ -305,12 +314,12 @@ def cmd_observability(args):
 
 
 def res_thr(i):
-    from .observability import THRESHOLDS
+    from mcstudy.studies.observability import THRESHOLDS
     return THRESHOLDS[i]
 
 
 def cmd_flight(args):
-    from .flight import flight_dict, scenario_flight, validate
+    from mcstudy.studies.flight import flight_dict, scenario_flight, validate
     scenario = load_scenario(args.scenario)
     res, _ = scenario_flight(scenario)
     val = validate(res.config, scenario.site, res.model, scenario.prior.sd_si,
@@ -365,10 +374,10 @@ def _set_arg(text):
 def cmd_sweep(args):
     from tqdm import tqdm
 
-    from .report import write_sweep
-    from .sweep import run_sweep, sweep_dict, sweep_frame
+    from mcstudy.report.core import write_sweep
+    from mcstudy.studies.sweep import run_sweep, sweep_dict, sweep_frame
     scenario = load_scenario(args.scenario)
-    from .scenario import sweep_grid
+    from mcstudy.studies.sweep import sweep_grid
     axes, points = sweep_grid(args.scenario, args.tilt_deg, args.segments, args.set or ())
     out = Path(args.out) if args.out else Path("reports") / scenario.name / "sweep"
     _writable_parent(out)
@@ -401,11 +410,11 @@ def cmd_sweep(args):
 def cmd_design(args):
     from dataclasses import replace as dreplace
 
-    from . import units
-    from .design import Constraints, constraints_tag, search
-    from .program import max_tilt_rad
-    from .scenario import load_document, write_variant
-    from .sweep import evaluate_point
+    from mcstudy import units
+    from mcstudy.io.scenario import load_document, write_variant
+    from mcstudy.model.program import max_tilt_rad
+    from mcstudy.studies.design import Constraints, constraints_tag, search
+    from mcstudy.studies.sweep import evaluate_point
     scenario = load_scenario(args.scenario)
     prog = scenario.program
     c = Constraints(
@@ -445,8 +454,8 @@ def cmd_design(args):
                                                         for v in sg.rate_rad_per_s],
                               "duration_s": sg.duration_s} for sg in res.best_program.segments]}}
     if args.seeds:
-        from .flight import scenario_end_to_end
-        from .montecarlo import run_montecarlo, summary_dict
+        from mcstudy.studies.flight import scenario_end_to_end
+        from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
         cfg = dreplace(best_sc.montecarlo, seeds=args.seeds, estimators=("iterated",))
         r = run_montecarlo(best_sc, cfg, jobs=args.jobs)
         flight = scenario_end_to_end(best_sc, r)
@@ -476,7 +485,7 @@ def cmd_design(args):
 
 
 def cmd_compare_schemes(args):
-    from .closedloop import compare_schemes
+    from mcstudy.studies.schemes import compare_schemes
     scenario = load_scenario(args.scenario)
     doc = compare_schemes(scenario, seeds=args.seeds, jobs=args.jobs)
     if args.json:
@@ -569,8 +578,7 @@ def build_parser():
                                         "reports/<scenario>/montecarlo)")
     p.set_defaults(func=cmd_observability)
 
-    from .estimators import ESTIMATORS
-    from .montecarlo import TRUTHS
+    from mcstudy.config.scenario import ESTIMATORS, TRUTHS
     for name, func, text in (("run", cmd_run, "Monte Carlo run with consistency statistics"),
                              ("check", cmd_check, "exit 0 when the expected estimators are "
                                                   "consistent, 1 otherwise")):

@@ -40,11 +40,11 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
 
-from . import __version__, units  # noqa: E402
-from .errormodel import LAYOUT  # noqa: E402
-from .scenario import ScenarioError  # noqa: E402
+from mcstudy import __version__, units  # noqa: E402
+from mcstudy.config.scenario import ScenarioError  # noqa: E402
+from mcstudy.model.errormodel import LAYOUT  # noqa: E402
 
-PACKAGE_DIR = Path(__file__).resolve().parent
+PACKAGE_DIR = Path(__file__).resolve().parents[1]  #: the mcstudy package folder
 DPI = 100
 
 
@@ -204,8 +204,8 @@ def montecarlo_tables(result):
         final NEES, group NEES, iterations, status), ``nees_by_seed`` (one row per
         estimator and seed, one column per grid time: the NEES of that seed).
     """
-    from .consistency import anees_band, rms_ratio_interval
-    from .montecarlo import summary_dict
+    from mcstudy.estimation.consistency import anees_band, rms_ratio_interval
+    from mcstudy.studies.montecarlo import summary_dict
 
     doc = summary_dict(result)
     rows = []
@@ -267,7 +267,7 @@ def write_montecarlo(result, out_dir, flight=None):
     """Write a Monte Carlo result: ``summary.json`` and the tables of
     :func:`montecarlo_tables` as CSV, atomically into ``out_dir``; with end-to-end
     ``flight`` figures also ``flight_seeds.csv`` (each seed's 1-h error, per estimator)."""
-    from .montecarlo import summary_dict
+    from mcstudy.studies.montecarlo import summary_dict
 
     tables = montecarlo_tables(result)
     if flight is not None:
@@ -422,7 +422,7 @@ def report_settings(scenario):
     ScenarioError
         One line naming the file, ``[report]`` and the key.
     """
-    from .sweep import tilting
+    from mcstudy.studies.sweep import tilting
     table = scenario.sections.get("report", {})
     for key in table:
         if key not in REPORT_KEYS:
@@ -476,7 +476,7 @@ def plan_sweep(scenario, settings):
     ScenarioError
         When axes given in ``[report]`` cannot be built.
     """
-    from .scenario import sweep_grid
+    from mcstudy.studies.sweep import sweep_grid
     if not settings.tilts_deg and not settings.segments:
         return None, "no sweep axis applies to this program"
     if not scenario.source:
@@ -495,13 +495,16 @@ def plan_sweep(scenario, settings):
 # Cache: each step's results as JSON + CSV, each figure as PNG
 # ======================================================================================
 
-def source_fingerprint(names=None, exclude=("cli.py", "bench.py", "__main__.py")):
-    """SHA-256 of the package's source files (``names``, or all but ``exclude``)."""
+def source_fingerprint(names=None, exclude=("cli", "bench.py", "__main__.py")):
+    """SHA-256 of the package's source files (paths relative to the package: ``names``,
+    or all but those under ``exclude``)."""
     h = hashlib.sha256()
-    for p in sorted(PACKAGE_DIR.glob("*.py")):
-        if (names is not None and p.name not in names) or (names is None and p.name in exclude):
+    for p in sorted(PACKAGE_DIR.rglob("*.py")):
+        rel = p.relative_to(PACKAGE_DIR).as_posix()
+        top = rel.split("/")[0]
+        if (names is not None and rel not in names) or (names is None and top in exclude):
             continue
-        h.update(p.name.encode() + b"\0" + p.read_bytes())
+        h.update(rel.encode() + b"\0" + p.read_bytes())
     return h.hexdigest()
 
 
@@ -514,7 +517,7 @@ def cache_key(scenario):
 
 def figure_key():
     """Fingerprint of what draws the figures: this module and the plotting libraries."""
-    text = source_fingerprint(names=("report.py",)) + matplotlib.__version__ + sns.__version__
+    text = source_fingerprint(names=("report/core.py",)) + matplotlib.__version__ + sns.__version__
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -642,7 +645,7 @@ def program_path_frame(program, points=1500):
         ``time_s, time_h, segment, tilt_deg, gravity_1, gravity_2, gravity_3`` (the unit
         vector of gravity, pointing down, in platform axes ``y``: ``-L e3``).
     """
-    from .program import model_attitude, segment_index, tilt_rad
+    from mcstudy.model.program import model_attitude, segment_index, tilt_rad
     t = np.unique(np.r_[np.linspace(0.0, program.duration_s, points), program.boundaries_s])
     L = model_attitude(program, t)
     g = -L[:, :, 2]
@@ -654,7 +657,7 @@ def program_path_frame(program, points=1500):
 
 def segment_frame(program):
     """One row per segment: rate vector, duration and the tilt at its end."""
-    from .program import model_attitude, tilt_rad
+    from mcstudy.model.program import model_attitude, tilt_rad
     b = program.boundaries_s
     end_tilt = np.round(np.degrees(tilt_rad(model_attitude(program, b[1:]))), 6)
     rates = program.rates / units.DEG_PER_H
@@ -666,7 +669,7 @@ def segment_frame(program):
 
 def step_covariance(scenario, settings, ctx, steps):
     """Covariance analysis of the program (the paper's filter), and the program's path."""
-    from .covariance import analyze
+    from mcstudy.estimation.covariance import analyze
     ca = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
     return StepData(analysis_doc(scenario, ca), {
         "parameters": parameter_table(ca), "ratio_history": ratio_history_frame(ca),
@@ -676,11 +679,11 @@ def step_covariance(scenario, settings, ctx, steps):
 
 def step_montecarlo(scenario, settings, ctx, steps):
     """Monte Carlo with the scenario's ``[montecarlo]`` settings and the end-to-end flight."""
-    from .montecarlo import run_montecarlo, summary_dict
+    from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
     cfg = scenario.montecarlo
     with _bar(ctx, cfg.seeds, "seed", f"Monte Carlo {scenario.name}") as bar:
         result = run_montecarlo(scenario, cfg, jobs=ctx.jobs, progress=bar.update)
-    from .flight import scenario_end_to_end
+    from mcstudy.studies.flight import scenario_end_to_end
     flight = scenario_end_to_end(scenario, result)
     tables = montecarlo_tables(result)
     frames = {k: tables[k] for k in ("parameters", "timegrid", "nees", "seeds")}
@@ -693,14 +696,18 @@ def step_montecarlo(scenario, settings, ctx, steps):
 def montecarlo_view(scenario, mc_doc):
     """RMS error / prior sigma of the estimator expected to be consistent, its seeds and
     name (or three Nones)."""
-    from .observability import montecarlo_ratios
+    from mcstudy.studies.observability import montecarlo_ratios
     return montecarlo_ratios(scenario, mc_doc)
 
 
 def step_observability(scenario, settings, ctx, steps):
     """The three observability views (the Monte Carlo one from this report's run) and
     the structural case with Earth rate off."""
-    from .observability import analyze_observability, earth_rate_off, observability_dict
+    from mcstudy.studies.observability import (
+        analyze_observability,
+        earth_rate_off,
+        observability_dict,
+    )
     rms, seeds, name = montecarlo_view(scenario, steps["montecarlo"].doc)
     res = analyze_observability(scenario, rms, seeds)
     doc = observability_dict(scenario, res, analyze_observability(earth_rate_off(scenario)))
@@ -716,7 +723,8 @@ def flight_variants(scenario, res, L_end):
     pandas.DataFrame
         ``case, assumption, setting, rms_position_km, scenario_setting``.
     """
-    from .flight import ATTITUDES_CAL, ATTITUDES_UNCAL, AZIMUTHS, flight_analysis
+    from mcstudy.config.scenario import ATTITUDES_CAL, ATTITUDES_UNCAL, AZIMUTHS
+    from mcstudy.studies.flight import flight_analysis
     cfg, memo = res.config, {}
 
     def final_km(c, case):
@@ -743,7 +751,7 @@ def flight_variants(scenario, res, L_end):
 
 def step_flight(scenario, settings, ctx, steps):
     """Flight covariance analysis, its assumptions' variants and the model check."""
-    from .flight import flight_dict, scenario_flight, validate
+    from mcstudy.studies.flight import flight_dict, scenario_flight, validate
     res, L_end = scenario_flight(scenario)
     val = (validate(res.config, scenario.site, res.model, scenario.prior.sd_si,
                     draws=settings.validate_draws) if settings.validate_draws else None)
@@ -756,7 +764,7 @@ def step_flight(scenario, settings, ctx, steps):
 
 def step_sweep(scenario, settings, ctx, steps, grid):
     """Covariance and flight analyses over the tilt x segment grid."""
-    from .sweep import run_sweep, sweep_dict, sweep_frame
+    from mcstudy.studies.sweep import run_sweep, sweep_dict, sweep_frame
     axes, points = grid
     with _bar(ctx, len(points), "point", f"sweep {scenario.name}") as bar:
         res = run_sweep(axes, points, jobs=ctx.jobs, cache_dir=ctx.sweep_cache,
@@ -937,7 +945,7 @@ def fig_correlation(steps):
 def consistency_frame(steps, estimator):
     """RMS error (with its 95% interval) and mean filter sigma over time, divided by the
     prior sigma, for one estimator."""
-    from .consistency import rms_ratio_interval
+    from mcstudy.estimation.consistency import rms_ratio_interval
     mc = steps["montecarlo"]
     prior = dict(zip(steps["covariance"].frames["parameters"]["label"],
                      steps["covariance"].frames["parameters"]["prior_sd"]))
@@ -1063,7 +1071,7 @@ def fig_group_nees(steps):
 
 def fig_flight_rms(steps):
     """RMS horizontal position error along the flight, uncalibrated and calibrated."""
-    from .flight import PAPER_FIGURES_KM
+    from mcstudy.studies.flight import PAPER_FIGURES_KM
     fl = steps["flight"].doc
     s = fl["series"]
     t = np.array(s["time_s"]) / units.HOUR
@@ -1236,7 +1244,7 @@ def _claim(topic, paper, ours, assumptions, verdict, explanation):
 
 def claim_estimated(scenario, steps):
     """Which parameters are estimated: the paper's sentence against our verdicts."""
-    from .observability import VERDICTS
+    from mcstudy.studies.observability import VERDICTS
     obs = steps["observability"].doc
     params = obs["parameters"]
     ratio = {p["label"]: p["ratio"] for p in params}
@@ -1415,7 +1423,8 @@ def _duration_note(fl):
 
 def claim_flight_uncalibrated(scenario, steps):
     """The uncalibrated flight RMS at the end (the paper: 30 km at 1 h)."""
-    from .flight import ATTITUDES_UNCAL, PAPER_FIGURES_KM
+    from mcstudy.config.scenario import ATTITUDES_UNCAL
+    from mcstudy.studies.flight import PAPER_FIGURES_KM
     fl = steps["flight"].doc
     var = steps["flight"].frames["variants"]
     paper_km = PAPER_FIGURES_KM["uncalibrated"]
@@ -1442,7 +1451,8 @@ def claim_flight_uncalibrated(scenario, steps):
 
 def claim_flight_calibrated(scenario, steps):
     """The calibrated flight RMS at the end (the paper: at most 1.2 km at 1 h)."""
-    from .flight import ATTITUDES_CAL, PAPER_FIGURES_KM
+    from mcstudy.config.scenario import ATTITUDES_CAL
+    from mcstudy.studies.flight import PAPER_FIGURES_KM
     fl = steps["flight"].doc
     var = steps["flight"].frames["variants"]
     mc = steps["montecarlo"].doc
@@ -1507,7 +1517,7 @@ def divergence_text(e):
 
 def headline_findings(scenario, steps, claims):
     """A few sentences: consistency, observability, flight payoff, sensitivity."""
-    from .observability import VERDICTS
+    from mcstudy.studies.observability import VERDICTS
     mc = steps["montecarlo"].doc
     out = []
     for n, e in mc["estimators"].items():
@@ -1809,7 +1819,7 @@ def consistency_section(page, steps):
 
 def flight_tables(steps):
     """Flight cases, assumption variants, budget, end-to-end figures."""
-    from .flight import PAPER_FIGURES_KM
+    from mcstudy.studies.flight import PAPER_FIGURES_KM
     fl = steps["flight"].doc
     a = fl["assumptions"]
     cases = pd.DataFrame([
@@ -1916,7 +1926,7 @@ def sensitivity_section(page, steps, sweep_note):
 
 def step_closed_loop(scenario, settings, ctx, steps):
     """Open loop against closed loop on the scenario's program (``compare_schemes``)."""
-    from .closedloop import compare_schemes
+    from mcstudy.studies.schemes import compare_schemes
     seeds = min(scenario.montecarlo.seeds, CLOSED_LOOP_SEEDS)
     doc = compare_schemes(scenario, seeds=seeds, jobs=ctx.jobs)
     o, c = doc["schemes"]["open-loop"], doc["schemes"]["closed-loop"]

@@ -1,0 +1,27 @@
+"""Configuration layer: scenario sections as frozen dataclasses (SI) and name lists."""
+
+from mcstudy.config.scenario import (
+           ATTITUDES_CAL,
+           ATTITUDES_UNCAL,
+           AZIMUTH_MODES,
+           AZIMUTHS,
+           ESTIMATORS,
+           SCHEMA_VERSION,
+           SCHEMES,
+           TRUTHS,
+           FlightConfig,
+           LoopConfig,
+           MonteCarloConfig,
+           Prior,
+           Program,
+           Scenario,
+           ScenarioError,
+           Segment,
+           Sensors,
+           Site,
+)
+
+__all__ = ["ATTITUDES_CAL", "ATTITUDES_UNCAL", "AZIMUTH_MODES", "AZIMUTHS", "ESTIMATORS",
+           "SCHEMA_VERSION", "SCHEMES", "TRUTHS", "FlightConfig", "LoopConfig",
+           "MonteCarloConfig", "Prior", "Program", "Scenario", "ScenarioError", "Segment",
+           "Sensors", "Site"]
