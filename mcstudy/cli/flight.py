@@ -1,0 +1,47 @@
+"""``mcstudy flight``: what the calibration buys in flight (covariance)."""
+
+import json
+
+import numpy as np
+
+from mcstudy.cli.common import add_json, add_scenario
+from mcstudy.io.scenario import load_scenario
+
+
+def cmd_flight(args):
+    from mcstudy.studies.flight import flight_dict, scenario_flight, validate
+    scenario = load_scenario(args.scenario)
+    res, _ = scenario_flight(scenario)
+    val = validate(res.config, scenario.site, res.model, scenario.prior.sd_si,
+                   draws=args.validate) if args.validate else None
+    doc = flight_dict(scenario, res, val)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    a = doc["assumptions"]
+    print(f"flight of {scenario.name}: {doc['duration_s'] / 3600:g} h snake, platform azimuth "
+          f"{a['platform_azimuth']} ({a['platform_azimuth_deg']:.1f} deg)"
+          + (", program slewed back to level before the flight" if a["slewed_to_level"] else ""))
+    r = doc["rms_position_km"]
+    print(f"RMS horizontal position error at the end: uncalibrated {r['uncalibrated']:.2f} km "
+          f"({a['uncalibrated_attitude']}), calibrated {r['calibrated']:.3f} km "
+          f"({a['calibrated_attitude']}); improvement {doc['improvement']:.1f}x")
+    print(f"paper: {doc['paper_km']['uncalibrated']:g} km and at most "
+          f"{doc['paper_km']['calibrated']:g} km")
+    for case in ("uncalibrated", "calibrated"):
+        b = doc["budget_km"][case]
+        print(f"budget ({case}, each group alone, km): " +
+              ", ".join(f"{k} {v:.3g}" for k, v in b.items()))
+    if val is not None:
+        print(f"linear error model vs nonlinear navigation, {len(val)} prior draws: largest "
+              f"relative difference of the position error {np.max(val):.2%}")
+    return 0
+
+
+def register(sub):
+    p = sub.add_parser("flight", help="what the calibration buys in flight (covariance)")
+    add_scenario(p)
+    add_json(p)
+    p.add_argument("--validate", type=int, default=3, metavar="N",
+                   help="check the error model against N nonlinear flights (0: skip)")
+    p.set_defaults(func=cmd_flight)

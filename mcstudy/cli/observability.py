@@ -1,0 +1,104 @@
+"""``mcstudy observability``: which parameters and combinations the program pins down."""
+
+import json
+import sys
+from pathlib import Path
+
+from mcstudy.cli.common import add_jobs, add_json, add_scenario, positive_int
+from mcstudy.config.scenario import ScenarioError
+from mcstudy.io.scenario import load_scenario
+
+
+def _mc_for_observability(scenario, args):
+    """Monte Carlo RMS error / prior sigma of the consistent estimator, with its seeds:
+    from a run now (``--seeds``), else from a saved run of the same scenario, else None."""
+    from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
+    if args.seeds:
+        from dataclasses import replace
+        cfg = replace(scenario.montecarlo, seeds=args.seeds)
+        name = (cfg.expected() or ("iterated",))[0]
+        cfg = replace(cfg, estimators=(name,))
+        doc = summary_dict(run_montecarlo(scenario, cfg, jobs=args.jobs))
+    else:
+        path = Path(args.montecarlo) if args.montecarlo else (
+            Path("reports") / scenario.name / "montecarlo")
+        f = path / "summary.json"
+        if not f.is_file():
+            return None, None, None
+        try:
+            doc = json.loads(f.read_text())
+        except (OSError, ValueError):
+            raise ScenarioError(f"{f}: not a readable Monte Carlo summary") from None
+        if doc.get("scenario_hash") != scenario.hash:
+            print(f"mcstudy: note: {f} is for another version of the scenario; "
+                  "Monte Carlo view left out", file=sys.stderr)
+            return None, None, None
+    from mcstudy.studies.observability import montecarlo_ratios
+    return montecarlo_ratios(scenario, doc)
+
+
+def cmd_observability(args):
+    from mcstudy.studies.observability import (
+        analyze_observability,
+        earth_rate_off,
+        observability_dict,
+    )
+    scenario = load_scenario(args.scenario)
+    rms, seeds, mc_name = _mc_for_observability(scenario, args)
+    res = analyze_observability(scenario, rms, seeds)
+    structural = analyze_observability(earth_rate_off(scenario))
+    doc = observability_dict(scenario, res, structural)
+    doc["scheme"] = scenario.calibration.scheme
+    doc["mc_estimator"] = mc_name
+    doc["mc_seeds"] = seeds
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"observability of {scenario.name}: verdicts by posterior/prior sigma "
+          f"(estimated < {res_thr(0)}, partly < {res_thr(1)}, else not estimated)")
+    mc_head = f"MC ({mc_name}, {seeds} seeds)" if mc_name else "MC (none)"
+    print(f"{'label':<10} {'ratio':>7} {'verdict':<14} {'information':<14} {mc_head:<25} "
+          f"agree  {'t<0.5 [h]':>9} {'t<0.1 [h]':>9}")
+
+    def hours(x):
+        return "-" if x is None else f"{x / 3600:.2f}"
+    for p in doc["parameters"]:
+        mc = "-" if p["mc_ratio"] is None else f"{p['mc_ratio']:.3f} {p['verdict_montecarlo']}"
+        print(f"{p['label']:<10} {p['ratio']:>7.3f} {p['verdict']:<14} "
+              f"{p['verdict_information']:<14} {mc:<25} {'yes' if p['views_agree'] else 'NO ':<5}"
+              f"  {hours(p['below_half_prior_s']):>9} {hours(p['below_tenth_prior_s']):>9}")
+    print("weakest directions of the information matrix (prior-normalized states):")
+    for d in doc["weak_directions"]:
+        tag = "exact null" if d["exact_null"] else f"ratio {d['ratio']:.3f}"
+        print(f"  {tag:>12}: {d['combination']}")
+    st = doc["stationary"]
+    n_null = sum(d["exact_null"] for d in doc["weak_directions"])
+    print(f"stationary platform: observability rank {st['rank']} of {st['n_states']} "
+          f"({st['n_states'] - st['rank']} unobservable directions); this program: "
+          f"{n_null} exact null directions")
+    print("strongest posterior correlations: " + ", ".join(
+        f"{c['a']}~{c['b']} {c['correlation']:+.3f}" for c in doc["strongest_correlations"][:5]))
+    for f, v in doc["noise_sensitivity"].items():
+        print(f"noise {f}: verdicts change for {', '.join(v['changed']) or 'none'}")
+    off = doc["earth_rate_off"]
+    print("Earth rate off, exact null directions: " + "; ".join(
+        d["combination"] for d in off["exact_null_directions"]))
+    return 0
+
+
+def res_thr(i):
+    from mcstudy.studies.observability import THRESHOLDS
+    return THRESHOLDS[i]
+
+
+def register(sub):
+    p = sub.add_parser("observability", help="which parameters and combinations the "
+                                            "program pins down: three views")
+    add_scenario(p)
+    add_json(p)
+    p.add_argument("--seeds", type=positive_int,
+                   help="run a Monte Carlo of this many seeds for the third view")
+    add_jobs(p)
+    p.add_argument("--montecarlo", help="folder of a saved run (default "
+                                        "reports/<scenario>/montecarlo)")
+    p.set_defaults(func=cmd_observability)

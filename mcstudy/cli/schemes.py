@@ -1,0 +1,38 @@
+"""``mcstudy compare-schemes``: open-loop against closed-loop calibration."""
+
+import json
+
+from mcstudy.cli.common import add_jobs, add_json, add_scenario, positive_int
+from mcstudy.io.scenario import load_scenario
+
+
+def cmd_compare_schemes(args):
+    from mcstudy.studies.schemes import compare_schemes
+    scenario = load_scenario(args.scenario)
+    doc = compare_schemes(scenario, seeds=args.seeds, jobs=args.jobs)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"open loop against closed loop, {scenario.name}, {args.seeds} seeds, leveling "
+          f"period {doc['loop']['leveling_period_s']:g} s, azimuth {doc['loop']['azimuth']}")
+    info = doc["information"]
+    print(f"information: largest relative difference of the linear filter's sigmas "
+          f"{info['max_relative_difference']:.2%} ({info['worst_parameter']})")
+    for scheme, d in doc["schemes"].items():
+        print(f"{scheme}: linearization residual {d['residual_rms_mgal']:.1f} mGal RMS "
+              f"(small initial tilts {d['small_tilts']['residual_rms_mgal']:.1f})")
+        for case, an in (("paper priors", d["anees"]), ("small tilts", d["small_tilts"]["anees"])):
+            print(f"  {case}: " + "; ".join(
+                f"{n} ANEES {a['anees']:.4g} in [{a['anees_band'][0]:.2f}, "
+                f"{a['anees_band'][1]:.2f}] {'consistent' if a['consistent'] else 'INCONSISTENT'}"
+                for n, a in an.items()))
+    return 0
+
+
+def register(sub):
+    p = sub.add_parser("compare-schemes", help="open-loop against closed-loop calibration")
+    add_scenario(p)
+    p.add_argument("--seeds", type=positive_int, default=100, help="Monte Carlo seeds")
+    add_jobs(p)
+    add_json(p)
+    p.set_defaults(func=cmd_compare_schemes)

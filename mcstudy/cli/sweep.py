@@ -1,0 +1,68 @@
+"""``mcstudy sweep``: sensitivity study over tilt, segment count or any key."""
+
+import json
+import sys
+from pathlib import Path
+
+from mcstudy.cli.common import (
+    add_jobs,
+    add_json,
+    add_scenario,
+    number_list,
+    positive_int,
+    set_arg,
+    writable_parent,
+)
+from mcstudy.io.scenario import load_scenario
+
+
+def cmd_sweep(args):
+    from tqdm import tqdm
+
+    from mcstudy.report.core import write_sweep
+    from mcstudy.studies.sweep import run_sweep, sweep_dict, sweep_frame
+    scenario = load_scenario(args.scenario)
+    from mcstudy.studies.sweep import sweep_grid
+    axes, points = sweep_grid(args.scenario, args.tilt_deg, args.segments, args.set or ())
+    out = Path(args.out) if args.out else Path("reports") / scenario.name / "sweep"
+    writable_parent(out)
+    cache = Path("reports") / scenario.name / ".cache" / "sweep"
+    writable_parent(cache)
+    show = not args.quiet and sys.stderr.isatty()
+    with tqdm(total=len(points), unit="point", file=sys.stderr, disable=not show,
+              desc=f"sweep {scenario.name}") as bar:
+        res = run_sweep(axes, points, seeds=args.seeds, jobs=args.jobs, cache_dir=cache,
+                        progress=bar.update)
+    doc = sweep_dict(scenario.name, res)
+    write_sweep(sweep_frame(res), doc, axes, out)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"sweep of {scenario.name}: {len(points)} points ({res.computed} computed, "
+          f"{len(points) - res.computed} from cache); results in {out}/")
+    names = list(axes)
+    print("  ".join(f"{n:>12}" for n in names) + f"  {'max tilt':>8}  {'uncal km':>8}  "
+          f"{'cal km':>8}  worst ratios")
+    for p in doc["points"]:
+        worst = sorted(p["ratios"].items(), key=lambda kv: -kv[1])[:3]
+        note = "  (slewed to level)" if p["slewed_to_level"] else ""
+        print("  ".join(f"{p[n]:>12}" for n in names) + f"  {p['max_tilt_deg']:>8.2f}  "
+              f"{p['flight_km']['uncalibrated']:>8.2f}  {p['flight_km']['calibrated']:>8.3f}  "
+              + ", ".join(f"{k} {v:.2f}" for k, v in worst) + note)
+    return 0
+
+
+def register(sub):
+    p = sub.add_parser("sweep", help="sensitivity study over tilt, segment count or any key")
+    add_scenario(p)
+    p.add_argument("--tilt-deg", type=number_list, help="maximum tilts, e.g. 5,10,20,45")
+    p.add_argument("--segments", type=lambda t: number_list(t, int),
+                   help="segment counts, e.g. 1,2,3")
+    p.add_argument("--set", action="append", type=set_arg, metavar="KEY=V1,V2",
+                   help="any numeric scenario key, e.g. sensors.accel_noise_mgal_per_rthz=1,10")
+    p.add_argument("--seeds", type=positive_int, help="Monte Carlo seeds per point")
+    add_jobs(p)
+    p.add_argument("--out", help="output folder (default reports/<scenario>/sweep)")
+    add_json(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sweep)
