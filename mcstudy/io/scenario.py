@@ -412,33 +412,42 @@ def program_document(program):
              "duration_s": float(seg.duration_s)} for seg in program.segments]
 
 
+def variant_text(base_doc, name, description, program, header=""):
+    """The TOML text of ``base_doc`` with a new name, description and program, the
+    ``header`` lines as comments on top (what :func:`write_variant` writes)."""
+    import tomli_w
+    doc = {k: v for k, v in base_doc.items() if k != "program"}
+    doc.update({"name": name, "description": description,
+                "program": program_document(program)})
+    return "".join(f"# {line}\n" for line in header.splitlines()) + tomli_w.dumps(doc)
+
+
+def parse_text(text, source):
+    """The scenario in TOML ``text``, validated, as if loaded from a file ``source``
+    (no file is read)."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(_one_line(f"{source}: invalid TOML: {str(e).splitlines()[0]}")) \
+            from None
+    return parse_scenario(doc, str(source))
+
+
 def write_variant(path, base_doc, name, description, program, header=""):
     """Write a scenario file: ``base_doc`` with a new name, description and program,
-    atomically, and check that it loads back to the same program.
+    atomically (:func:`mcstudy.io.atomic.atomic_path`), and check that it loads back to
+    the same program.
 
     Returns
     -------
     Scenario
         The scenario as loaded from the written file.
     """
-    import os
-    import tempfile
-
-    import tomli_w
-    doc = {k: v for k, v in base_doc.items() if k != "program"}
-    doc.update({"name": name, "description": description,
-                "program": program_document(program)})
-    text = "".join(f"# {line}\n" for line in header.splitlines()) + tomli_w.dumps(doc)
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    try:
+    from mcstudy.io.atomic import atomic_path
+    text = variant_text(base_doc, name, description, program, header)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
         loaded = load_scenario(tmp)
-    except ScenarioError:
-        os.unlink(tmp)
-        raise
-    os.replace(tmp, path)
     return replace_source(loaded, str(path))
 
 

@@ -11,8 +11,6 @@ time histories are never kept.
 
 import dataclasses
 import json
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +34,8 @@ from mcstudy.estimation.estimators import (
     run_iterated,
     run_linear,
 )
+from mcstudy.io.checkpoint import CheckpointMismatch, load_arrays, save_arrays  # noqa: F401 (re-exported)
+from mcstudy.io.checkpoint import open_checkpoint as _open_checkpoint
 from mcstudy.model.errormodel import LAYOUT
 from mcstudy.sim.rng import draw_batch
 from mcstudy.sim.truth import simulate_linear, simulate_nonlinear, truth_inputs
@@ -244,10 +244,6 @@ class MonteCarloIncomplete(RuntimeError):
                          f"{first[0][0]}-{first[0][-1]}: {first[1]}")
 
 
-class CheckpointMismatch(ValueError):
-    """A checkpoint folder belongs to another scenario, settings or package version."""
-
-
 @dataclass(frozen=True)
 class ChunkFailure:
     indices: np.ndarray
@@ -268,26 +264,23 @@ def _chunk_file(folder, indices):
 
 
 def save_chunk(path, chunk):
-    """Write a chunk result atomically (temporary file in the same folder, then rename)."""
+    """Write a chunk result atomically (:func:`mcstudy.io.checkpoint.save_arrays`)."""
     arrays = {"indices": chunk.indices, "true_final": chunk.true_final}
     for name, d in chunk.per_estimator.items():
         for k, v in d.items():
             arrays[f"{name}/{k}"] = v
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
-    with os.fdopen(fd, "wb") as f:
-        np.savez(f, **arrays)
-    os.replace(tmp, path)
+    save_arrays(path, arrays)
 
 
 def load_chunk(path):
     """Read a chunk written by :func:`save_chunk`."""
-    with np.load(path) as z:
-        per = {}
-        for key in z.files:
-            if "/" in key:
-                name, k = key.split("/", 1)
-                per.setdefault(name, {})[k] = z[key]
-        return ChunkResult(z["indices"], z["true_final"], per)
+    z = load_arrays(path)
+    per = {}
+    for key in z:
+        if "/" in key:
+            name, k = key.split("/", 1)
+            per.setdefault(name, {})[k] = z[key]
+    return ChunkResult(z["indices"], z["true_final"], per)
 
 
 def _manifest(scenario, config):
@@ -296,41 +289,15 @@ def _manifest(scenario, config):
 
 
 def open_checkpoint(folder, scenario, config):
-    """Create a checkpoint folder, or check that an existing one is for the same run.
+    """Create a checkpoint folder, or check that an existing one is for the same run
+    (:func:`mcstudy.io.checkpoint.open_checkpoint` with this run's manifest).
 
     Raises
     ------
     CheckpointMismatch
         When the folder holds chunks of another scenario, settings or package version.
     """
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    want = _manifest(scenario, config)
-    f = folder / "manifest.json"
-    if f.is_file():
-        try:
-            have = json.loads(f.read_text())
-        except ValueError:
-            have = None
-        if have != want:
-            if have is None:
-                what = "unreadable manifest"
-            elif have.get("scenario_hash") != want["scenario_hash"]:
-                what = (f"scenario hash {str(have.get('scenario_hash'))[:12]}, "
-                        f"now {want['scenario_hash'][:12]}")
-            elif have.get("version") != want["version"]:
-                what = f"mcstudy {have.get('version')}, now {want['version']}"
-            else:
-                what = "the Monte Carlo settings differ"
-            raise CheckpointMismatch(
-                f"{folder}: holds a partial run of another scenario or settings ({what}); "
-                "remove it or run with --fresh")
-    else:
-        fd, tmp = tempfile.mkstemp(prefix=".manifest.", dir=folder)
-        with os.fdopen(fd, "w") as fh:
-            fh.write(json.dumps(want, indent=1))
-        os.replace(tmp, f)
-    return folder
+    return _open_checkpoint(folder, _manifest(scenario, config))
 
 
 def chunks(n_seeds, chunk_size):

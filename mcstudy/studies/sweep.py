@@ -9,8 +9,6 @@ an interrupted or extended sweep recomputes only what is missing.
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -21,6 +19,7 @@ from scipy.optimize import brentq
 from mcstudy import __version__, units
 from mcstudy.config.scenario import Program, ScenarioError, Segment
 from mcstudy.estimation.covariance import analyze
+from mcstudy.io.atomic import write_atomic
 from mcstudy.io.scenario import load_document, parse_scenario, set_value
 from mcstudy.model.errormodel import LAYOUT
 from mcstudy.model.program import max_tilt_rad
@@ -121,13 +120,6 @@ def cache_key(scenario, seeds):
     return f"{scenario.hash[:32]}-{__version__}-{seeds or 0}"
 
 
-def _write_atomic(path, text):
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def run_sweep(axes, points, seeds=None, jobs=1, cache_dir=None, progress=None):
     """Evaluate every point, reusing cached ones.
 
@@ -162,7 +154,7 @@ def run_sweep(axes, points, seeds=None, jobs=1, cache_dir=None, progress=None):
     for i, res in zip(todo, gen):
         results[i] = res
         if cache:
-            _write_atomic(cache / f"{cache_key(points[i].scenario, seeds)}.json",
+            write_atomic(cache / f"{cache_key(points[i].scenario, seeds)}.json",
                           json.dumps(res))
         if progress:
             progress(1)
