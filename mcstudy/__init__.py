@@ -45,3 +45,53 @@ linear algebra.
 """
 
 __version__ = "0.1.0"
+
+#: Public name -> the module it comes from. Imported on first use (module ``__getattr__``,
+#: PEP 562), so ``import mcstudy`` loads neither numpy's engines, numba nor matplotlib.
+#: ``study`` and ``build_report`` come from the pipeline and the report, above the studies.
+_EXPORTS = {
+    "load_scenario": "mcstudy.studies.api",
+    "analyze": "mcstudy.studies.api",
+    "run_montecarlo": "mcstudy.studies.api",
+    "observability": "mcstudy.studies.api",
+    "flight": "mcstudy.studies.api",
+    "sweep": "mcstudy.studies.api",
+    "design": "mcstudy.studies.api",
+    "compare_schemes": "mcstudy.studies.api",
+    "study": "mcstudy.studies.pipeline",
+    "build_report": "mcstudy.report",
+    "Scenario": "mcstudy.config.scenario",
+    "ScenarioError": "mcstudy.config.scenario",
+    "AnalysisStudy": "mcstudy.studies.results",
+    "MonteCarloStudy": "mcstudy.studies.results",
+    "ObservabilityStudy": "mcstudy.studies.results",
+    "FlightStudy": "mcstudy.studies.results",
+    "SweepStudy": "mcstudy.studies.results",
+    "DesignStudy": "mcstudy.studies.results",
+    "SchemesStudy": "mcstudy.studies.results",
+}
+
+__all__ = ["AnalysisStudy", "DesignStudy", "FlightStudy", "MonteCarloStudy",
+           "ObservabilityStudy", "Scenario", "ScenarioError", "SchemesStudy", "SweepStudy",
+           "__version__", "analyze", "build_report", "compare_schemes", "design", "flight",
+           "load_scenario", "observability", "run_montecarlo", "study", "sweep"]
+
+
+def __getattr__(name):
+    """Import a public name on first use (the modules are named as strings, so that the
+    package itself imports nothing and the layer contract sees no upward import)."""
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'mcstudy' has no attribute {name!r}")
+    import importlib
+    try:
+        value = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as e:
+        raise AttributeError(f"mcstudy.{name} is not available: {module}.{name} "
+                             f"cannot be imported ({e})") from e
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -2,44 +2,13 @@
 
 import json
 
-import numpy as np
-
 from mcstudy.cli.common import add_json, add_scenario
-from mcstudy.estimation.covariance import analyze
-from mcstudy.io.scenario import load_scenario
-from mcstudy.model.errormodel import LAYOUT
-
-
-def _analysis(scenario):
-    return analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
-
-
-def analysis_json(scenario, result):
-    """The ``analyze --json`` object (SDs in scenario-file units)."""
-    params = []
-    for i, label in enumerate(LAYOUT.labels):
-        params.append({
-            "label": label, "unit": LAYOUT.units[i],
-            "prior_sd": float(result.prior_sd[i] / LAYOUT.to_si[i]),
-            "posterior_sd": float(result.posterior_sd[i] / LAYOUT.to_si[i]),
-            "ratio": float(result.ratio[i]),
-        })
-    return {"scenario": scenario.name, "duration_s": result.duration_s,
-            "steps": result.steps, "max_tilt_deg": float(np.degrees(result.max_tilt_rad)),
-            "parameters": params, "scheme": scenario.calibration.scheme,
-            **({"note": "closed loop: the covariance shown is the expected one (loop "
-                        "corrections of zero mean); each seed's own depends on its corrections "
-                        "through Gamma, see compare-schemes"}
-               if scenario.calibration.closed else {}),
-            "health": {"min_eigenvalue_normalized": result.min_eigenvalue,
-                       "max_asymmetry_normalized": result.max_asymmetry,
-                       "checked_every_s": 60.0}}
+from mcstudy.studies import api
 
 
 def cmd_analyze(args):
-    scenario = load_scenario(args.scenario)
-    result = _analysis(scenario)
-    doc = analysis_json(scenario, result)
+    res = api.analyze(args.scenario)
+    scenario, result, doc = res.scenario, res.covariance, res.to_dict()
     if args.json:
         print(json.dumps(doc))
         return 0

@@ -3,9 +3,6 @@
 import json
 from pathlib import Path
 
-import numpy as np
-
-from mcstudy import __version__
 from mcstudy.cli.common import (
     add_jobs,
     add_json,
@@ -13,69 +10,25 @@ from mcstudy.cli.common import (
     positive_int,
     writable_parent,
 )
-from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
 from mcstudy.model.errormodel import LAYOUT
+from mcstudy.studies import api
 
 
 def cmd_design(args):
-    from dataclasses import replace as dreplace
-
-    from mcstudy import units
-    from mcstudy.io.scenario import load_document, write_variant
-    from mcstudy.model.program import max_tilt_rad
-    from mcstudy.studies.design import Constraints, constraints_tag, search
-    from mcstudy.studies.sweep import evaluate_point
+    from mcstudy.studies.design import constraints_tag
     scenario = load_scenario(args.scenario)
-    prog = scenario.program
-    c = Constraints(
-        duration_s=(args.duration_h * units.HOUR if args.duration_h else prog.duration_s),
-        max_rate_rad_per_s=(args.max_rate_deg_per_h * units.DEG_PER_H if args.max_rate_deg_per_h
-                            else max(float(np.linalg.norm(r)) for r in prog.rates)),
-        max_tilt_rad=(np.radians(args.max_tilt_deg) if args.max_tilt_deg
-                      else max_tilt_rad(prog)),
-        step_s=scenario.sensors.step_s)
-    if c.max_rate_rad_per_s <= 0 or c.max_tilt_rad <= 0:
-        raise ScenarioError(f"{args.scenario}: design: the constraints leave no motion "
-                            "(maximum rate or tilt is zero)")
+    c = api.design_constraints(scenario, max_tilt_deg=args.max_tilt_deg,
+                               duration_h=args.duration_h,
+                               max_rate_deg_per_h=args.max_rate_deg_per_h)
     tag = constraints_tag(c)
     out = Path(args.out_scenario) if args.out_scenario else Path("scenarios") / f"best-{tag}.toml"
     writable_parent(out)
-    res = search(scenario, c, budget=args.budget, polish=args.polish, jobs=args.jobs)
-    header = (f"Found by `mcstudy design {args.scenario}` (mcstudy {__version__}): the best of "
-              f"{res.evaluated} programs\nunder: duration {c.duration_s / 3600:g} h, rate <= "
-              f"{c.max_rate_rad_per_s / units.DEG_PER_H:g} deg/h, tilt <= "
-              f"{np.degrees(c.max_tilt_rad):g} deg, ending level.\nObjective: calibrated 1-h "
-              f"flight RMS {res.best_km:.4f} km (the scenario's own program: "
-              f"{res.baseline_km:.4f} km).")
-    best_sc = write_variant(out, load_document(args.scenario), f"best-{tag}",
-                            f"Program search result under {tag} (from {scenario.name})",
-                            res.best_program, header)
-    best = evaluate_point(best_sc)
-    base = evaluate_point(scenario)
-    doc = {"scenario": scenario.name, "constraints": {
-        "duration_s": c.duration_s, "max_rate_deg_per_h": c.max_rate_rad_per_s / units.DEG_PER_H,
-        "max_tilt_deg": float(np.degrees(c.max_tilt_rad)), "ends_level": True},
-        "objective": "calibrated 1-h flight RMS, km (covariance analysis)",
-        "evaluated": res.evaluated, "scenario_file": str(out),
-        "baseline": {**base, "objective_km": res.baseline_km, "feasible": res.baseline_feasible},
-        "best": {**best, "objective_km": res.best_km,
-                 "is_baseline": res.best_blocks == "baseline",
-                 "program": [{"rate_vector_deg_per_h": [v / units.DEG_PER_H
-                                                        for v in sg.rate_rad_per_s],
-                              "duration_s": sg.duration_s} for sg in res.best_program.segments]}}
-    if args.seeds:
-        from mcstudy.studies.flight import scenario_end_to_end
-        from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
-        cfg = dreplace(best_sc.montecarlo, seeds=args.seeds, estimators=("iterated",))
-        r = run_montecarlo(best_sc, cfg, jobs=args.jobs)
-        flight = scenario_end_to_end(best_sc, r)
-        e = summary_dict(r, flight)["estimators"]["iterated"]
-        doc["montecarlo"] = {"seeds": args.seeds, "estimator": "iterated", "anees": e["anees"],
-                             "anees_band": e["anees_band"], "consistent": e["consistent"],
-                             "flight": {k: e["flight"][k] for k in (
-                                 "rms_position_km", "rms_position_ci_km", "predicted_km",
-                                 "reliability")}}
+    d = api.design(scenario, max_tilt_deg=args.max_tilt_deg, duration_h=args.duration_h,
+                   max_rate_deg_per_h=args.max_rate_deg_per_h, budget=args.budget,
+                   polish=args.polish, seeds=args.seeds, jobs=args.jobs, out_scenario=out)
+    res, doc = d.search, d.to_dict()
+    base, best = d.baseline_point, d.best_point
     if args.json:
         print(json.dumps(doc))
         return 0

@@ -5,16 +5,12 @@ import json
 import numpy as np
 
 from mcstudy.cli.common import add_json, add_scenario
-from mcstudy.io.scenario import load_scenario
+from mcstudy.studies import api
 
 
 def cmd_flight(args):
-    from mcstudy.studies.flight import flight_dict, scenario_flight, validate
-    scenario = load_scenario(args.scenario)
-    res, _ = scenario_flight(scenario)
-    val = validate(res.config, scenario.site, res.model, scenario.prior.sd_si,
-                   draws=args.validate) if args.validate else None
-    doc = flight_dict(scenario, res, val)
+    res = api.flight(args.scenario, validate=args.validate)
+    scenario, val, doc = res.scenario, res.validation, res.to_dict()
     if args.json:
         print(json.dumps(doc))
         return 0

@@ -5,52 +5,18 @@ import sys
 from pathlib import Path
 
 from mcstudy.cli.common import add_jobs, add_json, add_scenario, positive_int
-from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
-
-
-def _mc_for_observability(scenario, args):
-    """Monte Carlo RMS error / prior sigma of the consistent estimator, with its seeds:
-    from a run now (``--seeds``), else from a saved run of the same scenario, else None."""
-    from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
-    if args.seeds:
-        from dataclasses import replace
-        cfg = replace(scenario.montecarlo, seeds=args.seeds)
-        name = (cfg.expected() or ("iterated",))[0]
-        cfg = replace(cfg, estimators=(name,))
-        doc = summary_dict(run_montecarlo(scenario, cfg, jobs=args.jobs))
-    else:
-        path = Path(args.montecarlo) if args.montecarlo else (
-            Path("reports") / scenario.name / "montecarlo")
-        f = path / "summary.json"
-        if not f.is_file():
-            return None, None, None
-        try:
-            doc = json.loads(f.read_text())
-        except (OSError, ValueError):
-            raise ScenarioError(f"{f}: not a readable Monte Carlo summary") from None
-        if doc.get("scenario_hash") != scenario.hash:
-            print(f"mcstudy: note: {f} is for another version of the scenario; "
-                  "Monte Carlo view left out", file=sys.stderr)
-            return None, None, None
-    from mcstudy.studies.observability import montecarlo_ratios
-    return montecarlo_ratios(scenario, doc)
+from mcstudy.studies import api
 
 
 def cmd_observability(args):
-    from mcstudy.studies.observability import (
-        analyze_observability,
-        earth_rate_off,
-        observability_dict,
-    )
     scenario = load_scenario(args.scenario)
-    rms, seeds, mc_name = _mc_for_observability(scenario, args)
-    res = analyze_observability(scenario, rms, seeds)
-    structural = analyze_observability(earth_rate_off(scenario))
-    doc = observability_dict(scenario, res, structural)
-    doc["scheme"] = scenario.calibration.scheme
-    doc["mc_estimator"] = mc_name
-    doc["mc_seeds"] = seeds
+    saved = Path(args.montecarlo) if args.montecarlo else (
+        Path("reports") / scenario.name / "montecarlo")
+    obs = api.observability(scenario, montecarlo=saved, seeds=args.seeds, jobs=args.jobs)
+    for note in obs.notes:
+        print(f"mcstudy: note: {note}", file=sys.stderr)
+    seeds, mc_name, doc = obs.mc_seeds, obs.mc_estimator, obs.to_dict()
     if args.json:
         print(json.dumps(doc))
         return 0

@@ -14,46 +14,25 @@ from mcstudy.cli.common import (
 )
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
+from mcstudy.studies import api
 
 
-def _montecarlo_config(scenario, args):
-    """The scenario's [montecarlo] settings with the command line's overrides."""
-    from dataclasses import replace
-    cfg = scenario.montecarlo
-    over = {}
-    if getattr(args, "seeds", None):
-        over["seeds"] = args.seeds
-    if getattr(args, "estimator", None):
-        over["estimators"] = tuple(dict.fromkeys(args.estimator))
-    if getattr(args, "truth", None):
-        over["truth"] = args.truth
-    if getattr(args, "chunk_size", None):
-        over["chunk_size"] = args.chunk_size
-    return replace(cfg, **over)
-
-
-def _run_with_progress(scenario, cfg, args, checkpoint=None):
-    """Run the Monte Carlo with a progress bar, checkpointing to ``checkpoint``."""
+def _run(scenario, args, flight, checkpoint=None):
+    """:func:`mcstudy.run_montecarlo` with the command line's overrides and progress bar,
+    checkpointing to ``checkpoint``; failures become messages and exit statuses."""
     import shutil
 
-    from tqdm import tqdm
-
-    from mcstudy.studies.montecarlo import (
-        CheckpointMismatch,
-        MonteCarloIncomplete,
-        run_montecarlo,
-    )
+    from mcstudy.studies.montecarlo import CheckpointMismatch, MonteCarloIncomplete
     if checkpoint is not None and getattr(args, "fresh", False):
         shutil.rmtree(checkpoint, ignore_errors=True)
     if args.backend == "dask" and not args.scheduler:
         raise ScenarioError("--backend dask needs --scheduler tcp://HOST:PORT")
     show = not getattr(args, "quiet", False) and sys.stderr.isatty()
     try:
-        with tqdm(total=cfg.seeds, unit="seed", file=sys.stderr, disable=not show,
-                  desc=f"{scenario.name} ({cfg.truth} truth)") as bar:
-            return run_montecarlo(scenario, cfg, jobs=args.jobs, progress=bar.update,
-                                  checkpoint=checkpoint, backend=args.backend,
-                                  scheduler=args.scheduler)
+        return api.run_montecarlo(
+            scenario, seeds=args.seeds, jobs=args.jobs, estimators=args.estimator,
+            truth=args.truth, chunk_size=args.chunk_size, progress=show, flight=flight,
+            checkpoint=checkpoint, backend=args.backend, scheduler=args.scheduler)
     except CheckpointMismatch as e:
         raise ScenarioError(str(e)) from None
     except MonteCarloIncomplete as e:
@@ -74,18 +53,15 @@ def cmd_run(args):
     import shutil
 
     from mcstudy.report.core import write_montecarlo
-    from mcstudy.studies.flight import scenario_end_to_end
-    from mcstudy.studies.montecarlo import summary_dict
     scenario = load_scenario(args.scenario)
-    cfg = _montecarlo_config(scenario, args)
     out = Path(args.out) if args.out else Path("reports") / scenario.name / "montecarlo"
     writable_parent(out)
     partial = out.parent / f"{out.name}.partial"
-    result = _run_with_progress(scenario, cfg, args, checkpoint=partial)
-    flight = scenario_end_to_end(scenario, result) if scenario.flight else None
-    write_montecarlo(result, out, flight)
+    mc = _run(scenario, args, flight=None, checkpoint=partial)
+    result, cfg = mc.result, mc.result.config
+    write_montecarlo(result, out, mc.flight)
     shutil.rmtree(partial, ignore_errors=True)
-    doc = summary_dict(result, flight)
+    doc = mc.to_dict()
     if args.json:
         print(json.dumps(doc))
         return 0
@@ -112,11 +88,7 @@ def verdict_lines(doc):
 
 
 def cmd_check(args):
-    from mcstudy.studies.montecarlo import summary_dict
-    scenario = load_scenario(args.scenario)
-    cfg = _montecarlo_config(scenario, args)
-    result = _run_with_progress(scenario, cfg, args)
-    doc = summary_dict(result)
+    doc = _run(load_scenario(args.scenario), args, flight=False).to_dict()
     for line in verdict_lines(doc):
         print(line)
     failed = [n for n, e in doc["estimators"].items()

@@ -3,13 +3,12 @@
 import json
 
 from mcstudy.cli.common import add_jobs, add_json, add_scenario, positive_int
-from mcstudy.io.scenario import load_scenario
+from mcstudy.studies import api
 
 
 def cmd_compare_schemes(args):
-    from mcstudy.studies.schemes import compare_schemes
-    scenario = load_scenario(args.scenario)
-    doc = compare_schemes(scenario, seeds=args.seeds, jobs=args.jobs)
+    res = api.compare_schemes(args.scenario, seeds=args.seeds, jobs=args.jobs)
+    scenario, doc = res.scenario, res.to_dict()
     if args.json:
         print(json.dumps(doc))
         return 0

@@ -14,27 +14,22 @@ from mcstudy.cli.common import (
     writable_parent,
 )
 from mcstudy.io.scenario import load_scenario
+from mcstudy.studies import api
 
 
 def cmd_sweep(args):
-    from tqdm import tqdm
-
     from mcstudy.report.core import write_sweep
-    from mcstudy.studies.sweep import run_sweep, sweep_dict, sweep_frame
     scenario = load_scenario(args.scenario)
-    from mcstudy.studies.sweep import sweep_grid
-    axes, points = sweep_grid(args.scenario, args.tilt_deg, args.segments, args.set or ())
     out = Path(args.out) if args.out else Path("reports") / scenario.name / "sweep"
-    writable_parent(out)
     cache = Path("reports") / scenario.name / ".cache" / "sweep"
+    writable_parent(out)
     writable_parent(cache)
-    show = not args.quiet and sys.stderr.isatty()
-    with tqdm(total=len(points), unit="point", file=sys.stderr, disable=not show,
-              desc=f"sweep {scenario.name}") as bar:
-        res = run_sweep(axes, points, seeds=args.seeds, jobs=args.jobs, cache_dir=cache,
-                        progress=bar.update)
-    doc = sweep_dict(scenario.name, res)
-    write_sweep(sweep_frame(res), doc, axes, out)
+    sw = api.sweep(scenario, tilt_deg=args.tilt_deg, segments=args.segments, set=args.set,
+                   seeds=args.seeds, jobs=args.jobs, cache_dir=cache,
+                   progress=not args.quiet and sys.stderr.isatty())
+    res, axes, doc = sw.result, sw.axes, sw.to_dict()
+    points = res.points
+    write_sweep(sw.to_frame(), doc, axes, out)
     if args.json:
         print(json.dumps(doc))
         return 0

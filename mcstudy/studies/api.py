@@ -1,0 +1,504 @@
+"""The Python API: one function per study, each returning a typed result.
+
+:mod:`mcstudy` re-exports these functions lazily (``mcstudy.analyze`` and so on). They
+live here, in the studies layer, rather than beside the command line, because they are
+the one orchestration of every study: the command line (:mod:`mcstudy.cli`) only parses
+its arguments, calls them and formats the result, and the report (a layer above the
+studies, below the command line) calls the same functions, so a study is never written
+twice. ``study`` and ``build_report``, which sit in the pipeline and report modules, are
+re-exported by :mod:`mcstudy` directly.
+
+Every function takes a :class:`~mcstudy.config.scenario.Scenario` or the path of a
+scenario file. Results convert to the command line's JSON with ``to_dict()``, to tidy
+tables in scenario-file units with ``to_frame()``, and draw with ``plot(ax=None)``.
+"""
+
+import json
+import os
+import sys
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from mcstudy.config.scenario import Scenario, ScenarioError
+from mcstudy.studies.results import (
+    AnalysisStudy,
+    DesignStudy,
+    FlightStudy,
+    MonteCarloStudy,
+    ObservabilityStudy,
+    SchemesStudy,
+    SweepStudy,
+)
+
+__all__ = ["analyze", "compare_schemes", "design", "design_constraints", "flight",
+           "load_scenario",
+           "montecarlo_config", "observability", "run_montecarlo", "sweep"]
+
+ScenarioLike = Scenario | str | os.PathLike
+Progress = bool | Callable[[int], object] | None
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """Read and validate a scenario file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A scenario TOML file.
+
+    Returns
+    -------
+    Scenario
+        In SI.
+
+    Raises
+    ------
+    mcstudy.config.scenario.ScenarioError
+        One line naming the file, section and key.
+
+    Examples
+    --------
+    >>> import mcstudy
+    >>> sc = mcstudy.load_scenario("scenarios/paper.toml")
+    >>> sc.name
+    'paper'
+    """
+    from mcstudy.io.scenario import load_scenario as _load
+    return _load(path)
+
+
+def _scenario(scenario: ScenarioLike) -> Scenario:
+    return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+
+
+def _source_document(scenario: Scenario, what: str) -> dict:
+    """The TOML document ``scenario`` was loaded from, checked to still describe it."""
+    from mcstudy.io.scenario import load_document, parse_scenario
+    doc = load_document(scenario.source)
+    if parse_scenario(doc, scenario.source).hash != scenario.hash:
+        raise ValueError(f"{what} builds on the scenario's file; {scenario.source} no longer "
+                         "describes this scenario (changed in memory?)")
+    return doc
+
+
+def _with_progress(progress: Progress, total: int, unit: str, desc: str, run):
+    """Call ``run(callback)``: with a tqdm bar on stderr for ``progress=True``, the
+    caller's callable, or None."""
+    if progress is True:
+        from tqdm import tqdm
+        with tqdm(total=total, unit=unit, file=sys.stderr, desc=desc) as bar:
+            return run(bar.update)
+    return run(progress or None)
+
+
+def analyze(scenario: ScenarioLike) -> AnalysisStudy:
+    """Covariance analysis of the scenario's calibration program (the paper's filter).
+
+    Parameters
+    ----------
+    scenario : Scenario or path
+
+    Returns
+    -------
+    AnalysisStudy
+        ``to_frame()``: 23 rows of ``label, group, unit, prior_sd, posterior_sd, ratio``.
+
+    Examples
+    --------
+    >>> import mcstudy
+    >>> res = mcstudy.analyze("scenarios/paper.toml")
+    >>> res.to_frame()[["label", "ratio"]].head(3)      # doctest: +SKIP
+    """
+    from mcstudy.estimation.covariance import analyze as _analyze
+    sc = _scenario(scenario)
+    return AnalysisStudy(sc, _analyze(sc.site, sc.sensors, sc.prior, sc.program))
+
+
+def montecarlo_config(scenario: Scenario, *, seeds: int | None = None,
+                      estimators: Sequence[str] | None = None, truth: str | None = None,
+                      chunk_size: int | None = None, master_seed: int | None = None):
+    """The scenario's ``[montecarlo]`` settings with the given overrides (None: keep).
+
+    Returns
+    -------
+    mcstudy.config.scenario.MonteCarloConfig
+
+    Examples
+    --------
+    >>> cfg = montecarlo_config(sc, seeds=20, estimators=["linear"])   # doctest: +SKIP
+    """
+    from mcstudy.config.scenario import ESTIMATORS, TRUTHS
+    over = {}
+    if seeds:
+        over["seeds"] = int(seeds)
+    if estimators:
+        est = tuple(dict.fromkeys(estimators))
+        bad = [e for e in est if e not in ESTIMATORS]
+        if bad:
+            raise ValueError(f"unknown estimator {bad[0]!r}; expected one of {ESTIMATORS}")
+        over["estimators"] = est
+    if truth:
+        if truth not in TRUTHS:
+            raise ValueError(f"unknown truth {truth!r}; expected one of {TRUTHS}")
+        over["truth"] = truth
+    if chunk_size:
+        over["chunk_size"] = int(chunk_size)
+    if master_seed is not None:
+        over["master_seed"] = int(master_seed)
+    return replace(scenario.montecarlo, **over)
+
+
+def run_montecarlo(scenario: ScenarioLike, *, seeds: int | None = None, jobs: int = 1,
+                   estimators: Sequence[str] | None = None, truth: str | None = None,
+                   chunk_size: int | None = None, master_seed: int | None = None,
+                   progress: Progress = None, flight: bool | None = None,
+                   checkpoint: str | os.PathLike | None = None, backend: str = "local",
+                   scheduler: str | None = None) -> MonteCarloStudy:
+    """Monte Carlo run: random truths, every estimator on the same measurements, and
+    their consistency statistics.
+
+    Parameters
+    ----------
+    scenario : Scenario or path
+    seeds, estimators, truth, chunk_size, master_seed
+        Overrides of the scenario's ``[montecarlo]`` (None: the scenario's).
+        Results do not depend on ``chunk_size`` or ``jobs``.
+    jobs : int
+        Worker processes.
+    progress : bool or callable, optional
+        True: a progress bar on stderr; a callable is called with the number of seeds
+        finished after each chunk.
+    flight : bool, optional
+        Add each estimator's end-to-end flight figures; default: when the scenario has a
+        ``[flight]`` section (as ``mcstudy run`` does).
+    checkpoint : path, optional
+        Folder where finished chunks are saved; a rerun resumes from it.
+    backend : {"local", "dask"}
+        ``"dask"`` runs the chunks on the cluster at ``scheduler`` (``tcp://HOST:PORT``).
+
+    Returns
+    -------
+    MonteCarloStudy
+        ``to_dict()`` is the ``mcstudy run --json`` document.
+
+    Raises
+    ------
+    mcstudy.studies.montecarlo.MonteCarloIncomplete
+        Some chunks failed (the others are saved with a checkpoint).
+    mcstudy.io.checkpoint.CheckpointMismatch
+        The checkpoint folder holds another run.
+
+    Examples
+    --------
+    >>> import mcstudy
+    >>> mc = mcstudy.run_montecarlo("scenarios/ci-consistency.toml", seeds=20,
+    ...                             estimators=["linear"])          # doctest: +SKIP
+    >>> mc.to_dict()["estimators"]["linear"]["consistent"]          # doctest: +SKIP
+    """
+    from mcstudy.studies.flight import scenario_end_to_end
+    from mcstudy.studies.montecarlo import run_montecarlo as _run
+    sc = _scenario(scenario)
+    cfg = montecarlo_config(sc, seeds=seeds, estimators=estimators, truth=truth,
+                            chunk_size=chunk_size, master_seed=master_seed)
+    if backend == "dask" and not scheduler:
+        raise ValueError("backend='dask' needs a scheduler address tcp://HOST:PORT")
+    result = _with_progress(
+        progress, cfg.seeds, "seed", f"{sc.name} ({cfg.truth} truth)",
+        lambda cb: _run(sc, cfg, jobs=jobs, progress=cb, checkpoint=checkpoint,
+                        backend=backend, scheduler=scheduler))
+    with_flight = bool(sc.flight) if flight is None else flight
+    return MonteCarloStudy(sc, result, scenario_end_to_end(sc, result) if with_flight else None)
+
+
+def _saved_summary(scenario: Scenario, folder):
+    """A saved ``run`` summary of ``scenario`` in ``folder`` (or None and a note)."""
+    f = Path(folder) / "summary.json"
+    if not f.is_file():
+        return None, None
+    try:
+        doc = json.loads(f.read_text())
+    except (OSError, ValueError):
+        raise ScenarioError(f"{f}: not a readable Monte Carlo summary") from None
+    if doc.get("scenario_hash") != scenario.hash:
+        return None, (f"{f} is for another version of the scenario; "
+                      "Monte Carlo view left out")
+    return doc, None
+
+
+def observability(scenario: ScenarioLike, *,
+                  montecarlo: MonteCarloStudy | Mapping | str | os.PathLike | None = None,
+                  seeds: int | None = None, jobs: int = 1) -> ObservabilityStudy:
+    """Which parameters and combinations the program pins down: covariance, information
+    and Monte Carlo views, and the structural case with Earth rate off.
+
+    Parameters
+    ----------
+    scenario : Scenario or path
+    montecarlo : MonteCarloStudy, dict, or path, optional
+        The Monte Carlo view's source: a run, a ``mcstudy run --json`` document, or the
+        folder of a saved run (its ``summary.json``; left out, with a note in
+        ``notes``, when it is for another version of the scenario, and silently when
+        the folder has none).
+    seeds : int, optional
+        Run a Monte Carlo of this many seeds now (the estimator expected to be
+        consistent, else ``iterated``), instead of ``montecarlo``.
+    jobs : int
+        Worker processes of that run.
+
+    Returns
+    -------
+    ObservabilityStudy
+
+    Examples
+    --------
+    >>> import mcstudy
+    >>> obs = mcstudy.observability("scenarios/paper.toml")         # doctest: +SKIP
+    >>> obs.to_frame()[["label", "ratio", "verdict"]]               # doctest: +SKIP
+    """
+    from mcstudy.studies.observability import (
+        analyze_observability,
+        earth_rate_off,
+        montecarlo_ratios,
+    )
+    sc = _scenario(scenario)
+    notes = ()
+    if seeds:
+        name = (sc.montecarlo.expected() or ("iterated",))[0]
+        doc = run_montecarlo(sc, seeds=seeds, estimators=(name,), jobs=jobs,
+                             flight=False).to_dict()
+    elif isinstance(montecarlo, MonteCarloStudy):
+        doc = montecarlo.to_dict()
+    elif isinstance(montecarlo, Mapping):
+        doc = montecarlo
+    elif montecarlo is not None:
+        doc, note = _saved_summary(sc, montecarlo)
+        notes = (note,) if note else ()
+    else:
+        doc = None
+    rms, n_seeds, name = montecarlo_ratios(sc, doc) if doc is not None else (None,) * 3
+    return ObservabilityStudy(sc, analyze_observability(sc, rms, n_seeds),
+                              analyze_observability(earth_rate_off(sc)), name, n_seeds, notes)
+
+
+def flight(scenario: ScenarioLike, *, validate: int = 3) -> FlightStudy:
+    """What the calibration buys in flight: RMS position error of the scenario's
+    ``[flight]`` (or the defaults), uncalibrated against calibrated, by covariance
+    analysis.
+
+    Parameters
+    ----------
+    scenario : Scenario or path
+    validate : int
+        Check the linear error model against this many nonlinear flights (0: skip).
+
+    Returns
+    -------
+    FlightStudy
+
+    Examples
+    --------
+    >>> import mcstudy
+    >>> fl = mcstudy.flight("scenarios/paper.toml", validate=0)     # doctest: +SKIP
+    >>> fl.to_dict()["rms_position_km"]                             # doctest: +SKIP
+    """
+    from mcstudy.studies.flight import scenario_flight
+    from mcstudy.studies.flight import validate as _validate
+    sc = _scenario(scenario)
+    res, L_end = scenario_flight(sc)
+    val = (_validate(res.config, sc.site, res.model, sc.prior.sd_si, draws=validate)
+           if validate else None)
+    return FlightStudy(sc, res, L_end, val)
+
+
+def _set_pairs(set) -> list:
+    if set is None:
+        return []
+    items = set.items() if isinstance(set, Mapping) else set
+    return [(str(k), list(v)) for k, v in items]
+
+
+def sweep(scenario: ScenarioLike, *, tilt_deg: Iterable[float] | None = None,
+          segments: Iterable[int] | None = None,
+          set: Mapping[str, Sequence] | Iterable[tuple] | None = None,
+          seeds: int | None = None, jobs: int = 1,
+          cache_dir: str | os.PathLike | None = None,
+          progress: Progress = None) -> SweepStudy:
+    """Sensitivity study: rebuild the scenario over a grid and evaluate every point
+    (covariance ratios, tilt, flight RMS, optionally a Monte Carlo verdict).
+
+    Parameters
+    ----------
+    scenario : Scenario or path
+        As loaded from its file (the grid is built from the file's document).
+    tilt_deg : sequence of float, optional
+        Maximum tilts (the tilting segments' rates scaled to reach each).
+    segments : sequence of int, optional
+        Segment counts (the first k segments, then a stationary hold).
+    set : mapping or pairs, optional
+        Any numeric scenario key and its values, e.g.
+        ``{"sensors.accel_noise_mgal_per_rthz": [1, 10]}``.
+    seeds : int, optional
+        Monte Carlo seeds per point (None: no Monte Carlo).
+    jobs : int
+    cache_dir : path, optional
+        Cache of evaluated points (``mcstudy sweep`` uses
+        ``reports/<scenario>/.cache/sweep``).
+    progress : bool or callable, optional
+
+    Returns
+    -------
+    SweepStudy
+
+    Examples
+    --------
+    >>> import mcstudy
+    >>> sw = mcstudy.sweep("scenarios/paper.toml", tilt_deg=[10, 45])  # doctest: +SKIP
+    >>> sw.plot()                                                      # doctest: +SKIP
+    """
+    from mcstudy.studies.sweep import run_sweep, sweep_grid
+    sc = _scenario(scenario)
+    if isinstance(scenario, Scenario):
+        _source_document(sc, "sweep")
+    tilts = list(tilt_deg) if tilt_deg is not None else None
+    segs = list(segments) if segments is not None else None
+    axes, points = sweep_grid(sc.source, tilts, segs, _set_pairs(set))
+    res = _with_progress(progress, len(points), "point", f"sweep {sc.name}",
+                         lambda cb: run_sweep(axes, points, seeds=seeds, jobs=jobs,
+                                              cache_dir=cache_dir, progress=cb))
+    return SweepStudy(sc, res)
+
+
+def design_constraints(scenario: Scenario, *, max_tilt_deg: float | None = None,
+                       duration_h: float | None = None,
+                       max_rate_deg_per_h: float | None = None):
+    """The constraints of a program search: the given limits, else the scenario's
+    program's own duration, largest rate and maximum tilt.
+
+    Returns
+    -------
+    mcstudy.studies.design.Constraints
+        In SI.
+
+    Raises
+    ------
+    mcstudy.config.scenario.ScenarioError
+        When the limits leave no motion.
+
+    Examples
+    --------
+    >>> c = design_constraints(sc, max_tilt_deg=30)                    # doctest: +SKIP
+    """
+    from mcstudy import units
+    from mcstudy.model.program import max_tilt_rad
+    from mcstudy.studies.design import Constraints
+    prog = scenario.program
+    c = Constraints(
+        duration_s=(duration_h * units.HOUR if duration_h else prog.duration_s),
+        max_rate_rad_per_s=(max_rate_deg_per_h * units.DEG_PER_H if max_rate_deg_per_h
+                            else max(float(np.linalg.norm(r)) for r in prog.rates)),
+        max_tilt_rad=(np.radians(max_tilt_deg) if max_tilt_deg else max_tilt_rad(prog)),
+        step_s=scenario.sensors.step_s)
+    if c.max_rate_rad_per_s <= 0 or c.max_tilt_rad <= 0:
+        raise ScenarioError(f"{scenario.source}: design: the constraints leave no motion "
+                            "(maximum rate or tilt is zero)")
+    return c
+
+
+def design(scenario: ScenarioLike, *, max_tilt_deg: float | None = None,
+           duration_h: float | None = None, max_rate_deg_per_h: float | None = None,
+           budget: int = 60, polish: int = 20, seeds: int = 100, jobs: int = 1,
+           out_scenario: str | os.PathLike | None = None) -> DesignStudy:
+    """Search for a calibration program better than the scenario's on the calibrated
+    1-h flight RMS, under the same constraints (duration, rate, tilt, ending level).
+
+    Parameters
+    ----------
+    scenario : Scenario or path
+        As loaded from its file (the best program is written into a copy of it).
+    max_tilt_deg, duration_h, max_rate_deg_per_h : float, optional
+        Constraints (default: the scenario's program's own).
+    budget : int
+        Random candidates.
+    polish : int
+        Nelder-Mead evaluations on the best candidate.
+    seeds : int
+        Monte Carlo seeds confirming the best (0: skip).
+    jobs : int
+    out_scenario : path, optional
+        Write the best scenario there, atomically (None: nothing is written).
+
+    Returns
+    -------
+    DesignStudy
+
+    Examples
+    --------
+    >>> import mcstudy
+    >>> d = mcstudy.design("scenarios/paper.toml", budget=8, polish=0,
+    ...                    seeds=0)                                    # doctest: +SKIP
+    >>> d.to_frame()                                                   # doctest: +SKIP
+    """
+    from mcstudy import __version__, units
+    from mcstudy.io.scenario import parse_text, variant_text, write_variant
+    from mcstudy.studies.design import constraints_tag, search
+    from mcstudy.studies.sweep import evaluate_point
+    sc = _scenario(scenario)
+    c = design_constraints(sc, max_tilt_deg=max_tilt_deg, duration_h=duration_h,
+                           max_rate_deg_per_h=max_rate_deg_per_h)
+    if isinstance(scenario, Scenario):
+        base_doc = _source_document(sc, "design")
+    else:
+        from mcstudy.io.scenario import load_document
+        base_doc = load_document(sc.source)
+    tag = constraints_tag(c)
+    res = search(sc, c, budget=budget, polish=polish, jobs=jobs)
+    header = (f"Found by `mcstudy design {sc.source}` (mcstudy {__version__}): the best of "
+              f"{res.evaluated} programs\nunder: duration {c.duration_s / 3600:g} h, rate <= "
+              f"{c.max_rate_rad_per_s / units.DEG_PER_H:g} deg/h, tilt <= "
+              f"{np.degrees(c.max_tilt_rad):g} deg, ending level.\nObjective: calibrated 1-h "
+              f"flight RMS {res.best_km:.4f} km (the scenario's own program: "
+              f"{res.baseline_km:.4f} km).")
+    args = (base_doc, f"best-{tag}", f"Program search result under {tag} (from {sc.name})",
+            res.best_program, header)
+    best_sc = (write_variant(out_scenario, *args) if out_scenario is not None
+               else parse_text(variant_text(*args), f"best-{tag}.toml"))
+    best, base = evaluate_point(best_sc), evaluate_point(sc)
+    mc = None
+    if seeds:
+        e = run_montecarlo(best_sc, seeds=seeds, estimators=("iterated",), jobs=jobs,
+                           flight=True).to_dict()["estimators"]["iterated"]
+        mc = {"seeds": seeds, "estimator": "iterated", "anees": e["anees"],
+              "anees_band": e["anees_band"], "consistent": e["consistent"],
+              "flight": {k: e["flight"][k] for k in (
+                  "rms_position_km", "rms_position_ci_km", "predicted_km", "reliability")}}
+    return DesignStudy(sc, c, res, best_sc, base, best,
+                       None if out_scenario is None else str(out_scenario), mc)
+
+
+def compare_schemes(scenario: ScenarioLike, *, seeds: int = 100, jobs: int = 1) -> SchemesStudy:
+    """Open-loop against closed-loop calibration on the same program, noise and seeds:
+    information, linearization residual and consistency.
+
+    Parameters
+    ----------
+    scenario : Scenario or path
+    seeds : int
+        Monte Carlo seeds per scheme and prior case.
+    jobs : int
+
+    Returns
+    -------
+    SchemesStudy
+
+    Examples
+    --------
+    >>> import mcstudy
+    >>> cs = mcstudy.compare_schemes("scenarios/paper.toml", seeds=20)   # doctest: +SKIP
+    >>> cs.to_frame()[["label", "relative_difference"]]                 # doctest: +SKIP
+    """
+    from mcstudy.studies.schemes import compare_schemes as _compare
+    sc = _scenario(scenario)
+    return SchemesStudy(sc, _compare(sc, seeds=seeds, jobs=jobs))
