@@ -1,5 +1,22 @@
 """mcstudy: Monte Carlo reliability and observability of platform INS calibration.
 
+Python API (the same studies as the command line; imported on first use, so
+``import mcstudy`` is instant and loads neither numba nor matplotlib)::
+
+    import mcstudy
+    sc = mcstudy.load_scenario("scenarios/paper.toml")
+    cov = mcstudy.analyze(sc)                     # AnalysisStudy
+    cov.to_frame()                                # 23 rows: label, unit, prior_sd, ...
+    mc = mcstudy.run_montecarlo(sc, seeds=20, jobs=1, estimators=["linear"])
+    mc.to_dict()                                  # the `mcstudy run --json` document
+    mc.plot()                                     # ANEES against time, on a new Axes
+
+``load_scenario``, ``analyze``, ``run_montecarlo``, ``observability``, ``flight``,
+``sweep``, ``design`` and ``compare_schemes`` live in :mod:`mcstudy.studies.api`, their
+results in :mod:`mcstudy.studies.results`; ``study`` (the whole pipeline of ``make
+report``) and ``build_report`` come from :mod:`mcstudy.studies.pipeline` and
+:mod:`mcstudy.report`.
+
 Conventions (written once, here)
 --------------------------------
 Frames (all right-handed):

@@ -26,6 +26,11 @@ def parameter_dicts(result):
     -------
     list of dict
         23 entries in state order.
+
+    Examples
+    --------
+    >>> parameter_dicts(ca)[0]["label"]                                  # doctest: +SKIP
+    'beta_1'
     """
     return [{"label": lbl, "unit": LAYOUT.units[i],
              "prior_sd": float(result.prior_sd[i] / LAYOUT.to_si[i]),
@@ -70,6 +75,11 @@ def parameter_frame(result):
     -------
     pandas.DataFrame
         23 rows, columns ``label, group, unit, prior_sd, posterior_sd, ratio``.
+
+    Examples
+    --------
+    >>> parameter_frame(ca).set_index("label").loc["df_1", "prior_sd"]   # doctest: +SKIP
+    10.0
     """
     import pandas as pd
     return pd.DataFrame({
@@ -89,6 +99,10 @@ def ratio_history_frame(result, every_s=60.0):
     -------
     pandas.DataFrame
         Columns ``time_s, label, ratio, time_h, group``.
+
+    Examples
+    --------
+    >>> ratio_history_frame(ca, every_s=600.0).query("label == 'nu_1'")  # doctest: +SKIP
     """
     import pandas as pd
     t = result.times_s

@@ -43,6 +43,12 @@ class AnalysisStudy:
     scenario : Scenario
     covariance : mcstudy.estimation.covariance.CovarianceResult
         The filter's covariance pass (SI).
+
+    Examples
+    --------
+    >>> res = mcstudy.analyze("scenarios/paper.toml")            # doctest: +SKIP
+    >>> res.to_frame().query("ratio > 0.9")["label"].tolist()     # doctest: +SKIP
+    >>> res.plot()                                                # doctest: +SKIP
     """
 
     scenario: Scenario
@@ -89,6 +95,12 @@ class MonteCarloStudy:
     flight : dict or None
         Per estimator, the end-to-end flight figures of every seed
         (:func:`mcstudy.studies.flight.scenario_end_to_end`), when they were computed.
+
+    Examples
+    --------
+    >>> mc = mcstudy.run_montecarlo(sc, seeds=20, estimators=["linear"])   # doctest: +SKIP
+    >>> mc.to_frame().groupby("group")["rms_over_sd"].max()               # doctest: +SKIP
+    >>> mc.plot()                                                         # doctest: +SKIP
     """
 
     scenario: Scenario
@@ -163,6 +175,11 @@ class ObservabilityStudy:
     notes : tuple of str
         Why a Monte Carlo view was left out (for example, a saved run of another
         version of the scenario); not part of :meth:`to_dict`.
+
+    Examples
+    --------
+    >>> obs = mcstudy.observability(sc, montecarlo=mc)                    # doctest: +SKIP
+    >>> obs.to_frame()[["label", "verdict", "verdict_montecarlo"]]        # doctest: +SKIP
     """
 
     scenario: Scenario
@@ -244,6 +261,11 @@ class FlightStudy:
     validation : numpy.ndarray or None
         Per nonlinear draw, the largest relative difference of the position error
         between the linear error model and the navigation simulation.
+
+    Examples
+    --------
+    >>> fl = mcstudy.flight(sc, validate=0)                               # doctest: +SKIP
+    >>> fl.to_frame().groupby("case")["rms_position_km"].last()           # doctest: +SKIP
     """
 
     scenario: Scenario
@@ -303,6 +325,11 @@ class SweepStudy:
     result : mcstudy.studies.sweep.SweepResult
         Axes, the points (axis values and their figures in km, deg, s) and how many of
         them were computed in this run (the rest came from the cache).
+
+    Examples
+    --------
+    >>> sw = mcstudy.sweep(sc, tilt_deg=[10, 20, 45])                     # doctest: +SKIP
+    >>> sw.to_frame().pivot_table(index="label", columns="tilt_deg", values="ratio")  # doctest: +SKIP
     """
 
     scenario: Scenario
@@ -367,6 +394,11 @@ class DesignStudy:
         Where the best scenario was written (None: not written).
     montecarlo : dict or None
         The Monte Carlo confirmation of the best (``montecarlo`` of :meth:`to_dict`).
+
+    Examples
+    --------
+    >>> d = mcstudy.design(sc, budget=20, seeds=0)                        # doctest: +SKIP
+    >>> d.search.best_km, d.search.baseline_km                            # doctest: +SKIP
     """
 
     scenario: Scenario
@@ -437,6 +469,11 @@ class SchemesStudy:
         The comparison (:func:`mcstudy.studies.schemes.compare_schemes`): per scheme the
         ratios, linearization residuals (mGal) and ANEES, the loop and the information
         difference.
+
+    Examples
+    --------
+    >>> cs = mcstudy.compare_schemes(sc, seeds=50)                        # doctest: +SKIP
+    >>> cs.to_frame().sort_values("relative_difference").tail(3)          # doctest: +SKIP
     """
 
     scenario: Scenario
