@@ -315,3 +315,11 @@ def test_checkpoint_refuses_another_manifest(tmp_path):
         open_checkpoint(folder, {"scenario_hash": "b" * 64, "version": "1"})
     with pytest.raises(CheckpointMismatch, match="mcstudy 1, now 2"):
         open_checkpoint(folder, {"scenario_hash": "a" * 64, "version": "2"})
+
+
+@pytest.mark.parametrize("bad, word", [({"seeds": 0}, "seeds"), ({"chunk_size": 2.5}, "chunk_size"),
+                                       ({"estimators": ["kalman"]}, "estimator"),
+                                       ({"truth": "exact"}, "truth")])
+def test_run_montecarlo_refuses_bad_settings_before_running(fast, bad, word):
+    with pytest.raises(ValueError, match=word):
+        mcstudy.run_montecarlo(fast, **bad)

@@ -131,6 +131,9 @@ def montecarlo_config(scenario: Scenario, *, seeds: int | None = None,
     >>> cfg = montecarlo_config(sc, seeds=20, estimators=["linear"])   # doctest: +SKIP
     """
     from mcstudy.config.scenario import ESTIMATORS, TRUTHS
+    for name, value in (("seeds", seeds), ("chunk_size", chunk_size)):
+        if value is not None and (int(value) != value or value < 1):
+            raise ValueError(f"{name} must be a positive whole number, got {value!r}")
     over = {}
     if seeds:
         over["seeds"] = int(seeds)
