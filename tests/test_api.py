@@ -323,3 +323,12 @@ def test_checkpoint_refuses_another_manifest(tmp_path):
 def test_run_montecarlo_refuses_bad_settings_before_running(fast, bad, word):
     with pytest.raises(ValueError, match=word):
         mcstudy.run_montecarlo(fast, **bad)
+
+
+def test_scenario_text_round_trip_and_its_errors(fast):
+    from mcstudy.config.scenario import ScenarioError
+    from mcstudy.io.scenario import load_document, parse_text, variant_text
+    text = variant_text(load_document("fast.toml"), "copy", "the same program", fast.program)
+    assert parse_text(text, "copy.toml").program == fast.program
+    with pytest.raises(ScenarioError, match=r"^copy\.toml: invalid TOML: "):
+        parse_text("name = ", "copy.toml")
