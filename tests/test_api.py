@@ -225,7 +225,7 @@ def test_plot_returns_an_axes(results, cmd):
     res = results[cmd][0]
     ax = res.plot()
     assert isinstance(ax, Axes) and ax.has_data()
-    fig, given = plt.subplots()
+    _, given = plt.subplots()
     assert res.plot(ax=given) is given
     plt.close("all")
 
@@ -235,7 +235,7 @@ def test_plot_returns_an_axes(results, cmd):
 
 
 def _python(code, **env):
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False,
                           env={**os.environ, **env}, cwd=ROOT, timeout=300)
     assert proc.returncode == 0, proc.stderr
     return proc.stdout
