@@ -1,0 +1,311 @@
+"""The end-to-end study that ``mcstudy report`` renders: every study of one scenario.
+
+Steps, in dependency order: the covariance analysis of the program (and its path), the
+Monte Carlo with every estimator and the end-to-end flight, the three observability
+views, the flight analysis with its assumptions' variants, the sweeps of ``[report]``,
+and open against closed loop. :func:`study` runs them (from a cache where one is given)
+and returns one :class:`Study`; :func:`mcstudy.report.build_report` renders it.
+"""
+
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from datetime import datetime, timezone
+from pathlib import Path
+
+import pandas as pd
+
+from mcstudy import __version__, units
+from mcstudy.model.errormodel import LAYOUT
+from mcstudy.studies.cache import NoCache, StepCache, cache_key, git_revision
+from mcstudy.studies.settings import ReportSettings, plan_sweep, report_settings
+from mcstudy.studies.tables import (
+    analysis_doc,
+    flight_seeds_frame,
+    montecarlo_tables,
+    parameter_table,
+    program_path_frame,
+    ratio_history_frame,
+    segment_frame,
+)
+
+CLOSED_LOOP_SEEDS = 100  #: seeds per scheme and prior case of the closed-loop comparison
+STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closedloop")
+
+
+@dataclass
+class StepData:
+    """Results of one step: a JSON-ready document, tables, and where they came from.
+
+    ``meta`` holds ``wall_time_s`` (of the computation, s), ``computed_at`` (UTC),
+    ``git`` and ``version`` of the code that computed them, ``source`` (``computed`` or
+    ``cache``) and ``this_run_s`` (the step's time in this run, s).
+    """
+
+    doc: dict
+    frames: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RunContext:
+    """How steps run: worker processes, progress bars, the sweep's point cache."""
+
+    jobs: int = 1
+    progress: bool = False
+    sweep_cache: Path = None
+
+
+def progress_bar(ctx, total, unit, desc):
+    """A tqdm bar on stderr, shown only when ``ctx.progress``."""
+    from tqdm import tqdm
+    return tqdm(total=total, unit=unit, desc=desc, file=sys.stderr, disable=not ctx.progress)
+
+
+def step_covariance(scenario, settings, ctx, steps):
+    """Covariance analysis of the program (the paper's filter), and the program's path."""
+    from mcstudy.estimation.covariance import analyze
+    ca = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
+    return StepData(analysis_doc(scenario, ca), {
+        "parameters": parameter_table(ca), "ratio_history": ratio_history_frame(ca),
+        "program_path": program_path_frame(scenario.program),
+        "segments": segment_frame(scenario.program)})
+
+
+def step_montecarlo(scenario, settings, ctx, steps):
+    """Monte Carlo with the scenario's ``[montecarlo]`` settings and the end-to-end flight."""
+    from mcstudy.studies.flight import scenario_end_to_end
+    from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
+    cfg = scenario.montecarlo
+    with progress_bar(ctx, cfg.seeds, "seed", f"Monte Carlo {scenario.name}") as bar:
+        result = run_montecarlo(scenario, cfg, jobs=ctx.jobs, progress=bar.update)
+    flight = scenario_end_to_end(scenario, result)
+    tables = montecarlo_tables(result)
+    frames = {k: tables[k] for k in ("parameters", "timegrid", "nees", "seeds")}
+    frames["flight_seeds"] = flight_seeds_frame(flight)
+    doc = summary_dict(result, flight)
+    doc["estimators_run"] = list(cfg.estimators)
+    return StepData(doc, frames)
+
+
+def step_observability(scenario, settings, ctx, steps):
+    """The three observability views (the Monte Carlo one from this study's run) and
+    the structural case with Earth rate off."""
+    from mcstudy.studies.observability import (
+        analyze_observability,
+        earth_rate_off,
+        montecarlo_ratios,
+        observability_dict,
+    )
+    rms, seeds, name = montecarlo_ratios(scenario, steps["montecarlo"].doc)
+    res = analyze_observability(scenario, rms, seeds)
+    doc = observability_dict(scenario, res, analyze_observability(earth_rate_off(scenario)))
+    doc["mc_estimator"], doc["mc_seeds"] = name, seeds
+    return StepData(doc)
+
+
+def flight_variants(scenario, res, L_end):
+    """Final RMS position error under each take-off and azimuth assumption.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``case, assumption, setting, rms_position_km, scenario_setting``.
+    """
+    from mcstudy.config.scenario import ATTITUDES_CAL, ATTITUDES_UNCAL, AZIMUTHS
+    from mcstudy.studies.flight import flight_analysis
+    cfg, memo = res.config, {}
+
+    def final_km(c, case):
+        key = (c.uncalibrated_attitude, c.calibrated_attitude, c.platform_azimuth)
+        if key not in memo:
+            memo[key] = res if c == cfg else flight_analysis(
+                c, scenario.site, scenario.prior.sd_si, res.posterior_cov, L_end)
+        return float(getattr(memo[key], case).rms_position_m[-1] / units.KM)
+
+    rows = []
+    for case, field_name, options in (("uncalibrated", "uncalibrated_attitude", ATTITUDES_UNCAL),
+                                      ("calibrated", "calibrated_attitude", ATTITUDES_CAL)):
+        for opt in options:
+            rows.append({"case": case, "assumption": "take-off attitude", "setting": opt,
+                         "rms_position_km": final_km(replace(cfg, **{field_name: opt}), case),
+                         "scenario_setting": opt == getattr(cfg, field_name)})
+    for az in AZIMUTHS:
+        for case in ("uncalibrated", "calibrated"):
+            rows.append({"case": case, "assumption": "platform azimuth", "setting": az,
+                         "rms_position_km": final_km(replace(cfg, platform_azimuth=az), case),
+                         "scenario_setting": az == cfg.platform_azimuth})
+    return pd.DataFrame(rows)
+
+
+def step_flight(scenario, settings, ctx, steps):
+    """Flight covariance analysis, its assumptions' variants and the model check."""
+    from mcstudy.studies.flight import flight_dict, scenario_flight, validate
+    res, L_end = scenario_flight(scenario)
+    val = (validate(res.config, scenario.site, res.model, scenario.prior.sd_si,
+                    draws=settings.validate_draws) if settings.validate_draws else None)
+    doc = flight_dict(scenario, res, val)
+    doc["duration_h"] = res.config.duration_h
+    doc["config_source"] = ("the scenario's [flight]" if scenario.flight
+                            else "the defaults (the scenario has no [flight] section)")
+    return StepData(doc, {"variants": flight_variants(scenario, res, L_end)})
+
+
+def step_sweep(scenario, settings, ctx, steps, grid):
+    """Covariance and flight analyses over the tilt x segment grid."""
+    from mcstudy.studies.sweep import run_sweep, sweep_dict, sweep_frame
+    axes, points = grid
+    with progress_bar(ctx, len(points), "point", f"sweep {scenario.name}") as bar:
+        res = run_sweep(axes, points, jobs=ctx.jobs, cache_dir=ctx.sweep_cache,
+                        progress=bar.update)
+    return StepData(sweep_dict(scenario.name, res), {"sweep": sweep_frame(res)})
+
+
+def step_closed_loop(scenario, settings, ctx, steps):
+    """Open loop against closed loop on the scenario's program (``compare_schemes``)."""
+    from mcstudy.studies.schemes import compare_schemes
+    seeds = min(scenario.montecarlo.seeds, CLOSED_LOOP_SEEDS)
+    doc = compare_schemes(scenario, seeds=seeds, jobs=ctx.jobs)
+    o, c = doc["schemes"]["open-loop"], doc["schemes"]["closed-loop"]
+    ratios = pd.DataFrame({"label": list(LAYOUT.labels),
+                           "open_loop_ratio": [o["ratios"][k] for k in LAYOUT.labels],
+                           "closed_loop_ratio": [c["ratios"][k] for k in LAYOUT.labels]})
+    ratios["relative_difference"] = ratios["closed_loop_ratio"] / ratios["open_loop_ratio"] - 1
+    return StepData(doc, {"ratios": ratios})
+
+
+def run_step(name, func, cache, *args):
+    """Load a step from the cache or compute and store it; times either way."""
+    t0 = time.perf_counter()
+    cached = cache.load(name)
+    if cached is None:
+        data = func(*args)
+        data.meta = {"wall_time_s": time.perf_counter() - t0, "version": __version__,
+                     "git": git_revision(),
+                     "computed_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        cache.save(name, data.doc, data.frames, data.meta)
+        data.meta["source"] = "computed"
+    else:
+        data = StepData(*cached)
+    data.meta["this_run_s"] = time.perf_counter() - t0
+    return data
+
+
+def run_steps(scenario, settings, cache, ctx, grid, sweep_cached=False):
+    """Every computing step, in dependency order (the sweep when there is a ``grid`` to
+    evaluate or a cached result).
+
+    Returns
+    -------
+    dict
+        Step name to :class:`StepData`.
+    """
+    steps = {}
+    for name, func in (("covariance", step_covariance), ("montecarlo", step_montecarlo),
+                       ("observability", step_observability), ("flight", step_flight)):
+        steps[name] = run_step(name, func, cache, scenario, settings, ctx, steps)
+    if grid is not None or sweep_cached:
+        steps["sweep"] = run_step("sweep", step_sweep, cache, scenario, settings, ctx, steps,
+                                  grid)
+    steps["closedloop"] = run_step("closedloop", step_closed_loop, cache, scenario, settings,
+                                   ctx, steps)
+    return steps
+
+
+@dataclass(frozen=True)
+class Study:
+    """Every study of one scenario, as ``mcstudy report`` runs them.
+
+    Attributes
+    ----------
+    scenario : mcstudy.config.Scenario
+    settings : ReportSettings
+        The validated ``[report]`` section.
+    covariance, montecarlo, observability, flight, closedloop : StepData
+        Each step's document (``doc``, the matching ``--json`` document where there is
+        one), frames (``frames``, file units) and ``meta`` (timing, source, code).
+    sweep : StepData or None
+        The sweep over ``[report]``'s axes, None when there is none.
+    sweep_note : str or None
+        Why the sweep was left out.
+    jobs : int
+        Worker processes the steps ran with.
+    cache_key : str
+        Key of the step cache (:func:`mcstudy.studies.cache.cache_key`).
+    """
+
+    scenario: object
+    settings: ReportSettings
+    covariance: StepData
+    montecarlo: StepData
+    observability: StepData
+    flight: StepData
+    closedloop: StepData
+    sweep: StepData = None
+    sweep_note: str = None
+    jobs: int = 1
+    cache_key: str = ""
+
+    @property
+    def steps(self):
+        """Step name to :class:`StepData`, in the order they ran."""
+        names = [n for n in STEPS if getattr(self, n) is not None]
+        return {n: getattr(self, n) for n in names}
+
+    def to_dict(self):
+        """The scenario's name, the settings, the sweep note and each step's document."""
+        return {"scenario": self.scenario.name, "settings": asdict(self.settings),
+                "sweep_note": self.sweep_note,
+                "steps": {n: d.doc for n, d in self.steps.items()}}
+
+    def to_frame(self, step, name):
+        """One frame of one step (e.g. ``("montecarlo", "timegrid")``), file units."""
+        return self.steps[step].frames[name]
+
+
+def study(scenario, *, settings=None, jobs=1, progress=False, cache_dir=None) -> Study:
+    """Run every study of a scenario end to end (what ``mcstudy report`` renders).
+
+    Parameters
+    ----------
+    scenario : mcstudy.config.Scenario
+    settings : ReportSettings, optional
+        From :func:`mcstudy.studies.settings.report_settings` (by default read from the
+        scenario's ``[report]``).
+    jobs : int
+        Worker processes for the Monte Carlo, the sweep and the closed-loop comparison.
+    progress : bool
+        Progress bars on stderr for the long steps.
+    cache_dir : path, optional
+        Where step results (``report/<key>/``) and sweep points (``sweep/``) are cached;
+        a step found there is loaded, not computed. None: nothing is cached.
+
+    Returns
+    -------
+    Study
+
+    Raises
+    ------
+    ScenarioError
+        Bad ``[report]`` settings or sweep axes; raised before anything is computed.
+
+    Examples
+    --------
+    >>> from mcstudy.io.scenario import load_scenario              # doctest: +SKIP
+    >>> st = study(load_scenario("scenarios/ci-consistency.toml"), jobs=2)
+    >>> st.montecarlo.doc["estimators"]["iterated"]["consistent"]
+    True
+    """
+    settings = settings or report_settings(scenario)
+    key = cache_key(scenario)
+    if cache_dir is None:
+        cache, sweep_cache = NoCache(), None
+    else:
+        cache, sweep_cache = StepCache(Path(cache_dir) / "report", key), Path(cache_dir) / "sweep"
+    # a cached sweep was built from this very scenario, so its grid was valid: skip
+    # rebuilding it (the tilt root-finding is most of a warm report's time)
+    sweep_cached = cache.load("sweep") is not None
+    grid, sweep_note = (None, None) if sweep_cached else plan_sweep(scenario, settings)
+    ctx = RunContext(jobs, progress, sweep_cache)
+    steps = run_steps(scenario, settings, cache, ctx, grid, sweep_cached)
+    return Study(scenario, settings, sweep_note=sweep_note, jobs=jobs, cache_key=key, **steps)

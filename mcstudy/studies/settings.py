@@ -1,0 +1,139 @@
+"""The ``[report]`` section: what the end-to-end study runs beyond the scenario's own
+sections (sweep axes, the flight model check), validated before anything is computed."""
+
+import difflib
+import math
+from dataclasses import dataclass
+
+from mcstudy.config.scenario import ScenarioError
+
+REPORT_KEYS = ("sweep_tilt_deg", "sweep_segments", "flight_validate_draws")
+DEFAULT_TILTS_DEG = (5.0, 10.0, 20.0, 30.0, 45.0, 60.0)
+DEFAULT_MAX_SEGMENTS = 3
+DEFAULT_VALIDATE_DRAWS = 3
+
+
+@dataclass(frozen=True)
+class ReportSettings:
+    """What the report runs beyond the scenario's own sections.
+
+    Attributes
+    ----------
+    tilts_deg : tuple of float
+        Maximum tilts of the tilt sweep, deg (empty: no tilt axis).
+    segments : tuple of int
+        Segment counts of the segment sweep (empty: no segment axis).
+    validate_draws : int
+        Nonlinear navigation runs that check the flight error model (0: none).
+    user_sweep : bool
+        True when a sweep axis was given in ``[report]`` (its errors are then input
+        errors; default axes that cannot be built are left out with a note).
+    notes : tuple of str
+        Why a default part was left out.
+    """
+
+    tilts_deg: tuple = DEFAULT_TILTS_DEG
+    segments: tuple = (1, 2, 3)
+    validate_draws: int = DEFAULT_VALIDATE_DRAWS
+    user_sweep: bool = False
+    notes: tuple = ()
+
+
+def _report_error(scenario, key, what):
+    return ScenarioError(f"{scenario.source or '<scenario>'}: [report] {key}: {what}")
+
+
+def _numbers(scenario, key, value, integer=False):
+    """A list of finite numbers (whole numbers with ``integer``), booleans refused."""
+    kind = "whole numbers" if integer else "numbers"
+    if not isinstance(value, list):
+        raise _report_error(scenario, key, f"expected a list of {kind}, got "
+                                           f"{type(value).__name__} {value!r}")
+    for v in value:
+        ok = (isinstance(v, int) if integer else isinstance(v, (int, float)))
+        if isinstance(v, bool) or not ok or not math.isfinite(v):
+            raise _report_error(scenario, key, f"expected a list of {kind}, got {v!r}")
+    if len(set(value)) != len(value):
+        raise _report_error(scenario, key, "values must not repeat")
+    return tuple(value)
+
+
+def report_settings(scenario):
+    """Validate the scenario's ``[report]`` section and fill in the defaults.
+
+    Keys: ``sweep_tilt_deg`` (maximum tilts, deg, in (0, 180); ``[]`` switches the tilt
+    sweep off), ``sweep_segments`` (segment counts within 1..number of segments; ``[]``
+    switches it off), ``flight_validate_draws`` (whole number >= 0).
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the file, ``[report]`` and the key.
+    """
+    from mcstudy.studies.sweep import tilting
+    table = scenario.sections.get("report", {})
+    for key in table:
+        if key not in REPORT_KEYS:
+            close = difflib.get_close_matches(str(key), REPORT_KEYS, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise _report_error(scenario, key, f"unknown key{hint}")
+    segs = scenario.program.segments
+    n, tilts_ok = len(segs), any(tilting(s) for s in segs)
+    notes = []
+    if "sweep_tilt_deg" in table:
+        tilts = _numbers(scenario, "sweep_tilt_deg", table["sweep_tilt_deg"])
+        if any(not 0.0 < t < 180.0 for t in tilts):
+            raise _report_error(scenario, "sweep_tilt_deg", f"tilts must lie in (0, 180) deg, "
+                                                            f"got {list(tilts)}")
+        if tilts and not tilts_ok:
+            raise _report_error(scenario, "sweep_tilt_deg", "the program has no tilting "
+                                                            "segment (no x or y rate) to scale")
+    else:
+        tilts = DEFAULT_TILTS_DEG if tilts_ok else ()
+        if not tilts_ok:
+            notes.append("tilt sweep left out: the program has no tilting segment")
+    if "sweep_segments" in table:
+        counts = _numbers(scenario, "sweep_segments", table["sweep_segments"], integer=True)
+        if any(not 1 <= c <= n for c in counts):
+            raise _report_error(scenario, "sweep_segments", f"segment counts must lie in "
+                                                            f"1..{n}, got {list(counts)}")
+    else:
+        counts = tuple(range(1, min(DEFAULT_MAX_SEGMENTS, n) + 1)) if n >= 2 else ()
+        if n < 2:
+            notes.append("segment sweep left out: the program has a single segment")
+    draws = table.get("flight_validate_draws", DEFAULT_VALIDATE_DRAWS)
+    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 0:
+        raise _report_error(scenario, "flight_validate_draws",
+                            f"expected a whole number >= 0, got {draws!r}")
+    user = "sweep_tilt_deg" in table or "sweep_segments" in table
+    return ReportSettings(tuple(float(t) for t in tilts), tuple(int(c) for c in counts),
+                          int(draws), user, tuple(notes))
+
+
+def plan_sweep(scenario, settings):
+    """Build the sweep grid before anything is written.
+
+    Returns
+    -------
+    (grid, note) : ((dict, list) or None, str or None)
+        The axes and points of :func:`mcstudy.studies.sweep.sweep_grid`, or None with the
+        reason when there is nothing to sweep.
+
+    Raises
+    ------
+    ScenarioError
+        When axes given in ``[report]`` cannot be built.
+    """
+    from mcstudy.studies.sweep import sweep_grid
+    if not settings.tilts_deg and not settings.segments:
+        return None, "no sweep axis applies to this program"
+    if not scenario.source:
+        return None, "the scenario was not read from a file, so it cannot be rebuilt"
+    try:
+        grid = sweep_grid(scenario.source, list(settings.tilts_deg) or None,
+                          list(settings.segments) or None)
+    except ScenarioError as e:
+        if settings.user_sweep:
+            raise
+        return None, f"the default sweep cannot be built for this program: {e}"
+    return grid, None
