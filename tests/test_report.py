@@ -17,7 +17,12 @@ from pathlib import Path
 
 import pytest
 
-import mcstudy.report.core as report
+import mcstudy.report.build as build
+from mcstudy.io.folders import atomic_directory
+from mcstudy.report.cache import cache_key
+from mcstudy.report.claims import labels_text
+from mcstudy.report.html import CLOSED_LOOP_NOTE, closed_loop_section
+from mcstudy.studies import settings
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
 from mcstudy.model.errormodel import LAYOUT
@@ -214,12 +219,12 @@ def test_every_section_is_there_and_not_empty(page):
 def test_closed_loop_section_compares_the_schemes(page):
     assert "closed_loop.csv" in page and "closed_loop_ratios.csv" in page
     assert "Recommendation:" in page
-    assert report.CLOSED_LOOP_NOTE not in page
+    assert CLOSED_LOOP_NOTE not in page
 
 
 def test_closed_loop_section_without_its_step_is_a_note():
-    html = report.closed_loop_section(None, None, {})
-    assert report.CLOSED_LOOP_NOTE in html and 'class="note"' in html
+    html = closed_loop_section(None, None, {})
+    assert CLOSED_LOOP_NOTE in html and 'class="note"' in html
 
 
 # --------------------------------------------------------------------------------------
@@ -308,9 +313,9 @@ def test_cache_key_follows_the_scenario_and_the_seeds(cold, tmp_path):
     c = load_scenario(write_scenario(tmp_path, TINY.replace("seeds = 8", "seeds = 9"), "c.toml"))
     d = load_scenario(write_scenario(tmp_path, TINY.replace("latitude_deg = 50.0",
                                                             "latitude_deg = 51.0"), "d.toml"))
-    assert report.cache_key(a) == report.cache_key(b)
-    assert len({report.cache_key(x) for x in (a, c, d)}) == 3
-    assert "seeds9" in report.cache_key(c)
+    assert cache_key(a) == cache_key(b)
+    assert len({cache_key(x) for x in (a, c, d)}) == 3
+    assert "seeds9" in cache_key(c)
 
 
 def test_an_interrupted_report_leaves_the_old_one_whole(cold, tmp_path, monkeypatch):
@@ -318,14 +323,14 @@ def test_an_interrupted_report_leaves_the_old_one_whole(cold, tmp_path, monkeypa
     dest = tmp_path / "dest"
     shutil.copytree(out, dest)
     old = (dest / "index.html").read_bytes()
-    real = report.write_outputs
+    real = build.write_outputs
 
     def write_then_fail(folder, *args):
         real(folder, *args)
         raise KeyboardInterrupt                     # as if stopped at the last moment
-    monkeypatch.setattr(report, "write_outputs", write_then_fail)
+    monkeypatch.setattr(build, "write_outputs", write_then_fail)
     with pytest.raises(KeyboardInterrupt):
-        report.build_report(load_scenario(scenario), dest)   # cached: no computation
+        build.build_report_for_scenario(load_scenario(scenario), dest)   # cached: no computation
     assert (dest / "index.html").read_bytes() == old
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dest"]
 
@@ -335,7 +340,7 @@ def test_foreign_entries_of_the_folder_are_kept(tmp_path):
     (dest / "montecarlo").mkdir(parents=True)
     (dest / "montecarlo" / "summary.json").write_text("{}")
     (dest / "index.html").write_text("old")
-    with report.atomic_directory(dest, carry_over=True) as tmp:
+    with atomic_directory(dest, carry_over=True) as tmp:
         (tmp / "index.html").write_text("new")
     assert (dest / "index.html").read_text() == "new"
     assert (dest / "montecarlo" / "summary.json").read_text() == "{}"
@@ -371,26 +376,26 @@ def test_bad_report_values_name_the_key(tmp_path, line, key):
     text = TINY.split("[report]")[0] + "[report]\n" + line + "\n"
     path = write_scenario(tmp_path, text)
     with pytest.raises(ScenarioError, match=re.escape(f"[report] {key}:")) as e:
-        report.report_settings(load_scenario(path))
+        settings.report_settings(load_scenario(path))
     assert str(path) in str(e.value) and "\n" not in str(e.value)
 
 
 def test_default_settings_fit_the_program(tmp_path):
     base = TINY.split("[report]")[0]
-    s = report.report_settings(load_scenario(write_scenario(tmp_path, base)))
-    assert s.tilts_deg == report.DEFAULT_TILTS_DEG and s.segments == (1, 2, 3)
-    assert s.validate_draws == report.DEFAULT_VALIDATE_DRAWS and not s.notes
+    s = settings.report_settings(load_scenario(write_scenario(tmp_path, base)))
+    assert s.tilts_deg == settings.DEFAULT_TILTS_DEG and s.segments == (1, 2, 3)
+    assert s.validate_draws == settings.DEFAULT_VALIDATE_DRAWS and not s.notes
     one = base.split("[[program]]")[0] + "[[program]]\naxis = \"z\"\nrate_deg_per_h = 900.0\n" \
         "duration_s = 200.0\n"
-    s = report.report_settings(load_scenario(write_scenario(tmp_path, one, "one.toml")))
+    s = settings.report_settings(load_scenario(write_scenario(tmp_path, one, "one.toml")))
     assert s.tilts_deg == () and s.segments == () and len(s.notes) == 2
-    grid, note = report.plan_sweep(load_scenario(tmp_path / "one.toml"), s)
+    grid, note = settings.plan_sweep(load_scenario(tmp_path / "one.toml"), s)
     assert grid is None and "no sweep axis" in note
 
 
 def test_labels_text_names_whole_groups():
-    assert report.labels_text(["df_1", "df_2", "rho_3"]) == "rho_3, all of df (2)"
-    assert report.labels_text([]) == "none"
+    assert labels_text(["df_1", "df_2", "rho_3"]) == "rho_3, all of df (2)"
+    assert labels_text([]) == "none"
 
 
 # --------------------------------------------------------------------------------------

@@ -1,0 +1,13 @@
+"""The report: renders a study (:func:`mcstudy.studies.pipeline.study`) as a
+self-contained HTML page with its figures, tables and raw results.
+
+Modules: :mod:`~mcstudy.report.build` (:func:`build_report`), :mod:`~mcstudy.report.claims`
+(the paper against ours), :mod:`~mcstudy.report.tables`, :mod:`~mcstudy.report.html`
+(Jinja2 templates), :mod:`~mcstudy.report.figures`, :mod:`~mcstudy.report.cache`,
+:mod:`~mcstudy.report.provenance`, and :mod:`~mcstudy.report.files` (the output folders
+of ``run`` and ``sweep``).
+"""
+
+from mcstudy.report.build import ReportResult, build_report, build_report_for_scenario
+
+__all__ = ["ReportResult", "build_report", "build_report_for_scenario"]

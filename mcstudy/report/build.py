@@ -1,0 +1,188 @@
+"""Building the report of a study: figures, the page, the tables and the raw results,
+assembled in a temporary folder beside the destination and moved into place at the end
+(an interrupted build never leaves a half-written report).
+
+The report folder holds ``index.html`` (figures embedded as data URIs, no external URL),
+the figures as PNG in ``figures/``, every table as CSV in ``tables/``, the raw results as
+JSON in ``data/`` and the covariance files of ``mcstudy analyze``; its ``.cache/`` keeps
+the study's steps and the figures (:mod:`mcstudy.report.cache`).
+"""
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from mcstudy.io.folders import atomic_directory
+from mcstudy.report.cache import ReportCache
+from mcstudy.report.claims import claims_frame
+from mcstudy.report.figures import figure_specs, render_figures
+from mcstudy.report.files import write_legacy_files
+from mcstudy.report.html import (
+    HtmlPage,
+    claims_section,
+    closed_loop_section,
+    consistency_section,
+    flight_section,
+    html_document,
+    observability_section,
+    section,
+    sensitivity_section,
+    summary_section,
+)
+from mcstudy.report.provenance import provenance_frames, provenance_section
+from mcstudy.studies.pipeline import RunContext, study
+
+#: File name in ``data/`` of each step's document.
+DATA_NAMES = {"covariance": "analyze", "montecarlo": "montecarlo",
+              "observability": "observability", "flight": "flight", "sweep": "sweep",
+              "closedloop": "closedloop"}
+
+
+@dataclass(frozen=True)
+class ReportResult:
+    """What :func:`build_report` wrote and how long each step took.
+
+    Attributes
+    ----------
+    out : pathlib.Path
+    wall_time_s : float
+        Wall time of the build (with the study for :func:`build_report_for_scenario`), s.
+    steps : pandas.DataFrame
+        ``step, source, compute_wall_s, this_run_s, computed_at`` per step.
+    figures, tables : int
+        Number of figures and tables on the page.
+    """
+
+    out: Path
+    wall_time_s: float
+    steps: pd.DataFrame
+    figures: int
+    tables: int
+
+
+def _timing_row(step, meta):
+    return {"step": step, "source": meta["source"], "compute_wall_s": meta["wall_time_s"],
+            "this_run_s": meta["this_run_s"], "computed_at": meta.get("computed_at", "-")}
+
+
+def write_outputs(folder, scenario, steps, page, figures, html_text, extra):
+    """Write the report's files into ``folder`` (the temporary folder)."""
+    folder = Path(folder)
+    for sub in ("figures", "tables", "data"):
+        (folder / sub).mkdir()
+    for name, data in figures.items():
+        (folder / "figures" / f"{name}.png").write_bytes(data)
+    for name, df in page.tables.items():
+        df.to_csv(folder / "tables" / f"{name}.csv", index=False)
+    for step, data in steps.items():
+        (folder / "data" / f"{DATA_NAMES[step]}.json").write_text(json.dumps(data.doc,
+                                                                             indent=1))
+    (folder / "data" / "report.json").write_text(json.dumps(extra, indent=1, default=str))
+    cov = steps["covariance"]
+    write_legacy_files(scenario, cov.frames["parameters"], cov.frames["ratio_history"],
+                       cov.doc, folder, figures.get("sigma_over_prior"))
+    (folder / "index.html").write_text(html_text, encoding="utf-8")
+
+
+def build_report(study, out_dir, *, cache_dir=None, progress=False, t0=None):
+    """Render a study as the report in ``out_dir``.
+
+    Parameters
+    ----------
+    study : mcstudy.studies.pipeline.Study
+        From :func:`mcstudy.studies.pipeline.study`.
+    out_dir : path
+        Report folder (``index.html``, ``figures/``, ``tables/``, ``data/``); entries the
+        report does not write (caches, other commands' outputs) are kept.
+    cache_dir : path, optional
+        Where figures are cached (``report/<key>/figures-*``); ``<out_dir>/.cache`` by
+        default.
+    progress : bool
+        A progress bar on stderr for the figures.
+    t0 : float, optional
+        ``time.perf_counter()`` at the start of the whole run (the reported wall time).
+
+    Returns
+    -------
+    ReportResult
+
+    Examples
+    --------
+    >>> from mcstudy.studies.pipeline import study                 # doctest: +SKIP
+    >>> res = build_report(study(scenario, jobs=2), "reports/paper")
+    >>> res.figures
+    17
+    """
+    t0 = time.perf_counter() if t0 is None else t0
+    out = Path(out_dir)
+    scenario, settings, steps = study.scenario, study.settings, study.steps
+    cache = ReportCache(Path(cache_dir or out / ".cache") / "report", study.cache_key)
+    timing = [_timing_row(k, v.meta) for k, v in steps.items()]
+    t1 = time.perf_counter()
+    n_cached = sum(cache.load_figures(s) is not None for s, _ in figure_specs(steps))
+    figures = render_figures(steps, cache, RunContext(progress=progress))
+    dt = time.perf_counter() - t1
+    all_cached = n_cached == len(figure_specs(steps))
+    timing.append({"step": "figures", "source": "cache" if all_cached else "computed",
+                   "compute_wall_s": float("nan") if all_cached else dt, "this_run_s": dt,
+                   "computed_at": "-"})
+    t2 = time.perf_counter()
+    page = HtmlPage(figures)
+    claims = claims_frame(scenario, steps)
+    sweep_note = study.sweep_note
+    notes = list(settings.notes) + ([f"sweeps: {sweep_note}"] if sweep_note else [])
+    body = [summary_section(page, scenario, steps, claims, notes),
+            claims_section(page, claims), observability_section(page, steps),
+            consistency_section(page, steps), flight_section(page, steps),
+            sensitivity_section(page, steps, sweep_note),
+            section("closed-loop", "Closed-loop against open-loop calibration",
+                    [closed_loop_section(page, scenario, steps)])]
+    dt = time.perf_counter() - t2
+    timing.append({"step": "page", "source": "computed", "compute_wall_s": dt,
+                   "this_run_s": dt, "computed_at": "-"})
+    prov, times = provenance_frames(scenario, timing, study.cache_key, study.jobs)
+    body.append(provenance_section(page, prov, times))
+    html_text = html_document(scenario, body)
+    extra = {"settings": asdict(settings), "sweep_note": sweep_note,
+             "provenance": dict(zip(prov["item"], prov["value"])), "steps": timing,
+             "claims": claims.to_dict(orient="records")}
+    with atomic_directory(out, carry_over=True) as tmp:
+        write_outputs(tmp, scenario, steps, page, figures, html_text, extra)
+    cache.prune()
+    return ReportResult(out, time.perf_counter() - t0, times, len(figures), len(page.tables))
+
+
+def build_report_for_scenario(scenario, out, settings=None, jobs=1, progress=False):
+    """Run a scenario end to end and write its report to ``out`` (``mcstudy report``):
+    :func:`mcstudy.studies.pipeline.study` with its cache in ``<out>/.cache``, then
+    :func:`build_report`.
+
+    Parameters
+    ----------
+    scenario : mcstudy.config.Scenario
+    out : path
+        Report folder.
+    settings : mcstudy.studies.settings.ReportSettings, optional
+        From :func:`mcstudy.studies.settings.report_settings` (validated before anything
+        is written).
+    jobs : int
+        Worker processes for the Monte Carlo, the sweep and the closed-loop comparison.
+    progress : bool
+        Progress bars on stderr for the long steps.
+
+    Returns
+    -------
+    ReportResult
+
+    Raises
+    ------
+    ScenarioError
+        Bad ``[report]`` settings or sweep axes; raised before anything is written.
+    """
+    t0 = time.perf_counter()
+    cache_dir = Path(out) / ".cache"
+    st = study(scenario, settings=settings, jobs=jobs, progress=progress, cache_dir=cache_dir)
+    return build_report(st, out, cache_dir=cache_dir, progress=progress, t0=t0)

@@ -1,0 +1,123 @@
+"""The report's figures: each spec draws one or more figures of a study through
+:mod:`mcstudy.plotting`; :func:`render_figures` turns them into PNG bytes, from the cache
+where they are there."""
+
+from mcstudy import units
+from mcstudy.plotting.calibration import (
+    correlation_figure,
+    program_figure,
+    ratio_bars_figure,
+    ratio_history_figure,
+)
+from mcstudy.plotting.consistency import (
+    consistency_figure,
+    consistency_frame,
+    group_nees_figure,
+    nees_figure,
+)
+from mcstudy.plotting.flight import end_to_end_figure, flight_budget_figure, flight_rms_figure
+from mcstudy.plotting.style import png_bytes
+from mcstudy.plotting.sweep import DPI as SWEEP_DPI
+from mcstudy.plotting.sweep import sweep_figures
+from mcstudy.studies.pipeline import RunContext, progress_bar
+
+
+def boundaries_h(steps):
+    """The program's inner segment boundaries, h."""
+    return [b / units.HOUR for b in steps["covariance"].doc["segment_boundaries_s"][1:-1]]
+
+
+def fig_program(steps):
+    cov = steps["covariance"]
+    return {"program": program_figure(cov.frames["program_path"],
+                                      cov.doc["segment_boundaries_s"])}
+
+
+def fig_ratio_bars(steps):
+    return {"ratio_bars": ratio_bars_figure(steps["covariance"].frames["parameters"],
+                                            steps["observability"].doc)}
+
+
+def fig_ratio_history(steps):
+    cov = steps["covariance"]
+    return {"sigma_over_prior": ratio_history_figure(cov.frames["ratio_history"],
+                                                     cov.doc["segment_boundaries_s"])}
+
+
+def fig_correlation(steps):
+    return {"correlation": correlation_figure(steps["observability"].doc["correlation"])}
+
+
+def fig_consistency(steps):
+    mc = steps["montecarlo"]
+    table = steps["covariance"].frames["parameters"]
+    prior = dict(zip(table["label"], table["prior_sd"]))
+    seeds = mc.doc["seeds"]
+    return {f"consistency_{est}": consistency_figure(
+        consistency_frame(mc.frames["timegrid"], prior, seeds, est), seeds, boundaries_h(steps),
+        est) for est in mc.doc["estimators"]}
+
+
+def fig_nees(steps):
+    mc = steps["montecarlo"]
+    return {"nees": nees_figure(mc.frames["nees"], mc.doc, boundaries_h(steps))}
+
+
+def fig_group_nees(steps):
+    return {"group_nees": group_nees_figure(steps["montecarlo"].frames["nees"])}
+
+
+def fig_flight_rms(steps):
+    return {"flight_rms": flight_rms_figure(steps["flight"].doc, steps["montecarlo"].doc)}
+
+
+def fig_flight_budget(steps):
+    return {"flight_budget": flight_budget_figure(steps["flight"].doc["budget_km"])}
+
+
+def fig_end_to_end(steps):
+    mc = steps["montecarlo"]
+    return {"end_to_end": end_to_end_figure(mc.frames["flight_seeds"], mc.doc)}
+
+
+def fig_sweep(steps):
+    """The sweep's heat maps and line plots, as PNG bytes at the sweep's resolution."""
+    sw = steps["sweep"]
+    frame = sw.frames["sweep"].assign(flight_duration_h=steps["flight"].doc["duration_h"])
+    return {f"sweep_{name}": png_bytes(fig, SWEEP_DPI)
+            for name, fig in sweep_figures(frame, sw.doc["axes"]).items()}
+
+
+def figure_specs(steps):
+    """The report's figure specs ``(name, function)``; each function maps the steps to
+    ``{figure name: matplotlib Figure or PNG bytes}``."""
+    specs = [("program", fig_program), ("ratio_bars", fig_ratio_bars),
+             ("sigma_over_prior", fig_ratio_history), ("correlation", fig_correlation),
+             ("consistency", fig_consistency), ("nees", fig_nees),
+             ("group_nees", fig_group_nees), ("flight_rms", fig_flight_rms),
+             ("flight_budget", fig_flight_budget), ("end_to_end", fig_end_to_end)]
+    if "sweep" in steps:
+        specs.append(("sweep", fig_sweep))
+    return specs
+
+
+def render_figures(steps, cache, ctx=None):
+    """Every figure as PNG bytes, from the cache where it is there.
+
+    Returns
+    -------
+    dict
+        Figure name to PNG bytes, in report order.
+    """
+    out = {}
+    specs = figure_specs(steps)
+    with progress_bar(ctx or RunContext(), len(specs), "figure", "figures") as bar:
+        for spec, func in specs:
+            pngs = cache.load_figures(spec)
+            if pngs is None:
+                pngs = {n: f if isinstance(f, bytes) else png_bytes(f)
+                        for n, f in func(steps).items()}
+                cache.save_figures(spec, pngs)
+            out.update(pngs)
+            bar.update(1)
+    return out
