@@ -40,6 +40,7 @@ MASK = "<masked>"
 #: Figures redrawn without seaborn's figure-level functions (which draw through pyplot):
 #: their data are compared through the tables and step frames, their PNG bytes are not.
 REDRAWN = {"sigma_over_prior", "group_nees", "sweep_ratios_lines"}
+STUDY_DOCS = {}  #: ``Study.to_dict()`` of the fresh run
 
 
 def _masked_item(item):
@@ -144,8 +145,9 @@ def run_report(out):
             from mcstudy.io.scenario import load_scenario
             from mcstudy.report.core import build_report
         except ImportError:                   # the code before the layout move
-            from mcstudy.report import build_report
             from mcstudy.scenario import load_scenario
+
+            from mcstudy.report import build_report
         build_report(load_scenario(SCENARIO), out, jobs=1)
         root = next((Path(out) / ".cache" / "report").glob("*-src*"))
         frames = {d.name: {p.stem: p.read_text() for p in sorted(d.glob("*.csv"))}
@@ -153,6 +155,7 @@ def run_report(out):
         return out, frames
     st = study(load_scenario(SCENARIO), jobs=1, cache_dir=Path(out) / ".cache")
     build_report(st, out)
+    STUDY_DOCS.update(st.to_dict())
     frames = {name: {n: df.to_csv(index=False) for n, df in sorted(data.frames.items())}
               for name, data in sorted(st.steps.items()) if data.frames}
     return out, frames
@@ -198,6 +201,17 @@ def test_tables_are_identical(fresh, rel):
                                        and k != "figures.json"))
 def test_documents_are_identical(fresh, rel):
     assert json.loads(fresh[rel]) == json.loads(_stored()[rel]), rel
+
+
+def test_study_to_dict_holds_the_documents_written(fresh):
+    steps = STUDY_DOCS["steps"]
+    names = {"covariance": "analyze"}
+    assert list(steps) == ["covariance", "montecarlo", "observability", "flight", "sweep",
+                           "closedloop"]
+    for step, doc in steps.items():
+        stored = json.loads(_stored()[f"data/{names.get(step, step)}.json"])
+        assert _mask_json(json.loads(json.dumps(doc))) == stored, step
+    assert STUDY_DOCS["settings"]["tilts_deg"] == [10.0, 45.0]
 
 
 def test_figures(fresh):

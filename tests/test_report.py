@@ -17,15 +17,15 @@ from pathlib import Path
 
 import pytest
 
-import mcstudy.report.build as build
+from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.folders import atomic_directory
+from mcstudy.io.scenario import load_scenario
+from mcstudy.model.errormodel import LAYOUT
+from mcstudy.report import build
 from mcstudy.report.cache import cache_key
 from mcstudy.report.claims import labels_text
 from mcstudy.report.html import CLOSED_LOOP_NOTE, closed_loop_section
 from mcstudy.studies import settings
-from mcstudy.config.scenario import ScenarioError
-from mcstudy.io.scenario import load_scenario
-from mcstudy.model.errormodel import LAYOUT
 
 ROOT = Path(__file__).resolve().parents[1]
 

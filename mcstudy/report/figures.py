@@ -15,7 +15,11 @@ from mcstudy.plotting.consistency import (
     group_nees_figure,
     nees_figure,
 )
-from mcstudy.plotting.flight import end_to_end_figure, flight_budget_figure, flight_rms_figure
+from mcstudy.plotting.flight import (
+    end_to_end_figure,
+    flight_budget_figure,
+    flight_rms_figure,
+)
 from mcstudy.plotting.style import png_bytes
 from mcstudy.plotting.sweep import DPI as SWEEP_DPI
 from mcstudy.plotting.sweep import sweep_figures

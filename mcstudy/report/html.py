@@ -315,19 +315,3 @@ def closed_loop_section(page, scenario, steps):
                    "closed loop", digits=4),
         _p(rec)])
 
-
-def provenance_section(page, prov, times):
-    parts = [page.table("provenance", prov, "Provenance"),
-             page.table("step_times", times, "Wall time of each step: 'compute_wall_s' is the "
-                                             "time the result took to compute (in this run or "
-                                             "when it was cached), 'this_run_s' the time in "
-                                             "this run", digits=3)]
-    return section("provenance", "7. Provenance", parts)
-
-
-SECTIONS = (("summary", "Summary"), ("claims", "Paper vs ours"),
-            ("observability", "Observability"), ("consistency", "Consistency"),
-            ("flight", "Flight"), ("sensitivity", "Sensitivity"),
-            ("closed-loop", "Closed loop"), ("provenance", "Provenance"))
-
-

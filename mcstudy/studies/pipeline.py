@@ -253,8 +253,11 @@ class Study:
         return {n: getattr(self, n) for n in names}
 
     def to_dict(self):
-        """The scenario's name, the settings, the sweep note and each step's document."""
-        return {"scenario": self.scenario.name, "settings": asdict(self.settings),
+        """The scenario's name, the settings, the sweep note and each step's document
+        (JSON-ready)."""
+        settings = {k: list(v) if isinstance(v, tuple) else v
+                    for k, v in asdict(self.settings).items()}
+        return {"scenario": self.scenario.name, "settings": settings,
                 "sweep_note": self.sweep_note,
                 "steps": {n: d.doc for n, d in self.steps.items()}}
 
