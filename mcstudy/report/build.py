@@ -33,7 +33,9 @@ from mcstudy.report.html import (
     summary_section,
 )
 from mcstudy.report.provenance import provenance_frames, provenance_section
-from mcstudy.studies.pipeline import RunContext, study
+from mcstudy.studies import pipeline
+from mcstudy.studies.pipeline import RunContext, Study
+from mcstudy.studies.settings import ReportSettings
 
 #: File name in ``data/`` of each step's document.
 DATA_NAMES = {"covariance": "analyze", "montecarlo": "montecarlo",
@@ -87,7 +89,8 @@ def write_outputs(folder, scenario, steps, page, figures, html_text, extra):
     (folder / "index.html").write_text(html_text, encoding="utf-8")
 
 
-def build_report(study, out_dir, *, cache_dir=None, progress=False, t0=None):
+def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | None = None,
+                 progress: bool = False, t0: float | None = None) -> ReportResult:
     """Render a study as the report in ``out_dir``.
 
     Parameters
@@ -155,7 +158,8 @@ def build_report(study, out_dir, *, cache_dir=None, progress=False, t0=None):
     return ReportResult(out, time.perf_counter() - t0, times, len(figures), len(page.tables))
 
 
-def build_report_for_scenario(scenario, out, settings=None, jobs=1, progress=False):
+def build_report_for_scenario(scenario, out: str | Path, settings: ReportSettings | None = None,
+                              jobs: int = 1, progress: bool = False) -> ReportResult:
     """Run a scenario end to end and write its report to ``out`` (``mcstudy report``):
     :func:`mcstudy.studies.pipeline.study` with its cache in ``<out>/.cache``, then
     :func:`build_report`.
@@ -184,5 +188,6 @@ def build_report_for_scenario(scenario, out, settings=None, jobs=1, progress=Fal
     """
     t0 = time.perf_counter()
     cache_dir = Path(out) / ".cache"
-    st = study(scenario, settings=settings, jobs=jobs, progress=progress, cache_dir=cache_dir)
+    st = pipeline.study(scenario, settings=settings, jobs=jobs, progress=progress,
+                        cache_dir=cache_dir)
     return build_report(st, out, cache_dir=cache_dir, progress=progress, t0=t0)

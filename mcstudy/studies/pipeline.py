@@ -266,7 +266,8 @@ class Study:
         return self.steps[step].frames[name]
 
 
-def study(scenario, *, settings=None, jobs=1, progress=False, cache_dir=None) -> Study:
+def study(scenario, *, settings: ReportSettings | None = None, jobs: int = 1,
+          progress: bool = False, cache_dir: str | Path | None = None) -> Study:
     """Run every study of a scenario end to end (what ``mcstudy report`` renders).
 
     Parameters
