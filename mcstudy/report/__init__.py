@@ -8,6 +8,13 @@ Modules: :mod:`~mcstudy.report.build` (:func:`build_report`), :mod:`~mcstudy.rep
 of ``run`` and ``sweep``).
 """
 
-from mcstudy.report.build import ReportResult, build_report, build_report_for_scenario
-
 __all__ = ["ReportResult", "build_report", "build_report_for_scenario"]
+
+
+def __getattr__(name):
+    """The entry points, imported on first use (so that ``mcstudy.report.files`` loads
+    without matplotlib)."""
+    if name in __all__:
+        from mcstudy.report import build
+        return getattr(build, name)
+    raise AttributeError(f"module 'mcstudy.report' has no attribute {name!r}")

@@ -5,6 +5,8 @@ the report writes beside its page), each written atomically.
 - :func:`write_sweep`: ``sweep.csv``, ``summary.json`` and the sweep's figures.
 - :func:`write_legacy_files`: ``covariance.csv``, ``covariance.md`` and
   ``sigma_over_prior.png`` of a covariance analysis.
+
+The figures' libraries are imported only when a figure is drawn.
 """
 
 import json
@@ -13,10 +15,6 @@ from pathlib import Path
 import numpy as np
 
 from mcstudy.io.folders import atomic_directory
-from mcstudy.plotting.calibration import ratio_history_figure
-from mcstudy.plotting.style import png_bytes
-from mcstudy.plotting.sweep import DPI as SWEEP_DPI
-from mcstudy.plotting.sweep import sweep_figures
 from mcstudy.studies.tables import flight_seeds_frame, montecarlo_tables
 
 __all__ = ["markdown_table", "plot_sweep", "write_legacy_files", "write_montecarlo",
@@ -55,6 +53,8 @@ def write_legacy_files(scenario, table, tidy, doc, folder, png=None):
             "Sigmas in scenario-file units; ratio = posterior / prior sigma.\n\n")
     (folder / "covariance.md").write_text(head + markdown_table(table))
     if png is None:
+        from mcstudy.plotting.calibration import ratio_history_figure
+        from mcstudy.plotting.style import png_bytes
         png = png_bytes(ratio_history_figure(tidy, doc["segment_boundaries_s"]), dpi=110)
     (folder / "sigma_over_prior.png").write_bytes(png)
 
@@ -78,6 +78,9 @@ def write_montecarlo(result, out_dir, flight=None):
 def plot_sweep(frame, axes, out_dir):
     """The figures of a sweep (:func:`mcstudy.plotting.sweep.sweep_figures`) as PNG in
     ``out_dir``. Returns the file names written."""
+    from mcstudy.plotting.style import png_bytes
+    from mcstudy.plotting.sweep import DPI as SWEEP_DPI
+    from mcstudy.plotting.sweep import sweep_figures
     written = []
     for name, fig in sweep_figures(frame, axes).items():
         (Path(out_dir) / f"{name}.png").write_bytes(png_bytes(fig, SWEEP_DPI))
