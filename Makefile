@@ -32,5 +32,10 @@ report: venv
 bench: venv
 	$(BIN)/python -m mcstudy.bench
 
+# The manual (docs/, mkdocs.yml) into site/; open site/index.html.
+.PHONY: docs
+docs: venv
+	$(BIN)/mkdocs build --strict --site-dir site
+
 clean:
 	rm -rf $(VENV) reports/*/ .pytest_cache .hypothesis

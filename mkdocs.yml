@@ -1,0 +1,78 @@
+# The manual: `mkdocs build --strict` (run by tests/test_docs.py; `make docs` builds site/).
+site_name: mcstudy
+site_description: Monte Carlo reliability and observability analysis of platform INS calibration on a stationary base
+docs_dir: docs
+site_dir: site
+strict: true
+use_directory_urls: false   # the built site opens from disk, like the report
+
+theme:
+  name: material
+  font: false               # no web fonts: the site needs no network
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - toc.follow
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - def_list
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.details
+  - pymdownx.highlight
+  - pymdownx.superfences
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            heading_level: 2
+            filters: ["!^_"]
+
+validation:
+  nav:
+    omitted_files: warn
+    not_found: warn
+    absolute_links: warn
+  links:
+    not_found: warn
+    anchors: warn
+    absolute_links: warn
+    unrecognized_links: warn
+
+nav:
+  - Getting started: index.md
+  - Command line: cli.md
+  - Scenario files: scenario.md
+  - The report: report.md
+  - Reliability: reliability.md
+  - Guides:
+      - Covariance analysis: guide/analyze.md
+      - Monte Carlo consistency: guide/montecarlo.md
+      - Observability: guide/observability.md
+      - Flight: guide/flight.md
+      - Sweeps: guide/sweep.md
+      - Program design: guide/design.md
+      - Closed-loop calibration: guide/schemes.md
+  - Theory:
+      - Frames and conventions: theory/frames.md
+      - The model: theory/model.md
+      - Numerics: theory/numerics.md
+      - Estimators: theory/estimators.md
+      - Statistics: theory/statistics.md
+  - Reading of the paper: paper.md
+  - Developers: developer.md
+  - API reference: api.md
