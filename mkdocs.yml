@@ -25,6 +25,9 @@ markdown_extensions:
   - pymdownx.details
   - pymdownx.highlight
   - pymdownx.superfences
+  - pymdownx.snippets:        # examples/ scripts included verbatim in docs/examples.md
+      base_path: [.]
+      check_paths: true
 
 plugins:
   - search
@@ -55,6 +58,7 @@ validation:
 
 nav:
   - Getting started: index.md
+  - Examples: examples.md
   - Command line: cli.md
   - Scenario files: scenario.md
   - The report: report.md
