@@ -121,3 +121,69 @@ def test_architecture_page_matches_the_package():
     assert not missing and not extra, (
         "docs/developer.md's package tree is out of date: "
         f"not listed {missing}, listed but absent {extra}")
+
+
+def _resolve(dotted):
+    """Import the longest module prefix of ``dotted`` and look the rest up on it."""
+    import importlib
+    parts = dotted.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ModuleNotFoundError:
+            continue
+        for name in parts[i:]:
+            obj = getattr(obj, name)
+        return obj
+    raise ModuleNotFoundError(dotted)
+
+
+def test_names_the_manual_cites_exist():
+    """Every ``mcstudy.x.y`` the manual or the README names in code (inline, or in a
+    Python block) is a real module or attribute, so a rename cannot leave the manual
+    pointing at nothing."""
+    cited = {}
+    for f in [ROOT / "README.md", *DOCS.rglob("*.md")]:
+        text = f.read_text(encoding="utf-8")
+        python = "\n".join(re.findall(r"^```python\n(.*?)^```", text, re.S | re.M))
+        names = re.findall(r"`(mcstudy(?:\.[A-Za-z_]\w*)+)", text) + \
+            re.findall(r"\b(mcstudy(?:\.[A-Za-z_]\w*)+)", python)
+        for name in names:
+            cited.setdefault(name, f.relative_to(ROOT).as_posix())
+    assert len(cited) > 20
+    broken = []
+    for name, where in sorted(cited.items()):
+        try:
+            _resolve(name)
+        except (ImportError, AttributeError):
+            broken.append(f"{name} ({where})")
+    assert not broken, "the manual cites names that do not exist: " + ", ".join(broken)
+
+
+def _python_blocks():
+    """The Python blocks of the README and the manual that are whole programs (they
+    start with ``import mcstudy``), with where each first appears (a block repeated
+    word for word, like the README's on the manual's first page, runs once)."""
+    blocks = []
+    for f in [ROOT / "README.md", *sorted(DOCS.rglob("*.md"))]:
+        text = f.read_text(encoding="utf-8")
+        for code in re.findall(r"^```python\n(.*?)^```", text, re.S | re.M):
+            if code.startswith("import mcstudy\n") and code not in {c for _, c in blocks}:
+                blocks.append((f.relative_to(ROOT).as_posix(), code))
+    return blocks
+
+
+def test_python_blocks_of_the_manual_run(tmp_path):
+    """Each block runs, as written, from a folder where ``scenarios/`` is the
+    repository's (the way a user runs them from a checkout); all in one interpreter."""
+    blocks = _python_blocks()
+    assert blocks and blocks[0][0] == "README.md"
+    (tmp_path / "scenarios").symlink_to(ROOT / "scenarios")
+    script = "\n".join(f"print('--- block from {where}', flush=True)\n"
+                       f"exec(compile({code!r}, {where!r}, 'exec'), {{}})"
+                       for where, code in blocks)
+    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
+    out = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert out.stdout.count("--- block from") == len(blocks)
