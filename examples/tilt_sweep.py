@@ -18,7 +18,8 @@
 # parameters and the RMS position error after a 1-h flight, uncalibrated and
 # calibrated, from the covariance analysis.
 #
-# Writes `sweep.csv` and the figure `tilt_sweep.png` into the current folder.
+# Writes `tilt-example.toml`, `sweep.csv` and the figure `tilt_sweep.png` into the
+# current folder.
 
 # %%
 from pathlib import Path
@@ -31,10 +32,21 @@ try:
     ROOT = Path(__file__).resolve().parents[1]
 except NameError:                       # run as a notebook from examples/
     ROOT = Path.cwd().parent
-scenario = mcstudy.load_scenario(ROOT / "scenarios" / "ci-consistency.toml")
+
+# %% [markdown]
+# The program is the short one CI checks (the paper's three turns at 180 deg/h, 1 h).
+# A scenario is a TOML file, so a variant is a few lines of text: here the flight error
+# model integrates with 10 s steps instead of 1 s, which makes each point several times
+# cheaper and moves the flight figures by about 1e-9 relative (4th-order Magnus steps,
+# against a Schuler period of 84 minutes).
 
 # %%
-sw = mcstudy.sweep(scenario, tilt_deg=[5, 20, 45])
+text = (ROOT / "scenarios" / "ci-consistency.toml").read_text()
+Path("tilt-example.toml").write_text(text + "\n[flight]\nstep_s = 10.0\n")
+scenario = mcstudy.load_scenario("tilt-example.toml")
+
+# %%
+sw = mcstudy.sweep(scenario, tilt_deg=[5, 15, 30, 45])
 sw.to_frame().to_csv("sweep.csv", index=False)
 points = sorted(sw.to_dict()["points"], key=lambda p: p["tilt_deg"])
 tilts = [p["max_tilt_deg"] for p in points]

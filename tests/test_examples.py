@@ -62,8 +62,8 @@ def check_tilt_sweep(out, stdout):
     png = (out / "tilt_sweep.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     rows = _rows(out / "sweep.csv")
-    assert len(rows) == 3 * 23 and {r["label"] for r in rows} == set(LABELS)
-    assert stdout.count("calibrated flight") == 3
+    assert len(rows) == 4 * 23 and {r["label"] for r in rows} == set(LABELS)
+    assert stdout.count("calibrated flight") == 4
 
 
 CHECKS = {"covariance_observability": check_covariance_observability,
