@@ -37,9 +37,13 @@ def test_manual_builds_strict(tmp_path):
     site = tmp_path / "site"
     assert (site / "index.html").is_file()
     api = (site / "api.html").read_text(encoding="utf-8")
-    # The API page really rendered docstrings (a directive that renders nothing is no
-    # reference): the loader's own docstring text appears.
-    assert "load_scenario" in api and "ScenarioError" in api
+    # The API page documents every public name (a directive that renders nothing is no
+    # reference): each function and result class of ``mcstudy.__all__`` has its entry.
+    import mcstudy
+    public = [n for n in mcstudy.__all__ if n not in ("__version__", "Scenario", "ScenarioError")]
+    missing = [n for n in public if not re.search(rf'id="mcstudy(\.\w+)*\.{n}"', api)]
+    assert not missing, f"docs/api.md documents no {missing}: add a ::: directive for each"
+    assert 'id="mcstudy.config.scenario.Scenario"' in api
 
 
 def _links(markdown):
