@@ -191,3 +191,23 @@ def test_python_blocks_of_the_manual_run(tmp_path):
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert out.stdout.count("--- block from") == len(blocks)
+
+
+def test_command_line_page_covers_every_command_and_flag():
+    """Every command of ``mcstudy`` has a section on docs/cli.md, and every flag of it
+    is named there, so a new command or flag cannot go undocumented."""
+    import argparse
+
+    from mcstudy.cli.main import build_parser
+    page = (DOCS / "cli.md").read_text(encoding="utf-8")
+    headings = " ".join(re.findall(r"^##+ (.*)$", page, re.M))
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    missing = []
+    for name, parser in sub.choices.items():
+        if f"`{name}`" not in headings:
+            missing.append(f"section for {name}")
+        for action in parser._actions:
+            for flag in action.option_strings:
+                if flag not in ("-h", "--help") and f"`{flag}" not in page:
+                    missing.append(f"{name} {flag}")
+    assert not missing, f"docs/cli.md does not document: {missing}"
