@@ -42,7 +42,7 @@ plugins:
             show_root_heading: true
             show_root_full_path: true
             members_order: source
-            heading_level: 2
+            heading_level: 4
             filters: ["!^_"]
 
 validation:
