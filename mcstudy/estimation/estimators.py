@@ -36,8 +36,7 @@ from mcstudy.sim.truth import (
     attitude_step,
     exp_neg_into,
     gyro_matrix_into,
-    log_into,
-    predict_dynamic_into,
+    log_abt_into,
     step_workspace,
 )
 
@@ -75,38 +74,62 @@ def grid_steps(n_steps, every):
 
 # --- linear ----------------------------------------------------------------------------
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _linear_filter_kernel(phi_dyn, h, gains, z, record, est, inp, has_input):
+    """The filter's state update for a batch of seeds sharing one model and its gains,
+    seeds in the innermost axis (``x[i, s]``) so the inner loops vectorize; each seed
+    sees the operations of a seed run alone, in the same order."""
     n_steps, p_dyn, n = phi_dyn.shape
     m = h.shape[1]
-    x = np.zeros(n)
-    xb = np.empty(p_dyn)
-    innov = np.empty(m)
-    for s in range(z.shape[0]):
-        x[:] = 0.0
-        r = 0
-        if record[0]:
-            est[s, 0] = x
-            r = 1
-        for k in range(n_steps):
-            predict_dynamic_into(phi_dyn[k], x, xb)
-            if has_input:
-                for a in range(p_dyn):
-                    xb[a] += inp[s, k, a]
-            x[:p_dyn] = xb
-            for c in range(m):
-                acc = 0.0
-                for j in range(n):
-                    acc += h[k, c, j] * x[j]
-                innov[c] = z[s, k, c] - acc
+    S = z.shape[0]
+    x = np.zeros((n, S))
+    xb = np.empty((p_dyn, S))
+    innov = np.empty((m, S))
+    acc = np.empty(S)
+    r = 0
+    if record[0]:
+        for s in range(S):
             for i in range(n):
-                acc = 0.0
-                for c in range(m):
-                    acc += gains[k, i, c] * innov[c]
-                x[i] += acc
-            if record[k + 1]:
-                est[s, r] = x
-                r += 1
+                est[s, 0, i] = 0.0
+        r = 1
+    for k in range(n_steps):
+        for a in range(p_dyn):
+            for s in range(S):
+                xb[a, s] = 0.0
+            for j in range(n):
+                c = phi_dyn[k, a, j]
+                for s in range(S):
+                    xb[a, s] += c * x[j, s]
+        if has_input:
+            for a in range(p_dyn):
+                for s in range(S):
+                    xb[a, s] += inp[s, k, a]
+        for a in range(p_dyn):
+            for s in range(S):
+                x[a, s] = xb[a, s]
+        for c in range(m):
+            for s in range(S):
+                acc[s] = 0.0
+            for j in range(n):
+                hc = h[k, c, j]
+                for s in range(S):
+                    acc[s] += hc * x[j, s]
+            for s in range(S):
+                innov[c, s] = z[s, k, c] - acc[s]
+        for i in range(n):
+            for s in range(S):
+                acc[s] = 0.0
+            for c in range(m):
+                g = gains[k, i, c]
+                for s in range(S):
+                    acc[s] += g * innov[c, s]
+            for s in range(S):
+                x[i, s] += acc[s]
+        if record[k + 1]:
+            for s in range(S):
+                for i in range(n):
+                    est[s, r, i] = x[i, s]
+            r += 1
 
 
 @dataclass(frozen=True)
@@ -186,7 +209,7 @@ def run_linear(prepared, z, u=None):
 
 # --- iterated (Gauss-Newton smoother) ----------------------------------------------------
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, record,
              Y, g, beta_rec, sens_rec, u_s, closed):
     """One relinearization pass for one seed: normal equations about ``x_si``.
@@ -219,6 +242,7 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
     a = np.zeros((2, 3))
     jac = np.zeros((2, n))
     bn = np.empty(3)
+    m3 = np.empty((3, 3))
     Y[:, :] = 0.0
     g[:] = 0.0
     rec = 0
@@ -302,7 +326,7 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
                     for j in range(i + 1):
                         Y[i, j] += ji * jac[c, j]
         if record[k + 1]:
-            log_into(ci @ m_steps[k + 1].T, bn)
+            log_abt_into(ci, m_steps[k + 1], m3, bn)
             for i in range(3):
                 beta_rec[rec, i] = -bn[i]
             # d beta / d eps = I + [beta x] / 2
@@ -318,7 +342,7 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
             Y[j, i] = Y[i, j]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record,
                max_iter, tol, est, cov0, sens, iters, conv, u, closed):
     n = sd.shape[0]

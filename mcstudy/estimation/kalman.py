@@ -67,7 +67,7 @@ def _check(p, k):
     return lam
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid, worst):
     """Compiled recursion of :func:`covariance_pass`; ``P`` is updated in place.
 

@@ -197,58 +197,91 @@ def simulate_nonlinear_reference(inputs, params, noise):
     return TruthRecord(z=z, beta=beta, params=params, steps=np.arange(n + 1))
 
 
-@numba.njit(cache=True)
-def predict_dynamic_into(phi_k, x, out):
-    """``out = phi_k @ x``: the dynamic states after one step (the other states are
-    constant), for ``phi_k`` the first rows of a transition, shape (p, n)."""
-    p_dyn, n = phi_k.shape
-    for a in range(p_dyn):
-        acc = 0.0
-        for j in range(n):
-            acc += phi_k[a, j] * x[j]
-        out[a] = acc
-
-
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravity, step_s,
-                   u_out):
+                   u_out, accel_err, gyro_err):
+    """The linear truth for a batch of seeds, seeds in the innermost axis of the state
+    (``x[j, s]``) so the inner loops run over seeds and vectorize. Every seed sees the
+    same operations in the same order as alone, so its result does not depend on the
+    batch. ``accel_err`` (S, N, 2) and ``gyro_err`` (S, N, 3): optional additive errors
+    (shape (0, 0, k): none); a gyro rate error reaches beta through ``b_u``."""
     n_steps, p_dyn, n = phi_dyn.shape
-    x = np.empty(n)
-    xb = np.empty(p_dyn)
-    u = np.zeros(3)
-    integ = np.zeros(2)
-    rate = np.zeros(3)
+    S = params.shape[0]
+    x = np.empty((n, S))
+    xb = np.empty((p_dyn, S))
+    acc = np.empty(S)
+    u = np.zeros((3, S))
+    integ = np.zeros((2, S))
+    rate = np.zeros((3, S))
+    uu = np.zeros(3)
+    ii = np.zeros(2)
     closed = gains[0] != 0.0 or gains[1] != 0.0 or gains[2] != 0.0
-    for s in range(params.shape[0]):
-        for i in range(n):
-            x[i] = params[s, i]
-        u[:] = 0.0
-        integ[:] = 0.0
-        r = 0
-        if record[0]:
-            beta[s, 0] = x[:p_dyn]
-            r = 1
-        for k in range(n_steps):
-            predict_dynamic_into(phi_dyn[k], x, xb)
-            if closed:
-                u_out[s, k] = u
-                for i in range(3):       # the correction through the gyros: (E + Gamma) u
-                    rate[i] = u[i] + (x[3 + 3 * i] * u[0] + x[4 + 3 * i] * u[1]
-                                      + x[5 + 3 * i] * u[2])
+    has_acc, has_gyro = accel_err.shape[0] > 0, gyro_err.shape[0] > 0
+    for i in range(n):
+        for s in range(S):
+            x[i, s] = params[s, i]
+    r = 0
+    if record[0]:
+        for s in range(S):
+            for a in range(p_dyn):
+                beta[s, 0, a] = x[a, s]
+        r = 1
+    for k in range(n_steps):
+        for a in range(p_dyn):          # xb = phi_k x (the dynamic rows)
+            for s in range(S):
+                xb[a, s] = 0.0
+            for j in range(n):
+                c = phi_dyn[k, a, j]
+                for s in range(S):
+                    xb[a, s] += c * x[j, s]
+        if closed:
+            for s in range(S):
+                for i in range(3):
+                    u_out[s, k, i] = u[i, s]
+            for i in range(3):       # the correction through the gyros: (E + Gamma) u
+                for s in range(S):
+                    rate[i, s] = u[i, s] + (x[3 + 3 * i, s] * u[0, s] + x[4 + 3 * i, s]
+                                            * u[1, s] + x[5 + 3 * i, s] * u[2, s])
+            for a in range(p_dyn):
+                for i in range(3):
+                    c = b_u[k, a, i]
+                    for s in range(S):
+                        xb[a, s] += c * rate[i, s]
+        if has_gyro:
+            for a in range(p_dyn):
+                for i in range(3):
+                    c = b_u[k, a, i]
+                    for s in range(S):
+                        xb[a, s] += c * gyro_err[s, k, i]
+        for a in range(p_dyn):
+            for s in range(S):
+                x[a, s] = xb[a, s]
+        for c in range(2):
+            for s in range(S):
+                acc[s] = 0.0
+            for j in range(n):
+                hc = h[k, c, j]
+                for s in range(S):
+                    acc[s] += hc * x[j, s]
+            for s in range(S):
+                z[s, k, c] = acc[s] + noise[s, k, c]
+            if has_acc:
+                for s in range(S):
+                    z[s, k, c] += accel_err[s, k, c]
+        if closed:
+            for s in range(S):
+                for i in range(3):
+                    uu[i] = u[i, s]
+                ii[0], ii[1] = integ[0, s], integ[1, s]
+                _loop_update(z[s, k, 0], z[s, k, 1], ii, gains, gravity, step_s, uu)
+                for i in range(3):
+                    u[i, s] = uu[i]
+                integ[0, s], integ[1, s] = ii[0], ii[1]
+        if record[k + 1]:
+            for s in range(S):
                 for a in range(p_dyn):
-                    for i in range(3):
-                        xb[a] += b_u[k, a, i] * rate[i]
-            x[:p_dyn] = xb
-            for c in range(2):
-                acc = 0.0
-                for j in range(n):
-                    acc += h[k, c, j] * x[j]
-                z[s, k, c] = acc + noise[s, k, c]
-            if closed:
-                _loop_update(z[s, k, 0], z[s, k, 1], integ, gains, gravity, step_s, u)
-            if record[k + 1]:
-                beta[s, r] = x[:p_dyn]
-                r += 1
+                    beta[s, r, a] = x[a, s]
+            r += 1
 
 
 def _record_mask(n_steps, record_steps):
@@ -258,7 +291,8 @@ def _record_mask(n_steps, record_steps):
     return steps, mask
 
 
-def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gravity=9.81):
+def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gravity=9.81,
+                    accel_err=None, gyro_err=None):
     """Simulate the linear model itself as the truth (the control case).
 
     Parameters
@@ -274,6 +308,8 @@ def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gra
         measurements and its correction enters through ``disc.b_u`` and ``(E + Gamma)``.
     gravity : float
         The loop's tilt scale, m/s^2.
+    accel_err, gyro_err : ndarray, optional
+        Additive errors as in :func:`simulate_nonlinear`.
 
     Returns
     -------
@@ -290,13 +326,14 @@ def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gra
     _linear_kernel(np.ascontiguousarray(disc.phi_dyn), np.ascontiguousarray(disc.h), params,
                    np.ascontiguousarray(noise, dtype=float), mask, z, beta,
                    np.ascontiguousarray(disc.b_u), gains, float(gravity), float(
-                       disc.times_s[1] - disc.times_s[0]), u)
+                       disc.times_s[1] - disc.times_s[0]), u, _optional(accel_err, S, n, 2),
+                   _optional(gyro_err, S, n, 3))
     return TruthRecord(z=z, beta=beta, params=params, steps=steps, u=u if closed else None)
 
 
 # --- compiled nonlinear truth -------------------------------------------------------
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def exp_neg_into(theta, out):
     """``out = exp(-[theta x])`` (Rodrigues, as :func:`mcstudy.rotation.exp_so3`)."""
     t2 = theta[0] * theta[0] + theta[1] * theta[1] + theta[2] * theta[2]
@@ -319,7 +356,7 @@ def exp_neg_into(theta, out):
     out[2, 1] = a * v0 + b * v1 * v2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def log_into(m, out):
     """``out`` = rotation vector of the rotation matrix ``m`` (as ``log_so3``)."""
     w0 = 0.5 * (m[2, 1] - m[1, 2])
@@ -332,14 +369,14 @@ def log_into(m, out):
     out[0], out[1], out[2] = f * w0, f * w1, f * w2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _cross_into(a, b, out):
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def attitude_step(ci, ig, nu, rho, w2, g2, tau, c1, c2, rot, wq, fq, work, u):
     """Advance ``C_i`` in place by one Magnus step (see the module docstring).
 
@@ -372,11 +409,28 @@ def attitude_step(ci, ig, nu, rho, w2, g2, tau, c1, c2, rot, wq, fq, work, u):
     for i in range(3):
         base[i] = c1 * (wq[0, i] + wq[1, i]) + c2 * c[i]
     exp_neg_into(base, rot)
-    new = rot @ ci
-    ci[:, :] = new
+    rotate_into(rot, ci)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
+def rotate_into(rot, ci):
+    """``ci = rot @ ci`` for 3 x 3 matrices, in place (no allocation, no BLAS call)."""
+    for j in range(3):
+        a0, a1, a2 = ci[0, j], ci[1, j], ci[2, j]
+        for i in range(3):
+            ci[i, j] = rot[i, 0] * a0 + rot[i, 1] * a1 + rot[i, 2] * a2
+
+
+@numba.njit(cache=True, nogil=True)
+def log_abt_into(a, b, work, out):
+    """``out`` = rotation vector of ``a @ b.T`` (3 x 3; ``work`` a 3 x 3 scratch)."""
+    for i in range(3):
+        for j in range(3):
+            work[i, j] = a[i, 0] * b[j, 0] + a[i, 1] * b[j, 1] + a[i, 2] * b[j, 2]
+    log_into(work, out)
+
+
+@numba.njit(cache=True, nogil=True)
 def step_workspace(step_s):
     """Magnus node offsets and weights of a step, and the buffers of
     :func:`attitude_step`: ``tau, c1, c2, ci, rot, wq, fq, work, ig``."""
@@ -388,7 +442,7 @@ def step_workspace(step_s):
             np.empty((2, 3)), np.empty((4, 3)), np.empty((3, 3)))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def gyro_matrix_into(p, ig):
     """``ig = E + Gamma`` from a 23-state parameter vector ``p`` (SI)."""
     for i in range(3):
@@ -396,7 +450,7 @@ def gyro_matrix_into(p, ig):
             ig[i, j] = (1.0 if i == j else 0.0) + p[3 + 3 * i + j]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _loop_update(z0, z1, integ, gains, g, step_s, u):
     """One update of the closed loop after a measurement (see :mod:`mcstudy.loop`)."""
     e1 = z1 / g
@@ -408,16 +462,21 @@ def _loop_update(z0, z1, integ, gains, g, step_s, u):
     u[2] = gains[2] * integ[0]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise, record,
-                  z, beta, gains, gravity, u_out):
+                  z, beta, gains, gravity, u_out, accel_err, gyro_err):
+    """Per-seed nonlinear truth; ``accel_err`` (S, N, 2) and ``gyro_err`` (S, N, 3) are
+    optional additive accelerometer and gyro rate errors (shape (0, 0, k): none)."""
     n_steps = w_nodes.shape[0]
     tau, c1, c2, ci, rot, wq, fq, work, ig = step_workspace(step_s)
     fz = np.empty(3)
     b = np.empty(3)
     u = np.zeros(3)
     integ = np.zeros(2)
+    nu_k = np.empty(3)
+    m3 = np.empty((3, 3))
     closed = gains[0] != 0.0 or gains[1] != 0.0 or gains[2] != 0.0
+    has_acc, has_gyro = accel_err.shape[0] > 0, gyro_err.shape[0] > 0
     for s in range(params.shape[0]):
         p = params[s]
         u[:] = 0.0
@@ -432,23 +491,43 @@ def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise
         for k in range(n_steps):
             if closed:
                 u_out[s, k] = u
-            attitude_step(ci, ig, nu, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq, fq,
-                          work, u)
+            if has_gyro:                # an additive rate error acts as a drift
+                for i in range(3):
+                    nu_k[i] = nu[i] + gyro_err[s, k, i]
+                attitude_step(ci, ig, nu_k, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq,
+                              fq, work, u)
+            else:
+                attitude_step(ci, ig, nu, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq,
+                              fq, work, u)
             g = g_steps[k + 1]
             for i in range(3):
                 fz[i] = ci[i, 0] * g[0] + ci[i, 1] * g[1] + ci[i, 2] * g[2]
             z[s, k, 0] = ((1.0 + p[18]) * fz[0] + p[20]) + noise[s, k, 0] - f_y[k + 1, 0]
             z[s, k, 1] = (((1.0 + p[19]) * fz[1] + p[22] * fz[0]) + p[21]) + noise[s, k, 1] \
                 - f_y[k + 1, 1]
+            if has_acc:
+                z[s, k, 0] += accel_err[s, k, 0]
+                z[s, k, 1] += accel_err[s, k, 1]
             if closed:
                 _loop_update(z[s, k, 0], z[s, k, 1], integ, gains, gravity, step_s, u)
             if record[k + 1]:
-                log_into(ci @ m_steps[k + 1].T, b)
+                log_abt_into(ci, m_steps[k + 1], m3, b)
                 beta[s, r, 0], beta[s, r, 1], beta[s, r, 2] = -b[0], -b[1], -b[2]
                 r += 1
 
 
-def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None):
+def _optional(a, S, n, k):
+    """An optional per-seed input as a contiguous (S, n, k) array, or (0, 0, k) for none."""
+    if a is None:
+        return np.zeros((0, 0, k))
+    a = np.ascontiguousarray(a, dtype=float)
+    if a.shape != (S, n, k):
+        raise ValueError(f"expected shape {(S, n, k)}, got {a.shape}")
+    return a
+
+
+def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None,
+                       accel_err=None, gyro_err=None):
     """Simulate the nonlinear truth for a batch of seeds (compiled).
 
     Each seed is integrated on its own by the same code, so a seed's result does not
@@ -466,6 +545,10 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None
     loop_gains : array_like, shape (3,), optional
         Closed-loop gains ``(k1, k2, c)`` (:meth:`mcstudy.loop.LoopConfig.gains`); None
         or zeros: open loop.
+    accel_err : ndarray, shape (S, N, 2), optional
+        Additive accelerometer errors at t_1..t_N, m/s^2 (on top of ``noise``).
+    gyro_err : ndarray, shape (S, N, 3), optional
+        Additive gyro rate errors over each step (t_k to t_{k+1}), rad/s, platform axes.
 
     Returns
     -------
@@ -481,5 +564,6 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None
     u = np.zeros((S, n, 3) if closed else (1, 1, 3))
     _truth_kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
                   inputs.step_s, params, np.ascontiguousarray(noise, dtype=float), mask, z, beta,
-                  gains, inputs.gravity, u)
+                  gains, inputs.gravity, u, _optional(accel_err, S, n, 2),
+                  _optional(gyro_err, S, n, 3))
     return TruthRecord(z=z, beta=beta, params=params, steps=steps, u=u if closed else None)

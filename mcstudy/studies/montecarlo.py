@@ -13,12 +13,12 @@ import dataclasses
 import json
 import os
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from joblib import Parallel, delayed, parallel_config
 
 from mcstudy import __version__
 from mcstudy.config.scenario import MonteCarloConfig
@@ -58,22 +58,24 @@ class _Setup:
 
 
 _SETUPS = {}
+_SETUP_LOCK = threading.Lock()
 
 
 def _setup(scenario, config):
     """Seed-independent preparation, cached per process (workers reuse it across chunks)."""
     key = (scenario.hash, config.grid_every_s, "linear" in config.estimators)
     # (the hash covers the calibration scheme: closed-loop setups are cached apart)
-    if key not in _SETUPS:
-        model = normalized_model(scenario.site, scenario.sensors, scenario.prior,
-                                 scenario.program)
-        n = model.phi_dyn.shape[0]
-        steps = grid_steps(n, round(config.grid_every_s / scenario.sensors.step_s))
-        inputs = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
-        linear = prepare_linear(model, steps) if "linear" in config.estimators else None
-        _SETUPS.clear()
-        _SETUPS[key] = _Setup(model, inputs, steps, linear)
-    return _SETUPS[key]
+    with _SETUP_LOCK:                 # worker threads share it
+        if key not in _SETUPS:
+            model = normalized_model(scenario.site, scenario.sensors, scenario.prior,
+                                     scenario.program)
+            n = model.phi_dyn.shape[0]
+            steps = grid_steps(n, round(config.grid_every_s / scenario.sensors.step_s))
+            inputs = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
+            linear = prepare_linear(model, steps) if "linear" in config.estimators else None
+            _SETUPS.clear()
+            _SETUPS[key] = _Setup(model, inputs, steps, linear)
+        return _SETUPS[key]
 
 
 @dataclass(frozen=True)
@@ -347,15 +349,17 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
     scenario : mcstudy.scenario.Scenario
     config : MonteCarloConfig
     jobs : int
-        Worker processes for the local backend (joblib/loky); results do not depend on it.
+        Worker threads for the local backend (capped at the number of chunks and cores;
+        ``"loky"``: worker processes); results do not depend on it.
     progress : callable or None
         Called with the number of seeds finished after each chunk.
     checkpoint : path or None
         Folder where each finished chunk is saved atomically as it completes; chunks
         already there (from an interrupted run of the same scenario and settings) are
         loaded instead of recomputed. See :func:`open_checkpoint`.
-    backend : {"local", "dask"}
-        ``"dask"`` runs the chunks on the Dask cluster at ``scheduler`` through joblib's
+    backend : {"local", "loky", "dask"}
+        ``"local"`` runs the chunks on threads of this process, ``"loky"`` on joblib's
+        worker processes (the engine before issue 17, kept for benchmarks); ``"dask"`` runs the chunks on the Dask cluster at ``scheduler`` through joblib's
         dask backend; results are bit-identical to the local backend.
     scheduler : str
         Address of the Dask scheduler (``tcp://HOST:PORT``) for ``backend="dask"``.
@@ -381,8 +385,8 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
     done = {i for i, idx in enumerate(work) if folder and _chunk_file(folder, idx).is_file()}
     todo = [idx for i, idx in enumerate(work) if i not in done]
     failures = []
-    with _executor(backend, scheduler, jobs) as parallel:
-        computed = (parallel(delayed(_guarded_chunk)(scenario, config, idx) for idx in todo)
+    with _executor(backend, scheduler, jobs, len(todo)) as parallel:
+        computed = (parallel(_guarded_chunk, ((scenario, config, idx) for idx in todo))
                     if parallel else (_guarded_chunk(scenario, config, idx) for idx in todo))
         for i, idx in enumerate(work):
             chunk = load_chunk(_chunk_file(folder, idx)) if i in done else next(computed)
@@ -417,27 +421,66 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
                             scenario.calibration.scheme)
 
 
-class _executor:
-    """Context manager yielding a joblib ``Parallel`` returning results in order (or None
-    for in-process work): loky workers locally, or a Dask cluster."""
+def _workers(jobs, n_chunks):
+    """Threads worth starting: at most ``jobs``, the chunks and the cores."""
+    return max(1, min(int(jobs), n_chunks, os.cpu_count() or 1))
 
-    def __init__(self, backend, scheduler, jobs):
+
+def _in_order(pool, fn, args, window):
+    """Results of ``fn(*a)`` for ``a`` in ``args``, in order, with at most ``window``
+    chunks in flight (so finished chunks never pile up: memory stays flat in seeds)."""
+    from collections import deque
+    args = iter(args)
+    pending = deque(pool.submit(fn, *a) for _, a in zip(range(window), args))
+    while pending:
+        result = pending.popleft().result()
+        nxt = next(args, None)
+        if nxt is not None:
+            pending.append(pool.submit(fn, *nxt))
+        yield result
+
+
+class _executor:
+    """Context manager yielding a function ``map(fn, args)`` whose results come in order
+    (or None for in-process work).
+
+    ``local``: a thread pool; the compiled kernels release the GIL (``nogil=True``), so
+    threads run them in parallel with no worker start-up and one copy of the compiled
+    code. ``loky``: joblib's worker processes (the engine before issue 17; kept for the
+    side-by-side benchmark). ``dask``: a Dask cluster through joblib's dask backend.
+    """
+
+    def __init__(self, backend, scheduler, jobs, n_chunks=None):
         self.backend, self.scheduler, self.jobs = backend, scheduler, jobs
+        self.n_chunks = n_chunks if n_chunks is not None else jobs
         self.client = None
         self.cfg = None
+        self.pool = None
 
     def __enter__(self):
+        from joblib import Parallel, delayed, parallel_config
         if self.backend == "dask":
             from distributed import Client
             self.client = Client(self.scheduler)
             self.cfg = parallel_config(backend="dask")
             self.cfg.__enter__()
-            return Parallel(n_jobs=-1, return_as="generator")
-        if self.jobs > 1:
-            return Parallel(n_jobs=self.jobs, return_as="generator")
-        return None
+            par = Parallel(n_jobs=-1, return_as="generator")
+            return lambda fn, args: par(delayed(fn)(*a) for a in args)
+        if self.backend == "loky":
+            if self.jobs <= 1:
+                return None
+            par = Parallel(n_jobs=self.jobs, return_as="generator")
+            return lambda fn, args: par(delayed(fn)(*a) for a in args)
+        workers = _workers(self.jobs, self.n_chunks)
+        if workers <= 1:
+            return None
+        from concurrent.futures import ThreadPoolExecutor
+        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mcstudy")
+        return lambda fn, args: _in_order(self.pool, fn, args, 2 * workers)
 
     def __exit__(self, *exc):
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
         if self.cfg is not None:
             self.cfg.__exit__(*exc)
         if self.client is not None:
