@@ -36,7 +36,7 @@ from mcstudy.sim.truth import (
     attitude_step,
     exp_neg_into,
     gyro_matrix_into,
-    log_abt_into,
+    log_into,
     step_workspace,
 )
 
@@ -242,7 +242,6 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
     a = np.zeros((2, 3))
     jac = np.zeros((2, n))
     bn = np.empty(3)
-    m3 = np.empty((3, 3))
     Y[:, :] = 0.0
     g[:] = 0.0
     rec = 0
@@ -326,7 +325,7 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
                     for j in range(i + 1):
                         Y[i, j] += ji * jac[c, j]
         if record[k + 1]:
-            log_abt_into(ci, m_steps[k + 1], m3, bn)
+            log_into(ci @ m_steps[k + 1].T, bn)
             for i in range(3):
                 beta_rec[rec, i] = -bn[i]
             # d beta / d eps = I + [beta x] / 2

@@ -409,25 +409,16 @@ def attitude_step(ci, ig, nu, rho, w2, g2, tau, c1, c2, rot, wq, fq, work, u):
     for i in range(3):
         base[i] = c1 * (wq[0, i] + wq[1, i]) + c2 * c[i]
     exp_neg_into(base, rot)
-    rotate_into(rot, ci)
+    rotate_into(rot, ci, work[1:4])
 
 
 @numba.njit(cache=True, nogil=True)
-def rotate_into(rot, ci):
-    """``ci = rot @ ci`` for 3 x 3 matrices, in place (no allocation, no BLAS call)."""
-    for j in range(3):
-        a0, a1, a2 = ci[0, j], ci[1, j], ci[2, j]
-        for i in range(3):
-            ci[i, j] = rot[i, 0] * a0 + rot[i, 1] * a1 + rot[i, 2] * a2
-
-
-@numba.njit(cache=True, nogil=True)
-def log_abt_into(a, b, work, out):
-    """``out`` = rotation vector of ``a @ b.T`` (3 x 3; ``work`` a 3 x 3 scratch)."""
-    for i in range(3):
-        for j in range(3):
-            work[i, j] = a[i, 0] * b[j, 0] + a[i, 1] * b[j, 1] + a[i, 2] * b[j, 2]
-    log_into(work, out)
+def rotate_into(rot, ci, work):
+    """``ci = rot @ ci`` for 3 x 3 matrices in place, through the scratch ``work``
+    (3 x 3). The product stays the BLAS one of ``rot @ ci`` (bit-identical results),
+    without allocating."""
+    np.dot(rot, ci, work)
+    ci[:, :] = work
 
 
 @numba.njit(cache=True, nogil=True)
@@ -474,7 +465,6 @@ def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise
     u = np.zeros(3)
     integ = np.zeros(2)
     nu_k = np.empty(3)
-    m3 = np.empty((3, 3))
     closed = gains[0] != 0.0 or gains[1] != 0.0 or gains[2] != 0.0
     has_acc, has_gyro = accel_err.shape[0] > 0, gyro_err.shape[0] > 0
     for s in range(params.shape[0]):
@@ -511,7 +501,7 @@ def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise
             if closed:
                 _loop_update(z[s, k, 0], z[s, k, 1], integ, gains, gravity, step_s, u)
             if record[k + 1]:
-                log_abt_into(ci, m_steps[k + 1], m3, b)
+                log_into(ci @ m_steps[k + 1].T, b)
                 beta[s, r, 0], beta[s, r, 1], beta[s, r, 2] = -b[0], -b[1], -b[2]
                 r += 1
 
