@@ -111,8 +111,8 @@ def bench_montecarlo(scenario, seeds=1000, jobs=2, baseline_seeds=2):
     print(f"  throughput ratio                    {t_base / ours:8.0f} x   (target >= 100)")
     # peak memory of a whole run (parent and workers), for two seed counts
     code = ("from dataclasses import replace\n"
-            "from mcstudy.scenario import load_scenario\n"
-            "from mcstudy.montecarlo import run_montecarlo\n"
+            "from mcstudy.io.scenario import load_scenario\n"
+            "from mcstudy.studies.montecarlo import run_montecarlo\n"
             f"s = load_scenario({str(scenario.source)!r})\n"
             "run_montecarlo(s, replace(s.montecarlo, seeds={n}), jobs=%d)\n" % jobs)
     for n_seeds in (seeds // 5, seeds):
@@ -155,14 +155,214 @@ def bench_report(scenario, jobs=2):
     return {"cold_s": walls["cold"], "warm_s": walls["warm"]}
 
 
+# --- issue 17: time to first result ----------------------------------------------------
+
+#: commit whose code path is "today's figure" in the side-by-side table (main before
+#: issue 17); the benchmark runs it from a copy made with ``git archive``
+OLD_COMMIT = "319daf2"
+
+# Floating-point operations per seed-step, counted from the kernels' loops (a multiply
+# and an add count one each; sqrt, sin, arctan2 one each). n = 23 states, p = 3 dynamic,
+# m = 2 measurements.
+FLOPS = {
+    # predict p*n*2, measurement m*(n*2 + 1)
+    "linear truth": 3 * 23 * 2 + 2 * (23 * 2 + 1),
+    # predict p*n*2, innovation m*(n*2 + 1), update n*(m*2 + 1)
+    "linear filter": 3 * 23 * 2 + 2 * (23 * 2 + 1) + 23 * (2 * 2 + 1),
+    # Magnus step: two nodes x (rate 27, force 15, two crosses 18, node force 15, debalance
+    # cross 9 + 3) = 174; theta 21; Rodrigues 45; C_i update 45; f_z 15; measurement 10
+    "nonlinear truth": 174 + 21 + 45 + 45 + 15 + 10,
+    # per relinearization pass: the Magnus step 300, Sigma <- rot Sigma 3*18*6 = 324,
+    # debalance coupling 18*24 = 432, node inputs 2*350, f_z and residuals 35, Jacobian
+    # 185, normal equations 2*(21*3 + 2*276) = 1230
+    "iterated pass": 300 + 324 + 432 + 700 + 35 + 185 + 1230,
+}
+
+
+def machine_peak_gflops(n=2000, repeats=3):
+    """Measured peak: a large float64 matmul (2 n^3 flops) on all cores, and on one."""
+    from threadpoolctl import threadpool_limits
+    a = np.random.default_rng(0).standard_normal((n, n))
+    out = {}
+    for label, limit in (("all cores", None), ("one core", 1)):
+        with threadpool_limits(limits=limit, user_api="blas"):
+            a @ a
+            out[label] = 2.0 * n ** 3 / best_of(lambda: a @ a, repeats) / 1e9
+    return out
+
+
+def bench_kernels(scenario, seeds=20, repeats=3):
+    """Seed-steps per second of each compiled kernel on one chunk, the FLOPs per
+    seed-step counted from its loops, the GFLOP/s achieved, against the machine's peak."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
+    from mcstudy.estimation.estimators import grid_steps, prepare_linear, run_iterated, run_linear
+    from mcstudy.sim.rng import draw_batch
+    from mcstudy.sim.truth import simulate_linear, simulate_nonlinear, truth_inputs
+
+    m = normalized_model(scenario.site, scenario.sensors, scenario.prior, scenario.program)
+    n = m.phi_dyn.shape[0]
+    steps = grid_steps(n, 60)
+    ti = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
+    lin = prepare_linear(m, steps)
+    params, noise = draw_batch(m.prior_sd, scenario.sensors.noise_sd_m_per_s2, n,
+                               scenario.montecarlo.master_seed, range(seeds))
+    z = simulate_nonlinear(ti, params, noise, record_steps=steps).z
+    it = run_iterated(ti, m.prior_sd, m.r, z[:2], steps).iterations      # compile/load
+    iters = float(np.mean(run_iterated(ti, m.prior_sd, m.r, z[:4], steps).iterations))
+    kernels = {
+        "linear truth": (lambda k: simulate_linear(m.disc, params[:k], noise[:k],
+                                                   record_steps=steps), seeds, 1.0),
+        "nonlinear truth": (lambda k: simulate_nonlinear(ti, params[:k], noise[:k],
+                                                         record_steps=steps), seeds, 1.0),
+        "linear filter": (lambda k: run_linear(lin, z[:k]), seeds, 1.0),
+        "iterated pass": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps), 4, iters),
+    }
+    del it
+    peak = machine_peak_gflops()
+    print(f"kernels, {scenario.name}, {n} steps, one chunk; machine peak (float64 matmul "
+          f"2000 x 2000): {peak['all cores']:.1f} GFLOP/s on all cores, "
+          f"{peak['one core']:.1f} on one")
+    print(f"  {'kernel':<16} {'seed-steps/s':>13} {'flop/seed-step':>15} {'GFLOP/s':>8} "
+          f"{'of 1-core peak':>15}   2 threads: {'seed-steps/s':>12} {'GFLOP/s':>8} "
+          f"{'of peak':>8}")
+    rows = {}
+    with threadpool_limits(limits=1, user_api="blas"):
+        for name, (fn, k, passes) in kernels.items():
+            fn(2)
+            t1 = best_of(lambda: fn(k), repeats)
+            half = k // 2
+            with ThreadPoolExecutor(2) as pool:
+                t2 = best_of(lambda: list(pool.map(fn, [half, k - half])), repeats)
+            flops = FLOPS[name] * passes
+            r1, r2 = k * n / t1, k * n / t2
+            rows[name] = {"seed_steps_per_s": r1, "flops_per_seed_step": flops,
+                          "gflops": r1 * flops / 1e9, "threads2_seed_steps_per_s": r2}
+            print(f"  {name:<16} {r1:13.3g} {flops:15.0f} {r1 * flops / 1e9:8.2f} "
+                  f"{r1 * flops / 1e9 / peak['one core']:15.1%}              {r2:12.3g} "
+                  f"{r2 * flops / 1e9:8.2f} {r2 * flops / 1e9 / peak['all cores']:8.1%}")
+    print(f"  (iterated: {iters:.1f} passes per seed on average, counted in its flops; the "
+          "2-thread column splits the chunk in two, as the thread pool does)")
+    return {"peak_gflops": peak, "kernels": rows}
+
+
+def _old_tree():
+    """A copy of the pre-issue-17 code (``git archive OLD_COMMIT``) that keeps its numba
+    cache between benchmark runs; None when there is no git checkout."""
+    import subprocess
+    import tempfile
+    dest = Path(tempfile.gettempdir()) / f"mcstudy-bench-{OLD_COMMIT}"
+    if (dest / "mcstudy" / "__init__.py").is_file():
+        return dest
+    try:
+        data = subprocess.run(["git", "-C", str(ROOT), "archive", OLD_COMMIT],
+                              capture_output=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    import io
+    import tarfile
+    tmp = Path(tempfile.mkdtemp(prefix=dest.name + ".", dir=dest.parent))
+    with tarfile.open(fileobj=io.BytesIO(data)) as tar:
+        tar.extractall(tmp, filter="data")
+    tmp.rename(dest)
+    return dest
+
+
+def _timed(cmd, tree, cwd):
+    """Wall time (s) and peak RSS (MB, the command and its workers) of a command run in
+    a fresh interpreter with ``tree`` first on PYTHONPATH."""
+    import os
+    import subprocess
+    import sys
+    wrapper = ("import resource, subprocess, sys\n"
+               "p = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL)\n"
+               "print(p.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", wrapper, sys.executable, *cmd], env=env,
+                         cwd=cwd, capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - t0
+    code, rss = out.stdout.split()
+    if code != "0":
+        raise RuntimeError(f"{' '.join(cmd)} exited {code}")
+    return wall, int(rss) / 1024.0
+
+
+def _load():
+    import os
+    return os.getloadavg()[0]
+
+
+def bench_first_result(scenario, suite=False, repeats=2):
+    """The issue-17 table: whole-process wall times of today's code against the code
+    before issue 17 (a copy of commit OLD_COMMIT), each the best of ``repeats``, in the
+    same run; and peak RSS of 200 against 10,000 seeds."""
+    import tempfile
+    src = str(scenario.source)
+    old = _old_tree()
+    out = Path(tempfile.mkdtemp(prefix="mcstudy-bench-run-"))
+    run = ["-m", "mcstudy", "run", src, "--jobs", "2", "--quiet", "--json", "--out"]
+    rows = [("run 10 seeds, linear", run + [str(out / "a"), "--seeds", "10",
+                                            "--estimator", "linear"], 1.2),
+            ("run 200 seeds, linear", run + [str(out / "b"), "--seeds", "200",
+                                             "--estimator", "linear"], 1.8),
+            ("run 1000 seeds, linear", run + [str(out / "c"), "--seeds", "1000",
+                                              "--estimator", "linear"], 3.0),
+            ("run 1000 seeds, linear + iterated", run + [str(out / "d"), "--seeds", "1000",
+                                                         "--estimator", "linear",
+                                                         "--estimator", "iterated"], 12.0),
+            ("mcstudy --help", ["-m", "mcstudy", "--help"], 0.3),
+            ("python -c 'import mcstudy'", ["-c", "import mcstudy"], 0.3)]
+    if suite:
+        rows.append(("test suite (pytest, as make test)", ["-m", "pytest", "-q", "-x"], 90.0))
+    trees = {"new": ROOT} | ({"old": old} if old is not None else {})
+    for tree in trees.values():            # compile or load every kernel once, untimed
+        _timed(run + [str(out / "warm"), "--seeds", "4", "--estimator", "linear",
+                      "--estimator", "iterated"], tree, tree)
+    print(f"time to first result (issue 17), {scenario.name}, whole process, 2 cores, best of "
+          f"{repeats}; before = commit {OLD_COMMIT}{'' if old else ' (not available)'}; "
+          f"load average {_load():.1f} at the start")
+    print(f"  {'what':<36} {'before':>8} {'now':>8} {'ratio':>6} {'target':>8}")
+    figures = {}
+    for label, cmd, target in rows:
+        got = {}
+        for name, tree in trees.items():
+            got[name] = min(_timed(cmd, tree, tree)[0] for _ in range(repeats))
+        before = got.get("old", float("nan"))
+        figures[label] = got
+        print(f"  {label:<36} {before:7.2f}s {got['new']:7.2f}s {before / got['new']:5.1f}x "
+              f"{'<= ' + format(target, 'g'):>6} s  {'ok' if got['new'] <= target else 'MISSED'}")
+    rss = {}
+    for n in (200, 10000):
+        rss[n] = _timed(run + [str(out / f"rss{n}"), "--seeds", str(n), "--estimator", "linear"],
+                        ROOT, ROOT)[1]
+    ratio = rss[10000] / rss[200]
+    print(f"  peak RSS, run linear: 200 seeds {rss[200]:.0f} MB, 10,000 seeds {rss[10000]:.0f} "
+          f"MB ({ratio - 1:+.1%}; target within 10%)")
+    print(f"  load average {_load():.1f} at the end (2 cores; above 2 the figures are "
+          "inflated by other work)")
+    import shutil
+    shutil.rmtree(out, ignore_errors=True)
+    return {"figures": figures, "rss_mb": rss}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m mcstudy.bench", description=__doc__)
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--seeds", type=int, default=1000)
-    parser.add_argument("--only", choices=("covariance", "montecarlo", "sweep", "report"))
+    parser.add_argument("--only", choices=("covariance", "montecarlo", "sweep", "report",
+                                           "kernels", "first-result"))
+    parser.add_argument("--suite", action="store_true",
+                        help="also time the test suite, today's and the pre-issue-17 one")
     args = parser.parse_args(argv)
     scenario = load_scenario(args.scenario)
+    if args.only in (None, "kernels"):
+        bench_kernels(scenario)
+    if args.only in (None, "first-result"):
+        bench_first_result(scenario, suite=args.suite)
     if args.only in (None, "covariance"):
         bench_covariance(scenario, args.repeats)
     if args.only in (None, "montecarlo"):

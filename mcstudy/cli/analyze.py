@@ -5,17 +5,17 @@ import json
 import numpy as np
 
 from mcstudy.cli.common import add_json, add_scenario
-from mcstudy.estimation.covariance import analyze
 from mcstudy.io.scenario import load_scenario
-from mcstudy.model.errormodel import LAYOUT
 
 
 def _analysis(scenario):
+    from mcstudy.estimation.covariance import analyze
     return analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
 
 
 def analysis_json(scenario, result):
     """The ``analyze --json`` object (SDs in scenario-file units)."""
+    from mcstudy.model.errormodel import LAYOUT
     params = []
     for i, label in enumerate(LAYOUT.labels):
         params.append({

@@ -15,7 +15,6 @@ from mcstudy.cli.common import (
 )
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
-from mcstudy.model.errormodel import LAYOUT
 
 
 def cmd_design(args):
@@ -23,6 +22,7 @@ def cmd_design(args):
 
     from mcstudy import units
     from mcstudy.io.scenario import load_document, write_variant
+    from mcstudy.model.errormodel import LAYOUT
     from mcstudy.model.program import max_tilt_rad
     from mcstudy.studies.design import Constraints, constraints_tag, search
     from mcstudy.studies.sweep import evaluate_point

@@ -23,7 +23,6 @@ from mcstudy.cli import (
 )
 from mcstudy.cli.common import EXIT_FAILED, EXIT_INPUT
 from mcstudy.config.scenario import ScenarioError
-from mcstudy.estimation.kalman import NumericalHealthError
 
 __all__ = ["COMMANDS", "EXIT_FAILED", "EXIT_INPUT", "build_parser", "main"]
 
@@ -47,8 +46,23 @@ def build_parser():
     return parser
 
 
+def _single_threaded_blas():
+    """--jobs is the parallelism: unless OPENBLAS_NUM_THREADS says otherwise, BLAS runs
+    on one thread (its threads on the small matrices here only contend, ten times slower
+    on a loaded machine, and change no result). The variable covers the BLAS libraries
+    loaded from now on (scipy's), threadpoolctl the ones loaded already (numpy's)."""
+    import os
+    if "OPENBLAS_NUM_THREADS" in os.environ:
+        return
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(limits=1, user_api="blas")
+
+
 def main(argv=None):
     args = build_parser().parse_args(argv)
+    _single_threaded_blas()
+    from mcstudy.estimation.kalman import NumericalHealthError  # (numba: only past --help)
     try:
         return args.func(args)
     except ScenarioError as e:

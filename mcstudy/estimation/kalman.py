@@ -17,7 +17,9 @@ long-double evaluation to about 1e-9 relative (the round-off floor of double pre
 for a covariance whose information grows by ten orders of magnitude).
 """
 
-from dataclasses import dataclass
+import hashlib
+import threading
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -165,8 +167,39 @@ def _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid, worst):
             g += 1
 
 
+_PASSES = {}          # input digest -> (grid steps kept, CovariancePass); see _remembered
+_PASSES_LOCK = threading.Lock()
+_PASSES_KEPT = 2
+
+
+def _digest(*arrays):
+    h = hashlib.blake2b(digest_size=20)
+    for a in arrays:
+        h.update(str((a.shape, a.dtype.str)).encode())
+        h.update(memoryview(np.ascontiguousarray(a)).cast("B"))
+    return h.digest()
+
+
+def _remembered(key, steps):
+    """The pass of the same inputs run earlier in this process, if it kept every grid
+    step asked for now (the recursion is deterministic: the numbers are the ones a new
+    pass would give)."""
+    with _PASSES_LOCK:
+        hit = _PASSES.get(key)
+    if hit is None or not np.all(np.isin(steps, hit[0])):
+        return None
+    kept, cp = hit
+    where = np.searchsorted(kept, steps)
+    return CovariancePass(cp.p_final.copy(), cp.variances.copy(), cp.gains.copy(),
+                          cp.p_grid[where].copy(), cp.min_eigenvalue, cp.max_asymmetry)
+
+
 def covariance_pass(phi_dyn, h, r, p0, grid_steps=()):
     """Covariance and gains of the Kalman filter over every step, Joseph form.
+
+    The last passes of this process are remembered by a digest of their inputs, so a
+    command that needs the same pass twice (the Monte Carlo's filter gains and the
+    flight's posterior, say) computes it once.
 
     Parameters
     ----------
@@ -205,6 +238,11 @@ def covariance_pass(phi_dyn, h, r, p0, grid_steps=()):
             raise ValueError(f"covariance_pass: {name} has non-finite entries")
     if np.any(r <= 0):
         raise ValueError("covariance_pass: measurement variances must be > 0")
+    key = _digest(phi_dyn, h, r, np.asarray(p0, dtype=float))
+    hit = _remembered(key, steps)
+    if hit is not None:
+        return replace(hit, min_eigenvalue=_min_eigenvalue(steps, hit.p_grid, hit.p_final,
+                                                           n_steps))
     keep = np.zeros(n_steps, dtype=np.bool_)
     keep[steps - 1] = True
     P = np.array(p0, dtype=float)
@@ -213,10 +251,23 @@ def covariance_pass(phi_dyn, h, r, p0, grid_steps=()):
     p_grid = np.empty((steps.size, n, n))
     worst = np.zeros(1)
     _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid, worst)
+    cp = CovariancePass(P, variances, gains, p_grid, _min_eigenvalue(steps, p_grid, P, n_steps),
+                        float(worst[0]))
+    with _PASSES_LOCK:
+        _PASSES.pop(key, None)
+        _PASSES[key] = (steps, cp)
+        while len(_PASSES) > _PASSES_KEPT:
+            _PASSES.pop(next(iter(_PASSES)))
+    return replace(cp, p_final=P.copy(), variances=variances.copy(), gains=gains.copy(),
+                   p_grid=p_grid.copy())
+
+
+def _min_eigenvalue(steps, p_grid, p_final, n_steps):
+    """Smallest eigenvalue over the grid steps and the end; raises as :func:`_check`."""
     min_eig = np.inf
-    for k, pk in zip(list(steps) + [n_steps], list(p_grid) + [P]):
+    for k, pk in zip(list(steps) + [n_steps], list(p_grid) + [p_final]):
         min_eig = min(min_eig, _check(pk, k))
-    return CovariancePass(P, variances, gains, p_grid, float(min_eig), float(worst[0]))
+    return float(min_eig)
 
 
 def joseph_loop_dense(phi, h, r, p0):

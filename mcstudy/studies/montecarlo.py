@@ -456,6 +456,7 @@ class _executor:
         self.client = None
         self.cfg = None
         self.pool = None
+        self.blas = None
 
     def __enter__(self):
         from joblib import Parallel, delayed, parallel_config
@@ -471,6 +472,10 @@ class _executor:
                 return None
             par = Parallel(n_jobs=self.jobs, return_as="generator")
             return lambda fn, args: par(delayed(fn)(*a) for a in args)
+        # the parallelism is ours: BLAS threads on 3 x 3 and 23 x 23 products only contend
+        # with the workers (results do not depend on them)
+        from threadpoolctl import threadpool_limits
+        self.blas = threadpool_limits(limits=1, user_api="blas")
         workers = _workers(self.jobs, self.n_chunks)
         if workers <= 1:
             return None
@@ -481,6 +486,8 @@ class _executor:
     def __exit__(self, *exc):
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=True)
+        if self.blas is not None:
+            self.blas.restore_original_limits()
         if self.cfg is not None:
             self.cfg.__exit__(*exc)
         if self.client is not None:
