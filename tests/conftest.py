@@ -1,13 +1,23 @@
 """Shared fixtures: the paper scenario and a short, fast program for cross-checks."""
 
-from pathlib import Path
+import os
 
-import numpy as np
-import pytest
+# One BLAS thread per test process (set before numpy loads OpenBLAS; subprocesses inherit
+# it): the suite runs on pytest-xdist workers, and BLAS threads on the small matrices
+# here only contend with them. Results do not depend on it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+if os.environ["OPENBLAS_NUM_THREADS"] == "1":    # the BLAS libraries loaded already
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(limits=1, user_api="blas")
 
-from mcstudy import units
-from mcstudy.config.scenario import Program, Segment, Sensors, Site
-from mcstudy.io.scenario import load_scenario
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from mcstudy import units  # noqa: E402
+from mcstudy.config.scenario import Program, Segment, Sensors, Site  # noqa: E402
+from mcstudy.io.scenario import load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

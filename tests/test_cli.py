@@ -1,6 +1,11 @@
-"""The console script, run as a real subprocess: stdout, stderr and exit status."""
+"""The console script: stdout, stderr and exit status. Most cases call
+:func:`mcstudy.cli.main.main` in this process (the same argument parsing, output and
+exit codes, without starting an interpreter); a few run the real console script as a
+subprocess."""
 
+import contextlib
 import csv
+import io
 import json
 import subprocess
 import sys
@@ -42,9 +47,24 @@ PAPER_PRIOR = ([0.01] * 3 + [1e-4] * 9 + [0.1] * 3 + [1e-3] * 3 + [1e-4] * 2 + [
                + [1e-4])
 
 
-def mcstudy(*args, cwd=ROOT):
+def mcstudy_process(*args, cwd=ROOT):
+    """``python -m mcstudy ARGS`` as a subprocess."""
     return subprocess.run([sys.executable, "-m", "mcstudy", *map(str, args)], cwd=cwd,
                           capture_output=True, text=True, timeout=300)
+
+
+def mcstudy(*args, cwd=ROOT):
+    """``mcstudy ARGS`` in this process, as a CompletedProcess (exit status, stdout,
+    stderr)."""
+    from mcstudy.cli.main import main
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.chdir(cwd), contextlib.redirect_stdout(out), \
+            contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as e:             # argparse: --help, usage errors
+            code = e.code
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
 def assert_input_error(proc, *words):
@@ -70,7 +90,7 @@ def small(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def paper_json():
-    proc = mcstudy("analyze", PAPER, "--json")
+    proc = mcstudy_process("analyze", PAPER, "--json")
     assert proc.returncode == 0, proc.stderr
     return proc
 
@@ -178,7 +198,7 @@ def test_analyze_missing_file(tmp_path):
 
 def test_analyze_relative_path_is_reported_as_given(tmp_path):
     (tmp_path / "bad.toml").write_text(SMALL.replace("step_s = 1.0", "step_s = -1.0"))
-    line = assert_input_error(mcstudy("analyze", "bad.toml", cwd=tmp_path), "step_s")
+    line = assert_input_error(mcstudy_process("analyze", "bad.toml", cwd=tmp_path), "step_s")
     assert "bad.toml: [sensors] step_s" in line
 
 
@@ -191,7 +211,7 @@ def test_analyze_relative_path_is_reported_as_given(tmp_path):
 ], ids=["unknown-command", "unknown-option", "missing-scenario", "no-command",
         "option-without-value"])
 def test_bad_command_line(args, word):
-    assert_input_error(mcstudy(*args), "error", word)
+    assert_input_error((mcstudy_process if not args else mcstudy)(*args), "error", word)
 
 
 # --------------------------------------------------------------------------------------

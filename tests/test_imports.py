@@ -1,0 +1,63 @@
+"""Imports on demand (issue 17): the commands that draw nothing load neither matplotlib,
+seaborn nor the report, and ``import mcstudy`` loads no engine."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from conftest import ROOT
+
+CI = ROOT / "scenarios" / "ci-consistency.toml"
+HEAVY = ("matplotlib", "seaborn", "mcstudy.report")
+
+#: run ``mcstudy ARGV`` in a fresh interpreter, then print the heavy modules it imported
+PROBE = """
+import json, sys
+from mcstudy.cli.main import main
+try:
+    code = main(json.loads(sys.argv[1]))
+except SystemExit as e:
+    code = e.code
+heavy = sorted(m for m in sys.modules if m.split(".")[0] in ("matplotlib", "seaborn")
+               or m == "mcstudy.report" or m.startswith("mcstudy.report."))
+print(json.dumps({"code": code, "heavy": heavy}))
+"""
+
+
+def _probe(argv, tmp_path):
+    proc = subprocess.run([sys.executable, "-c", PROBE, json.dumps([str(a) for a in argv])],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("argv", [
+    ["--help"],
+    ["analyze", CI, "--json"],
+    ["check", CI, "--seeds", "2", "--chunk-size", "1", "--jobs", "2", "--quiet"],
+], ids=["help", "analyze", "check"])
+def test_commands_that_draw_nothing_import_no_plotting(argv, tmp_path):
+    got = _probe(argv, tmp_path)
+    assert got["code"] in (0, 1), got                  # check: 1 = some verdict failed
+    assert got["heavy"] == [], got["heavy"]
+
+
+@pytest.mark.xfail(strict=True, reason="run writes its tables through "
+                   "mcstudy.report.core.write_montecarlo until the report split (issue 12) "
+                   "moves the writer out of the report")
+def test_run_json_imports_no_plotting(tmp_path):
+    got = _probe(["run", CI, "--seeds", "2", "--jobs", "2", "--quiet", "--json", "--out",
+                  tmp_path / "mc"], tmp_path)
+    assert got["code"] == 0
+    assert got["heavy"] == [], got["heavy"]
+
+
+def test_import_mcstudy_loads_no_engine():
+    code = ("import sys, mcstudy\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('matplotlib', 'seaborn', 'numba', 'scipy', 'pandas')))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
