@@ -292,12 +292,18 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
             bq[1, 15], bq[1, 17] = -f2 * sd[15], f0 * sd[17]
             bq[2, 15], bq[2, 16] = f1 * sd[15], -f0 * sd[16]
             w = 0.5 * step_s
+            # new += w Phi_q B_q over B_q's nonzero pattern only: each Gamma and nu column
+            # has one nonzero row p, each rho column two; the products are the dense
+            # sum's (the skipped terms are exact zeros)
             for i in range(3):
-                for j in range(3, 18):
-                    acc = 0.0
-                    for p in range(3):
-                        acc += phq[i, p] * bq[p, j]
-                    new[i, j] += w * acc
+                for p in range(3):
+                    ph = phq[i, p]
+                    for j in range(3 + 3 * p, 6 + 3 * p):
+                        new[i, j] += w * (ph * bq[p, j])
+                    new[i, 12 + p] += w * (ph * bq[p, 12 + p])
+                new[i, 15] += w * (phq[i, 1] * bq[1, 15] + phq[i, 2] * bq[2, 15])
+                new[i, 16] += w * (phq[i, 0] * bq[0, 16] + phq[i, 2] * bq[2, 16])
+                new[i, 17] += w * (phq[i, 0] * bq[0, 17] + phq[i, 1] * bq[1, 17])
         sig[:, :] = new
         # measurement at t_{k+1}
         gk = g_steps[k + 1]
