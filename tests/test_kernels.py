@@ -1,0 +1,139 @@
+"""Compiled kernels (issue 17): the batched and threaded engine gives the numbers of the
+per-seed one, the 3 x 3 attitude product rounds as the BLAS one did, and the optional
+additive truth errors enter where they should."""
+
+from dataclasses import replace
+
+import numba
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from mcstudy.estimation.covariance import normalized_model
+from mcstudy.estimation.estimators import grid_steps, prepare_linear, run_linear
+from mcstudy.io.scenario import load_scenario
+from mcstudy.model.errormodel import NU
+from mcstudy.sim.rng import draw_batch
+from mcstudy.sim.truth import rotate_into, simulate_linear, simulate_nonlinear, truth_inputs
+from mcstudy.studies.montecarlo import _workers, run_montecarlo
+
+CI = ROOT / "scenarios" / "ci-consistency.toml"
+
+
+@pytest.fixture(scope="module")
+def setup():
+    sc = load_scenario(CI)
+    m = normalized_model(sc.site, sc.sensors, sc.prior, sc.program)
+    n = m.phi_dyn.shape[0]
+    steps = grid_steps(n, 60)
+    params, noise = draw_batch(m.prior_sd, sc.sensors.noise_sd_m_per_s2, n, 7, range(5))
+    ti = truth_inputs(sc.site, sc.program, sc.sensors.step_s)
+    return sc, m, steps, params, noise, ti
+
+
+@numba.njit
+def _blas_product(a, b, out):
+    np.dot(a, b, out)
+
+
+def test_attitude_product_rounds_as_the_blas_product():
+    """The FMA chain of rotate_into equals the OpenBLAS 3 x 3 dgemm of the engine before
+    issue 17, bit for bit (on a processor whose OpenBLAS kernel rounds otherwise this
+    fails, and says that the old results differed there)."""
+    rng = np.random.default_rng(17)
+    got, want = np.empty((3, 3)), np.empty((3, 3))
+    for _ in range(2000):
+        a, c = rng.standard_normal((3, 3)), rng.standard_normal((3, 3)) * 10.0 ** rng.integers(-8, 8)
+        _blas_product(a, c, want)
+        got[:] = c
+        rotate_into(a, got, np.empty((3, 3)))
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("truth", ["linear", "nonlinear"])
+def test_a_seed_gives_the_same_bits_alone_and_in_any_batch(setup, truth):
+    sc, m, steps, params, noise, ti = setup
+
+    def sim(p, e):
+        if truth == "linear":
+            return simulate_linear(m.disc, p, e, record_steps=steps)
+        return simulate_nonlinear(ti, p, e, record_steps=steps)
+    batch = sim(params, noise)
+    lin = prepare_linear(m, steps)
+    est = run_linear(lin, batch.z)
+    for s in (0, 3):
+        alone = sim(params[s:s + 1], noise[s:s + 1])
+        np.testing.assert_array_equal(alone.z[0], batch.z[s])
+        np.testing.assert_array_equal(alone.beta[0], batch.beta[s])
+        np.testing.assert_array_equal(run_linear(lin, alone.z).x[0], est.x[s])
+    pair = sim(params[1:3], noise[1:3])
+    np.testing.assert_array_equal(pair.z, batch.z[1:3])
+
+
+def test_threads_and_processes_give_the_same_bits():
+    sc = load_scenario(CI)
+    cfg = replace(sc.montecarlo, seeds=6, chunk_size=2)
+    one = run_montecarlo(sc, cfg, jobs=1)
+    threads = run_montecarlo(sc, cfg, jobs=2)
+    loky = run_montecarlo(sc, cfg, jobs=2, backend="loky")
+    for other in (threads, loky):
+        np.testing.assert_array_equal(one.true_final, other.true_final)
+        for name, s in one.estimators.items():
+            o = other.estimators[name]
+            for field in ("mean_error", "rms_error", "rms_over_sd", "anees", "nees_grid",
+                          "estimate_final", "iterations"):
+                np.testing.assert_array_equal(getattr(s, field), getattr(o, field), err_msg=field)
+
+
+def test_workers_are_capped_at_chunks_and_cores():
+    import os
+    cores = os.cpu_count() or 1
+    assert _workers(8, 3) == min(3, cores)
+    assert _workers(1, 50) == 1
+    assert _workers(64, 1000) == cores
+
+
+@pytest.mark.parametrize("truth", ["linear", "nonlinear"])
+def test_zero_additive_errors_change_no_bit(setup, truth):
+    sc, m, steps, params, noise, ti = setup
+    S, N = noise.shape[:2]
+    zero_a, zero_g = np.zeros((S, N, 2)), np.zeros((S, N, 3))
+    if truth == "linear":
+        a = simulate_linear(m.disc, params, noise, record_steps=steps)
+        b = simulate_linear(m.disc, params, noise, record_steps=steps, accel_err=zero_a,
+                            gyro_err=zero_g)
+    else:
+        a = simulate_nonlinear(ti, params, noise, record_steps=steps)
+        b = simulate_nonlinear(ti, params, noise, record_steps=steps, accel_err=zero_a,
+                               gyro_err=zero_g)
+    np.testing.assert_array_equal(a.z, b.z)
+    np.testing.assert_array_equal(a.beta, b.beta)
+
+
+def test_additive_accelerometer_error_adds_to_the_measurements(setup):
+    sc, m, steps, params, noise, ti = setup
+    S, N = noise.shape[:2]
+    err = np.random.default_rng(3).standard_normal((S, N, 2)) * 1e-4
+    a = simulate_nonlinear(ti, params, noise, record_steps=steps)
+    b = simulate_nonlinear(ti, params, noise, record_steps=steps, accel_err=err)
+    np.testing.assert_allclose(b.z - a.z, err, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(a.beta, b.beta)         # the attitude does not see it
+
+
+def test_constant_gyro_error_is_a_drift(setup):
+    """A constant additive rate error acts exactly as that much more gyro drift in the
+    nonlinear truth, and to round-off in the linear one (through ``b_u``)."""
+    sc, m, steps, params, noise, ti = setup
+    S, N = noise.shape[:2]
+    e = np.array([3e-7, -2e-7, 1e-7])                      # rad/s, about 0.06 deg/h
+    more = params.copy()
+    more[:, NU] = params[:, NU] + e
+    const = np.broadcast_to(e, (S, N, 3))
+    a = simulate_nonlinear(ti, more, noise, record_steps=steps)
+    b = simulate_nonlinear(ti, params, noise, record_steps=steps, gyro_err=const)
+    np.testing.assert_array_equal(a.z, b.z)
+    la = simulate_linear(m.disc, more, noise, record_steps=steps)
+    lb = simulate_linear(m.disc, params, noise, record_steps=steps, gyro_err=const)
+    np.testing.assert_allclose(lb.beta, la.beta, rtol=0, atol=1e-12 * np.abs(la.beta).max())
+    with pytest.raises(ValueError, match="shape"):
+        simulate_nonlinear(ti, params, noise, gyro_err=np.zeros((S, N, 2)))
