@@ -86,8 +86,8 @@ def test_threads_and_processes_give_the_same_bits():
 
 
 def test_workers_are_capped_at_chunks_and_cores():
-    import os
-    cores = os.cpu_count() or 1
+    from mcstudy.studies.montecarlo import _cores
+    cores = _cores()
     assert _workers(8, 3) == min(3, cores)
     assert _workers(1, 50) == 1
     assert _workers(64, 1000) == cores

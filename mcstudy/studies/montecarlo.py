@@ -7,6 +7,11 @@ runs each estimator, and returns per-seed errors, sigmas and NEES on the time gr
 parent folds chunks in seed order, one seed at a time, into running sums, so the
 statistics are bit-identical for any number of workers and any chunk size, and full
 time histories are never kept.
+
+Locally the chunks run on a thread pool: the compiled kernels release the GIL, so the
+workers start at once and share one copy of the compiled code and of the seed-independent
+setup; at most a few chunks are in flight ahead of the fold, so memory stays flat in the
+number of seeds.
 """
 
 import dataclasses
@@ -421,9 +426,17 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
                             scenario.calibration.scheme)
 
 
+def _cores():
+    """Cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:                    # not on Linux
+        return os.cpu_count() or 1
+
+
 def _workers(jobs, n_chunks):
     """Threads worth starting: at most ``jobs``, the chunks and the cores."""
-    return max(1, min(int(jobs), n_chunks, os.cpu_count() or 1))
+    return max(1, min(int(jobs), n_chunks, _cores()))
 
 
 def _in_order(pool, fn, args, window):
