@@ -271,23 +271,24 @@ def _old_tree():
 
 
 def _timed(cmd, tree, cwd):
-    """Wall time (s) and peak RSS (MB, the command and its workers) of a command run in
-    a fresh interpreter with ``tree`` first on PYTHONPATH."""
+    """Wall time (s), peak RSS (MB) and CPU time (user + system, s) of a command (and its
+    workers) run in a fresh interpreter with ``tree`` first on PYTHONPATH."""
     import os
     import subprocess
     import sys
     wrapper = ("import resource, subprocess, sys\n"
                "p = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL)\n"
-               "print(p.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+               "u = resource.getrusage(resource.RUSAGE_CHILDREN)\n"
+               "print(p.returncode, u.ru_maxrss, u.ru_utime + u.ru_stime)")
     env = dict(os.environ, PYTHONPATH=str(tree))
     t0 = time.perf_counter()
     out = subprocess.run([sys.executable, "-c", wrapper, sys.executable, *cmd], env=env,
                          cwd=cwd, capture_output=True, text=True, check=True)
     wall = time.perf_counter() - t0
-    code, rss = out.stdout.split()
+    code, rss, cpu = out.stdout.split()
     if code != "0":
         raise RuntimeError(f"{' '.join(cmd)} exited {code}")
-    return wall, int(rss) / 1024.0
+    return wall, int(rss) / 1024.0, float(cpu)
 
 
 def _load():
@@ -324,16 +325,20 @@ def bench_first_result(scenario, suite=False, repeats=2):
     print(f"time to first result (issue 17), {scenario.name}, whole process, 2 cores, best of "
           f"{repeats}; before = commit {OLD_COMMIT}{'' if old else ' (not available)'}; "
           f"load average {_load():.1f} at the start")
-    print(f"  {'what':<36} {'before':>8} {'now':>8} {'ratio':>6} {'target':>8}")
+    print(f"  {'what':<36} {'wall before':>11} {'now':>7} {'ratio':>6} {'target':>9}      "
+          f"{'CPU before':>10} {'now':>7}")
     figures = {}
     for label, cmd, target in rows:
-        got = {}
+        got, cpu = {}, {}
         for name, tree in trees.items():
-            got[name] = min(_timed(cmd, tree, tree)[0] for _ in range(repeats))
-        before = got.get("old", float("nan"))
-        figures[label] = got
-        print(f"  {label:<36} {before:7.2f}s {got['new']:7.2f}s {before / got['new']:5.1f}x "
-              f"{'<= ' + format(target, 'g'):>6} s  {'ok' if got['new'] <= target else 'MISSED'}")
+            runs = [_timed(cmd, tree, tree) for _ in range(repeats)]
+            got[name] = min(r[0] for r in runs)
+            cpu[name] = min(r[2] for r in runs)
+        before, cpu_before = got.get("old", float("nan")), cpu.get("old", float("nan"))
+        figures[label] = {"wall_s": got, "cpu_s": cpu}
+        print(f"  {label:<36} {before:10.2f}s {got['new']:6.2f}s {before / got['new']:5.1f}x "
+              f"{'<= ' + format(target, 'g'):>6} s {'ok' if got['new'] <= target else 'MISSED':>6}"
+              f" {cpu_before:9.2f}s {cpu['new']:6.2f}s")
     rss = {}
     for n in (200, 10000):
         rss[n] = _timed(run + [str(out / f"rss{n}"), "--seeds", str(n), "--estimator", "linear"],
@@ -341,8 +346,8 @@ def bench_first_result(scenario, suite=False, repeats=2):
     ratio = rss[10000] / rss[200]
     print(f"  peak RSS, run linear: 200 seeds {rss[200]:.0f} MB, 10,000 seeds {rss[10000]:.0f} "
           f"MB ({ratio - 1:+.1%}; target within 10%)")
-    print(f"  load average {_load():.1f} at the end (2 cores; above 2 the figures are "
-          "inflated by other work)")
+    print(f"  load average {_load():.1f} at the end (2 cores; above 2 the wall times are "
+          "inflated by other work; CPU = user + system of the process and its workers)")
     import shutil
     shutil.rmtree(out, ignore_errors=True)
     return {"figures": figures, "rss_mb": rss}
