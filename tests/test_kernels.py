@@ -137,3 +137,25 @@ def test_constant_gyro_error_is_a_drift(setup):
     np.testing.assert_allclose(lb.beta, la.beta, rtol=0, atol=1e-12 * np.abs(la.beta).max())
     with pytest.raises(ValueError, match="shape"):
         simulate_nonlinear(ti, params, noise, gyro_err=np.zeros((S, N, 2)))
+
+
+def test_a_remembered_covariance_pass_is_the_pass(setup):
+    """The second identical pass comes from memory: same numbers, any subset of the grid,
+    and arrays the caller may change without touching the next answer."""
+    from mcstudy.estimation import kalman
+    sc, m, steps, params, noise, ti = setup
+    grid = steps[steps > 0]
+    kalman._PASSES.clear()
+    first = kalman.covariance_pass(m.phi_dyn, m.h, m.r, np.eye(23), grid_steps=grid)
+    assert len(kalman._PASSES) == 1
+    again = kalman.covariance_pass(m.phi_dyn, m.h, m.r, np.eye(23), grid_steps=grid)
+    part = kalman.covariance_pass(m.phi_dyn, m.h, m.r, np.eye(23), grid_steps=grid[::3])
+    kalman._PASSES.clear()
+    fresh = kalman.covariance_pass(m.phi_dyn, m.h, m.r, np.eye(23), grid_steps=grid[::3])
+    for a, b in ((first, again), (part, fresh)):
+        for f in ("p_final", "variances", "gains", "p_grid"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+        assert (a.min_eigenvalue, a.max_asymmetry) == (b.min_eigenvalue, b.max_asymmetry)
+    fresh.gains[:] = 0.0                          # the caller changes its copy
+    third = kalman.covariance_pass(m.phi_dyn, m.h, m.r, np.eye(23), grid_steps=grid[::3])
+    np.testing.assert_array_equal(third.gains, first.gains)
