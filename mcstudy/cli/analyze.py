@@ -3,7 +3,7 @@
 import json
 
 from mcstudy.cli.common import add_json, add_scenario
-from mcstudy.studies import api
+from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_analyze(args):

@@ -11,11 +11,11 @@ from mcstudy.cli.common import (
     writable_parent,
 )
 from mcstudy.io.scenario import load_scenario
-from mcstudy.model.errormodel import LAYOUT
-from mcstudy.studies import api
+from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_design(args):
+    from mcstudy.model.errormodel import LAYOUT
     from mcstudy.studies.design import constraints_tag
     scenario = load_scenario(args.scenario)
     c = api.design_constraints(scenario, max_tilt_deg=args.max_tilt_deg,

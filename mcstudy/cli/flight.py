@@ -5,7 +5,7 @@ import json
 import numpy as np
 
 from mcstudy.cli.common import add_json, add_scenario
-from mcstudy.studies import api
+from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_flight(args):

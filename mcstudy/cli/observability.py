@@ -6,7 +6,7 @@ from pathlib import Path
 
 from mcstudy.cli.common import add_jobs, add_json, add_scenario, positive_int
 from mcstudy.io.scenario import load_scenario
-from mcstudy.studies import api
+from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_observability(args):

@@ -14,7 +14,7 @@ from mcstudy.cli.common import (
 )
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
-from mcstudy.studies import api
+from mcstudy.cli.common import api  # imported on first use
 
 
 def _run(scenario, args, flight, checkpoint=None):
@@ -116,7 +116,7 @@ def register(sub):
         p.add_argument("--truth", choices=TRUTHS, help="truth model (default: scenario)")
         p.add_argument("--chunk-size", type=positive_int, help="seeds per unit of work")
         p.add_argument("--backend", choices=("local", "dask"), default="local",
-                       help="where the chunks run: local processes, or a Dask cluster")
+                       help="where the chunks run: threads of this process, or a Dask cluster")
         p.add_argument("--scheduler", help="Dask scheduler address tcp://HOST:PORT "
                                            "(with --backend dask)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -14,7 +14,7 @@ from mcstudy.cli.common import (
     writable_parent,
 )
 from mcstudy.io.scenario import load_scenario
-from mcstudy.studies import api
+from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_sweep(args):
