@@ -7,7 +7,7 @@ own settings and backend are left alone) and remembers its theme, so that
 """
 
 import io
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 
 import matplotlib as mpl
 import numpy as np
@@ -55,10 +55,11 @@ def finish(fig):
 
 
 def png_bytes(fig, dpi=DPI):
-    """A figure as PNG bytes (``bbox_inches="tight"``), drawn in its theme."""
+    """A figure as PNG bytes (``bbox_inches="tight"``), drawn in its theme (a figure not
+    drawn here keeps the rcParams in force)."""
     buf = io.BytesIO()
-    style, scale = getattr(fig, THEME, ("whitegrid", 1.0))
-    with theme(style, scale):
+    kind = getattr(fig, THEME, None)
+    with theme(*kind) if kind else nullcontext():
         fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
     return buf.getvalue()
 
