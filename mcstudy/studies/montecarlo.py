@@ -158,9 +158,10 @@ class _Accumulator:
         self.sum_group += r["group_nees"][i]
         f = self.finals
         f["nees"].append(r["nees"][i, -1])
-        f["group_nees"].append(r["group_nees"][i, -1])
+        # copies: a view would keep its chunk's arrays alive (memory growing with seeds)
+        f["group_nees"].append(r["group_nees"][i, -1].copy())
         f["nees_grid"].append(r["nees"][i].astype(np.float32))
-        f["estimate_final"].append(r["estimate_final"][i])
+        f["estimate_final"].append(r["estimate_final"][i].copy())
         f["iterations"].append(r["iterations"][i])
         f["converged"].append(r["converged"][i])
         f["finite"].append(r["finite"][i])
@@ -372,7 +373,7 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
                 for j in range(len(chunk.indices)):
                     for name, acc in accs.items():
                         acc.add(chunk.per_estimator[name], j)
-                    true_final.append(chunk.true_final[j])
+                    true_final.append(chunk.true_final[j].copy())
             if progress is not None:
                 progress(len(chunk.indices))
     if failures:
