@@ -17,15 +17,14 @@ import pandas as pd
 
 from mcstudy import __version__, units
 from mcstudy.model.errormodel import LAYOUT
+from mcstudy.studies.analysis import parameter_frame, ratio_history_frame
 from mcstudy.studies.cache import NoCache, StepCache, cache_key, git_revision
 from mcstudy.studies.settings import ReportSettings, plan_sweep, report_settings
 from mcstudy.studies.tables import (
     analysis_doc,
     flight_seeds_frame,
     montecarlo_tables,
-    parameter_table,
     program_path_frame,
-    ratio_history_frame,
     segment_frame,
 )
 
@@ -67,7 +66,7 @@ def step_covariance(scenario, settings, ctx, steps):
     from mcstudy.estimation.covariance import analyze
     ca = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
     return StepData(analysis_doc(scenario, ca), {
-        "parameters": parameter_table(ca), "ratio_history": ratio_history_frame(ca),
+        "parameters": parameter_frame(ca), "ratio_history": ratio_history_frame(ca),
         "program_path": program_path_frame(scenario.program),
         "segments": segment_frame(scenario.program)})
 
