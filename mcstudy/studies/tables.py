@@ -29,7 +29,10 @@ def analysis_doc(scenario, result):
             "segment_boundaries_s": [float(b) for b in result.segment_boundaries_s]}
 
 
-def _parameters_frame(doc):
+def montecarlo_parameters_frame(doc):
+    """One row per estimator and parameter at the final time, from a ``run --json``
+    document (file units): ``estimator, group, label, unit, ..., rms_over_sd_ci_low,
+    rms_over_sd_ci_high``."""
     rows = []
     for name, e in doc["estimators"].items():
         for p in e["parameters"]:
@@ -83,7 +86,7 @@ def montecarlo_tables(result):
     """
     from mcstudy.studies.montecarlo import summary_dict
 
-    parameters = _parameters_frame(summary_dict(result))
+    parameters = montecarlo_parameters_frame(summary_dict(result))
     grid, nees_rows, seed_frames, by_seed = [], [], [], []
     t = result.times_s
     for name, s in result.estimators.items():
