@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from mcstudy.config.scenario import ScenarioError
-from mcstudy.io.folders import atomic_directory
+from mcstudy.io.atomic import atomic_directory
 from mcstudy.io.scenario import load_scenario
 from mcstudy.model.errormodel import LAYOUT
 from mcstudy.report import build

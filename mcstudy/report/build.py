@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from mcstudy.io.folders import atomic_directory
+from mcstudy.io.atomic import atomic_directory
 from mcstudy.report.cache import ReportCache
 from mcstudy.report.claims import claims_frame
 from mcstudy.report.figures import figure_specs, render_figures

@@ -14,7 +14,7 @@ import shutil
 import matplotlib
 import seaborn as sns
 
-from mcstudy.io.folders import write_bytes_atomic
+from mcstudy.io.atomic import write_atomic
 from mcstudy.studies.cache import PACKAGE_DIR, StepCache, cache_key, source_fingerprint
 
 __all__ = ["ReportCache", "cache_key", "figure_key", "source_fingerprint"]
@@ -58,8 +58,8 @@ class ReportCache(StepCache):
         d = self.figures / spec
         d.mkdir(parents=True, exist_ok=True)
         for name, data in pngs.items():
-            write_bytes_atomic(d / f"{name}.png", data)
-        write_bytes_atomic(d / "manifest.json", json.dumps(list(pngs)).encode())
+            write_atomic(d / f"{name}.png", data)
+        write_atomic(d / "manifest.json", json.dumps(list(pngs)).encode())
 
     def prune(self, keep=3):
         """Remove all but the ``keep`` most recent keys (and stale figure folders)."""

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mcstudy.io.folders import atomic_directory
+from mcstudy.io.atomic import atomic_directory
 from mcstudy.studies.tables import flight_seeds_frame, montecarlo_tables
 
 __all__ = ["markdown_table", "plot_sweep", "write_legacy_files", "write_montecarlo",
