@@ -361,17 +361,39 @@ def sweep(scenario: ScenarioLike, *, tilt_deg: Iterable[float] | None = None,
     >>> sw = mcstudy.sweep("scenarios/paper.toml", tilt_deg=[10, 45])  # doctest: +SKIP
     >>> sw.plot()                                                      # doctest: +SKIP
     """
-    from mcstudy.studies.sweep import run_sweep, sweep_grid
+    from mcstudy.studies.sweep import sweep_grid
     sc = _scenario(scenario)
     if isinstance(scenario, Scenario):
         _source_document(sc, "sweep")
     tilts = list(tilt_deg) if tilt_deg is not None else None
     segs = list(segments) if segments is not None else None
     axes, points = sweep_grid(sc.source, tilts, segs, _set_pairs(set))
-    res = _with_progress(progress, len(points), "point", f"sweep {sc.name}",
+    return sweep_over(sc, axes, points, seeds=seeds, jobs=jobs, cache_dir=cache_dir,
+                      progress=progress)
+
+
+def sweep_over(scenario: Scenario, axes: Mapping, points: Sequence, *,
+               seeds: int | None = None, jobs: int = 1,
+               cache_dir: str | os.PathLike | None = None,
+               progress: Progress = None) -> SweepStudy:
+    """Evaluate a grid already built from ``scenario`` (the axes and points of
+    :func:`mcstudy.studies.sweep.sweep_grid`); :func:`sweep` builds it and calls this,
+    the report builds it first to check its ``[report]`` axes before anything runs.
+
+    Returns
+    -------
+    SweepStudy
+
+    Examples
+    --------
+    >>> axes, points = sweep_grid(sc.source, tilts=[10, 45])           # doctest: +SKIP
+    >>> sweep_over(sc, axes, points).to_frame()                        # doctest: +SKIP
+    """
+    from mcstudy.studies.sweep import run_sweep
+    res = _with_progress(progress, len(points), "point", f"sweep {scenario.name}",
                          lambda cb: run_sweep(axes, points, seeds=seeds, jobs=jobs,
                                               cache_dir=cache_dir, progress=cb))
-    return SweepStudy(sc, res)
+    return SweepStudy(scenario, res)
 
 
 def design_constraints(scenario: Scenario, *, max_tilt_deg: float | None = None,

@@ -16,21 +16,19 @@ from pathlib import Path
 import pandas as pd
 
 from mcstudy import __version__, units
-from mcstudy.model.errormodel import LAYOUT
 from mcstudy.studies.cache import NoCache, StepCache, cache_key, git_revision
 from mcstudy.studies.settings import ReportSettings, plan_sweep, report_settings
 from mcstudy.studies.tables import (
-    analysis_doc,
     flight_seeds_frame,
     montecarlo_tables,
-    parameter_table,
     program_path_frame,
-    ratio_history_frame,
     segment_frame,
 )
 
 CLOSED_LOOP_SEEDS = 100  #: seeds per scheme and prior case of the closed-loop comparison
 STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closedloop")
+#: keys of the ``analyze --json`` document that the covariance step's document keeps
+ANALYSIS_KEYS = ("scenario", "duration_s", "steps", "max_tilt_deg", "parameters")
 
 
 @dataclass
@@ -64,26 +62,27 @@ def progress_bar(ctx, total, unit, desc):
 
 def step_covariance(scenario, settings, ctx, steps):
     """Covariance analysis of the program (the paper's filter), and the program's path."""
-    from mcstudy.estimation.covariance import analyze
-    ca = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
-    return StepData(analysis_doc(scenario, ca), {
-        "parameters": parameter_table(ca), "ratio_history": ratio_history_frame(ca),
+    from mcstudy.studies.api import analyze
+    res = analyze(scenario)
+    full = res.to_dict()
+    doc = {k: full[k] for k in ANALYSIS_KEYS}
+    doc["segment_boundaries_s"] = [float(b) for b in res.covariance.segment_boundaries_s]
+    return StepData(doc, {
+        "parameters": res.to_frame(), "ratio_history": res.history_frame(),
         "program_path": program_path_frame(scenario.program),
         "segments": segment_frame(scenario.program)})
 
 
 def step_montecarlo(scenario, settings, ctx, steps):
     """Monte Carlo with the scenario's ``[montecarlo]`` settings and the end-to-end flight."""
-    from mcstudy.studies.flight import scenario_end_to_end
-    from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
+    from mcstudy.studies.api import run_montecarlo
     cfg = scenario.montecarlo
     with progress_bar(ctx, cfg.seeds, "seed", f"Monte Carlo {scenario.name}") as bar:
-        result = run_montecarlo(scenario, cfg, jobs=ctx.jobs, progress=bar.update)
-    flight = scenario_end_to_end(scenario, result)
-    tables = montecarlo_tables(result)
+        mc = run_montecarlo(scenario, jobs=ctx.jobs, progress=bar.update, flight=True)
+    tables = montecarlo_tables(mc.result)
     frames = {k: tables[k] for k in ("parameters", "timegrid", "nees", "seeds")}
-    frames["flight_seeds"] = flight_seeds_frame(flight)
-    doc = summary_dict(result, flight)
+    frames["flight_seeds"] = flight_seeds_frame(mc.flight)
+    doc = mc.to_dict()
     doc["estimators_run"] = list(cfg.estimators)
     return StepData(doc, frames)
 
@@ -91,16 +90,9 @@ def step_montecarlo(scenario, settings, ctx, steps):
 def step_observability(scenario, settings, ctx, steps):
     """The three observability views (the Monte Carlo one from this study's run) and
     the structural case with Earth rate off."""
-    from mcstudy.studies.observability import (
-        analyze_observability,
-        earth_rate_off,
-        montecarlo_ratios,
-        observability_dict,
-    )
-    rms, seeds, name = montecarlo_ratios(scenario, steps["montecarlo"].doc)
-    res = analyze_observability(scenario, rms, seeds)
-    doc = observability_dict(scenario, res, analyze_observability(earth_rate_off(scenario)))
-    doc["mc_estimator"], doc["mc_seeds"] = name, seeds
+    from mcstudy.studies.api import observability
+    doc = observability(scenario, montecarlo=steps["montecarlo"].doc).to_dict()
+    del doc["scheme"]            # the report's document predates the key
     return StepData(doc)
 
 
@@ -140,38 +132,33 @@ def flight_variants(scenario, res, L_end):
 
 def step_flight(scenario, settings, ctx, steps):
     """Flight covariance analysis, its assumptions' variants and the model check."""
-    from mcstudy.studies.flight import flight_dict, scenario_flight, validate
-    res, L_end = scenario_flight(scenario)
-    val = (validate(res.config, scenario.site, res.model, scenario.prior.sd_si,
-                    draws=settings.validate_draws) if settings.validate_draws else None)
-    doc = flight_dict(scenario, res, val)
-    doc["duration_h"] = res.config.duration_h
+    from mcstudy.studies.api import flight
+    fl = flight(scenario, validate=settings.validate_draws)
+    doc = fl.to_dict()
+    doc["duration_h"] = fl.result.config.duration_h
     doc["config_source"] = ("the scenario's [flight]" if scenario.flight
                             else "the defaults (the scenario has no [flight] section)")
-    return StepData(doc, {"variants": flight_variants(scenario, res, L_end)})
+    return StepData(doc, {"variants": flight_variants(scenario, fl.result, fl.L_end)})
 
 
 def step_sweep(scenario, settings, ctx, steps, grid):
     """Covariance and flight analyses over the tilt x segment grid."""
-    from mcstudy.studies.sweep import run_sweep, sweep_dict, sweep_frame
+    from mcstudy.studies.api import sweep_over
     axes, points = grid
     with progress_bar(ctx, len(points), "point", f"sweep {scenario.name}") as bar:
-        res = run_sweep(axes, points, jobs=ctx.jobs, cache_dir=ctx.sweep_cache,
+        sw = sweep_over(scenario, axes, points, jobs=ctx.jobs, cache_dir=ctx.sweep_cache,
                         progress=bar.update)
-    return StepData(sweep_dict(scenario.name, res), {"sweep": sweep_frame(res)})
+    return StepData(sw.to_dict(), {"sweep": sw.to_frame()})
 
 
 def step_closed_loop(scenario, settings, ctx, steps):
     """Open loop against closed loop on the scenario's program (``compare_schemes``)."""
-    from mcstudy.studies.schemes import compare_schemes
+    from mcstudy.studies.api import compare_schemes
     seeds = min(scenario.montecarlo.seeds, CLOSED_LOOP_SEEDS)
-    doc = compare_schemes(scenario, seeds=seeds, jobs=ctx.jobs)
-    o, c = doc["schemes"]["open-loop"], doc["schemes"]["closed-loop"]
-    ratios = pd.DataFrame({"label": list(LAYOUT.labels),
-                           "open_loop_ratio": [o["ratios"][k] for k in LAYOUT.labels],
-                           "closed_loop_ratio": [c["ratios"][k] for k in LAYOUT.labels]})
-    ratios["relative_difference"] = ratios["closed_loop_ratio"] / ratios["open_loop_ratio"] - 1
-    return StepData(doc, {"ratios": ratios})
+    cs = compare_schemes(scenario, seeds=seeds, jobs=ctx.jobs)
+    ratios = cs.to_frame()[["label", "open_loop_ratio", "closed_loop_ratio",
+                            "relative_difference"]]
+    return StepData(cs.to_dict(), {"ratios": ratios})
 
 
 def run_step(name, func, cache, *args):

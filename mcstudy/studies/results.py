@@ -116,15 +116,8 @@ class MonteCarloStudy:
         """One row per estimator and parameter at the final time (file units):
         ``estimator, group, label, unit, mean_error, rms_error, mean_sd, rms_over_sd,
         rms_over_sd_ci_low, rms_over_sd_ci_high``."""
-        import pandas as pd
-        rows = []
-        for name, e in self.to_dict()["estimators"].items():
-            for p in e["parameters"]:
-                rows.append({"estimator": name, "group": LAYOUT.group_of(p["label"]), **{
-                    k: v for k, v in p.items() if k != "rms_over_sd_ci"},
-                    "rms_over_sd_ci_low": p["rms_over_sd_ci"][0],
-                    "rms_over_sd_ci_high": p["rms_over_sd_ci"][1]})
-        return pd.DataFrame(rows)
+        from mcstudy.studies.tables import montecarlo_parameter_frame
+        return montecarlo_parameter_frame(self.to_dict())
 
     def nees_frame(self):
         """ANEES of every estimator on the time grid with its 95 % band:

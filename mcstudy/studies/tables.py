@@ -1,8 +1,8 @@
 """Tidy tables of the studies' results, in scenario-file units.
 
-The frames the ``analyze``, ``run`` and ``report`` outputs are written from: the
-parameter table and sigma/prior history of a covariance analysis, the Monte Carlo
-tables, each seed's flight error and the program's path.
+The frames the ``run`` and ``report`` outputs are written from: the Monte Carlo tables,
+each seed's flight error and the program's path (the covariance analysis's tables are
+in :mod:`mcstudy.studies.analysis`).
 """
 
 import numpy as np
@@ -12,66 +12,10 @@ from mcstudy import units
 from mcstudy.model.errormodel import LAYOUT
 
 
-def parameter_table(result):
-    """Per-parameter table of a covariance analysis, in scenario-file units.
-
-    Parameters
-    ----------
-    result : mcstudy.estimation.covariance.CovarianceResult
-        From :func:`mcstudy.estimation.covariance.analyze`.
-
-    Returns
-    -------
-    pandas.DataFrame
-        Columns ``label, group, unit, prior_sd, posterior_sd, ratio`` in state order.
-    """
-    return pd.DataFrame({
-        "label": LAYOUT.labels,
-        "group": [LAYOUT.group_of(lbl) for lbl in LAYOUT.labels],
-        "unit": LAYOUT.units,
-        "prior_sd": result.prior_sd / LAYOUT.to_si,
-        "posterior_sd": result.posterior_sd / LAYOUT.to_si,
-        "ratio": result.ratio,
-    })
-
-
-def ratio_history_frame(result, every_s=60.0):
-    """Tidy sigma/prior history on a grid of ``every_s`` (s, plus the end).
-
-    Returns
-    -------
-    pandas.DataFrame
-        Columns ``time_s, label, ratio, time_h, group``.
-    """
-    t = result.times_s
-    step = max(1, int(round(every_s / (t[1] - t[0]))))
-    idx = np.unique(np.r_[np.arange(0, len(t), step), len(t) - 1])
-    wide = pd.DataFrame(result.ratio_history[idx], columns=LAYOUT.labels)
-    wide["time_s"] = t[idx]
-    tidy = wide.melt(id_vars="time_s", var_name="label", value_name="ratio")
-    tidy["time_h"] = tidy["time_s"] / units.HOUR
-    tidy["group"] = tidy["label"].map({lbl: LAYOUT.group_of(lbl) for lbl in LAYOUT.labels})
-    return tidy
-
-
-def analysis_doc(scenario, result):
-    """The ``mcstudy analyze --json`` parameters plus the program's segment boundaries (s).
-
-    Returns
-    -------
-    dict
-        ``scenario, duration_s, steps, max_tilt_deg, parameters, segment_boundaries_s``.
-    """
-    params = [{"label": lbl, "unit": LAYOUT.units[i],
-               "prior_sd": float(result.prior_sd[i] / LAYOUT.to_si[i]),
-               "posterior_sd": float(result.posterior_sd[i] / LAYOUT.to_si[i]),
-               "ratio": float(result.ratio[i])} for i, lbl in enumerate(LAYOUT.labels)]
-    return {"scenario": scenario.name, "duration_s": result.duration_s, "steps": result.steps,
-            "max_tilt_deg": float(np.degrees(result.max_tilt_rad)), "parameters": params,
-            "segment_boundaries_s": [float(b) for b in result.segment_boundaries_s]}
-
-
-def _parameters_frame(doc):
+def montecarlo_parameter_frame(doc):
+    """One row per estimator and parameter at the final time, from a ``mcstudy run
+    --json`` document: ``estimator, group, label, unit, mean_error, rms_error, mean_sd,
+    rms_over_sd, rms_over_sd_ci_low, rms_over_sd_ci_high`` (file units)."""
     rows = []
     for name, e in doc["estimators"].items():
         for p in e["parameters"]:
@@ -125,7 +69,7 @@ def montecarlo_tables(result):
     """
     from mcstudy.studies.montecarlo import summary_dict
 
-    parameters = _parameters_frame(summary_dict(result))
+    parameters = montecarlo_parameter_frame(summary_dict(result))
     grid, nees_rows, seed_frames, by_seed = [], [], [], []
     t = result.times_s
     for name, s in result.estimators.items():
