@@ -8,7 +8,8 @@ from mcstudy.io.scenario import load_scenario
 
 
 def cmd_report(args):
-    from mcstudy.report.core import build_report, report_settings
+    from mcstudy.report.build import build_report_for_scenario as build_report
+    from mcstudy.studies.settings import report_settings
     scenario = load_scenario(args.scenario)
     settings = report_settings(scenario)
     out = Path(args.out) if args.out else Path("reports") / scenario.name

@@ -18,7 +18,7 @@ from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_sweep(args):
-    from mcstudy.report.core import write_sweep
+    from mcstudy.report.files import write_sweep
     scenario = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("reports") / scenario.name / "sweep"
     cache = Path("reports") / scenario.name / ".cache" / "sweep"

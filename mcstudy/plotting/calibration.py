@@ -26,7 +26,7 @@ def ratio_history_figure(tidy, boundaries_s, fig=None):
     Parameters
     ----------
     tidy : pandas.DataFrame
-        :func:`mcstudy.studies.tables.ratio_history_frame` (``time_h, label, group,
+        :func:`mcstudy.studies.analysis.ratio_history_frame` (``time_h, label, group,
         ratio``).
     boundaries_s : sequence of float
         Segment start times and the end time, s.
@@ -112,7 +112,7 @@ def ratio_bars_figure(table, observability, ax=None):
     Parameters
     ----------
     table : pandas.DataFrame
-        :func:`mcstudy.studies.tables.parameter_table`.
+        :func:`mcstudy.studies.analysis.parameter_frame`.
     observability : dict
         The ``observability --json`` document (``parameters`` with ``mc_ratio`` and
         ``mc_ratio_ci``, ``mc_estimator``, ``mc_seeds``).

@@ -36,11 +36,11 @@ def write_legacy_files(scenario, table, tidy, doc, folder, png=None):
     Parameters
     ----------
     table : pandas.DataFrame
-        :func:`mcstudy.studies.tables.parameter_table`.
+        :func:`mcstudy.studies.analysis.parameter_frame`.
     tidy : pandas.DataFrame
-        :func:`mcstudy.studies.tables.ratio_history_frame`.
+        :func:`mcstudy.studies.analysis.ratio_history_frame`.
     doc : dict
-        :func:`mcstudy.studies.tables.analysis_doc`.
+        :func:`mcstudy.studies.pipeline.step_covariance`.
     png : bytes, optional
         The ratio-history figure, when it is already drawn.
     """

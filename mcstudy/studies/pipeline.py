@@ -27,8 +27,6 @@ from mcstudy.studies.tables import (
 
 CLOSED_LOOP_SEEDS = 100  #: seeds per scheme and prior case of the closed-loop comparison
 STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closedloop")
-#: keys of the ``analyze --json`` document that the covariance step's document keeps
-ANALYSIS_KEYS = ("scenario", "duration_s", "steps", "max_tilt_deg", "parameters")
 
 
 @dataclass
@@ -58,6 +56,10 @@ def progress_bar(ctx, total, unit, desc):
     """A tqdm bar on stderr, shown only when ``ctx.progress``."""
     from tqdm import tqdm
     return tqdm(total=total, unit=unit, desc=desc, file=sys.stderr, disable=not ctx.progress)
+
+
+#: keys of the ``analyze --json`` document that the covariance step's document keeps
+ANALYSIS_KEYS = ("scenario", "duration_s", "steps", "max_tilt_deg", "parameters")
 
 
 def step_covariance(scenario, settings, ctx, steps):
