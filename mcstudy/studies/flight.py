@@ -1,38 +1,13 @@
 """Flight accuracy: what the calibration buys in the air (covariance analysis, validation and
-end-to-end figures); the error model is :mod:`mcstudy.model.flight`.
+end-to-end figures).
 
-A local-level, two-component platform INS (horizontal channels only, spherical Earth of
-radius ``R``, no vertical channel) flies the paper's "snake" at constant height:
-``V_E = V cos psi, V_N = V sin psi, psi = psi0 + A sin(2 pi t / T0)``. The platform is
-held level at a fixed azimuth ``a`` from north (its axes are the ENU axes turned by
-``a`` about up: ``C_pn = exp(-a [e3 x])``) by the torque command
-``W_p = C_pn omega_in_hat`` computed from the INS's own position and velocity.
-
-Error states (phi-angle formulation, velocity errors compared component by component
-in the true and the computed local-level frames, so that the horizontal gravity error
-vanishes and Schuler coupling enters through the attitude rates):
-
-- ``dlat, dlon`` (rad), ``dV_E, dV_N`` (m/s), ``phi_E, phi_N, phi_U`` (rad, small
-  rotation of the platform, as the INS reads it, from the true ENU frame), then
-- the 20 instrument constants of :mod:`mcstudy.errormodel` (Gamma, nu, rho, delta, Df,
-  alpha) acting in platform axes through the flight's torque command and specific force.
-
-Equations (``Omega_3 = 2 u sin lat + V_E tan lat / R``)::
-
-    dlat'  = dV_N / R
-    dlon'  = dV_E / (R cos lat) + V_E sin lat / (R cos^2 lat) dlat
-    dV_E'  = (f x phi)_E + acc_E + Omega_3 dV_N + dOmega_3 V_N
-    dV_N'  = (f x phi)_N + acc_N - Omega_3 dV_E - dOmega_3 V_E
-    phi'   = -omega_in x phi + d omega_in + gyro
-    dOmega_3 = (2 u cos lat + V_E / (R cos^2 lat)) dlat + tan lat / R dV_E
-    d omega_in = (-dV_N / R, -u sin lat dlat + dV_E / R,
-                  u cos lat dlat + tan lat / R dV_E + V_E / (R cos^2 lat) dlat)
-    gyro  = C_np (Gamma W_p + nu + rho x f_p),   W_p = C_pn omega_in,  f_p = C_pn f
-    acc   = C_np (delta_1 f_p1 + df_1, delta_2 f_p2 + alpha f_p1 + df_2, 0)
-
-The one-step transition uses a fourth-order Magnus step over the two Gauss nodes of each
-step (``expm``), so its error is far below what the validation against the nonlinear
-navigation simulation (:func:`simulate_navigation`) can resolve.
+The flight, the INS flown and its error states and equations are those of the error
+model, :mod:`mcstudy.model.flight` (a local-level two-component platform INS on the
+paper's "snake", phi-angle error states, the 20 instrument constants of
+:mod:`mcstudy.model.errormodel` acting in platform axes). Here it is propagated from the
+calibration's posterior (or the prior, uncalibrated), checked against the nonlinear
+navigation simulation (:func:`validate`) and evaluated seed by seed after a Monte Carlo
+calibration (:func:`scenario_end_to_end`).
 """
 
 from dataclasses import dataclass
