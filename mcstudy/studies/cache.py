@@ -9,15 +9,13 @@ command line), so results computed by other code are never reused.
 
 import hashlib
 import json
-import os
-import shutil
 import subprocess
-import tempfile
 from pathlib import Path
 
 import pandas as pd
 
 from mcstudy import __version__
+from mcstudy.io.atomic import atomic_directory
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]  #: the mcstudy package folder
 
@@ -93,20 +91,11 @@ class StepCache:
 
     def save(self, step, doc, frames, meta):
         """Store a step; its folder appears whole or not at all."""
-        self.dir.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{step}.", dir=self.dir))
-        try:
+        with atomic_directory(self.dir / step) as tmp:
             (tmp / "doc.json").write_text(json.dumps(doc))
             for name, df in frames.items():
                 df.to_csv(tmp / f"{name}.csv", index=False)
             (tmp / "meta.json").write_text(json.dumps({**meta, "frames": list(frames)}))
-            final = self.dir / step
-            if final.exists():
-                shutil.rmtree(final)
-            os.replace(tmp, final)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
 
 
 class NoCache:
