@@ -43,9 +43,6 @@ def test_commands_that_draw_nothing_import_no_plotting(argv, tmp_path):
     assert got["heavy"] == [], got["heavy"]
 
 
-@pytest.mark.xfail(strict=True, reason="run writes its tables through "
-                   "mcstudy.report (write_montecarlo, which loads matplotlib and seaborn "
-                   "here); remove this mark when the writer leaves the report")
 def test_run_json_imports_no_plotting(tmp_path):
     got = _probe(["run", CI, "--seeds", "2", "--jobs", "2", "--quiet", "--json", "--out",
                   tmp_path / "mc"], tmp_path)

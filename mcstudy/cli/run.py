@@ -52,7 +52,7 @@ def _run(scenario, args, flight, checkpoint=None):
 def cmd_run(args):
     import shutil
 
-    from mcstudy.report.files import write_montecarlo
+    from mcstudy.studies.tables import write_montecarlo
     scenario = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("reports") / scenario.name / "montecarlo"
     writable_parent(out)

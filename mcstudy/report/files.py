@@ -1,7 +1,7 @@
-"""The output folders of the ``analyze``, ``run`` and ``sweep`` commands (and the files
-the report writes beside its page), each written atomically.
+"""The output folders of the ``analyze`` and ``sweep`` commands (and the files the report
+writes beside its page), each written atomically (``run``'s, which draws nothing, is
+:func:`mcstudy.studies.tables.write_montecarlo`).
 
-- :func:`write_montecarlo`: ``summary.json`` and the Monte Carlo tables as CSV.
 - :func:`write_sweep`: ``sweep.csv``, ``summary.json`` and the sweep's figures.
 - :func:`write_legacy_files`: ``covariance.csv``, ``covariance.md`` and
   ``sigma_over_prior.png`` of a covariance analysis.
@@ -15,10 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from mcstudy.io.atomic import atomic_directory
-from mcstudy.studies.tables import flight_seeds_frame, montecarlo_tables
 
-__all__ = ["markdown_table", "plot_sweep", "write_legacy_files", "write_montecarlo",
-           "write_sweep"]
+__all__ = ["markdown_table", "plot_sweep", "write_legacy_files", "write_sweep"]
 
 
 def markdown_table(df, floatfmt=".4g"):
@@ -57,22 +55,6 @@ def write_legacy_files(scenario, table, tidy, doc, folder, png=None):
         from mcstudy.plotting.style import png_bytes
         png = png_bytes(ratio_history_figure(tidy, doc["segment_boundaries_s"]), dpi=110)
     (folder / "sigma_over_prior.png").write_bytes(png)
-
-
-def write_montecarlo(result, out_dir, flight=None):
-    """Write a Monte Carlo result atomically into ``out_dir``: ``summary.json`` and the
-    tables of :func:`mcstudy.studies.tables.montecarlo_tables` as CSV; with end-to-end
-    ``flight`` figures also ``flight_seeds.csv`` (each seed's error, per estimator)."""
-    from mcstudy.studies.montecarlo import summary_dict
-
-    tables = montecarlo_tables(result)
-    if flight is not None:
-        tables["flight_seeds"] = flight_seeds_frame(flight)
-    with atomic_directory(out_dir) as tmp:
-        (tmp / "summary.json").write_text(json.dumps(summary_dict(result, flight), indent=1)
-                                          + "\n")
-        for name, df in tables.items():
-            df.to_csv(tmp / f"{name}.csv", index=False)
 
 
 def plot_sweep(frame, axes, out_dir):

@@ -1,14 +1,17 @@
 """Tidy tables of the studies' results, in scenario-file units.
 
-The frames the ``run`` and ``report`` outputs are written from: the Monte Carlo tables,
-each seed's flight error and the program's path (the covariance analysis's tables are
-in :mod:`mcstudy.studies.analysis`).
+The frames the ``run`` and ``report`` outputs are written from: the Monte Carlo tables
+(and ``run``'s output folder, :func:`write_montecarlo`), each seed's flight error and the
+program's path (the covariance analysis's tables are in :mod:`mcstudy.studies.analysis`).
 """
+
+import json
 
 import numpy as np
 import pandas as pd
 
 from mcstudy import units
+from mcstudy.io.atomic import atomic_directory
 from mcstudy.model.errormodel import LAYOUT
 
 
@@ -91,6 +94,22 @@ def montecarlo_tables(result):
     return {"parameters": parameters, "timegrid": pd.concat(grid, ignore_index=True),
             "nees": nees_t, "seeds": pd.concat(seed_frames, ignore_index=True),
             "nees_by_seed": pd.concat(by_seed, ignore_index=True)}
+
+
+def write_montecarlo(result, out_dir, flight=None):
+    """Write a Monte Carlo result atomically into ``out_dir``: ``summary.json`` and the
+    tables of :func:`montecarlo_tables` as CSV; with end-to-end
+    ``flight`` figures also ``flight_seeds.csv`` (each seed's error, per estimator)."""
+    from mcstudy.studies.montecarlo import summary_dict
+
+    tables = montecarlo_tables(result)
+    if flight is not None:
+        tables["flight_seeds"] = flight_seeds_frame(flight)
+    with atomic_directory(out_dir) as tmp:
+        (tmp / "summary.json").write_text(json.dumps(summary_dict(result, flight), indent=1)
+                                          + "\n")
+        for name, df in tables.items():
+            df.to_csv(tmp / f"{name}.csv", index=False)
 
 
 def flight_seeds_frame(flight):
