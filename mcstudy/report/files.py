@@ -1,6 +1,6 @@
-"""The output folder of the ``sweep`` command and the covariance files the report writes
-beside its page, each written atomically (``mcstudy run``'s folder:
-:func:`mcstudy.studies.outputs.write_montecarlo`).
+"""The output folders of the ``analyze`` and ``sweep`` commands (and the files the report
+writes beside its page), each written atomically (``run``'s, which draws nothing, is
+:func:`mcstudy.studies.tables.write_montecarlo`).
 
 - :func:`write_sweep`: ``sweep.csv``, ``summary.json`` and the sweep's figures.
 - :func:`write_legacy_files`: ``covariance.csv``, ``covariance.md`` and
@@ -38,7 +38,7 @@ def write_legacy_files(scenario, table, tidy, doc, folder, png=None):
     tidy : pandas.DataFrame
         :func:`mcstudy.studies.analysis.ratio_history_frame`.
     doc : dict
-        :func:`mcstudy.studies.tables.analysis_doc`.
+        :func:`mcstudy.studies.pipeline.step_covariance`.
     png : bytes, optional
         The ratio-history figure, when it is already drawn.
     """

@@ -1,38 +1,24 @@
 """Tidy tables of the studies' results, in scenario-file units.
 
-The frames the ``run`` and ``report`` outputs are written from: the covariance
-analysis' document with its segment boundaries (its tables are
-:func:`mcstudy.studies.analysis.parameter_frame` and
-:func:`~mcstudy.studies.analysis.ratio_history_frame`), the Monte Carlo tables, each
-seed's flight error and the program's path.
+The frames the ``run`` and ``report`` outputs are written from: the Monte Carlo tables
+(and ``run``'s output folder, :func:`write_montecarlo`), each seed's flight error and the
+program's path (the covariance analysis's tables are in :mod:`mcstudy.studies.analysis`).
 """
+
+import json
 
 import numpy as np
 import pandas as pd
 
 from mcstudy import units
+from mcstudy.io.atomic import atomic_directory
 from mcstudy.model.errormodel import LAYOUT
-from mcstudy.studies.analysis import parameter_dicts
 
 
-def analysis_doc(scenario, result):
-    """The ``mcstudy analyze --json`` parameters plus the program's segment boundaries (s).
-
-    Returns
-    -------
-    dict
-        ``scenario, duration_s, steps, max_tilt_deg, parameters, segment_boundaries_s``.
-    """
-    return {"scenario": scenario.name, "duration_s": result.duration_s, "steps": result.steps,
-            "max_tilt_deg": float(np.degrees(result.max_tilt_rad)),
-            "parameters": parameter_dicts(result),
-            "segment_boundaries_s": [float(b) for b in result.segment_boundaries_s]}
-
-
-def montecarlo_parameters_frame(doc):
-    """One row per estimator and parameter at the final time, from a ``run --json``
-    document (file units): ``estimator, group, label, unit, ..., rms_over_sd_ci_low,
-    rms_over_sd_ci_high``."""
+def montecarlo_parameter_frame(doc):
+    """One row per estimator and parameter at the final time, from a ``mcstudy run
+    --json`` document: ``estimator, group, label, unit, mean_error, rms_error, mean_sd,
+    rms_over_sd, rms_over_sd_ci_low, rms_over_sd_ci_high`` (file units)."""
     rows = []
     for name, e in doc["estimators"].items():
         for p in e["parameters"]:
@@ -86,7 +72,7 @@ def montecarlo_tables(result):
     """
     from mcstudy.studies.montecarlo import summary_dict
 
-    parameters = montecarlo_parameters_frame(summary_dict(result))
+    parameters = montecarlo_parameter_frame(summary_dict(result))
     grid, nees_rows, seed_frames, by_seed = [], [], [], []
     t = result.times_s
     for name, s in result.estimators.items():
@@ -108,6 +94,22 @@ def montecarlo_tables(result):
     return {"parameters": parameters, "timegrid": pd.concat(grid, ignore_index=True),
             "nees": nees_t, "seeds": pd.concat(seed_frames, ignore_index=True),
             "nees_by_seed": pd.concat(by_seed, ignore_index=True)}
+
+
+def write_montecarlo(result, out_dir, flight=None):
+    """Write a Monte Carlo result atomically into ``out_dir``: ``summary.json`` and the
+    tables of :func:`montecarlo_tables` as CSV; with end-to-end
+    ``flight`` figures also ``flight_seeds.csv`` (each seed's error, per estimator)."""
+    from mcstudy.studies.montecarlo import summary_dict
+
+    tables = montecarlo_tables(result)
+    if flight is not None:
+        tables["flight_seeds"] = flight_seeds_frame(flight)
+    with atomic_directory(out_dir) as tmp:
+        (tmp / "summary.json").write_text(json.dumps(summary_dict(result, flight), indent=1)
+                                          + "\n")
+        for name, df in tables.items():
+            df.to_csv(tmp / f"{name}.csv", index=False)
 
 
 def flight_seeds_frame(flight):
