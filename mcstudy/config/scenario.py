@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mcstudy import units
+from mcstudy.config.mismatch import FilterConfig, TruthConfig
 from mcstudy.units import EARTH_RATE
 
 
@@ -299,6 +300,10 @@ class Scenario:
         The other sections (``montecarlo``, ``flight``, ...) as parsed, not yet validated.
     source : str
         Path of the file it was read from ('' when built in code).
+    truth : mcstudy.config.mismatch.TruthConfig
+        Unmodeled errors of the real instrument (none unless ``[truth]`` says so).
+    filter : mcstudy.config.mismatch.FilterConfig
+        What the filter does with them (ignore, unless ``[filter]`` says otherwise).
     """
 
     name: str
@@ -312,6 +317,8 @@ class Scenario:
     calibration: LoopConfig = LoopConfig()
     sections: dict = field(default_factory=dict)
     source: str = ""
+    truth: TruthConfig = TruthConfig()
+    filter: FilterConfig = FilterConfig()
 
     @property
     def hash(self):
@@ -327,6 +334,9 @@ class Scenario:
             "calibration": repr(self.calibration),
             "sections": self.sections,
         }
+        if self.truth.differs(self.sensors) or self.filter != FilterConfig():
+            content["truth"] = repr(self.truth)      # only then: old hashes stay valid
+            content["filter"] = repr(self.filter)
         text = json.dumps(content, sort_keys=True, default=repr)
         return hashlib.sha256(text.encode()).hexdigest()
 

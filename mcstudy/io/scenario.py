@@ -12,6 +12,15 @@ import unicodedata
 from pathlib import Path
 
 from mcstudy import units
+from mcstudy.config.mismatch import (
+    FILTER_KEYS,
+    PROCESS_KEYS,
+    SHAPES,
+    SOURCES,
+    TRUTH_KEYS,
+    FilterConfig,
+    TruthConfig,
+)
 from mcstudy.config.scenario import (
     ATTITUDES_CAL,
     ATTITUDES_UNCAL,
@@ -47,7 +56,7 @@ PRIOR_KEYS = {
     "accel_nonorthogonality_rad": ("alpha", 1e-4),
 }
 TOP_KEYS = ("schema_version", "name", "description", "site", "sensors", "prior", "program",
-            "montecarlo", "flight", "calibration")
+            "montecarlo", "flight", "calibration", "truth", "filter")
 SITE_KEYS = ("latitude_deg", "gravity_m_per_s2", "earth_rate_rad_per_s")
 SENSOR_KEYS = ("step_s", "accel_noise_mgal_per_rthz")
 SEGMENT_KEYS = ("axis", "rate_deg_per_h", "rate_vector_deg_per_h", "duration_h", "duration_s")
@@ -279,6 +288,34 @@ def _calibration(rd, t):
     return LoopConfig(**kw)
 
 
+def _truth(rd, t):
+    """The ``[truth]`` section: levels >= 0 (the noise level > 0), shapes > 0."""
+    sec = "truth"
+    rd.check_keys(sec, t, TRUTH_KEYS)
+    kw = {}
+    for key, (name, factor, _, _, kind) in SOURCES.items():
+        if key in t:
+            v = rd.number(sec, key, t[key], positive=kind == "noise", nonnegative=True)
+            kw[name] = v * factor
+    for key, (name, _) in SHAPES.items():
+        if key in t:
+            kw[name] = rd.number(sec, key, t[key], positive=True)
+    return TruthConfig(**kw)
+
+
+def _filter(rd, t):
+    """The ``[filter]`` section: lists of process keys, no key in both."""
+    sec = "filter"
+    rd.check_keys(sec, t, FILTER_KEYS)
+    kw = {k: () if t[k] == [] else rd.names(sec, k, t[k], PROCESS_KEYS)
+          for k in FILTER_KEYS if k in t}
+    both = [k for k in kw.get("consider", ()) if k in kw.get("estimate", ())]
+    if both:
+        rd.fail(sec, "estimate", f"{both[0]!r} is also in consider; a source is either "
+                "considered or estimated")
+    return FilterConfig(**kw)
+
+
 def parse_scenario(doc, path="<scenario>"):
     """Validate a parsed TOML document and build a :class:`Scenario`.
 
@@ -346,8 +383,10 @@ def parse_scenario(doc, path="<scenario>"):
     for k, v in sections.items():
         if not isinstance(v, dict):
             rd.fail("", k, f"expected a table [{k}], got {type(v).__name__}")
+    truth = _truth(rd, rd.table(doc, "truth"))
+    filt = _filter(rd, rd.table(doc, "filter"))
     return Scenario(name, description, site, sensors, prior, program, montecarlo, flight,
-                    calibration, sections, str(path))
+                    calibration, sections, str(path), truth, filt)
 
 
 def load_scenario(path):

@@ -90,7 +90,7 @@ def run_chunk(scenario, config, indices):
     st = _setup(scenario, config)
     m = st.model
     n = m.phi_dyn.shape[0]
-    params, noise = draw_batch(m.prior_sd, scenario.sensors.noise_sd_m_per_s2, n,
+    params, noise = draw_batch(m.prior_sd, scenario.truth.noise_sd_m_per_s2(scenario.sensors), n,
                                config.master_seed, indices)
     gains = scenario.calibration.gains(scenario.site)
     if config.truth == "nonlinear":
