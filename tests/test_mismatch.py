@@ -107,3 +107,81 @@ def test_bad_truth_and_filter_values_exit_2(tmp_path, section, line, key, what):
     assert "\n" not in err and "Traceback" not in err
     assert f"[{section}] {key}:" in err and what in err and "s.toml" in err
     assert r.stdout == ""
+
+
+#: A level per source that makes the short program's filter visibly optimistic.
+LEVELS = {"accel_noise_mgal_per_rthz": 16.0,
+          "accel_bias_instability_mgal": 10.0, "accel_bias_random_walk_mgal_per_rth": 20.0,
+          "accel_bias_trend_mgal_per_h": 40.0, "accel_scale_nonlinearity_per_g": 2e-5,
+          "gyro_drift_instability_deg_per_h": 0.05,
+          "gyro_rate_random_walk_deg_per_h_per_rth": 0.05,
+          "gyro_angle_random_walk_deg_per_rth": 0.001,
+          "base_tilt_random_walk_arcsec_per_rth": 4.0, "base_sway_arcsec": 3.0}
+ALL_ZERO = """
+[truth]
+accel_bias_instability_mgal = 0.0
+accel_bias_correlation_time_s = 600.0
+accel_bias_random_walk_mgal_per_rth = 0.0
+accel_bias_trend_mgal_per_h = 0.0
+accel_scale_nonlinearity_per_g = 0.0
+gyro_drift_instability_deg_per_h = 0.0
+gyro_drift_correlation_time_s = 100.0
+gyro_rate_random_walk_deg_per_h_per_rth = 0.0
+gyro_angle_random_walk_deg_per_rth = 0.0
+base_tilt_random_walk_arcsec_per_rth = 0.0
+base_sway_arcsec = 0.0
+base_sway_period_s = 30.0
+[filter]
+consider = []
+estimate = []
+"""
+
+
+@pytest.mark.parametrize("key", list(LEVELS))
+def test_linear_truth_rms_matches_true_sd(key):
+    """Linear truth, linear filter ignoring the source: the Monte Carlo RMS error of each
+    parameter at the end matches ``true_sd`` (n rms^2 / true_sd^2 is chi-square with n
+    degrees of freedom, exactly, for the linear truth). False-alarm rate: 1e-3 per
+    source, Bonferroni over the 23 parameters (two-sided 1e-3/23 each). Power: the
+    filter's own ``posterior_sd`` fails the same test for some parameter."""
+    from dataclasses import replace
+
+    from scipy import stats
+
+    from mcstudy.estimation.suboptimal import analyze_mismatch
+    from mcstudy.studies.montecarlo import run_montecarlo
+    sc = scenario(f"\n[truth]\n{key} = {LEVELS[key]}\n")
+    res = analyze_mismatch(sc)
+    n = 300
+    cfg = replace(sc.montecarlo, seeds=n, truth="linear", estimators=("linear",),
+                  chunk_size=100)
+    mc = run_montecarlo(sc, cfg).estimators["linear"]
+    t = n * mc.rms_error[-1] ** 2
+    alpha = 1e-3 / 23
+    lo, hi = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], n)
+    stat = t / res.true_sd ** 2
+    assert np.all((lo < stat) & (stat < hi)), (stat.min(), stat.max(), lo, hi)
+    stat_claim = t / res.posterior_sd ** 2
+    assert np.any(stat_claim > hi), (res.optimism.max(), stat_claim.max(), hi)
+
+
+def test_all_levels_zero_is_bit_identical(tmp_path):
+    """[truth] with every level at zero (shapes set) and empty [filter] lists: the same
+    scenario hash, the same Monte Carlo results to the bit, the same analyze JSON."""
+    from dataclasses import replace
+
+    from mcstudy.estimation.suboptimal import analyze_mismatch
+    base, zero = scenario(), scenario(ALL_ZERO)
+    assert zero.truth != base.truth and zero.hash == base.hash
+    cfg = replace(base.montecarlo, estimators=("linear", "iterated"))
+    for truth in ("nonlinear", "linear"):
+        c = replace(cfg, truth=truth)
+        a, b = run_chunk(base, c, np.arange(3)), run_chunk(zero, c, np.arange(3))
+        for name in cfg.estimators:
+            for k, v in a.per_estimator[name].items():
+                assert np.array_equal(v, b.per_estimator[name][k]), (truth, name, k)
+    r = analyze_mismatch(zero)
+    assert np.array_equal(r.true_sd, r.posterior_sd)
+    outs = [_run_cli(tmp_path, SMALL + extra, "analyze", "--json").stdout
+            for extra in ("", ALL_ZERO)]
+    assert outs[0] == outs[1] and json.loads(outs[0])["scenario"] == "small-mismatch"

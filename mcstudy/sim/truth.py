@@ -211,7 +211,7 @@ def predict_dynamic_into(phi_k, x, out):
 
 @numba.njit(cache=True)
 def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravity, step_s,
-                   u_out):
+                   u_out, rate_err, has_rate):
     n_steps, p_dyn, n = phi_dyn.shape
     x = np.empty(n)
     xb = np.empty(p_dyn)
@@ -230,6 +230,10 @@ def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravi
             r = 1
         for k in range(n_steps):
             predict_dynamic_into(phi_dyn[k], x, xb)
+            if has_rate:                 # unmodeled rate error over the step ([truth])
+                for a in range(p_dyn):
+                    for i in range(3):
+                        xb[a] += b_u[k, a, i] * rate_err[s, k, i]
             if closed:
                 u_out[s, k] = u
                 for i in range(3):       # the correction through the gyros: (E + Gamma) u
@@ -258,7 +262,8 @@ def _record_mask(n_steps, record_steps):
     return steps, mask
 
 
-def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gravity=9.81):
+def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gravity=9.81,
+                    rate_error=None):
     """Simulate the linear model itself as the truth (the control case).
 
     Parameters
@@ -274,6 +279,9 @@ def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gra
         measurements and its correction enters through ``disc.b_u`` and ``(E + Gamma)``.
     gravity : float
         The loop's tilt scale, m/s^2.
+    rate_error : ndarray, shape (S, N, 3), optional
+        Unmodeled platform rate error over each step, rad/s (:mod:`mcstudy.sim.processes`;
+        unmodeled accelerometer errors are added to ``noise``).
 
     Returns
     -------
@@ -290,8 +298,15 @@ def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gra
     _linear_kernel(np.ascontiguousarray(disc.phi_dyn), np.ascontiguousarray(disc.h), params,
                    np.ascontiguousarray(noise, dtype=float), mask, z, beta,
                    np.ascontiguousarray(disc.b_u), gains, float(gravity), float(
-                       disc.times_s[1] - disc.times_s[0]), u)
+                       disc.times_s[1] - disc.times_s[0]), u, *_rate_arg(rate_error))
     return TruthRecord(z=z, beta=beta, params=params, steps=steps, u=u if closed else None)
+
+
+def _rate_arg(rate_error):
+    """``(array, flag)`` of an optional rate error for the kernels."""
+    if rate_error is None:
+        return np.zeros((1, 1, 3)), False
+    return np.ascontiguousarray(rate_error, dtype=float), True
 
 
 # --- compiled nonlinear truth -------------------------------------------------------
@@ -410,7 +425,7 @@ def _loop_update(z0, z1, integ, gains, g, step_s, u):
 
 @numba.njit(cache=True)
 def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise, record,
-                  z, beta, gains, gravity, u_out):
+                  z, beta, gains, gravity, u_out, rate_err, has_rate):
     n_steps = w_nodes.shape[0]
     tau, c1, c2, ci, rot, wq, fq, work, ig = step_workspace(step_s)
     fz = np.empty(3)
@@ -424,6 +439,7 @@ def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise
         integ[:] = 0.0
         gyro_matrix_into(p, ig)
         nu, rho = p[12:15], p[15:18]
+        nu_k = nu.copy()
         exp_neg_into(p[0:3], ci)
         r = 0
         if record[0]:
@@ -432,7 +448,10 @@ def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise
         for k in range(n_steps):
             if closed:
                 u_out[s, k] = u
-            attitude_step(ci, ig, nu, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq, fq,
+            if has_rate:                 # unmodeled rate error over the step ([truth])
+                for i in range(3):
+                    nu_k[i] = nu[i] + rate_err[s, k, i]
+            attitude_step(ci, ig, nu_k, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq, fq,
                           work, u)
             g = g_steps[k + 1]
             for i in range(3):
@@ -448,7 +467,8 @@ def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise
                 r += 1
 
 
-def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None):
+def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None,
+                       rate_error=None):
     """Simulate the nonlinear truth for a batch of seeds (compiled).
 
     Each seed is integrated on its own by the same code, so a seed's result does not
@@ -466,6 +486,9 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None
     loop_gains : array_like, shape (3,), optional
         Closed-loop gains ``(k1, k2, c)`` (:meth:`mcstudy.loop.LoopConfig.gains`); None
         or zeros: open loop.
+    rate_error : ndarray, shape (S, N, 3), optional
+        Unmodeled platform rate error over each step, rad/s, added to the drift
+        (:mod:`mcstudy.sim.processes`; unmodeled accelerometer errors go into ``noise``).
 
     Returns
     -------
@@ -481,5 +504,5 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None
     u = np.zeros((S, n, 3) if closed else (1, 1, 3))
     _truth_kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
                   inputs.step_s, params, np.ascontiguousarray(noise, dtype=float), mask, z, beta,
-                  gains, inputs.gravity, u)
+                  gains, inputs.gravity, u, *_rate_arg(rate_error))
     return TruthRecord(z=z, beta=beta, params=params, steps=steps, u=u if closed else None)

@@ -37,6 +37,7 @@ from mcstudy.estimation.estimators import (
     run_linear,
 )
 from mcstudy.model.errormodel import LAYOUT
+from mcstudy.sim.processes import draw_truth_errors, scenario_processes
 from mcstudy.sim.rng import draw_batch
 from mcstudy.sim.truth import simulate_linear, simulate_nonlinear, truth_inputs
 
@@ -92,13 +93,17 @@ def run_chunk(scenario, config, indices):
     n = m.phi_dyn.shape[0]
     params, noise = draw_batch(m.prior_sd, scenario.truth.noise_sd_m_per_s2(scenario.sensors), n,
                                config.master_seed, indices)
+    accel_err, rate_err = draw_truth_errors(scenario_processes(scenario), config.master_seed,
+                                            indices)             # [truth] processes, if any
+    if accel_err is not None:
+        noise = noise + accel_err
     gains = scenario.calibration.gains(scenario.site)
     if config.truth == "nonlinear":
         rec = simulate_nonlinear(st.inputs, params, noise, record_steps=st.steps,
-                                 loop_gains=gains)
+                                 loop_gains=gains, rate_error=rate_err)
     else:
         rec = simulate_linear(m.disc, params, noise, record_steps=st.steps, loop_gains=gains,
-                              gravity=scenario.site.gravity_m_per_s2)
+                              gravity=scenario.site.gravity_m_per_s2, rate_error=rate_err)
     x_true = rec.all_states() / m.prior_sd                      # (S, G, 23)
     out = {}
     for name in config.estimators:

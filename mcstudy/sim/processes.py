@@ -1,0 +1,231 @@
+"""The truth's unmodeled processes (the ``[truth]`` section) as one linear state-space
+model, and their per-seed draws.
+
+Every source is a set of scalar states ``s`` on the filter grid, ``s_k = a s_{k-1} +
+w_k`` (``w_k`` white, variance ``q``; ``s_0`` of variance ``p0``), that reach the truth in
+one of two ways:
+
+- accelerometer-like (bias instability, random walk, trend, quadratic scale factor, base
+  tilt and sway): ``z_k += D_k s_k``, added to the accelerometer outputs at ``t_k``;
+- gyro-like (drift instability, rate random walk, angle random walk): the platform rate
+  over step k (``t_{k-1}`` to ``t_k``) gains ``s_{k-1}`` on its axis, so in the linear
+  model ``beta_k += B_u,k s_{k-1}`` (``B_u`` the exact input matrix of a rate held over
+  the step, :class:`mcstudy.model.errormodel.Discretization`).
+
+The discrete model is the definition: the simulation draws exactly it, and the
+covariance analysis (:mod:`mcstudy.estimation.suboptimal`) propagates exactly it, so the
+linear control case matches to sampling error. Per source:
+
+==========================================  ======  =============  ============  ==========
+key                                          states  a              q             p0
+==========================================  ======  =============  ============  ==========
+accel_bias_instability_mgal (sd, tau)        2       exp(-h/tau)    sd^2(1-a^2)   sd^2
+accel_bias_random_walk_mgal_per_rth (c)      2       1              c^2 h         0
+accel_bias_trend_mgal_per_h (sd)             2       1 (D_k = t_k)  0             sd^2
+accel_scale_nonlinearity_per_g (sd)          2       1 (D = f_y^2)  0             sd^2
+gyro_drift_instability_deg_per_h (sd, tau)   3       exp(-h/tau)    sd^2(1-a^2)   sd^2
+gyro_rate_random_walk_deg_per_h_per_rth (c)  3       1              c^2 h         0
+gyro_angle_random_walk_deg_per_rth (c)       3       0              c^2 / h       c^2 / h
+base_tilt_random_walk_arcsec_per_rth (c)     2       1              c^2 h         0
+base_sway_arcsec (sd, T)                     4       1 (cos, sin)   0             sd^2
+==========================================  ======  =============  ============  ==========
+
+A base tilt ``eps`` (east, north, rad) tilts the platform from the local vertical as the
+filter does not know: ``z_k += ([f_y x] L_k)[:2, :2] eps`` (first order in ``eps``).
+In the nonlinear truth the accelerometer-like terms are the same additive arrays (so the
+quadratic scale factor there is evaluated at the commanded specific force ``f_y``, not
+at the real ``f_z``: a relative error of order beta in a term of order ``k g^2``) and
+the gyro-like ones add to the platform rate exactly.
+
+Randomness: source ``j`` (its place in :data:`mcstudy.config.mismatch.PROCESS_KEYS`) of
+seed ``i`` draws from ``SeedSequence(master_seed, spawn_key=(i, STREAM, j))``, a stream of
+its own: the parameter and noise stream of the seed (:mod:`mcstudy.sim.rng`) is untouched,
+and switching one source on or off does not change the others' draws.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from mcstudy.config.mismatch import PROCESS_KEYS, SOURCES
+from mcstudy.model.errormodel import step_times
+from mcstudy.model.program import commanded
+from mcstudy.physics.rotation import skew
+
+STREAM = 15  #: second spawn-key entry of the process streams (the issue's number)
+
+
+@dataclass(frozen=True)
+class ProcessModel:
+    """The active processes as scalar states (SI).
+
+    Attributes
+    ----------
+    sources : tuple of str
+        Source keys, in :data:`PROCESS_KEYS` order.
+    keys : tuple of str
+        Source key of each state, shape (ns,).
+    a, q, p0 : ndarray, shape (ns,)
+        One-step factor, process-noise variance per step, initial variance.
+    d : ndarray, shape (N, 2, ns)
+        Map of the states at ``t_k`` to the measurement at ``t_k`` (k = 1..N).
+    rate_axis : ndarray of int, shape (ns,)
+        Platform axis whose rate a gyro-like state adds to over the next step (-1: none).
+    scale : ndarray, shape (ns,)
+        A characteristic sd of each state (for normalized coordinates).
+    """
+
+    sources: tuple
+    keys: tuple
+    a: np.ndarray
+    q: np.ndarray
+    p0: np.ndarray
+    d: np.ndarray
+    rate_axis: np.ndarray
+    scale: np.ndarray
+
+    @property
+    def n(self):
+        return len(self.keys)
+
+    def indices(self, sources):
+        """State indices of the given source keys (in state order)."""
+        return np.array([i for i, k in enumerate(self.keys) if k in sources], dtype=int)
+
+    def select(self, sources):
+        """The sub-model of the given sources."""
+        idx = self.indices(sources)
+        return ProcessModel(tuple(s for s in self.sources if s in sources),
+                            tuple(self.keys[i] for i in idx), self.a[idx], self.q[idx],
+                            self.p0[idx], self.d[:, :, idx], self.rate_axis[idx],
+                            self.scale[idx])
+
+
+def _source_states(key, truth, h, t, f_y, tilt_map):
+    """(a, q, p0, d (N, 2, n), rate_axis) of one source."""
+    level = truth.level_si(key)
+    n_t = len(t)
+    kind = SOURCES[key][4]
+    n = SOURCES[key][3]
+    d = np.zeros((n_t, 2, n))
+    axis = -np.ones(n, dtype=int)
+    if kind == "accel":
+        for c in range(2):
+            d[:, c, c] = (t if key == "accel_bias_trend_mgal_per_h" else
+                          f_y[:, c] ** 2 if key == "accel_scale_nonlinearity_per_g" else 1.0)
+    if key in ("accel_bias_instability_mgal", "gyro_drift_instability_deg_per_h"):
+        tau = (truth.accel_bias_correlation_time_s if kind == "accel"
+               else truth.gyro_drift_correlation_time_s)
+        a = np.exp(-h / tau)
+        q, p0 = level ** 2 * -np.expm1(-2.0 * h / tau), level ** 2
+    elif key in ("accel_bias_random_walk_mgal_per_rth", "gyro_rate_random_walk_deg_per_h_per_rth",
+                 "base_tilt_random_walk_arcsec_per_rth"):
+        a, q, p0 = 1.0, level ** 2 * h, 0.0
+    elif key == "gyro_angle_random_walk_deg_per_rth":
+        a, q = 0.0, level ** 2 / h
+        p0 = q
+    else:                                   # per-seed constants: trend, nonlinearity, sway
+        a, q, p0 = 1.0, 0.0, level ** 2
+    if kind == "gyro":
+        axis = np.arange(3)
+    if key == "base_tilt_random_walk_arcsec_per_rth":
+        d[:] = tilt_map
+    if key == "base_sway_arcsec":
+        w = 2.0 * np.pi * t / truth.base_sway_period_s
+        for ax in range(2):
+            d[:, :, 2 * ax] = tilt_map[:, :, ax] * np.cos(w)[:, None]
+            d[:, :, 2 * ax + 1] = tilt_map[:, :, ax] * np.sin(w)[:, None]
+    return (np.full(n, a), np.full(n, q), np.full(n, p0), d, axis)
+
+
+def process_model(truth, site, program, step_s, sources=None):
+    """The :class:`ProcessModel` of the truth's active processes (or of ``sources``).
+
+    Parameters
+    ----------
+    truth : mcstudy.config.mismatch.TruthConfig
+    site, program : the scenario's site and program
+    step_s : float
+        Filter step, s.
+    sources : sequence of str, optional
+        Source keys to include (default: every process with a level above zero).
+    """
+    sources = truth.active_processes if sources is None else tuple(
+        k for k in PROCESS_KEYS if k in sources and truth.level_si(k) > 0.0)
+    t = step_times(program, step_s)[1:]
+    L, _, f_y = commanded(program, site, t)
+    tilt_map = (skew(f_y) @ L)[:, :2, :2]              # (N, 2 accelerometers, 2 axes)
+    parts = [_source_states(k, truth, float(step_s), t, f_y, tilt_map) for k in sources]
+    keys = tuple(k for k in sources for _ in range(SOURCES[k][3]))
+    if not parts:
+        z = np.zeros(0)
+        return ProcessModel((), (), z, z, z, np.zeros((len(t), 2, 0)), np.zeros(0, int), z)
+    a, q, p0, d, axis = (np.concatenate(x, axis=-1) for x in zip(*parts))
+    scale = np.where(p0 > 0, np.sqrt(p0), np.sqrt(q * len(t)))
+    return ProcessModel(tuple(sources), keys, a, q, p0, d, axis, scale)
+
+
+def process_generator(master_seed, index, source):
+    """The generator of ``source`` (a process key) for seed ``index``."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(
+        int(master_seed), spawn_key=(int(index), STREAM, PROCESS_KEYS.index(source)))))
+
+
+def draw_states(model, master_seed, indices):
+    """States ``s_0..s_N`` of every seed, shape (S, N + 1, ns), SI.
+
+    Draw order within a source's stream: ``(N + 1, n_states)`` standard normals for a
+    source with process noise (the first row gives ``s_0``), one row for a constant.
+    """
+    n_t = model.d.shape[0] + 1
+    out = np.zeros((len(indices), n_t, model.n))
+    for src in model.sources:
+        idx = model.indices((src,))
+        a, q, p0 = model.a[idx[0]], model.q[idx[0]], model.p0[idx[0]]
+        constant = q == 0.0
+        for r, i in enumerate(indices):
+            g = process_generator(master_seed, i, src)
+            w = g.standard_normal((1 if constant else n_t, len(idx)))
+            if constant:
+                out[r, :, idx] = (np.sqrt(p0) * w[0])[:, None]
+                continue
+            x = w * np.sqrt(q)
+            x[0] = w[0] * np.sqrt(p0)
+            out[r, :, idx] = lfilter([1.0], [1.0, -a], x, axis=0).T
+    return out
+
+
+def truth_errors(model, states):
+    """The additive accelerometer error at t_1..t_N (S, N, 2), m/s^2, and the platform
+    rate error over steps 1..N (S, N, 3), rad/s, of drawn states (S, N + 1, ns)."""
+    S = states.shape[0]
+    accel = np.einsum("kcj,skj->skc", model.d, states[:, 1:])
+    rate = np.zeros((S, model.d.shape[0], 3))
+    for j, ax in enumerate(model.rate_axis):
+        if ax >= 0:
+            rate[:, :, ax] += states[:, :-1, j]
+    return accel, rate
+
+
+def draw_truth_errors(model, master_seed, indices):
+    """:func:`truth_errors` of the seeds ``indices``; ``(None, None)`` without processes,
+    and None for a kind (accelerometer or rate) no active process has."""
+    if model.n == 0:
+        return None, None
+    accel, rate = truth_errors(model, draw_states(model, master_seed, indices))
+    has_rate = bool(np.any(model.rate_axis >= 0))
+    has_accel = bool(np.any(model.d))
+    return (accel if has_accel else None), (rate if has_rate else None)
+
+
+_MODELS = {}
+
+
+def scenario_processes(scenario):
+    """The :class:`ProcessModel` of a scenario's ``[truth]`` (cached per process)."""
+    if scenario.hash not in _MODELS:
+        _MODELS.clear()
+        _MODELS[scenario.hash] = process_model(scenario.truth, scenario.site, scenario.program,
+                                               scenario.sensors.step_s)
+    return _MODELS[scenario.hash]
