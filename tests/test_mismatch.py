@@ -185,3 +185,31 @@ def test_all_levels_zero_is_bit_identical(tmp_path):
     outs = [_run_cli(tmp_path, SMALL + extra, "analyze", "--json").stdout
             for extra in ("", ALL_ZERO)]
     assert outs[0] == outs[1] and json.loads(outs[0])["scenario"] == "small-mismatch"
+
+
+def test_analyze_json_true_sd(tmp_path):
+    """analyze --json: without [truth] true_sd == posterior_sd exactly and the expected
+    ANEES is 23; with an ignored source the sigmas are optimistic."""
+    doc = json.loads(_run_cli(tmp_path, SMALL, "analyze", "--json").stdout)
+    assert all(p["true_sd"] == p["posterior_sd"] and p["optimism"] == 1.0
+               for p in doc["parameters"])
+    assert doc["expected_anees"] == pytest.approx(23.0, rel=1e-9) and "mismatch" not in doc
+    text = SMALL + "\n[truth]\naccel_bias_instability_mgal = 10.0\n"
+    doc = json.loads(_run_cli(tmp_path, text, "analyze", "--json").stdout)
+    assert max(p["optimism"] for p in doc["parameters"]) > 1.05
+    assert doc["expected_anees"] > 30 and doc["mismatch"]["roles"] == {
+        "accel_bias_instability_mgal": "ignore"}
+
+
+@pytest.mark.parametrize("key", [k for k in LEVELS if k != "accel_noise_mgal_per_rthz"])
+def test_consider_is_never_optimistic(key):
+    """A Schmidt-Kalman filter considering the source: its sigmas are the real error sd
+    (optimism 1 up to round-off, never above), and larger than the ignoring filter's."""
+    from mcstudy.estimation.suboptimal import analyze_mismatch
+    for level in (0.3 * LEVELS[key], LEVELS[key], 3 * LEVELS[key]):
+        sc = scenario(f"\n[truth]\n{key} = {level}\n[filter]\nconsider = [\"{key}\"]\n")
+        res = analyze_mismatch(sc)
+        assert np.all(res.optimism <= 1.0 + 1e-6), res.optimism.max()
+        assert res.expected_anees == pytest.approx(23.0, rel=1e-6)
+        ign = analyze_mismatch(sc, filt=type(sc.filter)())
+        assert np.all(res.posterior_sd >= ign.posterior_sd * (1 - 1e-9))

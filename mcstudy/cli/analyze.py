@@ -36,10 +36,28 @@ def analysis_json(scenario, result):
                        "checked_every_s": 60.0}}
 
 
+def _with_truth(doc, scenario, mis):
+    """Add the suboptimal-filter analysis: per parameter ``true_sd`` (the real error sd
+    under the scenario's ``[truth]``, scenario-file units) and ``optimism``, and the
+    expected ANEES; ``mismatch`` (roles, noise ratio) when the truth differs."""
+    from mcstudy.estimation.suboptimal import mismatch_dict
+    extra = mismatch_dict(scenario, mis)
+    for p, q in zip(doc["parameters"], extra["parameters"]):
+        p["true_sd"], p["optimism"] = q["true_sd"], q["optimism"]
+    doc["expected_anees"] = extra["expected_anees"]
+    if scenario.truth.differs(scenario.sensors) or extra["roles"]:
+        doc["mismatch"] = {"roles": extra["roles"],
+                           "truth_noise_ratio": extra["truth_noise_ratio"],
+                           "truth": scenario.truth.to_dict()}
+    return doc
+
+
 def cmd_analyze(args):
+    from mcstudy.estimation.suboptimal import analyze_mismatch
     scenario = load_scenario(args.scenario)
-    result = _analysis(scenario)
-    doc = analysis_json(scenario, result)
+    mis = analyze_mismatch(scenario)
+    result = mis.covariance
+    doc = _with_truth(analysis_json(scenario, result), scenario, mis)
     if args.json:
         print(json.dumps(doc))
         return 0
@@ -53,10 +71,22 @@ def cmd_analyze(args):
     print(f"numerical health: covariance positive definite throughout (smallest eigenvalue "
           f"{h['min_eigenvalue_normalized']:.2e} in prior-normalized units), worst asymmetry "
           f"before symmetrizing {h['max_asymmetry_normalized']:.1e}")
-    print(f"{'label':<10} {'unit':<16} {'prior':>11} {'posterior':>11} {'ratio':>8}")
+    if "mismatch" not in doc:
+        print(f"{'label':<10} {'unit':<16} {'prior':>11} {'posterior':>11} {'ratio':>8}")
+        for p in doc["parameters"]:
+            print(f"{p['label']:<10} {p['unit']:<16} {p['prior_sd']:>11.4g} "
+                  f"{p['posterior_sd']:>11.4g} {p['ratio']:>8.4f}")
+        return 0
+    roles = ", ".join(f"{k} ({v})" for k, v in doc["mismatch"]["roles"].items()) or "none"
+    print(f"truth differs from the filter's model: processes {roles}; truth noise "
+          f"{doc['mismatch']['truth_noise_ratio']:.3g} x the filter's; expected ANEES "
+          f"{doc['expected_anees']:.4g} (23 if the sigmas were honest)")
+    print(f"{'label':<10} {'unit':<16} {'prior':>11} {'posterior':>11} {'ratio':>8} "
+          f"{'true sd':>11} {'optimism':>9}")
     for p in doc["parameters"]:
         print(f"{p['label']:<10} {p['unit']:<16} {p['prior_sd']:>11.4g} "
-              f"{p['posterior_sd']:>11.4g} {p['ratio']:>8.4f}")
+              f"{p['posterior_sd']:>11.4g} {p['ratio']:>8.4f} {p['true_sd']:>11.4g} "
+              f"{p['optimism']:>9.3f}")
     return 0
 
 
