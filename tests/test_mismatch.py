@@ -213,3 +213,27 @@ def test_consider_is_never_optimistic(key):
         assert res.expected_anees == pytest.approx(23.0, rel=1e-6)
         ign = analyze_mismatch(sc, filt=type(sc.filter)())
         assert np.all(res.posterior_sd >= ign.posterior_sd * (1 - 1e-9))
+
+
+def test_estimating_a_gauss_markov_bias_restores_iterated_consistency():
+    """Nonlinear truth with a Gauss-Markov accelerometer bias (10 mGal, 600 s): the
+    iterated estimator that ignores it is inconsistent, the one that estimates it is
+    consistent. Band: two-sided 99.9% for the ANEES of 100 seeds x 23 (false alarm 1e-3
+    for the consistent case; the inconsistent one lies orders of magnitude outside)."""
+    from dataclasses import replace
+
+    from mcstudy.estimation.consistency import anees_band
+    from mcstudy.studies.montecarlo import run_montecarlo
+    truth = "\n[truth]\naccel_bias_instability_mgal = 10.0\naccel_bias_correlation_time_s = 600\n"
+    n = 100
+    lo, hi = anees_band(n, 23, level=0.999)
+    out = {}
+    for role in ("ignore", "estimate"):
+        extra = truth + ("[filter]\nestimate = [\"accel_bias_instability_mgal\"]\n"
+                         if role == "estimate" else "")
+        sc = scenario(extra)
+        cfg = replace(sc.montecarlo, seeds=n, estimators=("iterated",), chunk_size=50)
+        out[role] = run_montecarlo(sc, cfg).estimators["iterated"]
+    assert out["ignore"].anees_final > 3 * hi, out["ignore"].anees_final
+    est = out["estimate"]
+    assert lo <= est.anees_final <= hi and est.converged.all(), (est.anees_final, lo, hi)

@@ -45,7 +45,8 @@ N = LAYOUT.n
 
 
 @numba.njit(cache=True)
-def _general_pass(rows, diag, q, h, r, P, given, use_given, mask, gains, variances):
+def _general_pass(rows, diag, q, h, r, P, given, use_given, mask, gains, variances, keep,
+                  p_grid):
     """Covariance pass of a model whose transition is the identity except its first
     ``p`` rows (``rows``, dense) and a diagonal ``diag`` elsewhere, with diagonal process
     noise ``q``; Joseph update with the optimal gain (rows multiplied by ``mask``: 0 for
@@ -59,6 +60,7 @@ def _general_pass(rows, diag, q, h, r, P, given, use_given, mask, gains, varianc
     M = np.empty((n, n))
     mh = np.empty((n, m))
     paa = np.empty((p_dyn, p_dyn))
+    g = 0
     for i in range(n):
         variances[0, i] = P[i, i]
     for k in range(n_steps):
@@ -139,6 +141,9 @@ def _general_pass(rows, diag, q, h, r, P, given, use_given, mask, gains, varianc
             variances[k + 1, i] = P[i, i]
             for c in range(m):
                 gains[k, i, c] = K[i, c]
+        if keep[k]:
+            p_grid[g] = P
+            g += 1
 
 
 @dataclass(frozen=True)
@@ -158,18 +163,25 @@ class StateModel:
         return self.p0.shape[0]
 
 
-def run_pass(sm, r, given=None):
-    """Covariance pass of a :class:`StateModel`: ``(P_final, variances, gains)``."""
+def run_pass(sm, r, given=None, grid_steps=None):
+    """Covariance pass of a :class:`StateModel`: ``(P_final, variances, gains)``, and
+    the covariances after the updates of ``grid_steps`` (1..N) when they are given."""
     n_steps = sm.rows.shape[0]
     P = np.array(sm.p0, dtype=float)
     variances = np.empty((n_steps + 1, sm.n))
     gains = np.empty((n_steps, sm.n, 2))
+    keep = np.zeros(n_steps, dtype=np.bool_)
+    steps = np.unique(np.asarray([] if grid_steps is None else grid_steps, dtype=int))
+    keep[steps - 1] = True
+    p_grid = np.empty((len(steps), sm.n, sm.n))
     _general_pass(np.ascontiguousarray(sm.rows), sm.diag, sm.q, np.ascontiguousarray(sm.h),
                   np.asarray(r, dtype=float), P,
                   np.zeros((1, 1, 2)) if given is None else np.ascontiguousarray(given),
-                  given is not None, sm.mask, gains, variances)
+                  given is not None, sm.mask, gains, variances, keep, p_grid)
     if not np.all(np.isfinite(P)):
         raise NumericalHealthError("suboptimal covariance pass became non-finite")
+    if grid_steps is not None:
+        return P, variances, gains, p_grid
     return P, variances, gains
 
 

@@ -29,6 +29,11 @@ from mcstudy.estimation.consistency import (
     rms_ratio_interval,
     verdict,
 )
+from mcstudy.estimation.augmented import (
+    prepare_augmented,
+    run_augmented_iterated,
+    run_augmented_linear,
+)
 from mcstudy.estimation.covariance import normalized_model
 from mcstudy.estimation.estimators import (
     grid_steps,
@@ -77,6 +82,18 @@ def _setup(scenario, config):
     return _SETUPS[key]
 
 
+_AUGMENTED = {}
+
+
+def _augmented(scenario, st):
+    """The scenario's augmented filter (cached per process), or None."""
+    key = (scenario.hash, tuple(st.steps))
+    if key not in _AUGMENTED:
+        _AUGMENTED.clear()
+        _AUGMENTED[key] = prepare_augmented(scenario, st.model, st.steps)
+    return _AUGMENTED[key]
+
+
 @dataclass(frozen=True)
 class ChunkResult:
     """Per-seed results of one chunk (normalized: divided by the prior sigma)."""
@@ -106,8 +123,12 @@ def run_chunk(scenario, config, indices):
                               gravity=scenario.site.gravity_m_per_s2, rate_error=rate_err)
     x_true = rec.all_states() / m.prior_sd                      # (S, G, 23)
     out = {}
+    aug = _augmented(scenario, st)       # [filter] consider/estimate: None when absent
     for name in config.estimators:
-        if name == "linear":
+        if aug is not None:
+            est = (run_augmented_linear(aug, rec.z) if name == "linear" else
+                   run_augmented_iterated(aug, st.inputs, rec.z, config.max_iterations))
+        elif name == "linear":
             est = run_linear(st.linear, rec.z, u=rec.u)
         else:
             est = run_iterated(st.inputs, m.prior_sd, m.r, rec.z, st.steps,
