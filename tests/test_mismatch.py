@@ -237,3 +237,30 @@ def test_estimating_a_gauss_markov_bias_restores_iterated_consistency():
     assert out["ignore"].anees_final > 3 * hi, out["ignore"].anees_final
     est = out["estimate"]
     assert lo <= est.anees_final <= hi and est.converged.all(), (est.anees_final, lo, hi)
+
+
+def test_tolerance_json(tmp_path):
+    """mcstudy tolerance --json: the issue's shape; the consistency limit is where the
+    expected ANEES reaches the band's upper edge, confirmed by a Monte Carlo run there
+    (99.9% interval: false alarm 1e-3); considering the source raises the payoff limit."""
+    r = _run_cli(tmp_path, SMALL, "tolerance", "--sources",
+                 "accel_bias_instability_mgal,accel_noise_mgal_per_rthz", "--confirm-seeds",
+                 "40", "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["scenario"] == "small-mismatch" and len(doc["sources"]) == 2
+    s = doc["sources"][0]
+    assert set(s) >= {"key", "unit", "consistency_limit", "payoff_limit", "considered",
+                      "estimated", "confirmed_by_montecarlo"}
+    assert s["key"] == "accel_bias_instability_mgal" and s["unit"] == "mGal"
+    lim = s["consistency_limit"]["iterated"]
+    assert s["consistency_limit"]["linear"] is None
+    assert lim["expected_anees_at_limit"] == pytest.approx(doc["anees_band"][1], rel=1e-8)
+    assert s["confirmed_by_montecarlo"]["agrees"]
+    assert s["considered"]["payoff_limit"] > s["payoff_limit"]
+    assert s["considered"]["consistency_limit"] is None
+    noise = doc["sources"][1]
+    assert noise["considered"] is None and 0 < noise["lower_consistency_limit"] < 10.0 < \
+        noise["consistency_limit"]["iterated"]["level"]
+    bad = _run_cli(tmp_path, SMALL, "tolerance", "--sources", "nope")
+    assert bad.returncode == 2 and "unknown source 'nope'" in bad.stderr

@@ -20,6 +20,7 @@ from mcstudy.cli import (
     run,
     schemes,
     sweep,
+    tolerance,
 )
 from mcstudy.cli.common import EXIT_FAILED, EXIT_INPUT
 from mcstudy.config.scenario import ScenarioError
@@ -28,7 +29,7 @@ from mcstudy.estimation.kalman import NumericalHealthError
 __all__ = ["COMMANDS", "EXIT_FAILED", "EXIT_INPUT", "build_parser", "main"]
 
 #: The command modules, in the order ``mcstudy --help`` lists them.
-COMMANDS = [analyze, report, schemes, sweep, design, flight, observability, run]
+COMMANDS = [analyze, report, schemes, sweep, design, flight, observability, run, tolerance]
 
 
 class _Parser(argparse.ArgumentParser):

@@ -287,7 +287,7 @@ def _result_from(model, program, var, p_final, gains):
         min_eigenvalue=float(np.linalg.eigvalsh(p_final)[0]), max_asymmetry=0.0)
 
 
-def analyze_mismatch(scenario, truth=None, filt=None, covariance=None):
+def analyze_mismatch(scenario, truth=None, filt=None, covariance=None, model=None):
     """Suboptimal-filter covariance analysis of a scenario.
 
     Parameters
@@ -298,6 +298,8 @@ def analyze_mismatch(scenario, truth=None, filt=None, covariance=None):
     covariance : CovarianceResult, optional
         The scenario's plain covariance analysis when the caller has it (reused when the
         filter neither considers nor estimates anything).
+    model : NormalizedModel, optional
+        The scenario's normalized model when the caller has it.
 
     Returns
     -------
@@ -312,7 +314,7 @@ def analyze_mismatch(scenario, truth=None, filt=None, covariance=None):
     est = procs.select([k for k, v in roles.items() if v == "estimate"])
     con = procs.select([k for k, v in roles.items() if v == "consider"])
     ign = procs.select([k for k, v in roles.items() if v == "ignore"])
-    model = normalized_model(scenario.site, sensors, scenario.prior, scenario.program)
+    model = model or normalized_model(scenario.site, sensors, scenario.prior, scenario.program)
     if est.n == 0 and con.n == 0:
         cov = covariance or analyze(scenario.site, sensors, scenario.prior, scenario.program)
         if ign.n == 0 and ratio == 1.0:

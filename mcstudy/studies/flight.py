@@ -252,7 +252,12 @@ def scenario_flight(scenario, cfg=None, grid_every_s=60.0, covariance=None):
     ca = covariance or analyze(scenario.site, scenario.sensors, scenario.prior,
                                scenario.program)
     L_end = model_attitude(scenario.program, [scenario.program.duration_s])[0]
-    return flight_analysis(cfg, scenario.site, scenario.prior.sd_si, ca.p_final, L_end,
+    p_cal = ca.p_final
+    if scenario.truth.differs(scenario.sensors) or scenario.filter.consider or \
+            scenario.filter.estimate:     # [truth]: the real error covariance, not the claim
+        from mcstudy.estimation.suboptimal import analyze_mismatch
+        p_cal = analyze_mismatch(scenario, covariance=covariance).p_true
+    return flight_analysis(cfg, scenario.site, scenario.prior.sd_si, p_cal, L_end,
                            grid_every_s), L_end
 
 
