@@ -90,7 +90,7 @@ def prepare_augmented(scenario, model, steps):
     return AugmentedFilter(model, sm, gains, steps, grid[None], pf, both, upd)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _filter_kernel(rows, diag, h, gains, z, x0, record, est, final):
     n_steps, p_dyn, n = rows.shape
     m = h.shape[1]

@@ -44,7 +44,7 @@ from mcstudy.sim.processes import process_model
 N = LAYOUT.n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _general_pass(rows, diag, q, h, r, P, given, use_given, mask, gains, variances, keep,
                   p_grid):
     """Covariance pass of a model whose transition is the identity except its first

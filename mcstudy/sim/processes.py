@@ -224,8 +224,10 @@ _MODELS = {}
 
 def scenario_processes(scenario):
     """The :class:`ProcessModel` of a scenario's ``[truth]`` (cached per process)."""
-    if scenario.hash not in _MODELS:
+    hit = _MODELS.get(scenario.hash)      # (thread-safe: the value is returned)
+    if hit is None:
+        hit = process_model(scenario.truth, scenario.site, scenario.program,
+                            scenario.sensors.step_s)
         _MODELS.clear()
-        _MODELS[scenario.hash] = process_model(scenario.truth, scenario.site, scenario.program,
-                                               scenario.sensors.step_s)
-    return _MODELS[scenario.hash]
+        _MODELS[scenario.hash] = hit
+    return hit

@@ -211,7 +211,7 @@ def predict_dynamic_into(phi_k, x, out):
 
 @numba.njit(cache=True)
 def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravity, step_s,
-                   u_out, rate_err, has_rate):
+                   u_out, accel_err, gyro_err):
     n_steps, p_dyn, n = phi_dyn.shape
     x = np.empty(n)
     xb = np.empty(p_dyn)
@@ -219,6 +219,7 @@ def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravi
     integ = np.zeros(2)
     rate = np.zeros(3)
     closed = gains[0] != 0.0 or gains[1] != 0.0 or gains[2] != 0.0
+    has_acc, has_gyro = accel_err.shape[0] > 0, gyro_err.shape[0] > 0
     for s in range(params.shape[0]):
         for i in range(n):
             x[i] = params[s, i]
@@ -230,10 +231,6 @@ def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravi
             r = 1
         for k in range(n_steps):
             predict_dynamic_into(phi_dyn[k], x, xb)
-            if has_rate:                 # unmodeled rate error over the step ([truth])
-                for a in range(p_dyn):
-                    for i in range(3):
-                        xb[a] += b_u[k, a, i] * rate_err[s, k, i]
             if closed:
                 u_out[s, k] = u
                 for i in range(3):       # the correction through the gyros: (E + Gamma) u
@@ -242,12 +239,18 @@ def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravi
                 for a in range(p_dyn):
                     for i in range(3):
                         xb[a] += b_u[k, a, i] * rate[i]
+            if has_gyro:                 # an additive rate error reaches beta through b_u
+                for a in range(p_dyn):
+                    for i in range(3):
+                        xb[a] += b_u[k, a, i] * gyro_err[s, k, i]
             x[:p_dyn] = xb
             for c in range(2):
                 acc = 0.0
                 for j in range(n):
                     acc += h[k, c, j] * x[j]
                 z[s, k, c] = acc + noise[s, k, c]
+                if has_acc:
+                    z[s, k, c] += accel_err[s, k, c]
             if closed:
                 _loop_update(z[s, k, 0], z[s, k, 1], integ, gains, gravity, step_s, u)
             if record[k + 1]:
@@ -263,7 +266,7 @@ def _record_mask(n_steps, record_steps):
 
 
 def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gravity=9.81,
-                    rate_error=None):
+                    accel_err=None, gyro_err=None):
     """Simulate the linear model itself as the truth (the control case).
 
     Parameters
@@ -279,9 +282,9 @@ def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gra
         measurements and its correction enters through ``disc.b_u`` and ``(E + Gamma)``.
     gravity : float
         The loop's tilt scale, m/s^2.
-    rate_error : ndarray, shape (S, N, 3), optional
-        Unmodeled platform rate error over each step, rad/s (:mod:`mcstudy.sim.processes`;
-        unmodeled accelerometer errors are added to ``noise``).
+    accel_err, gyro_err : ndarray, optional
+        Additive accelerometer errors (S, N, 2), m/s^2, and gyro rate errors over each
+        step (S, N, 3), rad/s (:mod:`mcstudy.sim.processes`).
 
     Returns
     -------
@@ -298,15 +301,19 @@ def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gra
     _linear_kernel(np.ascontiguousarray(disc.phi_dyn), np.ascontiguousarray(disc.h), params,
                    np.ascontiguousarray(noise, dtype=float), mask, z, beta,
                    np.ascontiguousarray(disc.b_u), gains, float(gravity), float(
-                       disc.times_s[1] - disc.times_s[0]), u, *_rate_arg(rate_error))
+                       disc.times_s[1] - disc.times_s[0]), u, _optional(accel_err, S, n, 2),
+                   _optional(gyro_err, S, n, 3))
     return TruthRecord(z=z, beta=beta, params=params, steps=steps, u=u if closed else None)
 
 
-def _rate_arg(rate_error):
-    """``(array, flag)`` of an optional rate error for the kernels."""
-    if rate_error is None:
-        return np.zeros((1, 1, 3)), False
-    return np.ascontiguousarray(rate_error, dtype=float), True
+def _optional(a, S, n, k):
+    """An optional additive error as a kernel argument: (S, N, k), or (0, 0, k) for none."""
+    if a is None:
+        return np.zeros((0, 0, k))
+    a = np.ascontiguousarray(a, dtype=float)
+    if a.shape != (S, n, k):
+        raise ValueError(f"additive error of shape {a.shape}, expected {(S, n, k)}")
+    return a
 
 
 # --- compiled nonlinear truth -------------------------------------------------------
@@ -425,7 +432,7 @@ def _loop_update(z0, z1, integ, gains, g, step_s, u):
 
 @numba.njit(cache=True)
 def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise, record,
-                  z, beta, gains, gravity, u_out, rate_err, has_rate):
+                  z, beta, gains, gravity, u_out, accel_err, gyro_err):
     n_steps = w_nodes.shape[0]
     tau, c1, c2, ci, rot, wq, fq, work, ig = step_workspace(step_s)
     fz = np.empty(3)
@@ -440,6 +447,7 @@ def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise
         gyro_matrix_into(p, ig)
         nu, rho = p[12:15], p[15:18]
         nu_k = nu.copy()
+        has_acc, has_gyro = accel_err.shape[0] > 0, gyro_err.shape[0] > 0
         exp_neg_into(p[0:3], ci)
         r = 0
         if record[0]:
@@ -448,9 +456,9 @@ def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise
         for k in range(n_steps):
             if closed:
                 u_out[s, k] = u
-            if has_rate:                 # unmodeled rate error over the step ([truth])
+            if has_gyro:                 # an additive rate error acts as a drift
                 for i in range(3):
-                    nu_k[i] = nu[i] + rate_err[s, k, i]
+                    nu_k[i] = nu[i] + gyro_err[s, k, i]
             attitude_step(ci, ig, nu_k, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq, fq,
                           work, u)
             g = g_steps[k + 1]
@@ -459,6 +467,9 @@ def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise
             z[s, k, 0] = ((1.0 + p[18]) * fz[0] + p[20]) + noise[s, k, 0] - f_y[k + 1, 0]
             z[s, k, 1] = (((1.0 + p[19]) * fz[1] + p[22] * fz[0]) + p[21]) + noise[s, k, 1] \
                 - f_y[k + 1, 1]
+            if has_acc:
+                z[s, k, 0] += accel_err[s, k, 0]
+                z[s, k, 1] += accel_err[s, k, 1]
             if closed:
                 _loop_update(z[s, k, 0], z[s, k, 1], integ, gains, gravity, step_s, u)
             if record[k + 1]:
@@ -468,7 +479,7 @@ def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise
 
 
 def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None,
-                       rate_error=None):
+                       accel_err=None, gyro_err=None):
     """Simulate the nonlinear truth for a batch of seeds (compiled).
 
     Each seed is integrated on its own by the same code, so a seed's result does not
@@ -486,9 +497,10 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None
     loop_gains : array_like, shape (3,), optional
         Closed-loop gains ``(k1, k2, c)`` (:meth:`mcstudy.loop.LoopConfig.gains`); None
         or zeros: open loop.
-    rate_error : ndarray, shape (S, N, 3), optional
-        Unmodeled platform rate error over each step, rad/s, added to the drift
-        (:mod:`mcstudy.sim.processes`; unmodeled accelerometer errors go into ``noise``).
+    accel_err : ndarray, shape (S, N, 2), optional
+        Additive accelerometer errors at t_1..t_N, m/s^2 (:mod:`mcstudy.sim.processes`).
+    gyro_err : ndarray, shape (S, N, 3), optional
+        Additive platform rate errors over each step, rad/s (act as a drift).
 
     Returns
     -------
@@ -504,5 +516,6 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None
     u = np.zeros((S, n, 3) if closed else (1, 1, 3))
     _truth_kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
                   inputs.step_s, params, np.ascontiguousarray(noise, dtype=float), mask, z, beta,
-                  gains, inputs.gravity, u, *_rate_arg(rate_error))
+                  gains, inputs.gravity, u, _optional(accel_err, S, n, 2),
+                  _optional(gyro_err, S, n, 3))
     return TruthRecord(z=z, beta=beta, params=params, steps=steps, u=u if closed else None)

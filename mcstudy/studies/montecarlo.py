@@ -88,10 +88,12 @@ _AUGMENTED = {}
 def _augmented(scenario, st):
     """The scenario's augmented filter (cached per process), or None."""
     key = (scenario.hash, tuple(st.steps))
-    if key not in _AUGMENTED:
-        _AUGMENTED.clear()
-        _AUGMENTED[key] = prepare_augmented(scenario, st.model, st.steps)
-    return _AUGMENTED[key]
+    if key in _AUGMENTED:                # (thread-safe: the value is returned, not looked up)
+        return _AUGMENTED[key]
+    value = prepare_augmented(scenario, st.model, st.steps)
+    _AUGMENTED.clear()
+    _AUGMENTED[key] = value
+    return value
 
 
 @dataclass(frozen=True)
@@ -110,17 +112,16 @@ def run_chunk(scenario, config, indices):
     n = m.phi_dyn.shape[0]
     params, noise = draw_batch(m.prior_sd, scenario.truth.noise_sd_m_per_s2(scenario.sensors), n,
                                config.master_seed, indices)
-    accel_err, rate_err = draw_truth_errors(scenario_processes(scenario), config.master_seed,
+    accel_err, gyro_err = draw_truth_errors(scenario_processes(scenario), config.master_seed,
                                             indices)             # [truth] processes, if any
-    if accel_err is not None:
-        noise = noise + accel_err
     gains = scenario.calibration.gains(scenario.site)
     if config.truth == "nonlinear":
         rec = simulate_nonlinear(st.inputs, params, noise, record_steps=st.steps,
-                                 loop_gains=gains, rate_error=rate_err)
+                                 loop_gains=gains, accel_err=accel_err, gyro_err=gyro_err)
     else:
         rec = simulate_linear(m.disc, params, noise, record_steps=st.steps, loop_gains=gains,
-                              gravity=scenario.site.gravity_m_per_s2, rate_error=rate_err)
+                              gravity=scenario.site.gravity_m_per_s2, accel_err=accel_err,
+                              gyro_err=gyro_err)
     x_true = rec.all_states() / m.prior_sd                      # (S, G, 23)
     out = {}
     aug = _augmented(scenario, st)       # [filter] consider/estimate: None when absent

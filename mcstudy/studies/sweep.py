@@ -85,6 +85,12 @@ def evaluate_point(scenario, seeds=None):
     """
     from mcstudy.model.program import model_attitude, tilt_rad
     ca = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
+    mis = None
+    if scenario.truth.differs(scenario.sensors) or scenario.filter.consider or \
+            scenario.filter.estimate:              # [truth]: the filter's claim and the truth
+        from mcstudy.estimation.suboptimal import analyze_mismatch
+        mis = analyze_mismatch(scenario, covariance=ca)
+        ca = mis.covariance
     fr, L_end = scenario_flight(scenario, covariance=ca)
     out = {"max_tilt_deg": float(np.degrees(ca.max_tilt_rad)), "duration_s": ca.duration_s,
            "ratios": {lbl: float(r) for lbl, r in zip(LAYOUT.labels, ca.ratio)},
@@ -93,6 +99,10 @@ def evaluate_point(scenario, seeds=None):
            "slewed_to_level": fr.slewed_to_level,
            "end_tilt_deg": float(np.degrees(tilt_rad(model_attitude(
                scenario.program, [scenario.program.duration_s]))[0]))}
+    if mis is not None:
+        out["mismatch"] = {"expected_anees": mis.expected_anees,
+                           "optimism": {lbl: float(v) for lbl, v in zip(LAYOUT.labels,
+                                                                         mis.optimism)}}
     if seeds:
         from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
         doc = summary_dict(run_montecarlo(scenario, replace(scenario.montecarlo, seeds=seeds)))
