@@ -21,6 +21,7 @@ from mcstudy.report.claims import claims_frame
 from mcstudy.report.figures import figure_specs, render_figures
 from mcstudy.report.files import write_legacy_files
 from mcstudy.report.html import (
+    SECTIONS,
     HtmlPage,
     claims_section,
     closed_loop_section,
@@ -40,7 +41,7 @@ from mcstudy.studies.settings import ReportSettings
 #: File name in ``data/`` of each step's document.
 DATA_NAMES = {"covariance": "analyze", "montecarlo": "montecarlo",
               "observability": "observability", "flight": "flight", "sweep": "sweep",
-              "closedloop": "closedloop"}
+              "closedloop": "closedloop", "robustness": "robustness"}
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,12 @@ def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | N
                    "this_run_s": dt, "computed_at": "-"})
     prov, times = provenance_frames(scenario, timing, study.cache_key, study.jobs)
     body.append(provenance_section(page, prov, times))
-    html_text = html_document(scenario, body)
+    nav = SECTIONS
+    if "robustness" in steps:                        # issue 15, after the provenance
+        from mcstudy.report.robustness import robustness_section
+        body.append(robustness_section(page, scenario, steps))
+        nav = SECTIONS + (("robustness", "Robustness"),)
+    html_text = html_document(scenario, body, nav)
     extra = {"settings": asdict(settings), "sweep_note": sweep_note,
              "provenance": dict(zip(prov["item"], prov["value"])), "steps": timing,
              "claims": claims.to_dict(orient="records")}

@@ -92,6 +92,19 @@ def fig_sweep(steps):
             for name, fig in sweep_figures(frame, sw.doc["axes"]).items()}
 
 
+def fig_robustness(steps):
+    from mcstudy.plotting.robustness import optimism_figure, payoff_curves_figure
+    rb = steps["robustness"]
+    out = {}
+    if len(rb.frames["payoff_curves"]):
+        out["robustness_payoff"] = payoff_curves_figure(
+            rb.frames["payoff_curves"], rb.doc["mismatch_free_flight_rms_km"],
+            rb.doc["payoff_factor"])
+    if len(rb.frames["optimism"]):
+        out["robustness_optimism"] = optimism_figure(rb.frames["optimism"])
+    return out
+
+
 def figure_specs(steps):
     """The report's figure specs ``(name, function)``; each function maps the steps to
     ``{figure name: matplotlib Figure or PNG bytes}``."""
@@ -102,6 +115,8 @@ def figure_specs(steps):
              ("flight_budget", fig_flight_budget), ("end_to_end", fig_end_to_end)]
     if "sweep" in steps:
         specs.append(("sweep", fig_sweep))
+    if "robustness" in steps:
+        specs.append(("robustness", fig_robustness))
     return specs
 
 

@@ -118,10 +118,10 @@ class HtmlPage:
                 "height": h}
 
 
-def html_document(scenario, sections):
-    """The HTML5 page around the rendered sections."""
+def html_document(scenario, sections, nav=SECTIONS):
+    """The HTML5 page around the rendered sections (``nav``: ``(id, title)`` pairs)."""
     return environment().get_template("report.html.j2").render(
-        name=scenario.name, version=__version__, nav=SECTIONS, sections=sections)
+        name=scenario.name, version=__version__, nav=nav, sections=sections)
 
 
 def summary_section(page, scenario, steps, claims, notes):

@@ -30,7 +30,8 @@ from mcstudy.studies.tables import (
 )
 
 CLOSED_LOOP_SEEDS = 100  #: seeds per scheme and prior case of the closed-loop comparison
-STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closedloop")
+STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closedloop",
+         "robustness")
 
 
 @dataclass
@@ -174,6 +175,13 @@ def step_closed_loop(scenario, settings, ctx, steps):
     return StepData(doc, {"ratios": ratios})
 
 
+def step_robustness(scenario, settings, ctx, steps):
+    """Tolerance to unmodeled instrument errors (``[report] robustness_seeds``)."""
+    from mcstudy.studies.robustness import robustness_study
+    doc, frames = robustness_study(scenario, settings.robustness_seeds, ctx.jobs)
+    return StepData(doc, frames)
+
+
 def run_step(name, func, cache, *args):
     """Load a step from the cache or compute and store it; times either way."""
     t0 = time.perf_counter()
@@ -209,6 +217,9 @@ def run_steps(scenario, settings, cache, ctx, grid, sweep_cached=False):
                                   grid)
     steps["closedloop"] = run_step("closedloop", step_closed_loop, cache, scenario, settings,
                                    ctx, steps)
+    if settings.robustness_seeds is not None:
+        steps["robustness"] = run_step("robustness", step_robustness, cache, scenario,
+                                       settings, ctx, steps)
     return steps
 
 
@@ -245,6 +256,7 @@ class Study:
     sweep_note: str = None
     jobs: int = 1
     cache_key: str = ""
+    robustness: StepData = None
 
     @property
     def steps(self):

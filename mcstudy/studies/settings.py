@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from mcstudy.config.scenario import ScenarioError
 
-REPORT_KEYS = ("sweep_tilt_deg", "sweep_segments", "flight_validate_draws")
+REPORT_KEYS = ("sweep_tilt_deg", "sweep_segments", "flight_validate_draws", "robustness_seeds")
 DEFAULT_TILTS_DEG = (5.0, 10.0, 20.0, 30.0, 45.0, 60.0)
 DEFAULT_MAX_SEGMENTS = 3
 DEFAULT_VALIDATE_DRAWS = 3
@@ -30,6 +30,9 @@ class ReportSettings:
         errors; default axes that cannot be built are left out with a note).
     notes : tuple of str
         Why a default part was left out.
+    robustness_seeds : int or None
+        Seeds of the Monte Carlo run confirming each tolerance limit of the robustness
+        section (0: no confirmation); None (the key absent): no robustness section.
     """
 
     tilts_deg: tuple = DEFAULT_TILTS_DEG
@@ -37,6 +40,7 @@ class ReportSettings:
     validate_draws: int = DEFAULT_VALIDATE_DRAWS
     user_sweep: bool = False
     notes: tuple = ()
+    robustness_seeds: int = None
 
 
 def _report_error(scenario, key, what):
@@ -106,8 +110,13 @@ def report_settings(scenario):
         raise _report_error(scenario, "flight_validate_draws",
                             f"expected a whole number >= 0, got {draws!r}")
     user = "sweep_tilt_deg" in table or "sweep_segments" in table
+    robust = table.get("robustness_seeds")
+    if robust is not None and (isinstance(robust, bool) or not isinstance(robust, int)
+                               or robust < 0):
+        raise _report_error(scenario, "robustness_seeds",
+                            f"expected a whole number >= 0, got {robust!r}")
     return ReportSettings(tuple(float(t) for t in tilts), tuple(int(c) for c in counts),
-                          int(draws), user, tuple(notes))
+                          int(draws), user, tuple(notes), robust)
 
 
 def plan_sweep(scenario, settings):

@@ -1,0 +1,48 @@
+"""The report's section "Robustness to unmodeled instrument errors" (issue 15): the
+tolerance table, the optimism of the sigmas per parameter at a stated level, the flight
+payoff against level per source, and ignore / consider / estimate side by side; the data
+come from :func:`mcstudy.studies.robustness.robustness_study`."""
+
+from mcstudy.report.html import _p, _ul, section
+
+
+def robustness_section(page, scenario, steps):
+    """The section as HTML (``steps["robustness"]`` from the pipeline)."""
+    rb = steps["robustness"]
+    doc, fr = rb.doc, rb.frames
+    lo, hi = doc["anees_band"]
+    est = doc["consistent_estimator"]
+    parts = [
+        _p("How reliable is the calibration when the instrument is not the filter's model? "
+           "Each source of the [truth] section is switched on alone (its shape parameters "
+           "from the scenario or the defaults) and its level raised until (a) the expected "
+           f"ANEES of {est}, trace(P_filter^-1 P_true) from the suboptimal-filter covariance "
+           f"analysis, leaves the 95% band [{lo:.2f}, {hi:.2f}] of {doc['seeds']} seeds "
+           "(consistency limit: the level a Monte Carlo of that size starts to detect), and "
+           f"(b) the calibrated flight RMS at the end exceeds {doc['payoff_factor']:g} times "
+           f"its mismatch-free {doc['mismatch_free_flight_rms_km']:.3g} km (payoff limit). "
+           "The same payoff limits are given for a filter that considers the source "
+           "(Schmidt-Kalman) and one that estimates it (augmented states); those filters' "
+           "sigmas are honest at every level. 'none found' / empty: no limit within eight "
+           "decades (ignore) or four (consider, estimate) of the search start."),
+        _ul(doc["sentences"]),
+        page.table("robustness_tolerance", fr["tolerance"],
+                   "Tolerance per source: consistency limit (with the level as a fraction of "
+                   "the prior of the constant it resembles, see mcstudy.studies.robustness), "
+                   "payoff limits when ignored, considered and estimated, and the Monte Carlo "
+                   "run at the consistency limit (ANEES against the predicted one, 99.9% "
+                   "interval)", digits=3),
+        page.figure("robustness_payoff", "Calibrated flight RMS against the level of each "
+                                         "source, for the filter that ignores, considers "
+                                         "and estimates it."),
+        page.table("robustness_roles", fr["roles"],
+                   "Ignore / consider / estimate side by side at each source's payoff limit "
+                   "(of the ignoring filter): expected ANEES, largest optimism, flight RMS",
+                   digits=3),
+        page.figure("robustness_optimism", "Optimism (true sd / claimed sd) per parameter "
+                                           "of the ignoring filter at each source's payoff "
+                                           "limit."),
+    ]
+    page.tables["robustness_optimism"] = fr["optimism"]
+    page.tables["robustness_payoff_curves"] = fr["payoff_curves"]
+    return section("robustness", "8. Robustness to unmodeled instrument errors", parts)

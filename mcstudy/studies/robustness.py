@@ -1,0 +1,153 @@
+"""Robustness to unmodeled instrument errors: the data of the report's section (the
+tolerance table, optimism per parameter at a stated level, flight payoff against level,
+ignore / consider / estimate side by side), from :mod:`mcstudy.studies.tolerance`.
+
+To rank sources given in different units, each level is expressed as the error it
+produces, at the end of the program, in the unit of the constant the filter does model
+for it, over that constant's prior sigma (our choice, stated in the report):
+
+- accelerometer-like: the bias change (instability sd, random-walk sd ``c sqrt(T)``,
+  trend ``r T``), ``k g^2`` for the quadratic scale factor, and the base tilt or sway
+  times ``g``, over the accelerometer bias prior (``accel_bias_mgal``);
+- gyro-like: the drift (instability sd, rate random walk ``c sqrt(T)``, angle random
+  walk ``c / sqrt(T)``, the mean drift it amounts to over ``T``) over the gyro drift
+  prior (``gyro_drift_deg_per_h``);
+- the noise level: its excess over the ``[sensors]`` level, as a fraction.
+
+``T`` is the program's duration. The least tolerated source is the one whose
+consistency limit is the smallest such fraction.
+"""
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from mcstudy.config.mismatch import SOURCES, FilterConfig
+from mcstudy.estimation.suboptimal import analyze_mismatch
+from mcstudy.model.errormodel import DF, LAYOUT, NU
+from mcstudy.studies.tolerance import shapes_only, tolerance
+
+CURVE_POINTS = 9  #: levels of the payoff curves: 0 .. 2 x the ignoring filter's limit
+
+
+def prior_fraction(scenario, key, level):
+    """A source level as a fraction of the prior of the constant it resembles (module)."""
+    if level is None:
+        return None
+    T = scenario.program.duration_s
+    si = level * SOURCES[key][1]
+    sd = scenario.prior.sd_si
+    g = scenario.site.gravity_m_per_s2
+    df, nu = sd[DF][0], sd[NU][0]
+    return float({
+        "accel_noise_mgal_per_rthz": lambda: level / (
+            scenario.sensors.accel_noise_m_per_s2_per_rthz / SOURCES[key][1]) - 1.0,
+        "accel_bias_instability_mgal": lambda: si / df,
+        "accel_bias_random_walk_mgal_per_rth": lambda: si * math.sqrt(T) / df,
+        "accel_bias_trend_mgal_per_h": lambda: si * T / df,
+        "accel_scale_nonlinearity_per_g": lambda: si * g * g / df,
+        "gyro_drift_instability_deg_per_h": lambda: si / nu,
+        "gyro_rate_random_walk_deg_per_h_per_rth": lambda: si * math.sqrt(T) / nu,
+        "gyro_angle_random_walk_deg_per_rth": lambda: si / math.sqrt(T) / nu,
+        "base_tilt_random_walk_arcsec_per_rth": lambda: si * math.sqrt(T) * g / df,
+        "base_sway_arcsec": lambda: si * g / df,
+    }[key]())
+
+
+def _role_result(clean, key, role, level, model=None):
+    filt = FilterConfig() if role == "ignore" else FilterConfig(**{role: (key,)})
+    return analyze_mismatch(clean, truth=clean.truth.with_level(key, level), filt=filt,
+                            model=model)
+
+
+def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None):
+    """The section's document and tables.
+
+    Returns
+    -------
+    doc : dict
+        :meth:`ToleranceResult.to_dict` plus ``least_tolerated`` and ``sentences``.
+    frames : dict of pandas.DataFrame
+        ``tolerance``, ``optimism``, ``payoff_curves``, ``roles``.
+    """
+    from dataclasses import replace
+
+    from mcstudy.estimation.covariance import analyze, normalized_model
+    from mcstudy.studies.tolerance import _Flight
+    tol = tolerance(scenario, sources, confirm_seeds=confirm_seeds, jobs=jobs)
+    doc = tol.to_dict()
+    clean = replace(scenario, truth=shapes_only(scenario.truth), filter=FilterConfig())
+    cov = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
+    model = normalized_model(scenario.site, scenario.sensors, scenario.prior, scenario.program)
+    flight = _Flight(clean, cov)
+    rows, opt, curves, roles = [], [], [], []
+    est = tol.estimator
+    for s in tol.sources:
+        lim = (s.consistency_limit.get(est) or {}).get("level") if est else None
+        m = s.confirmed_by_montecarlo
+        rows.append({"source": s.key, "unit": s.unit, "consistency_limit": lim,
+                     "limit_over_prior": prior_fraction(scenario, s.key, lim),
+                     "payoff_limit": s.payoff_limit,
+                     "considered_payoff_limit": s.considered and s.considered["payoff_limit"],
+                     "estimated_payoff_limit": s.estimated and s.estimated["payoff_limit"],
+                     "mc_seeds": m and m["seeds"], "mc_anees": m and m["anees"],
+                     "mc_predicted_anees": m and m["predicted_anees"],
+                     "mc_agrees": m and m["agrees"]})
+        if s.key == "accel_noise_mgal_per_rthz" or s.payoff_limit is None:
+            continue
+        level = s.payoff_limit
+        for role in ("ignore", "consider", "estimate"):
+            r = _role_result(clean, s.key, role, level, model)
+            roles.append({"source": s.key, "level": level, "unit": s.unit, "filter": role,
+                          "expected_anees": r.expected_anees,
+                          "max_optimism": float(np.max(r.optimism)),
+                          "flight_rms_km": flight.rms_m(r.p_true) / 1000.0})
+            if role == "ignore":
+                opt += [{"source": s.key, "level": level, "label": lab, "optimism": float(o)}
+                        for lab, o in zip(LAYOUT.labels, r.optimism)]
+        for role in ("ignore", "consider", "estimate"):
+            for v in np.linspace(0.0, 2.0 * level, CURVE_POINTS):
+                r = _role_result(clean, s.key, role, float(v), model)
+                curves.append({"source": s.key, "unit": s.unit, "filter": role,
+                               "level": float(v),
+                               "flight_rms_km": flight.rms_m(r.p_true) / 1000.0})
+    table = pd.DataFrame(rows)
+    doc["least_tolerated"], doc["sentences"] = _least_tolerated(scenario, table, doc)
+    return doc, {"tolerance": table, "optimism": pd.DataFrame(opt),
+                 "payoff_curves": pd.DataFrame(curves), "roles": pd.DataFrame(roles)}
+
+
+def _least_tolerated(scenario, table, doc):
+    """The least tolerated source and one sentence per finding."""
+    t = table[table["source"] != "accel_noise_mgal_per_rthz"].dropna(
+        subset=["limit_over_prior"]).sort_values("limit_over_prior")
+    sentences = []
+    least = None
+    if len(t):
+        a = t.iloc[0]
+        nxt = t.iloc[1] if len(t) > 1 else None
+        least = {"source": a["source"], "consistency_limit": float(a["consistency_limit"]),
+                 "unit": a["unit"], "limit_over_prior": float(a["limit_over_prior"]),
+                 "next": None if nxt is None else nxt["source"],
+                 "factor_to_next": None if nxt is None else float(
+                     nxt["limit_over_prior"] / a["limit_over_prior"])}
+        sentences.append(
+            f"{scenario.name} tolerates {a['source']} least: its sigmas stay honest only up "
+            f"to {a['consistency_limit']:.3g} {a['unit']} ({100 * a['limit_over_prior']:.2g}% "
+            f"of the prior of the constant it resembles)"
+            + (f", {least['factor_to_next']:.3g} times less than the next least tolerated "
+               f"source, {nxt['source']}." if nxt is not None else "."))
+        p = t.sort_values("payoff_limit").iloc[0]
+        sentences.append(
+            f"Its flight payoff is lost first to {p['source']}: at {p['payoff_limit']:.3g} "
+            f"{p['unit']} the calibrated flight RMS reaches {doc['payoff_factor']:g} times "
+            f"its mismatch-free {doc['mismatch_free_flight_rms_km']:.3g} km.")
+    n = table[table["source"] == "accel_noise_mgal_per_rthz"]
+    if len(n) and n.iloc[0]["consistency_limit"] is not None and not pd.isna(
+            n.iloc[0]["consistency_limit"]):
+        sentences.append(
+            f"The white noise may exceed the assumed level by "
+            f"{100 * n.iloc[0]['limit_over_prior']:.2g}% before the Monte Carlo of "
+            f"{doc['seeds']} seeds can tell.")
+    return least, sentences
