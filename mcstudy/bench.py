@@ -155,12 +155,64 @@ def bench_report(scenario, jobs=2):
     return {"cold_s": walls["cold"], "warm_s": walls["warm"]}
 
 
+ALL_SOURCES = {"accel_bias_instability_mgal": 1.0, "accel_bias_random_walk_mgal_per_rth": 1.0,
+               "accel_bias_trend_mgal_per_h": 1.0, "accel_scale_nonlinearity_per_g": 1e-6,
+               "gyro_drift_instability_deg_per_h": 1e-3,
+               "gyro_rate_random_walk_deg_per_h_per_rth": 1e-3,
+               "gyro_angle_random_walk_deg_per_rth": 1e-4,
+               "base_tilt_random_walk_arcsec_per_rth": 1.0, "base_sway_arcsec": 1.0}
+
+
+def _with_sources(scenario, sources):
+    from dataclasses import replace
+    truth = scenario.truth
+    for k, v in sources.items():
+        truth = truth.with_level(k, v)
+    return replace(scenario, truth=truth)
+
+
+def bench_mismatch(scenario, repeats=3, seeds=1000, jobs=2):
+    """Issue 15: the suboptimal-filter analysis against the plain covariance analysis
+    (one ignored Gauss-Markov bias), and a linear-truth Monte Carlo with every source on
+    against one without."""
+    from dataclasses import replace
+
+    from mcstudy.estimation.suboptimal import analyze_mismatch
+    from mcstudy.studies.montecarlo import run_montecarlo
+    one = _with_sources(scenario, {"accel_bias_instability_mgal": 1.0})
+    analyze_mismatch(one)                                      # compile / load
+    t_plain = best_of(lambda: analyze(scenario.site, scenario.sensors, scenario.prior,
+                                      scenario.program), repeats)
+    t_sub = best_of(lambda: analyze_mismatch(one), repeats)
+    print(f"suboptimal-filter analysis, {scenario.name}:")
+    print(f"  plain covariance analysis           {t_plain * 1e3:8.1f} ms")
+    print(f"  with one ignored source             {t_sub * 1e3:8.1f} ms")
+    print(f"  ratio                               {t_sub / t_plain:8.2f} x   (target <= 2)")
+    every = _with_sources(scenario, ALL_SOURCES)
+    cfg = replace(scenario.montecarlo, seeds=seeds, truth="linear", estimators=("linear",))
+    run_montecarlo(every, replace(cfg, seeds=4, chunk_size=2))  # compile / load
+    walls = {}
+    for name, sc in (("without", scenario), ("every source", every)):
+        t0 = time.perf_counter()
+        run_montecarlo(sc, cfg, jobs=jobs)
+        walls[name] = time.perf_counter() - t0
+    r = walls["every source"] / walls["without"]
+    print(f"linear-truth Monte Carlo, {seeds} seeds, linear filter, {jobs} workers:")
+    print(f"  without [truth]                     {walls['without']:8.1f} s")
+    print(f"  every source on                     {walls['every source']:8.1f} s")
+    print(f"  ratio                               {r:8.2f} x   (target <= 1.5)")
+    return {"plain_s": t_plain, "suboptimal_s": t_sub, "analysis_ratio": t_sub / t_plain,
+            "mc_without_s": walls["without"], "mc_every_s": walls["every source"],
+            "mc_ratio": r}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m mcstudy.bench", description=__doc__)
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--seeds", type=int, default=1000)
-    parser.add_argument("--only", choices=("covariance", "montecarlo", "sweep", "report"))
+    parser.add_argument("--only", choices=("covariance", "montecarlo", "sweep", "report",
+                                           "mismatch"))
     args = parser.parse_args(argv)
     scenario = load_scenario(args.scenario)
     if args.only in (None, "covariance"):
@@ -171,6 +223,8 @@ def main(argv=None):
         bench_sweep(scenario)
     if args.only in (None, "report"):
         bench_report(scenario)
+    if args.only in (None, "mismatch"):
+        bench_mismatch(scenario, seeds=args.seeds)
 
 
 if __name__ == "__main__":

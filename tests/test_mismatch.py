@@ -264,3 +264,61 @@ def test_tolerance_json(tmp_path):
         noise["consistency_limit"]["iterated"]["level"]
     bad = _run_cli(tmp_path, SMALL, "tolerance", "--sources", "nope")
     assert bad.returncode == 2 and "unknown source 'nope'" in bad.stderr
+
+
+def test_robustness_section_renders():
+    """The report section's data on the short program (two sources, no Monte Carlo) and
+    its HTML: the tables, the least-tolerated sentence."""
+    from mcstudy.report.html import HtmlPage
+    from mcstudy.report.robustness import robustness_section
+    from mcstudy.studies.pipeline import StepData
+    from mcstudy.studies.robustness import robustness_study
+    sc = scenario()
+    doc, frames = robustness_study(sc, confirm_seeds=0, sources=[
+        "accel_bias_instability_mgal", "gyro_drift_instability_deg_per_h"])
+    t = frames["tolerance"]
+    assert list(t["source"]) == ["accel_bias_instability_mgal",
+                                 "gyro_drift_instability_deg_per_h"]
+    assert doc["least_tolerated"]["source"] in set(t["source"])
+    assert "tolerates" in doc["sentences"][0]
+    roles = frames["roles"]
+    assert set(roles["filter"]) == {"ignore", "consider", "estimate"}
+    ign = roles[roles["filter"] == "ignore"]
+    np.testing.assert_allclose(ign["flight_rms_km"], 2 * doc["mismatch_free_flight_rms_km"],
+                               rtol=1e-6)
+    html = robustness_section(HtmlPage({}), sc, {"robustness": StepData(doc, frames)})
+    assert "Robustness to unmodeled instrument errors" in html
+    assert "accel_bias_instability_mgal" in html
+
+
+def test_sweep_sets_a_truth_level(tmp_path):
+    """sweep --set truth.KEY=...: the calibrated flight grows with the level and each
+    point reports its expected ANEES; level 0 is the mismatch-free point."""
+    r = _run_cli(tmp_path, SMALL, "sweep", "--set",
+                 "truth.accel_bias_instability_mgal=0,5", "--json", "--quiet", "--out",
+                 str(tmp_path / "sw"))
+    assert r.returncode == 0, r.stderr
+    pts = json.loads(r.stdout)["points"]
+    assert "mismatch" not in pts[0] and pts[1]["mismatch"]["expected_anees"] > 30
+    assert pts[1]["flight_km"]["calibrated"] > pts[0]["flight_km"]["calibrated"]
+
+
+def test_closed_loop_takes_truth():
+    """A closed-loop scenario runs with [truth] processes (both truths), and refuses
+    [filter] consider/estimate with a one-line error."""
+    from dataclasses import replace
+
+    from mcstudy.config.scenario import ScenarioError
+    cl = "\n[calibration]\nscheme = \"closed-loop\"\n"
+    sc = scenario(cl + "[truth]\ngyro_drift_instability_deg_per_h = 0.01\n"
+                  "accel_bias_instability_mgal = 5.0\n")
+    base = scenario(cl)
+    for truth in ("nonlinear", "linear"):
+        cfg = replace(sc.montecarlo, truth=truth, estimators=("linear",))
+        a, b = run_chunk(sc, cfg, np.arange(2)), run_chunk(base, cfg, np.arange(2))
+        ea, eb = a.per_estimator["linear"]["err"], b.per_estimator["linear"]["err"]
+        assert np.all(np.isfinite(ea)) and not np.allclose(ea, eb)
+    bad = scenario(cl + "[truth]\naccel_bias_instability_mgal = 5.0\n"
+                   "[filter]\nestimate = [\"accel_bias_instability_mgal\"]\n")
+    with pytest.raises(ScenarioError, match="closed-loop"):
+        run_chunk(bad, replace(bad.montecarlo, estimators=("linear",)), np.arange(1))
