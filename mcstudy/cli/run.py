@@ -86,14 +86,32 @@ def cmd_run(args):
     write_montecarlo(result, out, flight)
     shutil.rmtree(partial, ignore_errors=True)
     doc = summary_dict(result, flight)
+    _add_mismatch(doc, scenario)
     if args.json:
         print(json.dumps(doc))
         return 0
     print(f"scenario {scenario.name}: {cfg.seeds} seeds, master seed {cfg.master_seed}, "
           f"{cfg.truth} truth, {result.wall_time_s:.1f} s; results in {out}/")
+    if "mismatch" in doc:
+        m = doc["mismatch"]
+        print(f"truth differs from the filter's model ({', '.join(m['truth'])}); expected "
+              f"ANEES from the suboptimal-filter covariance analysis {m['expected_anees']:.4g}")
     for line in verdict_lines(doc):
         print(line)
     return 0
+
+
+def _add_mismatch(doc, scenario):
+    """``mismatch`` (issue 15) when the truth differs from the filter's model: the
+    ``[truth]`` and ``[filter]`` settings and the expected ANEES of the analysis."""
+    sc = scenario
+    if not (sc.truth.differs(sc.sensors) or sc.filter.consider or sc.filter.estimate):
+        return doc
+    from mcstudy.estimation.suboptimal import analyze_mismatch
+    doc["mismatch"] = {"truth": sc.truth.to_dict(), "consider": list(sc.filter.consider),
+                       "estimate": list(sc.filter.estimate),
+                       "expected_anees": analyze_mismatch(sc).expected_anees}
+    return doc
 
 
 def verdict_lines(doc):
