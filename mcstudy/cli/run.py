@@ -94,7 +94,8 @@ def cmd_run(args):
           f"{cfg.truth} truth, {result.wall_time_s:.1f} s; results in {out}/")
     if "mismatch" in doc:
         m = doc["mismatch"]
-        print(f"truth differs from the filter's model ({', '.join(m['truth'])}); expected "
+        on = [k for k in m["truth"] if k in m["active"]] or ["noise level"]
+        print(f"truth differs from the filter's model ({', '.join(on)}); expected "
               f"ANEES from the suboptimal-filter covariance analysis {m['expected_anees']:.4g}")
     for line in verdict_lines(doc):
         print(line)
@@ -108,7 +109,8 @@ def _add_mismatch(doc, scenario):
     if not (sc.truth.differs(sc.sensors) or sc.filter.consider or sc.filter.estimate):
         return doc
     from mcstudy.estimation.suboptimal import analyze_mismatch
-    doc["mismatch"] = {"truth": sc.truth.to_dict(), "consider": list(sc.filter.consider),
+    doc["mismatch"] = {"truth": sc.truth.to_dict(), "active": list(sc.truth.active_processes),
+                       "consider": list(sc.filter.consider),
                        "estimate": list(sc.filter.estimate),
                        "expected_anees": analyze_mismatch(sc).expected_anees}
     return doc
