@@ -208,15 +208,51 @@ def truth_errors(model, states):
     return accel, rate
 
 
+def _source_draw(model, idx, master_seed, i, src):
+    """States ``s_0..s_N`` of one source of one seed, shape (N + 1, n) (one row for a
+    per-seed constant: it is the same at every step)."""
+    n_t = model.d.shape[0] + 1
+    a, q, p0 = model.a[idx[0]], model.q[idx[0]], model.p0[idx[0]]
+    g = process_generator(master_seed, i, src)
+    if q == 0.0:
+        return np.sqrt(p0) * g.standard_normal((1, len(idx)))
+    w = g.standard_normal((n_t, len(idx)))
+    x = w * np.sqrt(q)
+    x[0] = w[0] * np.sqrt(p0)
+    return lfilter([1.0], [1.0, -a], x, axis=0)
+
+
 def draw_truth_errors(model, master_seed, indices):
-    """:func:`truth_errors` of the seeds ``indices``; ``(None, None)`` without processes,
-    and None for a kind (accelerometer or rate) no active process has."""
+    """The additive accelerometer error at t_1..t_N (S, N, 2), m/s^2, and the platform
+    rate error over steps 1..N (S, N, 3), rad/s, of the seeds ``indices`` (the same as
+    :func:`truth_errors` of :func:`draw_states`, accumulated source by source without
+    keeping the states); ``(None, None)`` without processes, and None for a kind
+    (accelerometer or rate) no active process has."""
     if model.n == 0:
         return None, None
-    accel, rate = truth_errors(model, draw_states(model, master_seed, indices))
+    n = model.d.shape[0]
     has_rate = bool(np.any(model.rate_axis >= 0))
     has_accel = bool(np.any(model.d))
-    return (accel if has_accel else None), (rate if has_rate else None)
+    accel = np.zeros((len(indices), n, 2)) if has_accel else None
+    rate = np.zeros((len(indices), n, 3)) if has_rate else None
+    for src in model.sources:
+        idx = model.indices((src,))
+        d = model.d[:, :, idx]
+        axes = model.rate_axis[idx]
+        identity = bool(np.all(d[:, :, :2] == np.eye(2)[None])) if len(idx) == 2 else False
+        for r, i in enumerate(indices):
+            x = _source_draw(model, idx, master_seed, i, src)
+            if has_accel and np.any(d):
+                if x.shape[0] == 1:
+                    accel[r] += d @ x[0]
+                elif identity:
+                    accel[r] += x[1:]
+                else:
+                    accel[r] += np.einsum("kcj,kj->kc", d, x[1:])
+            for j, ax in enumerate(axes):
+                if ax >= 0:
+                    rate[r, :, ax] += x[:-1, j] if x.shape[0] > 1 else x[0, j]
+    return accel, rate
 
 
 _MODELS = {}
