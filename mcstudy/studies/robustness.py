@@ -15,7 +15,8 @@ for it, over that constant's prior sigma (our choice, stated in the report):
 - the noise level: its excess over the ``[sensors]`` level, as a fraction.
 
 ``T`` is the program's duration. The least tolerated source is the one whose
-consistency limit is the smallest such fraction.
+consistency limit is the smallest such fraction (and the payoff is lost first to the one
+whose payoff limit is).
 """
 
 import math
@@ -89,6 +90,7 @@ def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None):
         rows.append({"source": s.key, "unit": s.unit, "consistency_limit": lim,
                      "limit_over_prior": prior_fraction(scenario, s.key, lim),
                      "payoff_limit": s.payoff_limit,
+                     "payoff_over_prior": prior_fraction(scenario, s.key, s.payoff_limit),
                      "considered_payoff_limit": s.considered and s.considered["payoff_limit"],
                      "estimated_payoff_limit": s.estimated and s.estimated["payoff_limit"],
                      "mc_seeds": m and m["seeds"], "mc_anees": m and m["anees"],
@@ -138,11 +140,15 @@ def _least_tolerated(scenario, table, doc):
             f"of the prior of the constant it resembles)"
             + (f", {least['factor_to_next']:.3g} times less than the next least tolerated "
                f"source, {nxt['source']}." if nxt is not None else "."))
-        p = t.sort_values("payoff_limit").iloc[0]
-        sentences.append(
-            f"Its flight payoff is lost first to {p['source']}: at {p['payoff_limit']:.3g} "
-            f"{p['unit']} the calibrated flight RMS reaches {doc['payoff_factor']:g} times "
-            f"its mismatch-free {doc['mismatch_free_flight_rms_km']:.3g} km.")
+        pay = t.dropna(subset=["payoff_over_prior"]).sort_values("payoff_over_prior")
+        if len(pay):
+            p = pay.iloc[0]
+            sentences.append(
+                f"Its flight payoff is lost first to {p['source']}: at "
+                f"{p['payoff_limit']:.3g} {p['unit']} "
+                f"({100 * p['payoff_over_prior']:.2g}% of the same prior) the calibrated "
+                f"flight RMS reaches {doc['payoff_factor']:g} times its mismatch-free "
+                f"{doc['mismatch_free_flight_rms_km']:.3g} km.")
     n = table[table["source"] == "accel_noise_mgal_per_rthz"]
     if len(n) and n.iloc[0]["consistency_limit"] is not None and not pd.isna(
             n.iloc[0]["consistency_limit"]):
