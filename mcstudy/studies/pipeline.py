@@ -178,7 +178,8 @@ def step_closed_loop(scenario, settings, ctx, steps):
 def step_robustness(scenario, settings, ctx, steps):
     """Tolerance to unmodeled instrument errors (``[report] robustness_seeds``)."""
     from mcstudy.studies.robustness import robustness_study
-    doc, frames = robustness_study(scenario, settings.robustness_seeds, ctx.jobs)
+    from mcstudy.studies.settings import robustness_seeds
+    doc, frames = robustness_study(scenario, robustness_seeds(scenario), ctx.jobs)
     return StepData(doc, frames)
 
 
@@ -217,7 +218,8 @@ def run_steps(scenario, settings, cache, ctx, grid, sweep_cached=False):
                                   grid)
     steps["closedloop"] = run_step("closedloop", step_closed_loop, cache, scenario, settings,
                                    ctx, steps)
-    if settings.robustness_seeds is not None:
+    from mcstudy.studies.settings import robustness_seeds
+    if robustness_seeds(scenario) is not None:
         steps["robustness"] = run_step("robustness", step_robustness, cache, scenario,
                                        settings, ctx, steps)
     return steps

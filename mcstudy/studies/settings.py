@@ -30,9 +30,6 @@ class ReportSettings:
         errors; default axes that cannot be built are left out with a note).
     notes : tuple of str
         Why a default part was left out.
-    robustness_seeds : int or None
-        Seeds of the Monte Carlo run confirming each tolerance limit of the robustness
-        section (0: no confirmation); None (the key absent): no robustness section.
     """
 
     tilts_deg: tuple = DEFAULT_TILTS_DEG
@@ -40,7 +37,6 @@ class ReportSettings:
     validate_draws: int = DEFAULT_VALIDATE_DRAWS
     user_sweep: bool = False
     notes: tuple = ()
-    robustness_seeds: int = None
 
 
 def _report_error(scenario, key, what):
@@ -110,13 +106,27 @@ def report_settings(scenario):
         raise _report_error(scenario, "flight_validate_draws",
                             f"expected a whole number >= 0, got {draws!r}")
     user = "sweep_tilt_deg" in table or "sweep_segments" in table
-    robust = table.get("robustness_seeds")
+    robustness_seeds(scenario)
+    return ReportSettings(tuple(float(t) for t in tilts), tuple(int(c) for c in counts),
+                          int(draws), user, tuple(notes))
+
+
+def robustness_seeds(scenario):
+    """``[report] robustness_seeds``: seeds of the Monte Carlo run confirming each
+    tolerance limit of the robustness section (0: no confirmation), or None (the key
+    absent): no robustness section (issue 15).
+
+    Raises
+    ------
+    ScenarioError
+        When it is not a whole number >= 0.
+    """
+    robust = scenario.sections.get("report", {}).get("robustness_seeds")
     if robust is not None and (isinstance(robust, bool) or not isinstance(robust, int)
                                or robust < 0):
         raise _report_error(scenario, "robustness_seeds",
                             f"expected a whole number >= 0, got {robust!r}")
-    return ReportSettings(tuple(float(t) for t in tilts), tuple(int(c) for c in counts),
-                          int(draws), user, tuple(notes), robust)
+    return robust
 
 
 def plan_sweep(scenario, settings):
