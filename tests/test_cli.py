@@ -104,7 +104,9 @@ def test_analyze_json_parameters(paper_json):
     assert [p["label"] for p in params] == list(LAYOUT.labels)
     assert [p["unit"] for p in params] == list(LAYOUT.units)
     for p, prior in zip(params, PAPER_PRIOR):
-        assert set(p) == {"label", "unit", "prior_sd", "posterior_sd", "ratio"}
+        assert set(p) == {"label", "unit", "prior_sd", "posterior_sd", "ratio", "true_sd",
+                          "optimism"}              # true_sd, optimism: issue 15
+        assert p["true_sd"] == p["posterior_sd"] and p["optimism"] == 1.0
         assert p["prior_sd"] == pytest.approx(prior, rel=1e-12), p
         assert p["ratio"] == pytest.approx(p["posterior_sd"] / p["prior_sd"], rel=1e-12), p
         assert 0.0 < p["ratio"] <= 1.0, p

@@ -322,3 +322,10 @@ def test_closed_loop_takes_truth():
                    "[filter]\nestimate = [\"accel_bias_instability_mgal\"]\n")
     with pytest.raises(ScenarioError, match="closed-loop"):
         run_chunk(bad, replace(bad.montecarlo, estimators=("linear",)), np.arange(1))
+
+
+def test_report_robustness_seeds_must_be_a_count(tmp_path):
+    r = _run_cli(tmp_path, SMALL + "\n[report]\nrobustness_seeds = -3\n", "report",
+                 "--out", str(tmp_path / "rep"))
+    assert r.returncode == 2 and "[report] robustness_seeds:" in r.stderr
+    assert not (tmp_path / "rep").exists()

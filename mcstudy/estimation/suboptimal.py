@@ -266,7 +266,10 @@ class MismatchResult:
 
     @property
     def expected_anees(self):
-        """Expected NEES of the 23 parameters, ``trace(P_filter^-1 P_true)``."""
+        """Expected NEES of the 23 parameters, ``trace(P_filter^-1 P_true)`` (exactly 23
+        when the truth is the filter's model)."""
+        if self.p_true is self.covariance.p_final:
+            return float(N)
         return expected_nees(self.covariance.p_final, self.p_true, self.covariance.prior_sd)
 
 
