@@ -329,3 +329,30 @@ def test_report_robustness_seeds_must_be_a_count(tmp_path):
                  "--out", str(tmp_path / "rep"))
     assert r.returncode == 2 and "[report] robustness_seeds:" in r.stderr
     assert not (tmp_path / "rep").exists()
+
+
+def test_process_streams_are_their_own():
+    """Each source draws from its own stream: switching another source on leaves its
+    draws alone; the accumulated errors equal the reference (states, then maps)."""
+    from mcstudy.sim.processes import (
+        draw_states,
+        draw_truth_errors,
+        process_model,
+        truth_errors,
+    )
+    sc = scenario()
+    one = sc.truth.with_level("accel_bias_instability_mgal", 3.0)
+    two = one.with_level("base_sway_arcsec", 2.0).with_level(
+        "gyro_angle_random_walk_deg_per_rth", 1e-3)
+    m1, m2 = (process_model(t, sc.site, sc.program, 1.0) for t in (one, two))
+    s1, s2 = draw_states(m1, 7, [0, 5]), draw_states(m2, 7, [0, 5])
+    assert np.array_equal(s1, s2[:, :, m2.indices(("accel_bias_instability_mgal",))])
+    for m, s in ((m1, s1), (m2, s2)):
+        a, r = draw_truth_errors(m, 7, [0, 5])
+        a_ref, r_ref = truth_errors(m, s)
+        np.testing.assert_allclose(a, a_ref, rtol=1e-12, atol=1e-20)
+        if r is not None:
+            np.testing.assert_allclose(r, r_ref, rtol=1e-12, atol=1e-20)
+    # the Gauss-Markov bias starts from its stationary distribution, sd 3 mGal
+    big = draw_states(m1, 7, range(400))[:, 0]
+    assert np.std(big) == pytest.approx(3e-5, rel=0.15)

@@ -22,7 +22,7 @@ Our choices (the paper is silent on all of this):
 """
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 from mcstudy import units
 
@@ -184,11 +184,3 @@ class FilterConfig:
         """``"consider"``, ``"estimate"`` or ``"ignore"``."""
         return "consider" if key in self.consider else (
             "estimate" if key in self.estimate else "ignore")
-
-
-def default_truth():
-    return TruthConfig()
-
-
-def truth_field_names():
-    return tuple(f.name for f in fields(TruthConfig))
