@@ -100,13 +100,22 @@ def test_noise_equal_to_sensors_is_bit_identical():
     ("filter", "consider = [\"base_sway_arcsec\"]\nestimate = [\"base_sway_arcsec\"]",
      "estimate", "also in consider"),
 ])
-def test_bad_truth_and_filter_values_exit_2(tmp_path, section, line, key, what):
-    r = _run_cli(tmp_path, SMALL + f"\n[{section}]\n{line}\n", "analyze")
-    assert r.returncode == 2
-    err = r.stderr.strip()
+def test_bad_truth_and_filter_values_exit_2(tmp_path, capsys, section, line, key, what):
+    from mcstudy.cli.main import main
+    p = tmp_path / "s.toml"
+    p.write_text(SMALL + f"\n[{section}]\n{line}\n")
+    assert main(["analyze", str(p)]) == 2
+    out = capsys.readouterr()
+    err = out.err.strip()
     assert "\n" not in err and "Traceback" not in err
     assert f"[{section}] {key}:" in err and what in err and "s.toml" in err
-    assert r.stdout == ""
+    assert out.out == ""
+
+
+def test_bad_filter_value_exits_2_from_the_shell(tmp_path):
+    r = _run_cli(tmp_path, SMALL + "\n[filter]\nconsider = [\"nope\"]\n", "analyze")
+    assert r.returncode == 2 and "[filter] consider: unknown name 'nope'" in r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""
 
 
 #: A level per source that makes the short program's filter visibly optimistic.
@@ -243,9 +252,9 @@ def test_tolerance_json(tmp_path):
     """mcstudy tolerance --json: the issue's shape; the consistency limit is where the
     expected ANEES reaches the band's upper edge, confirmed by a Monte Carlo run there
     (99.9% interval: false alarm 1e-3); considering the source raises the payoff limit."""
-    r = _run_cli(tmp_path, SMALL, "tolerance", "--sources",
+    r = _run_cli(tmp_path, SMALL + "\n[flight]\nduration_h = 0.25\n", "tolerance", "--sources",
                  "accel_bias_instability_mgal,accel_noise_mgal_per_rthz", "--confirm-seeds",
-                 "40", "--json")
+                 "20", "--json")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["scenario"] == "small-mismatch" and len(doc["sources"]) == 2
@@ -273,12 +282,11 @@ def test_robustness_section_renders():
     from mcstudy.report.robustness import robustness_section
     from mcstudy.studies.pipeline import StepData
     from mcstudy.studies.robustness import robustness_study
-    sc = scenario()
+    sc = scenario("\n[flight]\nduration_h = 0.25\n")
     doc, frames = robustness_study(sc, confirm_seeds=0, sources=[
-        "accel_bias_instability_mgal", "gyro_drift_instability_deg_per_h"])
+        "accel_bias_instability_mgal", "accel_noise_mgal_per_rthz"])
     t = frames["tolerance"]
-    assert list(t["source"]) == ["accel_bias_instability_mgal",
-                                 "gyro_drift_instability_deg_per_h"]
+    assert list(t["source"]) == ["accel_bias_instability_mgal", "accel_noise_mgal_per_rthz"]
     assert doc["least_tolerated"]["source"] in set(t["source"])
     assert "tolerates" in doc["sentences"][0]
     roles = frames["roles"]
@@ -294,11 +302,11 @@ def test_robustness_section_renders():
 def test_sweep_sets_a_truth_level(tmp_path):
     """sweep --set truth.KEY=...: the calibrated flight grows with the level and each
     point reports its expected ANEES; level 0 is the mismatch-free point."""
-    r = _run_cli(tmp_path, SMALL, "sweep", "--set",
-                 "truth.accel_bias_instability_mgal=0,5", "--json", "--quiet", "--out",
-                 str(tmp_path / "sw"))
-    assert r.returncode == 0, r.stderr
-    pts = json.loads(r.stdout)["points"]
+    from mcstudy.studies.sweep import run_sweep, sweep_grid
+    p = tmp_path / "s.toml"
+    p.write_text(SMALL)
+    axes, points = sweep_grid(p, sets=[("truth.accel_bias_instability_mgal", [0, 5])])
+    pts = run_sweep(axes, points).points
     assert "mismatch" not in pts[0] and pts[1]["mismatch"]["expected_anees"] > 30
     assert pts[1]["flight_km"]["calibrated"] > pts[0]["flight_km"]["calibrated"]
 

@@ -76,12 +76,12 @@ def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None):
 
     from mcstudy.estimation.covariance import analyze, normalized_model
     from mcstudy.studies.tolerance import _Flight
-    tol = tolerance(scenario, sources, confirm_seeds=confirm_seeds, jobs=jobs)
-    doc = tol.to_dict()
     clean = replace(scenario, truth=shapes_only(scenario.truth), filter=FilterConfig())
     cov = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
     model = normalized_model(scenario.site, scenario.sensors, scenario.prior, scenario.program)
     flight = _Flight(clean, cov)
+    tol = tolerance(scenario, sources, confirm_seeds=confirm_seeds, jobs=jobs, flight=flight)
+    doc = tol.to_dict()
     rows, opt, curves, roles = [], [], [], []
     est = tol.estimator
     for s in tol.sources:

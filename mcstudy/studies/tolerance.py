@@ -154,7 +154,7 @@ def _role_limits(scenario, key, role, flight, rms0, factor, start, model):
 
 
 def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds=None,
-              jobs=1, roles=("considered", "estimated")):
+              jobs=1, roles=("considered", "estimated"), flight=None):
     """Tolerance of a scenario's program and estimator to each source.
 
     Parameters
@@ -169,6 +169,10 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
         skips them).
     jobs : int
         Worker processes of the Monte Carlo runs.
+    roles : tuple of str
+        Which of ``considered`` and ``estimated`` to compute.
+    flight : _Flight, optional
+        The scenario's flight model when the caller has built it.
 
     Returns
     -------
@@ -183,7 +187,7 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
     clean = replace(scenario, truth=base_truth, filter=FilterConfig())
     cov = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
     model = normalized_model(scenario.site, scenario.sensors, scenario.prior, scenario.program)
-    flight = _Flight(clean, cov)
+    flight = flight or _Flight(clean, cov)
     rms0 = flight.rms_m(cov.p_final)
     pf = cov.p_final / np.outer(cov.prior_sd, cov.prior_sd)
     pf_inv = np.linalg.inv(pf)
