@@ -45,7 +45,7 @@ def _run_cli(tmp_path, text, *args):
     p = tmp_path / "s.toml"
     p.write_text(text)
     return subprocess.run([sys.executable, "-m", "mcstudy", *args, str(p)],
-                          capture_output=True, text=True, cwd=tmp_path)
+                          capture_output=True, text=True, cwd=tmp_path, check=False)
 
 
 @pytest.mark.parametrize("truth", ["nonlinear", "linear"])
@@ -364,3 +364,17 @@ def test_process_streams_are_their_own():
     # the Gauss-Markov bias starts from its stationary distribution, sd 3 mGal
     big = draw_states(m1, 7, range(400))[:, 0]
     assert np.std(big) == pytest.approx(3e-5, rel=0.15)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("factor", [1.1, 0.9])
+def test_check_fails_when_the_truth_noise_differs_by_ten_percent(tmp_path, factor):
+    """scenarios/ci-consistency.toml with the truth's noise 10% above or below the
+    filter's: `mcstudy check` exits 1 (measured: iterated ANEES 27.43 and 20.94 against
+    the band [21.32, 24.75] of 60 seeds; 24.02 with the noise matched)."""
+    from conftest import ROOT
+    text = (ROOT / "scenarios" / "ci-consistency.toml").read_text()
+    text += f"\n[truth]\naccel_noise_mgal_per_rthz = {10.0 * factor}\n"
+    r = _run_cli(tmp_path, text, "check", "--jobs", "2")
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "check: FAILED: iterated" in r.stdout

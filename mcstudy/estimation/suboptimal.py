@@ -295,7 +295,7 @@ def _plain(model, program, step_s, grid_every_s=60.0):
     (the same operations, so the same numbers to the bit)."""
     from mcstudy.estimation.kalman import covariance_pass
     n = model.disc.steps
-    every = max(1, int(round(grid_every_s / step_s)))
+    every = max(1, round(grid_every_s / step_s))
     cp = covariance_pass(model.phi_dyn, model.h, model.r, np.eye(N),
                          grid_steps=range(every, n + 1, every))
     sd = model.prior_sd
