@@ -1,5 +1,22 @@
 """mcstudy: Monte Carlo reliability and observability of platform INS calibration.
 
+Python API (the same studies as the command line; imported on first use, so
+``import mcstudy`` is instant and loads neither numba nor matplotlib)::
+
+    import mcstudy
+    sc = mcstudy.load_scenario("scenarios/paper.toml")
+    cov = mcstudy.analyze(sc)                     # AnalysisStudy
+    cov.to_frame()                                # 23 rows: label, unit, prior_sd, ...
+    mc = mcstudy.run_montecarlo(sc, seeds=20, jobs=1, estimators=["linear"])
+    mc.to_dict()                                  # the `mcstudy run --json` document
+    mc.plot()                                     # ANEES against time, on a new Axes
+
+``load_scenario``, ``analyze``, ``run_montecarlo``, ``observability``, ``flight``,
+``sweep``, ``design`` and ``compare_schemes`` live in :mod:`mcstudy.studies.api`, their
+results in :mod:`mcstudy.studies.results`; ``study`` (the whole pipeline of ``make
+report``) and ``build_report`` come from :mod:`mcstudy.studies.pipeline` and
+:mod:`mcstudy.report`.
+
 Conventions (written once, here)
 --------------------------------
 Frames (all right-handed):
@@ -45,3 +62,53 @@ linear algebra.
 """
 
 __version__ = "0.1.0"
+
+#: Public name -> the module it comes from. Imported on first use (module ``__getattr__``,
+#: PEP 562), so ``import mcstudy`` loads neither numpy's engines, numba nor matplotlib.
+#: ``study`` and ``build_report`` come from the pipeline and the report, above the studies.
+_EXPORTS = {
+    "load_scenario": "mcstudy.studies.api",
+    "analyze": "mcstudy.studies.api",
+    "run_montecarlo": "mcstudy.studies.api",
+    "observability": "mcstudy.studies.api",
+    "flight": "mcstudy.studies.api",
+    "sweep": "mcstudy.studies.api",
+    "design": "mcstudy.studies.api",
+    "compare_schemes": "mcstudy.studies.api",
+    "study": "mcstudy.studies.pipeline",
+    "build_report": "mcstudy.report",
+    "Scenario": "mcstudy.config.scenario",
+    "ScenarioError": "mcstudy.config.scenario",
+    "AnalysisStudy": "mcstudy.studies.results",
+    "MonteCarloStudy": "mcstudy.studies.results",
+    "ObservabilityStudy": "mcstudy.studies.results",
+    "FlightStudy": "mcstudy.studies.results",
+    "SweepStudy": "mcstudy.studies.results",
+    "DesignStudy": "mcstudy.studies.results",
+    "SchemesStudy": "mcstudy.studies.results",
+}
+
+__all__ = ["AnalysisStudy", "DesignStudy", "FlightStudy", "MonteCarloStudy",
+           "ObservabilityStudy", "Scenario", "ScenarioError", "SchemesStudy", "SweepStudy",
+           "__version__", "analyze", "build_report", "compare_schemes", "design", "flight",
+           "load_scenario", "observability", "run_montecarlo", "study", "sweep"]
+
+
+def __getattr__(name):
+    """Import a public name on first use (the modules are named as strings, so that the
+    package itself imports nothing and the layer contract sees no upward import)."""
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'mcstudy' has no attribute {name!r}")
+    import importlib
+    try:
+        value = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as e:
+        raise AttributeError(f"mcstudy.{name} is not available: {module}.{name} "
+                             f"cannot be imported ({e})") from e
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

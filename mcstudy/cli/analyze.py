@@ -2,38 +2,8 @@
 
 import json
 
-import numpy as np
-
 from mcstudy.cli.common import add_json, add_scenario
-from mcstudy.estimation.covariance import analyze
-from mcstudy.io.scenario import load_scenario
-from mcstudy.model.errormodel import LAYOUT
-
-
-def _analysis(scenario):
-    return analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
-
-
-def analysis_json(scenario, result):
-    """The ``analyze --json`` object (SDs in scenario-file units)."""
-    params = []
-    for i, label in enumerate(LAYOUT.labels):
-        params.append({
-            "label": label, "unit": LAYOUT.units[i],
-            "prior_sd": float(result.prior_sd[i] / LAYOUT.to_si[i]),
-            "posterior_sd": float(result.posterior_sd[i] / LAYOUT.to_si[i]),
-            "ratio": float(result.ratio[i]),
-        })
-    return {"scenario": scenario.name, "duration_s": result.duration_s,
-            "steps": result.steps, "max_tilt_deg": float(np.degrees(result.max_tilt_rad)),
-            "parameters": params, "scheme": scenario.calibration.scheme,
-            **({"note": "closed loop: the covariance shown is the expected one (loop "
-                        "corrections of zero mean); each seed's own depends on its corrections "
-                        "through Gamma, see compare-schemes"}
-               if scenario.calibration.closed else {}),
-            "health": {"min_eigenvalue_normalized": result.min_eigenvalue,
-                       "max_asymmetry_normalized": result.max_asymmetry,
-                       "checked_every_s": 60.0}}
+from mcstudy.cli.common import api  # imported on first use
 
 
 def _with_truth(doc, scenario, mis):
@@ -54,10 +24,13 @@ def _with_truth(doc, scenario, mis):
 
 def cmd_analyze(args):
     from mcstudy.estimation.suboptimal import analyze_mismatch
-    scenario = load_scenario(args.scenario)
-    mis = analyze_mismatch(scenario)
-    result = mis.covariance
-    doc = _with_truth(analysis_json(scenario, result), scenario, mis)
+    from mcstudy.studies.analysis import analysis_dict
+    res = api.analyze(args.scenario)
+    scenario = res.scenario
+    mis = analyze_mismatch(scenario, covariance=res.covariance)   # issue 15: [truth]
+    result = mis.covariance          # the filter's own (augmented with [filter] states)
+    doc = _with_truth(res.to_dict() if result is res.covariance
+                      else analysis_dict(scenario, result), scenario, mis)
     if args.json:
         print(json.dumps(doc))
         return 0

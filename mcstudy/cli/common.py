@@ -13,6 +13,22 @@ EXIT_INPUT = 2
 EXIT_FAILED = 1
 
 
+class _OnFirstUse:
+    """A module imported when one of its attributes is first used, so that building the
+    parser (``mcstudy --help``) loads no engine, numba or scipy."""
+
+    def __init__(self, name):
+        self._name = name
+
+    def __getattr__(self, attr):
+        import importlib
+        return getattr(importlib.import_module(self._name), attr)
+
+
+#: :mod:`mcstudy.studies.api`, imported on first use
+api = _OnFirstUse("mcstudy.studies.api")
+
+
 def positive_int(text):
     """argparse type: a whole number >= 1."""
     try:
@@ -76,5 +92,6 @@ def add_json(p):
 
 
 def add_jobs(p):
-    """``--jobs``: worker processes."""
-    p.add_argument("--jobs", type=positive_int, default=1, help="worker processes")
+    """``--jobs``: parallel workers."""
+    p.add_argument("--jobs", type=positive_int, default=1,
+                   help="parallel workers (at most the cores)")

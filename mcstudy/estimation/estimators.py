@@ -37,7 +37,6 @@ from mcstudy.sim.truth import (
     exp_neg_into,
     gyro_matrix_into,
     log_into,
-    predict_dynamic_into,
     step_workspace,
 )
 
@@ -75,38 +74,62 @@ def grid_steps(n_steps, every):
 
 # --- linear ----------------------------------------------------------------------------
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _linear_filter_kernel(phi_dyn, h, gains, z, record, est, inp, has_input):
+    """The filter's state update for a batch of seeds sharing one model and its gains,
+    seeds in the innermost axis (``x[i, s]``) so the inner loops vectorize; each seed
+    sees the operations of a seed run alone, in the same order."""
     n_steps, p_dyn, n = phi_dyn.shape
     m = h.shape[1]
-    x = np.zeros(n)
-    xb = np.empty(p_dyn)
-    innov = np.empty(m)
-    for s in range(z.shape[0]):
-        x[:] = 0.0
-        r = 0
-        if record[0]:
-            est[s, 0] = x
-            r = 1
-        for k in range(n_steps):
-            predict_dynamic_into(phi_dyn[k], x, xb)
-            if has_input:
-                for a in range(p_dyn):
-                    xb[a] += inp[s, k, a]
-            x[:p_dyn] = xb
-            for c in range(m):
-                acc = 0.0
-                for j in range(n):
-                    acc += h[k, c, j] * x[j]
-                innov[c] = z[s, k, c] - acc
+    S = z.shape[0]
+    x = np.zeros((n, S))
+    xb = np.empty((p_dyn, S))
+    innov = np.empty((m, S))
+    acc = np.empty(S)
+    r = 0
+    if record[0]:
+        for s in range(S):
             for i in range(n):
-                acc = 0.0
-                for c in range(m):
-                    acc += gains[k, i, c] * innov[c]
-                x[i] += acc
-            if record[k + 1]:
-                est[s, r] = x
-                r += 1
+                est[s, 0, i] = 0.0
+        r = 1
+    for k in range(n_steps):
+        for a in range(p_dyn):
+            for s in range(S):
+                xb[a, s] = 0.0
+            for j in range(n):
+                c = phi_dyn[k, a, j]
+                for s in range(S):
+                    xb[a, s] += c * x[j, s]
+        if has_input:
+            for a in range(p_dyn):
+                for s in range(S):
+                    xb[a, s] += inp[s, k, a]
+        for a in range(p_dyn):
+            for s in range(S):
+                x[a, s] = xb[a, s]
+        for c in range(m):
+            for s in range(S):
+                acc[s] = 0.0
+            for j in range(n):
+                hc = h[k, c, j]
+                for s in range(S):
+                    acc[s] += hc * x[j, s]
+            for s in range(S):
+                innov[c, s] = z[s, k, c] - acc[s]
+        for i in range(n):
+            for s in range(S):
+                acc[s] = 0.0
+            for c in range(m):
+                g = gains[k, i, c]
+                for s in range(S):
+                    acc[s] += g * innov[c, s]
+            for s in range(S):
+                x[i, s] += acc[s]
+        if record[k + 1]:
+            for s in range(S):
+                for i in range(n):
+                    est[s, r, i] = x[i, s]
+            r += 1
 
 
 @dataclass(frozen=True)
@@ -186,7 +209,7 @@ def run_linear(prepared, z, u=None):
 
 # --- iterated (Gauss-Newton smoother) ----------------------------------------------------
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, record,
              Y, g, beta_rec, sens_rec, u_s, closed):
     """One relinearization pass for one seed: normal equations about ``x_si``.
@@ -269,12 +292,18 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
             bq[1, 15], bq[1, 17] = -f2 * sd[15], f0 * sd[17]
             bq[2, 15], bq[2, 16] = f1 * sd[15], -f0 * sd[16]
             w = 0.5 * step_s
+            # new += w Phi_q B_q over B_q's nonzero pattern only: each Gamma and nu column
+            # has one nonzero row p, each rho column two; the products are the dense
+            # sum's (the skipped terms are exact zeros)
             for i in range(3):
-                for j in range(3, 18):
-                    acc = 0.0
-                    for p in range(3):
-                        acc += phq[i, p] * bq[p, j]
-                    new[i, j] += w * acc
+                for p in range(3):
+                    ph = phq[i, p]
+                    for j in range(3 + 3 * p, 6 + 3 * p):
+                        new[i, j] += w * (ph * bq[p, j])
+                    new[i, 12 + p] += w * (ph * bq[p, 12 + p])
+                new[i, 15] += w * (phq[i, 1] * bq[1, 15] + phq[i, 2] * bq[2, 15])
+                new[i, 16] += w * (phq[i, 0] * bq[0, 16] + phq[i, 2] * bq[2, 16])
+                new[i, 17] += w * (phq[i, 0] * bq[0, 17] + phq[i, 1] * bq[1, 17])
         sig[:, :] = new
         # measurement at t_{k+1}
         gk = g_steps[k + 1]
@@ -318,7 +347,7 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
             Y[j, i] = Y[i, j]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record,
                max_iter, tol, est, cov0, sens, iters, conv, u, closed):
     n = sd.shape[0]
