@@ -71,6 +71,7 @@ nav:
       - Sweeps: guide/sweep.md
       - Program design: guide/design.md
       - Closed-loop calibration: guide/schemes.md
+      - Model mismatch: guide/mismatch.md
   - Theory:
       - Frames and conventions: theory/frames.md
       - The model: theory/model.md
