@@ -6,31 +6,9 @@ from mcstudy.cli.common import add_json, add_scenario
 from mcstudy.cli.common import api  # imported on first use
 
 
-def _with_truth(doc, scenario, mis):
-    """Add the suboptimal-filter analysis: per parameter ``true_sd`` (the real error sd
-    under the scenario's ``[truth]``, scenario-file units) and ``optimism``, and the
-    expected ANEES; ``mismatch`` (roles, noise ratio) when the truth differs."""
-    from mcstudy.estimation.suboptimal import mismatch_dict
-    extra = mismatch_dict(scenario, mis)
-    for p, q in zip(doc["parameters"], extra["parameters"]):
-        p["true_sd"], p["optimism"] = q["true_sd"], q["optimism"]
-    doc["expected_anees"] = extra["expected_anees"]
-    if scenario.truth.differs(scenario.sensors) or extra["roles"]:
-        doc["mismatch"] = {"roles": extra["roles"],
-                           "truth_noise_ratio": extra["truth_noise_ratio"],
-                           "truth": scenario.truth.to_dict()}
-    return doc
-
-
 def cmd_analyze(args):
-    from mcstudy.estimation.suboptimal import analyze_mismatch
-    from mcstudy.studies.analysis import analysis_dict
-    res = api.analyze(args.scenario)
-    scenario = res.scenario
-    mis = analyze_mismatch(scenario, covariance=res.covariance)   # issue 15: [truth]
-    result = mis.covariance          # the filter's own (augmented with [filter] states)
-    doc = _with_truth(res.to_dict() if result is res.covariance
-                      else analysis_dict(scenario, result), scenario, mis)
+    res = api.analyze(args.scenario)       # with [truth]: true_sd, optimism (issue 15)
+    scenario, result, doc = res.scenario, res.covariance, res.to_dict()
     if args.json:
         print(json.dumps(doc))
         return 0

@@ -412,3 +412,19 @@ def mismatch_dict(scenario, res):
                            for i, lab in enumerate(LAYOUT.labels)],
             "expected_anees": res.expected_anees, "roles": res.roles,
             "truth_noise_ratio": res.truth_noise_ratio}
+
+
+def with_truth(doc, scenario, mis):
+    """An ``analyze --json`` document with the suboptimal-filter analysis added: per
+    parameter ``true_sd`` (the real error sd under the scenario's ``[truth]``,
+    scenario-file units) and ``optimism``, the ``expected_anees``, and ``mismatch``
+    (roles, noise ratio, the ``[truth]`` settings) when the truth differs."""
+    extra = mismatch_dict(scenario, mis)
+    for p, q in zip(doc["parameters"], extra["parameters"]):
+        p["true_sd"], p["optimism"] = q["true_sd"], q["optimism"]
+    doc["expected_anees"] = extra["expected_anees"]
+    if scenario.truth.differs(scenario.sensors) or extra["roles"]:
+        doc["mismatch"] = {"roles": extra["roles"],
+                           "truth_noise_ratio": extra["truth_noise_ratio"],
+                           "truth": scenario.truth.to_dict()}
+    return doc

@@ -112,9 +112,10 @@ def analyze(scenario: ScenarioLike) -> AnalysisStudy:
     >>> res = mcstudy.analyze("scenarios/paper.toml")
     >>> res.to_frame()[["label", "ratio"]].head(3)      # doctest: +SKIP
     """
-    from mcstudy.estimation.covariance import analyze as _analyze
+    from mcstudy.estimation.suboptimal import analyze_mismatch
     sc = _scenario(scenario)
-    return AnalysisStudy(sc, _analyze(sc.site, sc.sensors, sc.prior, sc.program))
+    mis = analyze_mismatch(sc)         # without [truth]: the plain pass, true_sd = posterior_sd
+    return AnalysisStudy(sc, mis.covariance, mis)
 
 
 def montecarlo_config(scenario: Scenario, *, seeds: int | None = None,

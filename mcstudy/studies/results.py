@@ -53,10 +53,15 @@ class AnalysisStudy:
 
     scenario: Scenario
     covariance: CovarianceResult
+    mismatch: object = None     # issue 15: MismatchResult (true_sd, optimism, ANEES)
 
     def to_dict(self) -> dict:
         """The ``mcstudy analyze --json`` document."""
-        return analysis_dict(self.scenario, self.covariance)
+        doc = analysis_dict(self.scenario, self.covariance)
+        if self.mismatch is None:
+            return doc
+        from mcstudy.estimation.suboptimal import with_truth
+        return with_truth(doc, self.scenario, self.mismatch)
 
     def to_frame(self):
         """23 rows: ``label, group, unit, prior_sd, posterior_sd, ratio`` (file units)."""
