@@ -45,6 +45,7 @@ and switching one source on or off does not change the others' draws.
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.signal import lfilter
 
@@ -208,51 +209,57 @@ def truth_errors(model, states):
     return accel, rate
 
 
-def _source_draw(model, idx, master_seed, i, src):
-    """States ``s_0..s_N`` of one source of one seed, shape (N + 1, n) (one row for a
-    per-seed constant: it is the same at every step)."""
-    n_t = model.d.shape[0] + 1
-    a, q, p0 = model.a[idx[0]], model.q[idx[0]], model.p0[idx[0]]
-    g = process_generator(master_seed, i, src)
-    if q == 0.0:
-        return np.sqrt(p0) * g.standard_normal((1, len(idx)))
-    w = g.standard_normal((n_t, len(idx)))
-    x = w * np.sqrt(q)
-    x[0] = w[0] * np.sqrt(p0)
-    return lfilter([1.0], [1.0, -a], x, axis=0)
+@numba.njit(cache=True, nogil=True)
+def _accumulate(w, a, sq, sp0, d, axes, accel, rate, constant):
+    """Run one source's recursion ``s_0 = sqrt(p0) w_0``, ``s_k = a s_{k-1} + sqrt(q) w_k``
+    (a constant: ``s_k = s_0``) and add its errors: ``accel[k-1] += D_k s_k`` (k = 1..N)
+    and ``rate[k, axis] += s_k`` (k = 0..N-1, the rate over the next step)."""
+    n_steps = d.shape[0]
+    n = w.shape[1]
+    x = np.empty(n)
+    for j in range(n):
+        x[j] = w[0, j] * sp0
+    for k in range(n_steps + 1):
+        if k > 0 and not constant:
+            for j in range(n):
+                x[j] = w[k, j] * sq + a * x[j]
+        if k >= 1:
+            for c in range(2):
+                acc = 0.0
+                for j in range(n):
+                    acc += d[k - 1, c, j] * x[j]
+                accel[k - 1, c] += acc
+        if k < n_steps:
+            for j in range(n):
+                if axes[j] >= 0:
+                    rate[k, axes[j]] += x[j]
 
 
 def draw_truth_errors(model, master_seed, indices):
     """The additive accelerometer error at t_1..t_N (S, N, 2), m/s^2, and the platform
     rate error over steps 1..N (S, N, 3), rad/s, of the seeds ``indices`` (the same as
-    :func:`truth_errors` of :func:`draw_states`, accumulated source by source without
-    keeping the states); ``(None, None)`` without processes, and None for a kind
-    (accelerometer or rate) no active process has."""
+    :func:`truth_errors` of :func:`draw_states`, accumulated source by source in a
+    compiled loop without keeping the states); ``(None, None)`` without processes, and
+    None for a kind (accelerometer or rate) no active process has."""
     if model.n == 0:
         return None, None
     n = model.d.shape[0]
     has_rate = bool(np.any(model.rate_axis >= 0))
     has_accel = bool(np.any(model.d))
-    accel = np.zeros((len(indices), n, 2)) if has_accel else None
-    rate = np.zeros((len(indices), n, 3)) if has_rate else None
+    accel = np.zeros((len(indices), n, 2))
+    rate = np.zeros((len(indices), n, 3))
     for src in model.sources:
         idx = model.indices((src,))
-        d = model.d[:, :, idx]
-        axes = model.rate_axis[idx]
-        identity = bool(np.all(d[:, :, :2] == np.eye(2)[None])) if len(idx) == 2 else False
+        d = np.ascontiguousarray(model.d[:, :, idx])
+        axes = np.ascontiguousarray(model.rate_axis[idx])
+        a, q, p0 = model.a[idx[0]], model.q[idx[0]], model.p0[idx[0]]
+        constant = q == 0.0
         for r, i in enumerate(indices):
-            x = _source_draw(model, idx, master_seed, i, src)
-            if has_accel and np.any(d):
-                if x.shape[0] == 1:
-                    accel[r] += d @ x[0]
-                elif identity:
-                    accel[r] += x[1:]
-                else:
-                    accel[r] += np.einsum("kcj,kj->kc", d, x[1:])
-            for j, ax in enumerate(axes):
-                if ax >= 0:
-                    rate[r, :, ax] += x[:-1, j] if x.shape[0] > 1 else x[0, j]
-    return accel, rate
+            g = process_generator(master_seed, i, src)
+            w = g.standard_normal((1 if constant else n + 1, len(idx)))
+            _accumulate(w, float(a), float(np.sqrt(q)), float(np.sqrt(p0)), d, axes,
+                        accel[r], rate[r], constant)
+    return (accel if has_accel else None), (rate if has_rate else None)
 
 
 _MODELS = {}
