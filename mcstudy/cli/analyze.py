@@ -7,7 +7,7 @@ from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_analyze(args):
-    res = api.analyze(args.scenario)
+    res = api.analyze(args.scenario)       # with [truth]: true_sd, optimism (issue 15)
     scenario, result, doc = res.scenario, res.covariance, res.to_dict()
     if args.json:
         print(json.dumps(doc))
@@ -22,10 +22,22 @@ def cmd_analyze(args):
     print(f"numerical health: covariance positive definite throughout (smallest eigenvalue "
           f"{h['min_eigenvalue_normalized']:.2e} in prior-normalized units), worst asymmetry "
           f"before symmetrizing {h['max_asymmetry_normalized']:.1e}")
-    print(f"{'label':<10} {'unit':<16} {'prior':>11} {'posterior':>11} {'ratio':>8}")
+    if "mismatch" not in doc:
+        print(f"{'label':<10} {'unit':<16} {'prior':>11} {'posterior':>11} {'ratio':>8}")
+        for p in doc["parameters"]:
+            print(f"{p['label']:<10} {p['unit']:<16} {p['prior_sd']:>11.4g} "
+                  f"{p['posterior_sd']:>11.4g} {p['ratio']:>8.4f}")
+        return 0
+    roles = ", ".join(f"{k} ({v})" for k, v in doc["mismatch"]["roles"].items()) or "none"
+    print(f"truth differs from the filter's model: processes {roles}; truth noise "
+          f"{doc['mismatch']['truth_noise_ratio']:.3g} x the filter's; expected ANEES "
+          f"{doc['expected_anees']:.4g} (23 if the sigmas were honest)")
+    print(f"{'label':<10} {'unit':<16} {'prior':>11} {'posterior':>11} {'ratio':>8} "
+          f"{'true sd':>11} {'optimism':>9}")
     for p in doc["parameters"]:
         print(f"{p['label']:<10} {p['unit']:<16} {p['prior_sd']:>11.4g} "
-              f"{p['posterior_sd']:>11.4g} {p['ratio']:>8.4f}")
+              f"{p['posterior_sd']:>11.4g} {p['ratio']:>8.4f} {p['true_sd']:>11.4g} "
+              f"{p['optimism']:>9.3f}")
     return 0
 
 

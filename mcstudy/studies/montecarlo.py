@@ -33,6 +33,11 @@ from mcstudy.estimation.consistency import (
     rms_ratio_interval,
     verdict,
 )
+from mcstudy.estimation.augmented import (
+    prepare_augmented,
+    run_augmented_iterated,
+    run_augmented_linear,
+)
 from mcstudy.estimation.covariance import normalized_model
 from mcstudy.estimation.estimators import (
     grid_steps,
@@ -43,6 +48,7 @@ from mcstudy.estimation.estimators import (
 from mcstudy.io.checkpoint import CheckpointMismatch, load_arrays, save_arrays  # noqa: F401 (re-exported)
 from mcstudy.io.checkpoint import open_checkpoint as _open_checkpoint
 from mcstudy.model.errormodel import LAYOUT
+from mcstudy.sim.processes import draw_truth_errors, scenario_processes
 from mcstudy.sim.rng import draw_batch
 from mcstudy.sim.truth import simulate_linear, simulate_nonlinear, truth_inputs
 
@@ -84,6 +90,20 @@ def _setup(scenario, config):
         return _SETUPS[key]
 
 
+_AUGMENTED = {}
+
+
+def _augmented(scenario, st):
+    """The scenario's augmented filter (cached per process), or None."""
+    key = (scenario.hash, tuple(st.steps))
+    if key in _AUGMENTED:                # (thread-safe: the value is returned, not looked up)
+        return _AUGMENTED[key]
+    value = prepare_augmented(scenario, st.model, st.steps)
+    _AUGMENTED.clear()
+    _AUGMENTED[key] = value
+    return value
+
+
 @dataclass(frozen=True)
 class ChunkResult:
     """Per-seed results of one chunk (normalized: divided by the prior sigma)."""
@@ -98,19 +118,26 @@ def run_chunk(scenario, config, indices):
     st = _setup(scenario, config)
     m = st.model
     n = m.phi_dyn.shape[0]
-    params, noise = draw_batch(m.prior_sd, scenario.sensors.noise_sd_m_per_s2, n,
+    params, noise = draw_batch(m.prior_sd, scenario.truth.noise_sd_m_per_s2(scenario.sensors), n,
                                config.master_seed, indices)
+    accel_err, gyro_err = draw_truth_errors(scenario_processes(scenario), config.master_seed,
+                                            indices)             # [truth] processes, if any
     gains = scenario.calibration.gains(scenario.site)
     if config.truth == "nonlinear":
         rec = simulate_nonlinear(st.inputs, params, noise, record_steps=st.steps,
-                                 loop_gains=gains)
+                                 loop_gains=gains, accel_err=accel_err, gyro_err=gyro_err)
     else:
         rec = simulate_linear(m.disc, params, noise, record_steps=st.steps, loop_gains=gains,
-                              gravity=scenario.site.gravity_m_per_s2)
+                              gravity=scenario.site.gravity_m_per_s2, accel_err=accel_err,
+                              gyro_err=gyro_err)
     x_true = rec.all_states() / m.prior_sd                      # (S, G, 23)
     out = {}
+    aug = _augmented(scenario, st)       # [filter] consider/estimate: None when absent
     for name in config.estimators:
-        if name == "linear":
+        if aug is not None:
+            est = (run_augmented_linear(aug, rec.z) if name == "linear" else
+                   run_augmented_iterated(aug, st.inputs, rec.z, config.max_iterations))
+        elif name == "linear":
             est = run_linear(st.linear, rec.z, u=rec.u)
         else:
             est = run_iterated(st.inputs, m.prior_sd, m.r, rec.z, st.steps,

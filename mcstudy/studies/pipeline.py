@@ -26,7 +26,8 @@ from mcstudy.studies.tables import (
 )
 
 CLOSED_LOOP_SEEDS = 100  #: seeds per scheme and prior case of the closed-loop comparison
-STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closedloop")
+STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closedloop",
+         "robustness")
 
 
 @dataclass
@@ -60,6 +61,9 @@ def progress_bar(ctx, total, unit, desc):
 
 #: keys of the ``analyze --json`` document that the covariance step's document keeps
 ANALYSIS_KEYS = ("scenario", "duration_s", "steps", "max_tilt_deg", "parameters")
+#: keys of each parameter that document keeps (the mismatch figures live in the
+#: robustness section)
+PARAMETER_KEYS = ("label", "unit", "prior_sd", "posterior_sd", "ratio")
 
 
 def step_covariance(scenario, settings, ctx, steps):
@@ -68,6 +72,7 @@ def step_covariance(scenario, settings, ctx, steps):
     res = analyze(scenario)
     full = res.to_dict()
     doc = {k: full[k] for k in ANALYSIS_KEYS}
+    doc["parameters"] = [{k: p[k] for k in PARAMETER_KEYS} for p in doc["parameters"]]
     doc["segment_boundaries_s"] = [float(b) for b in res.covariance.segment_boundaries_s]
     return StepData(doc, {
         "parameters": res.to_frame(), "ratio_history": res.history_frame(),
@@ -163,6 +168,14 @@ def step_closed_loop(scenario, settings, ctx, steps):
     return StepData(cs.to_dict(), {"ratios": ratios})
 
 
+def step_robustness(scenario, settings, ctx, steps):
+    """Tolerance to unmodeled instrument errors (``[report] robustness_seeds``)."""
+    from mcstudy.studies.robustness import robustness_study
+    from mcstudy.studies.settings import robustness_seeds
+    doc, frames = robustness_study(scenario, robustness_seeds(scenario), ctx.jobs)
+    return StepData(doc, frames)
+
+
 def run_step(name, func, cache, *args):
     """Load a step from the cache or compute and store it; times either way."""
     t0 = time.perf_counter()
@@ -198,6 +211,10 @@ def run_steps(scenario, settings, cache, ctx, grid, sweep_cached=False):
                                   grid)
     steps["closedloop"] = run_step("closedloop", step_closed_loop, cache, scenario, settings,
                                    ctx, steps)
+    from mcstudy.studies.settings import robustness_seeds
+    if robustness_seeds(scenario) is not None:
+        steps["robustness"] = run_step("robustness", step_robustness, cache, scenario,
+                                       settings, ctx, steps)
     return steps
 
 
@@ -234,6 +251,7 @@ class Study:
     sweep_note: str = None
     jobs: int = 1
     cache_key: str = ""
+    robustness: StepData = None
 
     @property
     def steps(self):

@@ -1,0 +1,380 @@
+"""Model mismatch: the [truth] and [filter] sections, the processes, the suboptimal-filter
+covariance analysis, and tolerance (issue 15)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mcstudy.io.scenario import parse_scenario
+from mcstudy.studies.montecarlo import run_chunk
+
+SMALL = """
+schema_version = 1
+name = "small-mismatch"
+[site]
+latitude_deg = 50.0
+[[program]]
+axis = "x"
+rate_deg_per_h = 900.0
+duration_s = 180
+[[program]]
+axis = "z"
+rate_deg_per_h = 900.0
+duration_s = 360
+[[program]]
+axis = "y"
+rate_deg_per_h = 900.0
+duration_s = 180
+[montecarlo]
+seeds = 8
+master_seed = 5
+grid_every_s = 120
+chunk_size = 4
+"""
+
+
+def scenario(extra="", text=SMALL):
+    import tomllib
+    return parse_scenario(tomllib.loads(text + extra), "small.toml")
+
+
+def _run_cli(tmp_path, text, *args):
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return subprocess.run([sys.executable, "-m", "mcstudy", *args, str(p)],
+                          capture_output=True, text=True, cwd=tmp_path, check=False)
+
+
+@pytest.mark.parametrize("truth", ["nonlinear", "linear"])
+def test_truth_noise_level_scales_the_noise_only(truth):
+    """[truth] accel_noise_mgal_per_rthz scales the truth's noise (same draws); the
+    filter keeps the [sensors] level."""
+    from dataclasses import replace
+    base = scenario()
+    loud = scenario("\n[truth]\naccel_noise_mgal_per_rthz = 25.0\n")
+    quiet = scenario("\n[truth]\naccel_noise_mgal_per_rthz = 1e-7\n")
+    assert loud.hash != base.hash
+    assert loud.sensors == base.sensors
+    cfg = replace(base.montecarlo, truth=truth, estimators=("linear",))
+    idx = np.arange(3)
+    zb, zl, zq = (_z(sc, cfg, idx) for sc in (base, loud, quiet))
+    np.testing.assert_allclose(zl - zq, (25 - 1e-7) / (10 - 1e-7) * (zb - zq), rtol=1e-6,
+                               atol=1e-14)
+
+
+def _z(sc, cfg, idx):
+    from mcstudy.sim.truth import simulate_linear, simulate_nonlinear
+    from mcstudy.studies.montecarlo import _setup, draw_batch
+    st = _setup(sc, cfg)
+    m = st.model
+    params, noise = draw_batch(m.prior_sd, sc.truth.noise_sd_m_per_s2(sc.sensors),
+                               m.phi_dyn.shape[0], cfg.master_seed, idx)
+    if cfg.truth == "nonlinear":
+        return simulate_nonlinear(st.inputs, params, noise).z
+    return simulate_linear(m.disc, params, noise).z
+
+
+def test_noise_equal_to_sensors_is_bit_identical():
+    from dataclasses import replace
+    base = scenario()
+    same = scenario("\n[truth]\naccel_noise_mgal_per_rthz = 10.0\n")
+    assert same.hash == base.hash
+    cfg = replace(base.montecarlo, estimators=("linear", "iterated"))
+    a, b = run_chunk(base, cfg, np.arange(2)), run_chunk(same, cfg, np.arange(2))
+    for name in cfg.estimators:
+        for k, v in a.per_estimator[name].items():
+            assert np.array_equal(v, b.per_estimator[name][k]), (name, k)
+
+
+@pytest.mark.parametrize("section, line, key, what", [
+    ("truth", "accel_bias_instability_mgal = -1.0", "accel_bias_instability_mgal", ">= 0"),
+    ("truth", "accel_bias_correlation_time_s = 0", "accel_bias_correlation_time_s", "> 0"),
+    ("truth", "gyro_drift_correlation_time_s = 0.0", "gyro_drift_correlation_time_s", "> 0"),
+    ("truth", "accel_noise_mgal_per_rthz = 0", "accel_noise_mgal_per_rthz", "> 0"),
+    ("truth", "accel_bias_instabilty_mgal = 1", "accel_bias_instabilty_mgal", "unknown key"),
+    ("filter", "consider = [\"accel_bias_instabilty_mgal\"]", "consider", "unknown name"),
+    ("filter", "estimate = [\"accel_noise_mgal_per_rthz\"]", "estimate", "unknown name"),
+    ("filter", "consider = [\"base_sway_arcsec\"]\nestimate = [\"base_sway_arcsec\"]",
+     "estimate", "also in consider"),
+])
+def test_bad_truth_and_filter_values_exit_2(tmp_path, capsys, section, line, key, what):
+    from mcstudy.cli.main import main
+    p = tmp_path / "s.toml"
+    p.write_text(SMALL + f"\n[{section}]\n{line}\n")
+    assert main(["analyze", str(p)]) == 2
+    out = capsys.readouterr()
+    err = out.err.strip()
+    assert "\n" not in err and "Traceback" not in err
+    assert f"[{section}] {key}:" in err and what in err and "s.toml" in err
+    assert out.out == ""
+
+
+def test_bad_filter_value_exits_2_from_the_shell(tmp_path):
+    r = _run_cli(tmp_path, SMALL + "\n[filter]\nconsider = [\"nope\"]\n", "analyze")
+    assert r.returncode == 2 and "[filter] consider: unknown name 'nope'" in r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""
+
+
+#: A level per source that makes the short program's filter visibly optimistic.
+LEVELS = {"accel_noise_mgal_per_rthz": 16.0,
+          "accel_bias_instability_mgal": 10.0, "accel_bias_random_walk_mgal_per_rth": 20.0,
+          "accel_bias_trend_mgal_per_h": 40.0, "accel_scale_nonlinearity_per_g": 2e-5,
+          "gyro_drift_instability_deg_per_h": 0.05,
+          "gyro_rate_random_walk_deg_per_h_per_rth": 0.05,
+          "gyro_angle_random_walk_deg_per_rth": 0.001,
+          "base_tilt_random_walk_arcsec_per_rth": 4.0, "base_sway_arcsec": 3.0}
+ALL_ZERO = """
+[truth]
+accel_bias_instability_mgal = 0.0
+accel_bias_correlation_time_s = 600.0
+accel_bias_random_walk_mgal_per_rth = 0.0
+accel_bias_trend_mgal_per_h = 0.0
+accel_scale_nonlinearity_per_g = 0.0
+gyro_drift_instability_deg_per_h = 0.0
+gyro_drift_correlation_time_s = 100.0
+gyro_rate_random_walk_deg_per_h_per_rth = 0.0
+gyro_angle_random_walk_deg_per_rth = 0.0
+base_tilt_random_walk_arcsec_per_rth = 0.0
+base_sway_arcsec = 0.0
+base_sway_period_s = 30.0
+[filter]
+consider = []
+estimate = []
+"""
+
+
+@pytest.mark.parametrize("key", list(LEVELS))
+def test_linear_truth_rms_matches_true_sd(key):
+    """Linear truth, linear filter ignoring the source: the Monte Carlo RMS error of each
+    parameter at the end matches ``true_sd`` (n rms^2 / true_sd^2 is chi-square with n
+    degrees of freedom, exactly, for the linear truth). False-alarm rate: 1e-3 per
+    source, Bonferroni over the 23 parameters (two-sided 1e-3/23 each). Power: the
+    filter's own ``posterior_sd`` fails the same test for some parameter."""
+    from dataclasses import replace
+
+    from scipy import stats
+
+    from mcstudy.estimation.suboptimal import analyze_mismatch
+    from mcstudy.studies.montecarlo import run_montecarlo
+    sc = scenario(f"\n[truth]\n{key} = {LEVELS[key]}\n")
+    res = analyze_mismatch(sc)
+    n = 300
+    cfg = replace(sc.montecarlo, seeds=n, truth="linear", estimators=("linear",),
+                  chunk_size=100)
+    mc = run_montecarlo(sc, cfg).estimators["linear"]
+    t = n * mc.rms_error[-1] ** 2
+    alpha = 1e-3 / 23
+    lo, hi = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], n)
+    stat = t / res.true_sd ** 2
+    assert np.all((lo < stat) & (stat < hi)), (stat.min(), stat.max(), lo, hi)
+    stat_claim = t / res.posterior_sd ** 2
+    assert np.any(stat_claim > hi), (res.optimism.max(), stat_claim.max(), hi)
+
+
+def test_all_levels_zero_is_bit_identical(tmp_path):
+    """[truth] with every level at zero (shapes set) and empty [filter] lists: the same
+    scenario hash, the same Monte Carlo results to the bit, the same analyze JSON."""
+    from dataclasses import replace
+
+    from mcstudy.estimation.suboptimal import analyze_mismatch
+    base, zero = scenario(), scenario(ALL_ZERO)
+    assert zero.truth != base.truth and zero.hash == base.hash
+    cfg = replace(base.montecarlo, estimators=("linear", "iterated"))
+    for truth in ("nonlinear", "linear"):
+        c = replace(cfg, truth=truth)
+        a, b = run_chunk(base, c, np.arange(3)), run_chunk(zero, c, np.arange(3))
+        for name in cfg.estimators:
+            for k, v in a.per_estimator[name].items():
+                assert np.array_equal(v, b.per_estimator[name][k]), (truth, name, k)
+    r = analyze_mismatch(zero)
+    assert np.array_equal(r.true_sd, r.posterior_sd)
+    outs = [_run_cli(tmp_path, SMALL + extra, "analyze", "--json").stdout
+            for extra in ("", ALL_ZERO)]
+    assert outs[0] == outs[1] and json.loads(outs[0])["scenario"] == "small-mismatch"
+
+
+def test_analyze_json_true_sd(tmp_path):
+    """analyze --json: without [truth] true_sd == posterior_sd exactly and the expected
+    ANEES is 23; with an ignored source the sigmas are optimistic."""
+    doc = json.loads(_run_cli(tmp_path, SMALL, "analyze", "--json").stdout)
+    assert all(p["true_sd"] == p["posterior_sd"] and p["optimism"] == 1.0
+               for p in doc["parameters"])
+    assert doc["expected_anees"] == pytest.approx(23.0, rel=1e-9) and "mismatch" not in doc
+    text = SMALL + "\n[truth]\naccel_bias_instability_mgal = 10.0\n"
+    doc = json.loads(_run_cli(tmp_path, text, "analyze", "--json").stdout)
+    assert max(p["optimism"] for p in doc["parameters"]) > 1.05
+    assert doc["expected_anees"] > 30 and doc["mismatch"]["roles"] == {
+        "accel_bias_instability_mgal": "ignore"}
+
+
+@pytest.mark.parametrize("key", [k for k in LEVELS if k != "accel_noise_mgal_per_rthz"])
+def test_consider_is_never_optimistic(key):
+    """A Schmidt-Kalman filter considering the source: its sigmas are the real error sd
+    (optimism 1 up to round-off, never above), and larger than the ignoring filter's."""
+    from mcstudy.estimation.suboptimal import analyze_mismatch
+    for level in (0.3 * LEVELS[key], LEVELS[key], 3 * LEVELS[key]):
+        sc = scenario(f"\n[truth]\n{key} = {level}\n[filter]\nconsider = [\"{key}\"]\n")
+        res = analyze_mismatch(sc)
+        assert np.all(res.optimism <= 1.0 + 1e-6), res.optimism.max()
+        assert res.expected_anees == pytest.approx(23.0, rel=1e-6)
+        ign = analyze_mismatch(sc, filt=type(sc.filter)())
+        assert np.all(res.posterior_sd >= ign.posterior_sd * (1 - 1e-9))
+
+
+def test_estimating_a_gauss_markov_bias_restores_iterated_consistency():
+    """Nonlinear truth with a Gauss-Markov accelerometer bias (10 mGal, 600 s): the
+    iterated estimator that ignores it is inconsistent, the one that estimates it is
+    consistent. Band: two-sided 99.9% for the ANEES of 100 seeds x 23 (false alarm 1e-3
+    for the consistent case; the inconsistent one lies orders of magnitude outside)."""
+    from dataclasses import replace
+
+    from mcstudy.estimation.consistency import anees_band
+    from mcstudy.studies.montecarlo import run_montecarlo
+    truth = "\n[truth]\naccel_bias_instability_mgal = 10.0\naccel_bias_correlation_time_s = 600\n"
+    n = 100
+    lo, hi = anees_band(n, 23, level=0.999)
+    out = {}
+    for role in ("ignore", "estimate"):
+        extra = truth + ("[filter]\nestimate = [\"accel_bias_instability_mgal\"]\n"
+                         if role == "estimate" else "")
+        sc = scenario(extra)
+        cfg = replace(sc.montecarlo, seeds=n, estimators=("iterated",), chunk_size=50)
+        out[role] = run_montecarlo(sc, cfg).estimators["iterated"]
+    assert out["ignore"].anees_final > 3 * hi, out["ignore"].anees_final
+    est = out["estimate"]
+    assert lo <= est.anees_final <= hi and est.converged.all(), (est.anees_final, lo, hi)
+
+
+def test_tolerance_json(tmp_path):
+    """mcstudy tolerance --json: the issue's shape; the consistency limit is where the
+    expected ANEES reaches the band's upper edge, confirmed by a Monte Carlo run there
+    (99.9% interval: false alarm 1e-3); considering the source raises the payoff limit."""
+    r = _run_cli(tmp_path, SMALL + "\n[flight]\nduration_h = 0.25\n", "tolerance", "--sources",
+                 "accel_bias_instability_mgal,accel_noise_mgal_per_rthz", "--confirm-seeds",
+                 "20", "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["scenario"] == "small-mismatch" and len(doc["sources"]) == 2
+    s = doc["sources"][0]
+    assert set(s) >= {"key", "unit", "consistency_limit", "payoff_limit", "considered",
+                      "estimated", "confirmed_by_montecarlo"}
+    assert s["key"] == "accel_bias_instability_mgal" and s["unit"] == "mGal"
+    lim = s["consistency_limit"]["iterated"]
+    assert s["consistency_limit"]["linear"] is None
+    assert lim["expected_anees_at_limit"] == pytest.approx(doc["anees_band"][1], rel=1e-8)
+    assert s["confirmed_by_montecarlo"]["agrees"]
+    assert s["considered"]["payoff_limit"] > s["payoff_limit"]
+    assert s["considered"]["consistency_limit"] is None
+    noise = doc["sources"][1]
+    assert noise["considered"] is None and 0 < noise["lower_consistency_limit"] < 10.0 < \
+        noise["consistency_limit"]["iterated"]["level"]
+    bad = _run_cli(tmp_path, SMALL, "tolerance", "--sources", "nope")
+    assert bad.returncode == 2 and "unknown source 'nope'" in bad.stderr
+
+
+def test_robustness_section_renders():
+    """The report section's data on the short program (two sources, no Monte Carlo) and
+    its HTML: the tables, the least-tolerated sentence."""
+    from mcstudy.report.html import HtmlPage
+    from mcstudy.report.robustness import robustness_section
+    from mcstudy.studies.pipeline import StepData
+    from mcstudy.studies.robustness import robustness_study
+    sc = scenario("\n[flight]\nduration_h = 0.25\n")
+    doc, frames = robustness_study(sc, confirm_seeds=0, sources=[
+        "accel_bias_instability_mgal", "accel_noise_mgal_per_rthz"])
+    t = frames["tolerance"]
+    assert list(t["source"]) == ["accel_bias_instability_mgal", "accel_noise_mgal_per_rthz"]
+    assert doc["least_tolerated"]["source"] in set(t["source"])
+    assert "tolerates" in doc["sentences"][0]
+    roles = frames["roles"]
+    assert set(roles["filter"]) == {"ignore", "consider", "estimate"}
+    ign = roles[roles["filter"] == "ignore"]
+    np.testing.assert_allclose(ign["flight_rms_km"], 2 * doc["mismatch_free_flight_rms_km"],
+                               rtol=1e-6)
+    html = robustness_section(HtmlPage({}), sc, {"robustness": StepData(doc, frames)})
+    assert "Robustness to unmodeled instrument errors" in html
+    assert "accel_bias_instability_mgal" in html
+
+
+def test_sweep_sets_a_truth_level(tmp_path):
+    """sweep --set truth.KEY=...: the calibrated flight grows with the level and each
+    point reports its expected ANEES; level 0 is the mismatch-free point."""
+    from mcstudy.studies.sweep import run_sweep, sweep_grid
+    p = tmp_path / "s.toml"
+    p.write_text(SMALL)
+    axes, points = sweep_grid(p, sets=[("truth.accel_bias_instability_mgal", [0, 5])])
+    pts = run_sweep(axes, points).points
+    assert "mismatch" not in pts[0] and pts[1]["mismatch"]["expected_anees"] > 30
+    assert pts[1]["flight_km"]["calibrated"] > pts[0]["flight_km"]["calibrated"]
+
+
+def test_closed_loop_takes_truth():
+    """A closed-loop scenario runs with [truth] processes (both truths), and refuses
+    [filter] consider/estimate with a one-line error."""
+    from dataclasses import replace
+
+    from mcstudy.config.scenario import ScenarioError
+    cl = "\n[calibration]\nscheme = \"closed-loop\"\n"
+    sc = scenario(cl + "[truth]\ngyro_drift_instability_deg_per_h = 0.01\n"
+                  "accel_bias_instability_mgal = 5.0\n")
+    base = scenario(cl)
+    for truth in ("nonlinear", "linear"):
+        cfg = replace(sc.montecarlo, truth=truth, estimators=("linear",))
+        a, b = run_chunk(sc, cfg, np.arange(2)), run_chunk(base, cfg, np.arange(2))
+        ea, eb = a.per_estimator["linear"]["err"], b.per_estimator["linear"]["err"]
+        assert np.all(np.isfinite(ea)) and not np.allclose(ea, eb)
+    bad = scenario(cl + "[truth]\naccel_bias_instability_mgal = 5.0\n"
+                   "[filter]\nestimate = [\"accel_bias_instability_mgal\"]\n")
+    with pytest.raises(ScenarioError, match="closed-loop"):
+        run_chunk(bad, replace(bad.montecarlo, estimators=("linear",)), np.arange(1))
+
+
+def test_report_robustness_seeds_must_be_a_count(tmp_path):
+    r = _run_cli(tmp_path, SMALL + "\n[report]\nrobustness_seeds = -3\n", "report",
+                 "--out", str(tmp_path / "rep"))
+    assert r.returncode == 2 and "[report] robustness_seeds:" in r.stderr
+    assert not (tmp_path / "rep").exists()
+
+
+def test_process_streams_are_their_own():
+    """Each source draws from its own stream: switching another source on leaves its
+    draws alone; the accumulated errors equal the reference (states, then maps)."""
+    from mcstudy.sim.processes import (
+        draw_states,
+        draw_truth_errors,
+        process_model,
+        truth_errors,
+    )
+    sc = scenario()
+    one = sc.truth.with_level("accel_bias_instability_mgal", 3.0)
+    two = one.with_level("base_sway_arcsec", 2.0).with_level(
+        "gyro_angle_random_walk_deg_per_rth", 1e-3)
+    m1, m2 = (process_model(t, sc.site, sc.program, 1.0) for t in (one, two))
+    s1, s2 = draw_states(m1, 7, [0, 5]), draw_states(m2, 7, [0, 5])
+    assert np.array_equal(s1, s2[:, :, m2.indices(("accel_bias_instability_mgal",))])
+    for m, s in ((m1, s1), (m2, s2)):
+        a, r = draw_truth_errors(m, 7, [0, 5])
+        a_ref, r_ref = truth_errors(m, s)
+        np.testing.assert_allclose(a, a_ref, rtol=1e-12, atol=1e-20)
+        if r is not None:
+            np.testing.assert_allclose(r, r_ref, rtol=1e-12, atol=1e-20)
+    # the Gauss-Markov bias starts from its stationary distribution, sd 3 mGal
+    big = draw_states(m1, 7, range(400))[:, 0]
+    assert np.std(big) == pytest.approx(3e-5, rel=0.15)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("factor", [1.1, 0.9])
+def test_check_fails_when_the_truth_noise_differs_by_ten_percent(tmp_path, factor):
+    """scenarios/ci-consistency.toml with the truth's noise 10% above or below the
+    filter's: `mcstudy check` exits 1 (measured: iterated ANEES 27.43 and 20.94 against
+    the band [21.32, 24.75] of 60 seeds; 24.02 with the noise matched)."""
+    from conftest import ROOT
+    text = (ROOT / "scenarios" / "ci-consistency.toml").read_text()
+    text += f"\n[truth]\naccel_noise_mgal_per_rthz = {10.0 * factor}\n"
+    r = _run_cli(tmp_path, text, "check", "--jobs", "2")
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "check: FAILED: iterated" in r.stdout
