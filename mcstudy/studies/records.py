@@ -1,0 +1,477 @@
+"""Records: simulate one seed's calibration record, estimate from a record, and judge a
+record by its residuals alone (no truth needed).
+
+Simulation. At the filter's own rate a record is exactly the data seed ``K`` of
+``mcstudy run`` sees: the same parameters and noise (:func:`mcstudy.sim.rng.draw_seed`),
+the same compiled nonlinear truth, written as the accelerometer outputs
+``f' = z + f_y``. At a finer rate (``dt = step / m``) the parameters are still seed
+``K``'s; the truth is integrated on the fine grid and the noise, of the same root-PSD
+(per-sample sigma ``root-PSD / sqrt(dt)``), comes from a new stream spawned from the
+seed's sequence (:func:`fine_noise`), so no existing stream changes. Increments are
+``dt * z + integral of f_y over the interval`` (the commanded specific force integrated
+exactly by 3-node Gauss-Legendre, the small deviation ``z`` held at the interval's end).
+
+Reduction onto the filter step. Each row becomes a deviation from the commanded specific
+force (a sample minus ``f_y`` at its time; an increment over ``dt`` minus the mean of
+``f_y`` over its interval); the ``m`` deviations of a step are averaged (so increments
+are summed). A step with any missing or NaN row is a gap: the filters predict through it.
+
+Residual verdict (``--estimator linear``: the filter's innovations, whitened by their
+covariance ``S_k = (I - H_k K_k)^-1 R`` from the gains of the covariance pass;
+``iterated``: the residuals ``z_k - h_k(x_hat)`` of the smoother over ``sqrt(R)``):
+NIS overall and per window against chi-square, Ljung-Box whiteness (statsmodels), the
+noise level of each accelerometer with its interval against the scenario's, and the
+Allan deviation (allantools) against the white-noise slope ``tau^-1/2``. The verdict's
+family-wise false-alarm rate is at most :data:`FALSE_ALARM` (Bonferroni over the five
+tests and, inside each, over windows, channels and averaging times).
+"""
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy import stats
+
+from mcstudy.config.scenario import ScenarioError
+from mcstudy.estimation.consistency import nees
+from mcstudy.estimation.covariance import normalized_model
+from mcstudy.estimation.estimators import LinearFilter, run_iterated, run_linear
+from mcstudy.estimation.kalman import covariance_pass
+from mcstudy.io.records import Record, RecordError, check_against, state_to_labels
+from mcstudy.model.errormodel import LAYOUT, step_times
+from mcstudy.model.program import commanded
+from mcstudy.sim.rng import draw_seed
+from mcstudy.sim.truth import simulate_nonlinear, truth_inputs
+
+#: family-wise false-alarm rate of the residual verdict (Bonferroni over its tests)
+FALSE_ALARM = 0.05
+TESTS = ("nis_overall", "nis_windows", "whiteness", "noise_level", "allan")
+#: child of the seed's SeedSequence for the noise of records finer than the filter step
+FINE_NOISE_CHILD = 1016
+WINDOW_S = 600.0
+LJUNG_BOX_LAGS = 20
+_GL3 = (0.5 * (1.0 + np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])),
+        np.array([5.0, 8.0, 5.0]) / 18.0)
+
+
+def _open_loop(scenario):
+    if scenario.calibration.closed:
+        raise ScenarioError(f"{scenario.source or scenario.name}: [calibration] scheme: "
+                            "records support the open-loop scheme only")
+
+
+def fine_noise(scenario, master_seed, index, n_samples, dt):
+    """Accelerometer noise of a record sampled every ``dt`` < step: shape (n, 2), m/s^2.
+
+    Drawn from ``SeedSequence(master_seed, spawn_key=(index, FINE_NOISE_CHILD))``, a child
+    of the seed's own sequence, so the seed's parameters and filter-rate noise are
+    unchanged.
+    """
+    ss = np.random.SeedSequence(int(master_seed), spawn_key=(int(index), FINE_NOISE_CHILD))
+    rng = np.random.Generator(np.random.PCG64(ss))
+    sd = scenario.sensors.accel_noise_m_per_s2_per_rthz / np.sqrt(dt)
+    return rng.standard_normal((n_samples, 2)) * sd
+
+
+def _interval(scenario, rate_hz):
+    h = scenario.sensors.step_s
+    if rate_hz is None:
+        return h, 1
+    dt = 1.0 / float(rate_hz)
+    m = h / dt
+    if rate_hz <= 0 or abs(m - round(m)) > 1e-9 * m or round(m) < 1:
+        raise ScenarioError(f"--rate-hz {rate_hz:g}: the sample interval must divide the "
+                            f"filter step {h:g} s (a rate of a whole multiple of "
+                            f"{1.0 / h:g} Hz)")
+    return h / round(m), int(round(m))
+
+
+def commanded_force(scenario, dt, kind):
+    """What the program makes each row read without errors, shape (M, 2), m/s^2: ``f_y``
+    at the sample times (samples) or its mean over each interval (increments)."""
+    t = step_times(scenario.program, dt)
+    if kind == "samples":
+        return commanded(scenario.program, scenario.site, t[1:])[2][:, :2]
+    x, w = _GL3
+    nodes = (t[:-1, None] + dt * x[None, :]).ravel()
+    f = commanded(scenario.program, scenario.site, nodes)[2][:, :2].reshape(-1, 3, 2)
+    return np.einsum("q,kqc->kc", w, f)
+
+
+def simulate_record(scenario, seed, rate_hz=None, increments=False, master_seed=None):
+    """One seed's record from the nonlinear truth.
+
+    Parameters
+    ----------
+    scenario : mcstudy.config.scenario.Scenario
+    seed : int
+        Seed index ``K`` (as in ``mcstudy run``).
+    rate_hz : float, optional
+        Sample rate, Hz, a whole multiple of the filter rate (default: the filter rate).
+    increments : bool
+        Write velocity increments (m/s) instead of specific-force samples (m/s^2).
+    master_seed : int, optional
+        Default: the scenario's ``[montecarlo] master_seed``.
+
+    Returns
+    -------
+    mcstudy.io.records.Record
+    """
+    _open_loop(scenario)
+    master = scenario.montecarlo.master_seed if master_seed is None else int(master_seed)
+    h = scenario.sensors.step_s
+    dt, m = _interval(scenario, rate_hz)
+    sd = scenario.prior.sd_si
+    n = len(step_times(scenario.program, h)) - 1
+    params, noise = draw_seed(sd, scenario.sensors.noise_sd_m_per_s2, n, master, seed)
+    if m > 1:
+        noise = fine_noise(scenario, master, seed, n * m, dt)
+    inputs = truth_inputs(scenario.site, scenario.program, dt)
+    rec = simulate_nonlinear(inputs, params[None], noise[None], record_steps=[0, n * m])
+    z = rec.z[0]
+    kind = "increments" if increments else "samples"
+    if increments:
+        values = dt * z + dt * commanded_force(scenario, dt, kind)
+    else:
+        values = z + inputs.f_y[1:, :2]
+    times = np.round(np.arange(1, n * m + 1) * dt, 9)
+    meta = {
+        "scenario": scenario.name, "scenario_hash": scenario.hash,
+        "sample_interval_s": dt, "start_time_s": 0.0,
+        "source": "simulated by mcstudy simulate (nonlinear truth)",
+        "truth": {"master_seed": master, "seed": int(seed), "model": "nonlinear",
+                  "parameters": state_to_labels(params),
+                  "final_state": state_to_labels(rec.states(n * m)[0])},
+    }
+    return Record(times_s=times, values=values, kind=kind, meta=meta)
+
+
+@dataclass(frozen=True)
+class Reduced:
+    """A record on the filter grid: measurements ``z`` (N, 2), m/s^2, NaN-free, zeros at
+    gaps; ``valid`` (N,) steps with a measurement; and the counts of what was dropped."""
+
+    z: np.ndarray
+    valid: np.ndarray
+    rows: int
+    nan_rows: int
+    gap_steps: int
+    missing_rows: int
+    rows_per_step: int
+
+
+def reduce_record(scenario, record, force=False):
+    """Check a record against the scenario and average it onto the filter step."""
+    _open_loop(scenario)
+    h = scenario.sensors.step_s
+    duration = scenario.program.duration_s
+    j = check_against(record, scenario.name, scenario.hash, duration, h, force)
+    dt = record.sample_interval_s
+    m = int(round(h / dt))
+    n = int(round(duration / h))
+    dev = record.values / (dt if record.kind == "increments" else 1.0) \
+        - commanded_force(scenario, dt, record.kind)[j - 1]
+    grid = np.full((n * m, 2), np.nan)
+    grid[j - 1] = dev
+    grid = grid.reshape(n, m, 2)
+    valid = np.all(np.isfinite(grid), axis=(1, 2))
+    z = np.zeros((n, 2))
+    z[valid] = grid[valid].mean(axis=1) if m > 1 else grid[valid][:, 0]
+    nan_rows = int(np.sum(~np.all(np.isfinite(record.values), axis=1)))
+    return Reduced(z=z, valid=valid, rows=len(j), nan_rows=nan_rows,
+                   gap_steps=int(np.sum(~valid)), missing_rows=n * m - len(j),
+                   rows_per_step=m)
+
+
+# --- estimation --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Residuals:
+    """Whitened residuals at the valid steps: ``e`` (n, 2) N(0, I) under the model,
+    ``nis`` (n,), ``times_s`` (n,), the per-channel ratio ``u2`` (n, 2) of the squared
+    residual to its variance, and the overall statistic with its chi-square dof."""
+
+    e: np.ndarray
+    nis: np.ndarray
+    times_s: np.ndarray
+    u2: np.ndarray
+    overall: float
+    dof: int
+    kind: str
+
+
+def _linear(scenario, red):
+    model = normalized_model(scenario.site, scenario.sensors, scenario.prior,
+                             scenario.program)
+    n = model.phi_dyn.shape[0]
+    if not np.all(red.valid):
+        model = replace(model, h=model.h * red.valid[:, None, None])
+    cp = covariance_pass(model.phi_dyn, model.h, model.r, np.eye(LAYOUT.n), grid_steps=[n])
+    lf = LinearFilter(model, np.arange(n + 1), cp.gains, cp.p_final[None, None])
+    est = run_linear(lf, red.z[None])
+    x = est.x[0]
+    prior = x[:-1].copy()
+    prior[:, :3] = np.einsum("kaj,kj->ka", model.phi_dyn, x[:-1])
+    nu = red.z - np.einsum("kcj,kj->kc", model.h, prior)
+    hk = np.einsum("kcj,kjd->kcd", model.h, cp.gains)
+    s = np.linalg.inv(np.eye(2)[None] - hk) * model.r[None, None, :]
+    s = 0.5 * (s + np.swapaxes(s, 1, 2))
+    v = red.valid
+    nu, s = nu[v], s[v]
+    chol = np.linalg.cholesky(s)
+    e = np.linalg.solve(chol, nu[..., None])[..., 0]
+    u2 = nu ** 2 / np.diagonal(s, axis1=1, axis2=2)
+    nis = np.sum(e * e, axis=1)
+    res = Residuals(e, nis, model.disc.times_s[1:][v], u2, float(nis.sum()),
+                    2 * int(v.sum()), "innovations")
+    return x[-1], cp.p_final, res, 1, True
+
+
+def _iterated(scenario, red, max_iter):
+    sd = scenario.prior.sd_si
+    r = scenario.sensors.noise_var
+    inputs = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
+    n = len(inputs.times_s) - 1
+    steps = np.array([0, n])
+    z = red.z.copy()
+    fills = 0 if np.all(red.valid) else 2
+    for it in range(fills + 1):
+        est = run_iterated(inputs, sd, r, z[None], steps, max_iter=max_iter)
+        x0 = est.x[0, 0] * sd
+        model_z = simulate_nonlinear(inputs, x0[None], np.zeros((1, n, 2)),
+                                     record_steps=[0]).z[0]
+        if it < fills:   # gaps: the model's own prediction, so they pull nowhere
+            z[~red.valid] = model_z[~red.valid]
+    v = red.valid
+    res = (red.z - model_z)[v]
+    e = res / np.sqrt(r)[None]
+    nis = np.sum(e * e, axis=1)
+    xn0 = est.x[0, 0]
+    overall = float(nis.sum() + xn0 @ xn0)
+    out = Residuals(e, nis, inputs.times_s[1:][v], e * e, overall, 2 * int(v.sum()),
+                    "smoother residuals")
+    return est.x[0, -1], est.cov[0, -1], out, int(est.iterations[0]), bool(est.converged[0])
+
+
+@dataclass(frozen=True)
+class TestResult:
+    """One test of the verdict: its statistic, acceptance region, false-alarm rate."""
+
+    name: str
+    description: str
+    statistic: float
+    threshold: list
+    false_alarm_rate: float
+    passed: bool
+    detail: dict = field(default_factory=dict)
+
+    def to_dict(self):
+        return {"name": self.name, "description": self.description,
+                "statistic": self.statistic, "threshold": self.threshold,
+                "false_alarm_rate": self.false_alarm_rate, "passed": self.passed,
+                **self.detail}
+
+
+def _two_sided(value, dof, a):
+    lo, hi = stats.chi2.ppf([a / 2, 1 - a / 2], dof)
+    return float(lo), float(hi), bool(lo <= value <= hi)
+
+
+def residual_verdict(res, scenario, window_s=WINDOW_S, alpha=FALSE_ALARM):
+    """The five residual tests, each at ``alpha / 5`` (family-wise rate <= ``alpha``)."""
+    import allantools
+    from statsmodels.stats.diagnostic import acorr_ljungbox
+
+    a = alpha / len(TESTS)
+    h = scenario.sensors.step_s
+    n = len(res.nis)
+    tests = []
+    lo, hi, ok = _two_sided(res.overall, res.dof, a)
+    tests.append(TestResult("nis_overall", f"sum of NIS ~ chi2({res.dof})", res.overall,
+                            [lo, hi], a, ok, {"mean_nis": res.overall / max(n, 1)}))
+    # windows
+    edges = np.arange(0.0, scenario.program.duration_s + 1e-9, window_s)
+    if edges[-1] < scenario.program.duration_s - 1e-9:
+        edges = np.r_[edges, scenario.program.duration_s]
+    idx = np.clip(np.searchsorted(edges, res.times_s, side="left") - 1, 0, len(edges) - 2)
+    sums = np.bincount(idx, weights=res.nis, minlength=len(edges) - 1)
+    counts = np.bincount(idx, minlength=len(edges) - 1)
+    used = counts > 0
+    aw = a / max(int(used.sum()), 1)
+    wlo = stats.chi2.ppf(aw / 2, 2 * counts)
+    whi = stats.chi2.ppf(1 - aw / 2, 2 * counts)
+    inside = (sums >= wlo) & (sums <= whi) | ~used
+    worst = np.where(used, np.abs(stats.norm.ppf(stats.chi2.cdf(sums, 2 * np.maximum(counts, 1)))),
+                     0.0)
+    tests.append(TestResult(
+        "nis_windows", f"NIS per {window_s:g} s window ~ chi2(2 steps)",
+        float(np.max(worst)), [float(stats.norm.ppf(1 - aw / 2))], a, bool(np.all(inside)),
+        {"statistic_is": "largest |z-score| of a window", "windows": int(used.sum()),
+         "rejected_windows": int(np.sum(~inside)),
+         "window_start_s": edges[:-1].tolist(), "window_nis": sums.tolist(),
+         "window_band": np.stack([wlo, whi], 1).tolist(), "window_steps": counts.tolist()}))
+    # Ljung-Box on each whitened channel
+    lags = min(LJUNG_BOX_LAGS, max(1, n // 5))
+    ps, qs = [], []
+    for c in range(2):
+        lb = acorr_ljungbox(res.e[:, c], lags=[lags], return_df=True)
+        qs.append(float(lb["lb_stat"].iloc[0]))
+        ps.append(float(lb["lb_pvalue"].iloc[0]))
+    thr = float(stats.chi2.ppf(1 - a / 2, lags))
+    tests.append(TestResult("whiteness", f"Ljung-Box Q at {lags} lags ~ chi2({lags}), "
+                            "each accelerometer", max(qs), [thr], a,
+                            bool(min(ps) >= a / 2), {"q": qs, "p_values": ps, "lags": lags}))
+    # noise level per accelerometer
+    psd = scenario.sensors.accel_noise_m_per_s2_per_rthz / 1e-5
+    est, ci, okc = [], [], []
+    for c in range(2):
+        lam = float(res.u2[:, c].mean())
+        qlo, qhi = stats.chi2.ppf([1 - a / 4, a / 4], n)
+        est.append(psd * np.sqrt(lam))
+        ci.append([psd * np.sqrt(n * lam / qlo), psd * np.sqrt(n * lam / qhi)])
+        okc.append(ci[-1][0] <= psd <= ci[-1][1])
+    tests.append(TestResult(
+        "noise_level", "root-PSD of each accelerometer from the residuals, mGal/sqrt(Hz), "
+        "interval against the scenario's", max(abs(np.log(e / psd)) for e in est),
+        [psd], a, bool(all(okc)),
+        {"statistic_is": "largest |log(estimate / scenario)|", "scenario_mgal_per_rthz": psd,
+         "estimate_mgal_per_rthz": est, "interval_mgal_per_rthz": ci}))
+    # Allan deviation against the white-noise slope, one-sided (excess at long tau)
+    rows, okt, worst = [], True, 0.0
+    taus = None
+    for c in range(2):
+        t, adev, _, _ = allantools.oadev(res.e[:, c], rate=1.0 / h, data_type="freq",
+                                         taus="octave")
+        keep = t / h <= n / 10
+        t, adev = t[keep], adev[keep]
+        taus = t
+        rows.append(adev.tolist())
+    n_tau = 2 * len(taus)
+    at = a / max(n_tau, 1)
+    limits = []
+    for q, tau in enumerate(taus):
+        mm = int(round(tau / h))
+        edf = float(allantools.edf_greenhall(alpha=0, d=2, m=mm, N=n, overlapping=True,
+                                             modified=False))
+        white = 1.0 / np.sqrt(mm)
+        lim = white * np.sqrt(stats.chi2.ppf(1 - at, edf) / edf)
+        limits.append(float(lim))
+        for c in range(2):
+            ratio = rows[c][q] / white
+            worst = max(worst, ratio)
+            okt = okt and rows[c][q] <= lim
+    tests.append(TestResult(
+        "allan", "Allan deviation of the whitened residuals below the white-noise line "
+        "tau^-1/2 (times its chi-square limit) at every octave tau", float(worst),
+        [float(max(lim * np.sqrt(int(round(t / h))) for lim, t in zip(limits, taus)))],
+        a, bool(okt), {"statistic_is": "largest adev / white line",
+                       "tau_s": [float(t) for t in taus], "adev": rows, "limit": limits,
+                       "white": [float(1 / np.sqrt(t / h)) for t in taus]}))
+    return tests
+
+
+def verdict_line(tests):
+    bad = [t.name for t in tests if not t.passed]
+    return ("record consistent with the model" if not bad else
+            "record rejected by: " + ", ".join(bad))
+
+
+@dataclass(frozen=True)
+class RecordEstimate:
+    """Estimates from one record and its residual verdict (SI inside, file units out)."""
+
+    scenario: str
+    estimator: str
+    estimate_si: np.ndarray
+    cov_si: np.ndarray
+    prior_sd_si: np.ndarray
+    residuals: Residuals
+    tests: list
+    reduced: Reduced
+    nees: float = None
+    iterations: int = 1
+    converged: bool = True
+    path: str = ""
+    alpha: float = FALSE_ALARM
+
+    @property
+    def sd_si(self):
+        return np.sqrt(np.diagonal(self.cov_si))
+
+    @property
+    def consistent(self):
+        return all(t.passed for t in self.tests)
+
+    @property
+    def line(self):
+        return verdict_line(self.tests)
+
+    def to_dict(self):
+        """The ``mcstudy estimate --json`` object (estimates and sigmas in file units)."""
+        u = LAYOUT.to_si
+        params = [{"label": lab, "unit": LAYOUT.units[i],
+                   "estimate": float(self.estimate_si[i] / u[i]),
+                   "sd": float(self.sd_si[i] / u[i]),
+                   "prior_sd": float(self.prior_sd_si[i] / u[i])}
+                  for i, lab in enumerate(LAYOUT.labels)]
+        red = self.reduced
+        doc = {"scenario": self.scenario, "record": self.path, "estimator": self.estimator,
+               "state_time": "end of the program (beta at the final time, constants)",
+               "parameters": params,
+               "verdict": {"consistent": self.consistent, "line": self.line,
+                           "family_false_alarm_rate": self.alpha,
+                           "correction": "Bonferroni over the tests (and over windows, "
+                                         "channels and taus inside each)",
+                           "residuals": self.residuals.kind,
+                           "tests": [t.to_dict() for t in self.tests]},
+               "record_summary": {"rows": red.rows, "nan_rows": red.nan_rows,
+                                  "missing_rows": red.missing_rows,
+                                  "gap_steps": red.gap_steps,
+                                  "rows_per_step": red.rows_per_step,
+                                  "steps_used": int(red.valid.sum())},
+               "iterations": self.iterations, "converged": self.converged}
+        if self.nees is not None:
+            doc["nees"] = {"value": self.nees, "dof": LAYOUT.n,
+                           "band": [float(x) for x in stats.chi2.ppf(
+                               [0.025, 0.975], LAYOUT.n)]}
+        return doc
+
+
+def estimate_record(scenario, record, estimator="iterated", force=False, window_s=WINDOW_S,
+                    alpha=FALSE_ALARM, max_iter=None):
+    """Estimate the 23 parameters from a record and judge it by its residuals.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    record : mcstudy.io.records.Record
+    estimator : {"iterated", "linear"}
+    force : bool
+        Process a record whose sidecar names another scenario hash.
+    window_s : float
+        Window of the NIS-per-window test, s.
+    alpha : float
+        Family-wise false-alarm rate of the verdict.
+
+    Returns
+    -------
+    RecordEstimate
+    """
+    if estimator not in ("iterated", "linear"):
+        raise ValueError(f"unknown estimator {estimator!r}")
+    red = reduce_record(scenario, record, force)
+    if not red.valid.any():
+        raise RecordError(f"{record.path or 'record'}: no complete filter step (every step "
+                          "has a missing or NaN row)")
+    sd = scenario.prior.sd_si
+    if estimator == "linear":
+        xn, pn, res, it, conv = _linear(scenario, red)
+    else:
+        xn, pn, res, it, conv = _iterated(
+            scenario, red, scenario.montecarlo.max_iterations if max_iter is None else max_iter)
+    tests = residual_verdict(res, scenario, window_s, alpha)
+    truth = record.true_state()
+    value = None
+    if truth is not None:
+        value = float(nees(xn - truth / sd, pn))
+    return RecordEstimate(scenario.name, estimator, xn * sd, pn * np.outer(sd, sd), sd, res,
+                          tests, red, value, it, conv, record.path, alpha)
