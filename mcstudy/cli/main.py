@@ -16,6 +16,7 @@ from mcstudy.cli import (
     design,
     flight,
     observability,
+    records,
     report,
     run,
     schemes,
@@ -28,7 +29,8 @@ from mcstudy.estimation.kalman import NumericalHealthError
 __all__ = ["COMMANDS", "EXIT_FAILED", "EXIT_INPUT", "build_parser", "main"]
 
 #: The command modules, in the order ``mcstudy --help`` lists them.
-COMMANDS = [analyze, report, schemes, sweep, design, flight, observability, run]
+COMMANDS = [analyze, report, schemes, sweep, design, flight, observability, run,
+            records]
 
 
 class _Parser(argparse.ArgumentParser):

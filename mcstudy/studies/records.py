@@ -199,21 +199,54 @@ class Residuals:
     kind: str
 
 
-def _linear(scenario, red):
-    model = normalized_model(scenario.site, scenario.sensors, scenario.prior,
-                             scenario.program)
+def step_average_correction(scenario, x0_si, dt):
+    """``z(t_k) - mean of z at the m row times of step k``, shape (N, 2), m/s^2: what maps
+    a step's average onto the step's end, from the nonlinear model (no noise) started at
+    ``x0_si`` (SI, shape (23,)) and integrated on the rows' grid ``dt``."""
+    h = scenario.sensors.step_s
+    m = int(round(h / dt))
+    inputs = truth_inputs(scenario.site, scenario.program, dt)
+    n_fine = len(inputs.times_s) - 1
+    zf = simulate_nonlinear(inputs, np.asarray(x0_si, dtype=float)[None],
+                            np.zeros((1, n_fine, 2)), record_steps=[0]).z[0]
+    zf = zf.reshape(-1, m, 2)
+    return zf[:, -1] - zf.mean(axis=1)
+
+
+def _corrected(scenario, red, x0_si, dt):
+    """Step averages moved to the step ends at the estimate ``x0_si`` (m > 1)."""
+    z = red.z.copy()
+    z[red.valid] += step_average_correction(scenario, x0_si, dt)[red.valid]
+    return z
+
+
+def _linear_prepare(model, red):
+    """The filter with no measurement at the gaps (``H_k = 0``: it predicts through)."""
     n = model.phi_dyn.shape[0]
     if not np.all(red.valid):
         model = replace(model, h=model.h * red.valid[:, None, None])
     cp = covariance_pass(model.phi_dyn, model.h, model.r, np.eye(LAYOUT.n), grid_steps=[n])
-    lf = LinearFilter(model, np.arange(n + 1), cp.gains, cp.p_final[None, None])
-    est = run_linear(lf, red.z[None])
-    x = est.x[0]
+    return model, cp, LinearFilter(model, np.arange(n + 1), cp.gains, cp.p_final[None, None])
+
+
+def _linear(scenario, red, dt):
+    model = normalized_model(scenario.site, scenario.sensors, scenario.prior,
+                             scenario.program)
+    z = red.z
+    model2, cp, lf = _linear_prepare(model, red)
+    x = run_linear(lf, z[None]).x[0]
+    if red.rows_per_step > 1:     # map the step averages onto the step ends, then refilter
+        phi = np.eye(LAYOUT.n)
+        for k in range(model.phi_dyn.shape[0]):
+            phi[:3] = model.phi_dyn[k] @ phi
+        x0 = np.linalg.solve(phi, x[-1]) * model.prior_sd
+        z = _corrected(scenario, red, x0, dt)
+        x = run_linear(lf, z[None]).x[0]
     prior = x[:-1].copy()
-    prior[:, :3] = np.einsum("kaj,kj->ka", model.phi_dyn, x[:-1])
-    nu = red.z - np.einsum("kcj,kj->kc", model.h, prior)
-    hk = np.einsum("kcj,kjd->kcd", model.h, cp.gains)
-    s = np.linalg.inv(np.eye(2)[None] - hk) * model.r[None, None, :]
+    prior[:, :3] = np.einsum("kaj,kj->ka", model2.phi_dyn, x[:-1])
+    nu = z - np.einsum("kcj,kj->kc", model2.h, prior)
+    hk = np.einsum("kcj,kjd->kcd", model2.h, cp.gains)
+    s = np.linalg.inv(np.eye(2)[None] - hk) * model2.r[None, None, :]
     s = 0.5 * (s + np.swapaxes(s, 1, 2))
     v = red.valid
     nu, s = nu[v], s[v]
@@ -226,23 +259,27 @@ def _linear(scenario, red):
     return x[-1], cp.p_final, res, 1, True
 
 
-def _iterated(scenario, red, max_iter):
+def _iterated(scenario, red, max_iter, dt):
+    """Gauss-Newton smoother; gaps filled with the model's own prediction and step
+    averages mapped onto the step ends, each refined over two extra passes."""
     sd = scenario.prior.sd_si
     r = scenario.sensors.noise_var
     inputs = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
     n = len(inputs.times_s) - 1
     steps = np.array([0, n])
     z = red.z.copy()
-    fills = 0 if np.all(red.valid) else 2
-    for it in range(fills + 1):
+    extra = 0 if (np.all(red.valid) and red.rows_per_step == 1) else 2
+    for it in range(extra + 1):
         est = run_iterated(inputs, sd, r, z[None], steps, max_iter=max_iter)
         x0 = est.x[0, 0] * sd
         model_z = simulate_nonlinear(inputs, x0[None], np.zeros((1, n, 2)),
                                      record_steps=[0]).z[0]
-        if it < fills:   # gaps: the model's own prediction, so they pull nowhere
-            z[~red.valid] = model_z[~red.valid]
+        if it < extra:
+            z = _corrected(scenario, red, x0, dt) if red.rows_per_step > 1 else red.z.copy()
+            z[~red.valid] = model_z[~red.valid]   # gaps: pull nowhere
     v = red.valid
-    res = (red.z - model_z)[v]
+    zc = _corrected(scenario, red, x0, dt) if red.rows_per_step > 1 else red.z
+    res = (zc - model_z)[v]
     e = res / np.sqrt(r)[None]
     nis = np.sum(e * e, axis=1)
     xn0 = est.x[0, 0]
@@ -320,21 +357,20 @@ def residual_verdict(res, scenario, window_s=WINDOW_S, alpha=FALSE_ALARM):
     tests.append(TestResult("whiteness", f"Ljung-Box Q at {lags} lags ~ chi2({lags}), "
                             "each accelerometer", max(qs), [thr], a,
                             bool(min(ps) >= a / 2), {"q": qs, "p_values": ps, "lags": lags}))
-    # noise level per accelerometer
+    # noise level per accelerometer: ratio of the residuals' root-PSD to the scenario's
     psd = scenario.sensors.accel_noise_m_per_s2_per_rthz / 1e-5
-    est, ci, okc = [], [], []
-    for c in range(2):
-        lam = float(res.u2[:, c].mean())
-        qlo, qhi = stats.chi2.ppf([1 - a / 4, a / 4], n)
-        est.append(psd * np.sqrt(lam))
-        ci.append([psd * np.sqrt(n * lam / qlo), psd * np.sqrt(n * lam / qhi)])
-        okc.append(ci[-1][0] <= psd <= ci[-1][1])
+    qlo, qhi = stats.chi2.ppf([a / 4, 1 - a / 4], n)
+    band = [float(np.sqrt(qlo / n)), float(np.sqrt(qhi / n))]
+    ratio = [float(np.sqrt(res.u2[:, c].mean())) for c in range(2)]
+    worst_c = int(np.argmax([abs(np.log(x)) for x in ratio]))
     tests.append(TestResult(
-        "noise_level", "root-PSD of each accelerometer from the residuals, mGal/sqrt(Hz), "
-        "interval against the scenario's", max(abs(np.log(e / psd)) for e in est),
-        [psd], a, bool(all(okc)),
-        {"statistic_is": "largest |log(estimate / scenario)|", "scenario_mgal_per_rthz": psd,
-         "estimate_mgal_per_rthz": est, "interval_mgal_per_rthz": ci}))
+        "noise_level", "root-PSD of each accelerometer from the residuals over the "
+        "scenario's (1 under the model)", ratio[worst_c], band, a,
+        bool(all(band[0] <= x <= band[1] for x in ratio)),
+        {"statistic_is": "ratio of the accelerometer farthest from 1",
+         "scenario_mgal_per_rthz": psd,
+         "estimate_mgal_per_rthz": [psd * x for x in ratio],
+         "interval_mgal_per_rthz": [[psd * x / band[1], psd * x / band[0]] for x in ratio]}))
     # Allan deviation against the white-noise slope, one-sided (excess at long tau)
     rows, okt, worst = [], True, 0.0
     taus = None
@@ -392,6 +428,7 @@ class RecordEstimate:
     converged: bool = True
     path: str = ""
     alpha: float = FALSE_ALARM
+    truth_si: np.ndarray = None
 
     @property
     def sd_si(self):
@@ -464,14 +501,15 @@ def estimate_record(scenario, record, estimator="iterated", force=False, window_
                           "has a missing or NaN row)")
     sd = scenario.prior.sd_si
     if estimator == "linear":
-        xn, pn, res, it, conv = _linear(scenario, red)
+        xn, pn, res, it, conv = _linear(scenario, red, record.sample_interval_s)
     else:
         xn, pn, res, it, conv = _iterated(
-            scenario, red, scenario.montecarlo.max_iterations if max_iter is None else max_iter)
+            scenario, red, scenario.montecarlo.max_iterations if max_iter is None else max_iter,
+            record.sample_interval_s)
     tests = residual_verdict(res, scenario, window_s, alpha)
     truth = record.true_state()
     value = None
     if truth is not None:
         value = float(nees(xn - truth / sd, pn))
     return RecordEstimate(scenario.name, estimator, xn * sd, pn * np.outer(sd, sd), sd, res,
-                          tests, red, value, it, conv, record.path, alpha)
+                          tests, red, value, it, conv, record.path, alpha, truth)
