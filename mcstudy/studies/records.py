@@ -259,34 +259,97 @@ def _linear(scenario, red, dt):
     return x[-1], cp.p_final, res, 1, True
 
 
+def _model_batch(inputs, sd, xs):
+    """Noise-free nonlinear model at normalized initial states ``xs`` (B, 23): its
+    measurements (B, N, 2) and the final state (B, 23), normalized."""
+    n = len(inputs.times_s) - 1
+    rec = simulate_nonlinear(inputs, xs * sd[None], np.zeros((len(xs), n, 2)),
+                             record_steps=[n])
+    return rec.z, rec.states(n) / sd[None]
+
+
+def masked_gauss_newton(inputs, sd, r, z, valid, x_start, max_iter=8, tol=1e-4,
+                        fd_step=1e-4):
+    """Gauss-Newton MAP smoother over the valid steps only (records with gaps).
+
+    The same estimator as :func:`mcstudy.estimation.estimators.run_iterated` (same
+    nonlinear model, prior and cost), but with the Jacobian of the measurements and of the
+    final state taken by forward differences of the compiled truth (``fd_step`` prior
+    sigmas, central: truncation ~1e-8 and round-off ~1e-10 relative) so steps without a
+    measurement can simply be left out of the normal equations.
+
+    Parameters
+    ----------
+    x_start : ndarray, shape (23,)
+        Normalized initial state to start from (e.g. run_iterated's on filled data).
+
+    Returns
+    -------
+    x_end : (23,) normalized final state; cov_end : (23, 23); x0 : (23,) normalized
+    initial state; iterations : int; converged : bool
+    """
+    x = np.array(x_start, dtype=float)
+    n_state = len(sd)
+    w = (1.0 / r)[None, :] * valid[:, None]
+    eye = np.eye(n_state)
+    conv = False
+    it = 0
+    while it < max_iter:
+        xs = np.vstack([x, x + fd_step * eye, x - fd_step * eye])
+        zs, ends = _model_batch(inputs, sd, xs)
+        jac = (zs[1:n_state + 1] - zs[n_state + 1:]) / (2 * fd_step)   # (23, N, 2)
+        res = z - zs[0]
+        y = np.einsum("ikc,kc,jkc->ij", jac, w, jac)
+        g = np.einsum("ikc,kc,kc->i", jac, w, res)
+        p0 = np.linalg.inv(eye + y)
+        p0 = 0.5 * (p0 + p0.T)
+        delta = p0 @ (g - x)
+        x = x + delta
+        it += 1
+        if np.max(np.abs(delta) / np.sqrt(np.diag(p0))) < tol:
+            conv = True
+            break
+    t = (ends[1:n_state + 1] - ends[n_state + 1:]).T / (2 * fd_step)   # d x_end / d x0
+    x_end = ends[0] + t @ delta
+    cov = t @ p0 @ t.T
+    return x_end, 0.5 * (cov + cov.T), x, it, conv
+
+
 def _iterated(scenario, red, max_iter, dt):
-    """Gauss-Newton smoother; gaps filled with the model's own prediction and step
-    averages mapped onto the step ends, each refined over two extra passes."""
+    """Gauss-Newton smoother (:func:`run_iterated`); step averages mapped onto the step
+    ends at its estimate and refined once; gaps by :func:`masked_gauss_newton`."""
     sd = scenario.prior.sd_si
     r = scenario.sensors.noise_var
     inputs = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
     n = len(inputs.times_s) - 1
     steps = np.array([0, n])
-    z = red.z.copy()
-    extra = 0 if (np.all(red.valid) and red.rows_per_step == 1) else 2
-    for it in range(extra + 1):
-        est = run_iterated(inputs, sd, r, z[None], steps, max_iter=max_iter)
-        x0 = est.x[0, 0] * sd
-        model_z = simulate_nonlinear(inputs, x0[None], np.zeros((1, n, 2)),
-                                     record_steps=[0]).z[0]
-        if it < extra:
-            z = _corrected(scenario, red, x0, dt) if red.rows_per_step > 1 else red.z.copy()
-            z[~red.valid] = model_z[~red.valid]   # gaps: pull nowhere
     v = red.valid
-    zc = _corrected(scenario, red, x0, dt) if red.rows_per_step > 1 else red.z
-    res = (zc - model_z)[v]
+    z = red.z.copy()
+    if not np.all(v):     # a start for the masked smoother: interpolated measurements
+        k = np.arange(n)
+        for c in range(2):
+            z[~v, c] = np.interp(k[~v], k[v], red.z[v, c])
+    est = run_iterated(inputs, sd, r, z[None], steps, max_iter=max_iter)
+    x_end, cov, x0n = est.x[0, -1], est.cov[0, -1], est.x[0, 0]
+    iters, conv = int(est.iterations[0]), bool(est.converged[0])
+    if red.rows_per_step > 1:
+        z = _corrected(scenario, red, x0n * sd, dt)
+        if np.all(v):
+            est = run_iterated(inputs, sd, r, z[None], steps, max_iter=max_iter)
+            x_end, cov, x0n = est.x[0, -1], est.cov[0, -1], est.x[0, 0]
+            iters, conv = int(est.iterations[0]), bool(est.converged[0])
+    if not np.all(v):
+        x_end, cov, x0n, iters, conv = masked_gauss_newton(inputs, sd, r, z, v, x0n,
+                                                           max_iter=max_iter)
+    model_z = simulate_nonlinear(inputs, (x0n * sd)[None], np.zeros((1, n, 2)),
+                                 record_steps=[0]).z[0]
+    res = (z - model_z)[v]
     e = res / np.sqrt(r)[None]
     nis = np.sum(e * e, axis=1)
-    xn0 = est.x[0, 0]
-    overall = float(nis.sum() + xn0 @ xn0)
+    overall = float(nis.sum() + x0n @ x0n)
     out = Residuals(e, nis, inputs.times_s[1:][v], e * e, overall, 2 * int(v.sum()),
                     "smoother residuals")
-    return est.x[0, -1], est.cov[0, -1], out, int(est.iterations[0]), bool(est.converged[0])
+    return x_end, cov, out, iters, conv
 
 
 @dataclass(frozen=True)
