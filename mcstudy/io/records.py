@@ -235,7 +235,7 @@ def _read_table(path, fmt):
     if fmt == "csv":
         import pandas as pd
         try:
-            df = pd.read_csv(path, float_precision="round_trip", dtype=str,
+            df = pd.read_csv(path, dtype=str,
                              keep_default_na=False, skip_blank_lines=True)
         except pd.errors.EmptyDataError:
             raise RecordError(f"{path}: empty file") from None

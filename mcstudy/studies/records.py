@@ -400,12 +400,14 @@ def residual_verdict(res, scenario, window_s=WINDOW_S, alpha=FALSE_ALARM):
     wlo = stats.chi2.ppf(aw / 2, 2 * counts)
     whi = stats.chi2.ppf(1 - aw / 2, 2 * counts)
     inside = (sums >= wlo) & (sums <= whi) | ~used
-    worst = np.where(used, np.abs(stats.norm.ppf(stats.chi2.cdf(sums, 2 * np.maximum(counts, 1)))),
-                     0.0)
+    k = 2.0 * np.maximum(counts, 1)        # Wilson-Hilferty z-score (finite, for display)
+    wh = ((sums / k) ** (1 / 3) - (1 - 2 / (9 * k))) / np.sqrt(2 / (9 * k))
+    worst = np.where(used, np.abs(wh), 0.0)
     tests.append(TestResult(
         "nis_windows", f"NIS per {window_s:g} s window ~ chi2(2 steps)",
         float(np.max(worst)), [float(stats.norm.ppf(1 - aw / 2))], a, bool(np.all(inside)),
-        {"statistic_is": "largest |z-score| of a window", "windows": int(used.sum()),
+        {"statistic_is": "largest |z-score| of a window (Wilson-Hilferty; the decision uses "
+         "the exact chi-square band)", "windows": int(used.sum()),
          "rejected_windows": int(np.sum(~inside)),
          "window_start_s": edges[:-1].tolist(), "window_nis": sums.tolist(),
          "window_band": np.stack([wlo, whi], 1).tolist(), "window_steps": counts.tolist()}))
