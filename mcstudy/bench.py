@@ -155,12 +155,44 @@ def bench_report(scenario, jobs=2):
     return {"cold_s": walls["cold"], "warm_s": walls["warm"]}
 
 
+def bench_records(scenario, rate_hz=10.0, repeats=2):
+    """``mcstudy estimate`` of one record of the scenario's program sampled at
+    ``rate_hz`` (the paper's 3 h at 10 Hz: 108,000 rows), each estimator: the command as a
+    fresh process, and reading plus estimating in process (best of ``repeats``)."""
+    import subprocess
+    import sys
+    import tempfile
+
+    from mcstudy.io.records import read_record, write_record
+    from mcstudy.studies.records import estimate_record, simulate_record
+    print(f"records, {scenario.name}, one {scenario.program.duration_s / 3600:g} h record "
+          f"at {rate_hz:g} Hz:")
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="mcstudy-bench-records-") as tmp:
+        path = Path(tmp) / "run1.csv"
+        write_record(path, simulate_record(scenario, 0, rate_hz=rate_hz))
+        for name, target in (("linear", 5), ("iterated", 15)):
+            estimate_record(scenario, read_record(path), name)          # compile/load
+            t_in = best_of(lambda: estimate_record(scenario, read_record(path), name),
+                           repeats)
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "mcstudy", "estimate", str(scenario.source),
+                            str(path), "--estimator", name, "--json"], check=True, cwd=ROOT,
+                           capture_output=True, text=True)
+            t_cmd = time.perf_counter() - t0
+            print(f"  estimate --estimator {name:<8}   {t_cmd:8.1f} s command, {t_in:6.1f} s "
+                  f"in process   (target <= {target} s)")
+            out[name] = {"command_s": t_cmd, "in_process_s": t_in}
+    return out
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m mcstudy.bench", description=__doc__)
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--seeds", type=int, default=1000)
-    parser.add_argument("--only", choices=("covariance", "montecarlo", "sweep", "report"))
+    parser.add_argument("--only", choices=("covariance", "montecarlo", "sweep", "report",
+                                           "records"))
     args = parser.parse_args(argv)
     scenario = load_scenario(args.scenario)
     if args.only in (None, "covariance"):
@@ -171,6 +203,8 @@ def main(argv=None):
         bench_sweep(scenario)
     if args.only in (None, "report"):
         bench_report(scenario)
+    if args.only in (None, "records"):
+        bench_records(scenario)
 
 
 if __name__ == "__main__":

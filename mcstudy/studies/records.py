@@ -40,7 +40,8 @@ from mcstudy.io.records import Record, RecordError, check_against, state_to_labe
 from mcstudy.model.errormodel import LAYOUT, step_times
 from mcstudy.model.program import commanded
 from mcstudy.sim.rng import draw_seed
-from mcstudy.sim.truth import simulate_nonlinear, truth_inputs
+from mcstudy.physics.rotation import exp_so3
+from mcstudy.sim.truth import accelerometers, simulate_nonlinear, truth_inputs
 
 #: family-wise false-alarm rate of the residual verdict (Bonferroni over its tests)
 FALSE_ALARM = 0.05
@@ -199,18 +200,63 @@ class Residuals:
     kind: str
 
 
+_INPUTS = {}
+
+
+def _inputs(scenario):
+    """Truth inputs on the filter grid, cached for the last scenario."""
+    key = (scenario.hash, scenario.sensors.step_s)
+    if key not in _INPUTS:
+        _INPUTS.clear()
+        _INPUTS[key] = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
+    return _INPUTS[key]
+
+
+def model_deviation(inputs, x0_si):
+    """Noise-free ``z`` of the nonlinear model at ``t_0 .. t_N``, shape (N + 1, 2)."""
+    x0_si = np.asarray(x0_si, dtype=float)
+    n = len(inputs.times_s) - 1
+    z = simulate_nonlinear(inputs, x0_si[None], np.zeros((1, n, 2)), record_steps=[0]).z[0]
+    f0 = exp_so3(-x0_si[:3]) @ inputs.g_steps[0]
+    z0 = accelerometers(f0[None], x0_si[None])[0] - inputs.f_y[0, :2]
+    return np.vstack([z0, z])
+
+
+def _average_weights(m):
+    """Weights of z at three grid points whose combination is the mean of the quadratic
+    through them at the m row times of a step: backward nodes (t_{k-2}, t_{k-1}, t_k)
+    and forward nodes (t_{k-1}, t_k, t_{k+1})."""
+    u = np.arange(1, m + 1) / m
+
+    def lagrange(x):
+        return np.array([np.mean((x - 1) * (x - 2) / 2), np.mean(-x * (x - 2)),
+                         np.mean(x * (x - 1) / 2)])
+    return lagrange(1 + u), lagrange(u)
+
+
 def step_average_correction(scenario, x0_si, dt):
     """``z(t_k) - mean of z at the m row times of step k``, shape (N, 2), m/s^2: what maps
-    a step's average onto the step's end, from the nonlinear model (no noise) started at
-    ``x0_si`` (SI, shape (23,)) and integrated on the rows' grid ``dt``."""
+    a step's average onto the step's end, for the nonlinear model (no noise) started at
+    ``x0_si`` (SI, shape (23,)).
+
+    ``z`` between grid points is the quadratic through three grid points of the same
+    program segment (``z`` has a kink where the commanded rate changes); its error is
+    of the order of ``(omega h)^3 z``, 1e-10 m/s^2 at 180 deg/h and 1 s.
+    """
     h = scenario.sensors.step_s
     m = int(round(h / dt))
-    inputs = truth_inputs(scenario.site, scenario.program, dt)
-    n_fine = len(inputs.times_s) - 1
-    zf = simulate_nonlinear(inputs, np.asarray(x0_si, dtype=float)[None],
-                            np.zeros((1, n_fine, 2)), record_steps=[0]).z[0]
-    zf = zf.reshape(-1, m, 2)
-    return zf[:, -1] - zf.mean(axis=1)
+    z = model_deviation(_inputs(scenario), x0_si)
+    n = len(z) - 1
+    back, fwd = _average_weights(m)
+    k = np.arange(1, n + 1)
+    seg_start = np.r_[0, np.cumsum([round(s.duration_s / h) for s in
+                                    scenario.program.segments])][:-1]
+    start = seg_start[np.searchsorted(seg_start, k - 1, side="right") - 1]
+    use_back = k - 2 >= start
+    a = np.where(use_back, k - 2, k - 1)
+    w = np.where(use_back[:, None], back[None], fwd[None])          # (N, 3)
+    mean = sum(w[:, j, None] * z[a + j] for j in range(3))
+    return z[k] - mean
 
 
 def _corrected(scenario, red, x0_si, dt):
@@ -320,7 +366,7 @@ def _iterated(scenario, red, max_iter, dt):
     ends at its estimate and refined once; gaps by :func:`masked_gauss_newton`."""
     sd = scenario.prior.sd_si
     r = scenario.sensors.noise_var
-    inputs = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
+    inputs = _inputs(scenario)
     n = len(inputs.times_s) - 1
     steps = np.array([0, n])
     v = red.valid
