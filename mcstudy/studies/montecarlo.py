@@ -29,6 +29,11 @@ from mcstudy.estimation.consistency import (
     rms_ratio_interval,
     verdict,
 )
+from mcstudy.estimation.augmented import (
+    prepare_augmented,
+    run_augmented_iterated,
+    run_augmented_linear,
+)
 from mcstudy.estimation.covariance import normalized_model
 from mcstudy.estimation.estimators import (
     grid_steps,
@@ -37,6 +42,7 @@ from mcstudy.estimation.estimators import (
     run_linear,
 )
 from mcstudy.model.errormodel import LAYOUT
+from mcstudy.sim.processes import draw_truth_errors, scenario_processes
 from mcstudy.sim.rng import draw_batch
 from mcstudy.sim.truth import simulate_linear, simulate_nonlinear, truth_inputs
 
@@ -76,6 +82,18 @@ def _setup(scenario, config):
     return _SETUPS[key]
 
 
+_AUGMENTED = {}
+
+
+def _augmented(scenario, st):
+    """The scenario's augmented filter (cached per process), or None."""
+    key = (scenario.hash, tuple(st.steps))
+    if key not in _AUGMENTED:
+        _AUGMENTED.clear()
+        _AUGMENTED[key] = prepare_augmented(scenario, st.model, st.steps)
+    return _AUGMENTED[key]
+
+
 @dataclass(frozen=True)
 class ChunkResult:
     """Per-seed results of one chunk (normalized: divided by the prior sigma)."""
@@ -90,19 +108,27 @@ def run_chunk(scenario, config, indices):
     st = _setup(scenario, config)
     m = st.model
     n = m.phi_dyn.shape[0]
-    params, noise = draw_batch(m.prior_sd, scenario.sensors.noise_sd_m_per_s2, n,
+    params, noise = draw_batch(m.prior_sd, scenario.truth.noise_sd_m_per_s2(scenario.sensors), n,
                                config.master_seed, indices)
+    accel_err, rate_err = draw_truth_errors(scenario_processes(scenario), config.master_seed,
+                                            indices)             # [truth] processes, if any
+    if accel_err is not None:
+        noise = noise + accel_err
     gains = scenario.calibration.gains(scenario.site)
     if config.truth == "nonlinear":
         rec = simulate_nonlinear(st.inputs, params, noise, record_steps=st.steps,
-                                 loop_gains=gains)
+                                 loop_gains=gains, rate_error=rate_err)
     else:
         rec = simulate_linear(m.disc, params, noise, record_steps=st.steps, loop_gains=gains,
-                              gravity=scenario.site.gravity_m_per_s2)
+                              gravity=scenario.site.gravity_m_per_s2, rate_error=rate_err)
     x_true = rec.all_states() / m.prior_sd                      # (S, G, 23)
     out = {}
+    aug = _augmented(scenario, st)       # [filter] consider/estimate: None when absent
     for name in config.estimators:
-        if name == "linear":
+        if aug is not None:
+            est = (run_augmented_linear(aug, rec.z) if name == "linear" else
+                   run_augmented_iterated(aug, st.inputs, rec.z, config.max_iterations))
+        elif name == "linear":
             est = run_linear(st.linear, rec.z, u=rec.u)
         else:
             est = run_iterated(st.inputs, m.prior_sd, m.r, rec.z, st.steps,
