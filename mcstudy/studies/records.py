@@ -39,6 +39,7 @@ from mcstudy.estimation.kalman import covariance_pass
 from mcstudy.io.records import Record, RecordError, check_against, state_to_labels
 from mcstudy.model.errormodel import LAYOUT, step_times
 from mcstudy.model.program import commanded
+from mcstudy.sim.processes import draw_truth_errors, scenario_processes
 from mcstudy.sim.rng import draw_seed
 from mcstudy.physics.rotation import exp_so3
 from mcstudy.sim.truth import accelerometers, simulate_nonlinear, truth_inputs
@@ -61,16 +62,25 @@ def _open_loop(scenario):
 
 
 def fine_noise(scenario, master_seed, index, n_samples, dt):
-    """Accelerometer noise of a record sampled every ``dt`` < step: shape (n, 2), m/s^2.
+    """Accelerometer noise of a record sampled every ``dt`` < step: shape (n, 2), m/s^2,
+    of the truth's root-PSD (``[truth]``, else ``[sensors]``).
 
     Drawn from ``SeedSequence(master_seed, spawn_key=(index, FINE_NOISE_CHILD))``, a child
-    of the seed's own sequence, so the seed's parameters and filter-rate noise are
-    unchanged.
+    of the seed's own sequence, so the seed's parameters and filter-rate noise (and the
+    ``[truth]`` process streams, ``spawn_key=(index, 15, j)``) are unchanged.
     """
     ss = np.random.SeedSequence(int(master_seed), spawn_key=(int(index), FINE_NOISE_CHILD))
     rng = np.random.Generator(np.random.PCG64(ss))
-    sd = scenario.sensors.accel_noise_m_per_s2_per_rthz / np.sqrt(dt)
+    sd = scenario.truth.noise_m_per_s2_per_rthz(scenario.sensors) / np.sqrt(dt)
     return rng.standard_normal((n_samples, 2)) * sd
+
+
+def _fine(arr, m, first=None):
+    """Values on the filter grid at t_1..t_N (N, c) onto the rows of each step (N m, c)
+    by linear interpolation from t_{k-1} (``first``: the value at t_0; default t_1's)."""
+    prev = np.vstack([arr[:1] if first is None else first[None], arr[:-1]])
+    u = (np.arange(1, m + 1) / m)[None, :, None]
+    return (prev[:, None] + u * (arr - prev)[:, None]).reshape(-1, arr.shape[1])
 
 
 def _interval(scenario, rate_hz):
@@ -123,11 +133,22 @@ def simulate_record(scenario, seed, rate_hz=None, increments=False, master_seed=
     dt, m = _interval(scenario, rate_hz)
     sd = scenario.prior.sd_si
     n = len(step_times(scenario.program, h)) - 1
-    params, noise = draw_seed(sd, scenario.sensors.noise_sd_m_per_s2, n, master, seed)
-    if m > 1:
-        noise = fine_noise(scenario, master, seed, n * m, dt)
+    params, noise = draw_seed(sd, scenario.truth.noise_sd_m_per_s2(scenario.sensors), n,
+                              master, seed)
+    accel_err, rate_err = draw_truth_errors(scenario_processes(scenario), master, [seed])
+    if m > 1:   # the [truth] processes live on the filter grid: interpolated onto the rows
+        noise = fine_noise(scenario, master, seed, n * m, dt)[None]
+        if accel_err is not None:
+            accel_err = _fine(accel_err[0], m)[None]
+        if rate_err is not None:     # a rate held over each step, as defined
+            rate_err = np.repeat(rate_err, m, axis=1)
+    else:
+        noise = noise[None]
+    if accel_err is not None:
+        noise = noise + accel_err
     inputs = truth_inputs(scenario.site, scenario.program, dt)
-    rec = simulate_nonlinear(inputs, params[None], noise[None], record_steps=[0, n * m])
+    rec = simulate_nonlinear(inputs, params[None], noise, record_steps=[0, n * m],
+                             rate_error=rate_err)
     z = rec.z[0]
     kind = "increments" if increments else "samples"
     if increments:
@@ -140,6 +161,7 @@ def simulate_record(scenario, seed, rate_hz=None, increments=False, master_seed=
         "sample_interval_s": dt, "start_time_s": 0.0,
         "source": "simulated by mcstudy simulate (nonlinear truth)",
         "truth": {"master_seed": master, "seed": int(seed), "model": "nonlinear",
+                  "truth_section": scenario.truth.to_dict(),
                   "parameters": state_to_labels(params),
                   "final_state": state_to_labels(rec.states(n * m)[0])},
     }
