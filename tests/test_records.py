@@ -12,7 +12,13 @@ from scipy import stats
 from mcstudy.cli.main import main
 from mcstudy.estimation.consistency import anees_band
 from mcstudy.estimation.estimators import run_iterated
-from mcstudy.io.records import Record, RecordError, read_record, sidecar_path, write_record
+from mcstudy.io.records import (
+    Record,
+    RecordError,
+    read_record,
+    sidecar_path,
+    write_record,
+)
 from mcstudy.io.scenario import load_scenario
 from mcstudy.sim.truth import truth_inputs
 from mcstudy.studies import records as R
@@ -271,7 +277,8 @@ BAD = {
                        "missing column 'accel_2_m_per_s2'"),
     "extra_column": (lambda ls: [ls[0] + ",temp_c"] + [x + ",20" for x in ls[1:]], None,
                      "unexpected column 'temp_c'"),
-    "unsorted": (lambda ls: _swap(ls, 10, 11), None, "row 11, column 'time_s': time goes backwards"),
+    "unsorted": (lambda ls: _swap(ls, 10, 11), None,
+                 "row 11, column 'time_s': time goes backwards"),
     "duplicate": (lambda ls: ls[:11] + [ls[10]] + ls[11:], None, "duplicate time"),
     "short": (lambda ls: ls[:-1], None, "does not match the program's duration"),
     "off_grid": (lambda ls: ls[:5] + ["4.5," + ls[5].split(",", 1)[1]] + ls[6:], None,

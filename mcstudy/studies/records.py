@@ -26,7 +26,7 @@ family-wise false-alarm rate is at most :data:`FALSE_ALARM` (Bonferroni over the
 tests and, inside each, over windows, channels and averaging times).
 """
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import stats
@@ -39,18 +39,19 @@ from mcstudy.estimation.kalman import covariance_pass
 from mcstudy.io.records import Record, RecordError, check_against, state_to_labels
 from mcstudy.model.errormodel import LAYOUT, step_times
 from mcstudy.model.program import commanded
+from mcstudy.physics.rotation import exp_so3
 from mcstudy.sim.processes import draw_truth_errors, scenario_processes
 from mcstudy.sim.rng import draw_seed
-from mcstudy.physics.rotation import exp_so3
 from mcstudy.sim.truth import accelerometers, simulate_nonlinear, truth_inputs
+from mcstudy.studies.residuals import (
+    FALSE_ALARM,
+    WINDOW_S,
+    residual_verdict,
+    verdict_line,
+)
 
-#: family-wise false-alarm rate of the residual verdict (Bonferroni over its tests)
-FALSE_ALARM = 0.05
-TESTS = ("nis_overall", "nis_windows", "whiteness", "noise_level", "allan")
 #: child of the seed's SeedSequence for the noise of records finer than the filter step
 FINE_NOISE_CHILD = 1016
-WINDOW_S = 600.0
-LJUNG_BOX_LAGS = 20
 _GL3 = (0.5 * (1.0 + np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])),
         np.array([5.0, 8.0, 5.0]) / 18.0)
 
@@ -418,130 +419,6 @@ def _iterated(scenario, red, max_iter, dt):
     out = Residuals(e, nis, inputs.times_s[1:][v], e * e, overall, 2 * int(v.sum()),
                     "smoother residuals")
     return x_end, cov, out, iters, conv
-
-
-@dataclass(frozen=True)
-class TestResult:
-    """One test of the verdict: its statistic, acceptance region, false-alarm rate."""
-
-    name: str
-    description: str
-    statistic: float
-    threshold: list
-    false_alarm_rate: float
-    passed: bool
-    detail: dict = field(default_factory=dict)
-
-    def to_dict(self):
-        return {"name": self.name, "description": self.description,
-                "statistic": self.statistic, "threshold": self.threshold,
-                "false_alarm_rate": self.false_alarm_rate, "passed": self.passed,
-                **self.detail}
-
-
-def _two_sided(value, dof, a):
-    lo, hi = stats.chi2.ppf([a / 2, 1 - a / 2], dof)
-    return float(lo), float(hi), bool(lo <= value <= hi)
-
-
-def residual_verdict(res, scenario, window_s=WINDOW_S, alpha=FALSE_ALARM):
-    """The five residual tests, each at ``alpha / 5`` (family-wise rate <= ``alpha``)."""
-    import allantools
-    from statsmodels.stats.diagnostic import acorr_ljungbox
-
-    a = alpha / len(TESTS)
-    h = scenario.sensors.step_s
-    n = len(res.nis)
-    tests = []
-    lo, hi, ok = _two_sided(res.overall, res.dof, a)
-    tests.append(TestResult("nis_overall", f"sum of NIS ~ chi2({res.dof})", res.overall,
-                            [lo, hi], a, ok, {"mean_nis": res.overall / max(n, 1)}))
-    # windows
-    edges = np.arange(0.0, scenario.program.duration_s + 1e-9, window_s)
-    if edges[-1] < scenario.program.duration_s - 1e-9:
-        edges = np.r_[edges, scenario.program.duration_s]
-    idx = np.clip(np.searchsorted(edges, res.times_s, side="left") - 1, 0, len(edges) - 2)
-    sums = np.bincount(idx, weights=res.nis, minlength=len(edges) - 1)
-    counts = np.bincount(idx, minlength=len(edges) - 1)
-    used = counts > 0
-    aw = a / max(int(used.sum()), 1)
-    wlo = stats.chi2.ppf(aw / 2, 2 * counts)
-    whi = stats.chi2.ppf(1 - aw / 2, 2 * counts)
-    inside = (sums >= wlo) & (sums <= whi) | ~used
-    k = 2.0 * np.maximum(counts, 1)        # Wilson-Hilferty z-score (finite, for display)
-    wh = ((sums / k) ** (1 / 3) - (1 - 2 / (9 * k))) / np.sqrt(2 / (9 * k))
-    worst = np.where(used, np.abs(wh), 0.0)
-    tests.append(TestResult(
-        "nis_windows", f"NIS per {window_s:g} s window ~ chi2(2 steps)",
-        float(np.max(worst)), [float(stats.norm.ppf(1 - aw / 2))], a, bool(np.all(inside)),
-        {"statistic_is": "largest |z-score| of a window (Wilson-Hilferty; the decision uses "
-         "the exact chi-square band)", "windows": int(used.sum()),
-         "rejected_windows": int(np.sum(~inside)),
-         "window_start_s": edges[:-1].tolist(), "window_nis": sums.tolist(),
-         "window_band": np.stack([wlo, whi], 1).tolist(), "window_steps": counts.tolist()}))
-    # Ljung-Box on each whitened channel
-    lags = min(LJUNG_BOX_LAGS, max(1, n // 5))
-    ps, qs = [], []
-    for c in range(2):
-        lb = acorr_ljungbox(res.e[:, c], lags=[lags], return_df=True)
-        qs.append(float(lb["lb_stat"].iloc[0]))
-        ps.append(float(lb["lb_pvalue"].iloc[0]))
-    thr = float(stats.chi2.ppf(1 - a / 2, lags))
-    tests.append(TestResult("whiteness", f"Ljung-Box Q at {lags} lags ~ chi2({lags}), "
-                            "each accelerometer", max(qs), [thr], a,
-                            bool(min(ps) >= a / 2), {"q": qs, "p_values": ps, "lags": lags}))
-    # noise level per accelerometer: ratio of the residuals' root-PSD to the scenario's
-    psd = scenario.sensors.accel_noise_m_per_s2_per_rthz / 1e-5
-    qlo, qhi = stats.chi2.ppf([a / 4, 1 - a / 4], n)
-    band = [float(np.sqrt(qlo / n)), float(np.sqrt(qhi / n))]
-    ratio = [float(np.sqrt(res.u2[:, c].mean())) for c in range(2)]
-    worst_c = int(np.argmax([abs(np.log(x)) for x in ratio]))
-    tests.append(TestResult(
-        "noise_level", "root-PSD of each accelerometer from the residuals over the "
-        "scenario's (1 under the model)", ratio[worst_c], band, a,
-        bool(all(band[0] <= x <= band[1] for x in ratio)),
-        {"statistic_is": "ratio of the accelerometer farthest from 1",
-         "scenario_mgal_per_rthz": psd,
-         "estimate_mgal_per_rthz": [psd * x for x in ratio],
-         "interval_mgal_per_rthz": [[psd * x / band[1], psd * x / band[0]] for x in ratio]}))
-    # Allan deviation against the white-noise slope, one-sided (excess at long tau)
-    rows, okt, worst = [], True, 0.0
-    taus = None
-    for c in range(2):
-        t, adev, _, _ = allantools.oadev(res.e[:, c], rate=1.0 / h, data_type="freq",
-                                         taus="octave")
-        keep = t / h <= n / 10
-        t, adev = t[keep], adev[keep]
-        taus = t
-        rows.append(adev.tolist())
-    n_tau = 2 * len(taus)
-    at = a / max(n_tau, 1)
-    limits = []
-    for q, tau in enumerate(taus):
-        mm = int(round(tau / h))
-        edf = float(allantools.edf_greenhall(alpha=0, d=2, m=mm, N=n, overlapping=True,
-                                             modified=False))
-        white = 1.0 / np.sqrt(mm)
-        lim = white * np.sqrt(stats.chi2.ppf(1 - at, edf) / edf)
-        limits.append(float(lim))
-        for c in range(2):
-            ratio = rows[c][q] / white
-            worst = max(worst, ratio)
-            okt = okt and rows[c][q] <= lim
-    tests.append(TestResult(
-        "allan", "Allan deviation of the whitened residuals below the white-noise line "
-        "tau^-1/2 (times its chi-square limit) at every octave tau", float(worst),
-        [float(max(lim * np.sqrt(int(round(t / h))) for lim, t in zip(limits, taus)))],
-        a, bool(okt), {"statistic_is": "largest adev / white line",
-                       "tau_s": [float(t) for t in taus], "adev": rows, "limit": limits,
-                       "white": [float(1 / np.sqrt(t / h)) for t in taus]}))
-    return tests
-
-
-def verdict_line(tests):
-    bad = [t.name for t in tests if not t.passed]
-    return ("record consistent with the model" if not bad else
-            "record rejected by: " + ", ".join(bad))
 
 
 @dataclass(frozen=True)
