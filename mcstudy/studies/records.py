@@ -45,6 +45,7 @@ from mcstudy.sim.rng import draw_seed
 from mcstudy.sim.truth import accelerometers, simulate_nonlinear, truth_inputs
 from mcstudy.studies.residuals import (
     FALSE_ALARM,
+    TESTS,
     WINDOW_S,
     residual_verdict,
     verdict_line,
@@ -52,6 +53,8 @@ from mcstudy.studies.residuals import (
 
 #: child of the seed's SeedSequence for the noise of records finer than the filter step
 FINE_NOISE_CHILD = 1016
+__all__ = ["FALSE_ALARM", "TESTS", "estimate_record", "reduce_record",
+           "simulate_record", "masked_gauss_newton", "step_average_correction"]
 _GL3 = (0.5 * (1.0 + np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])),
         np.array([5.0, 8.0, 5.0]) / 18.0)
 
