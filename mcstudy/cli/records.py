@@ -1,10 +1,11 @@
-"""``mcstudy simulate`` (one seed's calibration record) and ``mcstudy estimate`` (the 23
-parameters and a residual verdict from a record)."""
+"""``mcstudy simulate`` (one seed's calibration record), ``mcstudy estimate`` (the 23
+parameters and a residual verdict from a record) and ``mcstudy detection`` (how often
+that verdict rejects records of a mismatched truth)."""
 
 import json
 import sys
 
-from mcstudy.cli.common import EXIT_INPUT, add_json, add_scenario
+from mcstudy.cli.common import EXIT_INPUT, add_json, add_scenario, positive_int
 from mcstudy.io.records import RecordError, check_writable, read_record, write_record
 from mcstudy.io.scenario import load_scenario
 
@@ -103,6 +104,73 @@ def cmd_estimate(args):
     return 0
 
 
+def _write_atomic(path, data):
+    import os
+    import tempfile
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(tmp, 0o666 & ~mask)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def cmd_detection(args):
+    import io
+    from pathlib import Path
+
+    from mcstudy.config.mismatch import SOURCES
+    from mcstudy.studies.detection import detection_power
+    scenario = load_scenario(args.scenario)
+    sources = None
+    if args.sources:
+        sources = [k.strip() for k in args.sources.split(",") if k.strip()]
+        bad = [k for k in sources if k not in SOURCES]
+        if bad:
+            return _fail(f"--sources: unknown source {bad[0]!r} (one of "
+                         f"{', '.join(SOURCES)})")
+    files = {}
+    if args.out:
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            return _fail(f"{out}: --out must be a folder, this is a file")
+        files = {n: out / n for n in ("detection.json", "detection.csv", "detection.png")}
+        for f in files.values():
+            if f.exists() and not args.force:
+                return _fail(f"{f}: exists; refusing to overwrite (use --force)")
+    res = detection_power(scenario, sources=sources, records=args.records,
+                          rate_hz=args.rate_hz, estimator=args.estimator, jobs=args.jobs)
+    doc = res.to_dict()
+    doc["sentences"] = res.sentences()
+    if files:
+        out.mkdir(parents=True, exist_ok=True)
+        _write_atomic(files["detection.json"], (json.dumps(doc, indent=1) + "\n").encode())
+        _write_atomic(files["detection.csv"], res.to_frame().drop(
+            columns=["rejected_by_test"]).to_csv(index=False).encode())
+        buf = io.BytesIO()
+        res.plot().savefig(buf, format="png", dpi=110, bbox_inches="tight")
+        _write_atomic(files["detection.png"], buf.getvalue())
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    df = res.to_frame()
+    print(f"detection power of the residual verdict, {res.scenario}, {res.estimator}, "
+          f"{res.records} records per level at {res.rate_hz:g} Hz (family-wise false-alarm "
+          f"rate <= {res.alpha:g}):")
+    print(f"{'source':<42} {'level':>11} {'/payoff':>8} {'rejected':>9}  95% CI")
+    for r in df.itertuples(index=False):
+        rel = "" if r.of_payoff_limit != r.of_payoff_limit or r.of_payoff_limit is None \
+            else f"{r.of_payoff_limit:8.3g}"
+        print(f"{r.source:<42} {r.level:>11.4g} {rel:>8} {r.rate:>8.0%}  "
+              f"{r.rate_ci_low:.0%}-{r.rate_ci_high:.0%}")
+    for line in res.sentences():
+        print(line)
+    if files:
+        print(f"wrote {', '.join(str(f) for f in files.values())}")
+    return 0
+
+
 def register(sub):
     p = sub.add_parser("simulate", help="write one seed's calibration record (CSV or "
                        "Parquet, and a JSON sidecar)")
@@ -131,3 +199,18 @@ def register(sub):
                    help="process a record made for another scenario hash; overwrite the "
                    "report page")
     p.set_defaults(func=cmd_estimate)
+
+    p = sub.add_parser("detection", help="how often the residual verdict rejects records "
+                       "of a truth with each [truth] source, by level")
+    add_scenario(p)
+    p.add_argument("--sources", default=None,
+                   help="comma-separated [truth] source keys (default: all)")
+    p.add_argument("--records", type=positive_int, default=40, help="records per level")
+    p.add_argument("--rate-hz", type=_rate, default=None, help="record rate")
+    p.add_argument("--estimator", choices=("iterated", "linear"), default="iterated")
+    p.add_argument("--jobs", type=positive_int, default=1, help="worker processes")
+    add_json(p)
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="write detection.json, detection.csv and detection.png there")
+    p.add_argument("--force", action="store_true", help="overwrite those files")
+    p.set_defaults(func=cmd_detection)
