@@ -79,7 +79,7 @@ def fig_nis(res):
     ax.plot(x, mean, "o-", color="tab:blue", label="mean NIS in window")
     ax.axhline(2, color="k", lw=0.6, ls="--")
     ax.set(xlabel="window centre, h", ylabel="mean NIS (2 dof)", title="NIS over time")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="best", framealpha=0.6)
     return fig
 
 
