@@ -333,3 +333,30 @@ def test_parquet_non_numeric_column(tmp_path):
                              "accel_2_m_per_s2": [0.0, 0.0]}), p)
     with pytest.raises(RecordError, match="column 'accel_1_m_per_s2': non-numeric"):
         read_record(p)
+
+
+def test_truth_processes_reach_the_record_as_in_montecarlo(tmp_path):
+    """With [truth] processes a 1 Hz record is still exactly seed K's Monte Carlo data."""
+    p = tmp_path / "mis.toml"
+    p.write_text(CI.read_text() + "\n[truth]\naccel_bias_instability_mgal = 5.0\n"
+                 "gyro_drift_instability_deg_per_h = 0.003\n")
+    sc = load_scenario(p)
+    mc = run_montecarlo(sc, dataclasses.replace(sc.montecarlo, seeds=1, chunk_size=1))
+    rec = R.simulate_record(sc, 0)
+    assert rec.meta["truth"]["truth_section"]["accel_bias_instability_mgal"] == 5.0
+    for name in ("linear", "iterated"):
+        est = R.estimate_record(sc, rec, name)
+        assert np.array_equal(est.estimate_si, mc.estimators[name].estimate_final[0])
+
+
+def test_detection_power_counts(tiny):
+    """A bias instability of 300 mGal is rejected in every record; the table reports the
+    level-zero false-alarm row and Clopper-Pearson intervals."""
+    from mcstudy.studies.detection import detection_power
+    sc = load_scenario(tiny)
+    key = "accel_bias_instability_mgal"
+    res = detection_power(sc, sources=[key], levels={key: [300.0]}, records=3)
+    rows = res.to_frame()
+    assert list(rows.source) == ["none", key]
+    assert rows.rejected.iloc[1] == 3 and rows.rate_ci_low.iloc[1] > 0.29
+    assert rows.records.tolist() == [3, 3]

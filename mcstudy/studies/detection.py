@@ -175,7 +175,10 @@ def detection_power(scenario, sources=None, levels=None, records=40, rate_hz=Non
     """
     from joblib import Parallel, delayed
     sources = tuple(SOURCES) if sources is None else tuple(sources)
-    limits = source_limits(scenario, sources, payoff_factor)
+    need = [k for k in sources if not (levels and k in levels)]
+    limits = source_limits(scenario, need, payoff_factor) if need else {}
+    limits.update({k: {"consistency": None, "payoff": None} for k in sources
+                   if k not in limits})
     plan = [(None, 0.0)]
     for key in sources:
         lv = (levels or {}).get(key) if levels else None
