@@ -82,7 +82,7 @@ class DetectionResult:
     def plot(self):
         """Detection rate against level over the payoff limit, one curve per source."""
         from matplotlib.figure import Figure
-        fig = Figure(figsize=(8, 4.5))
+        fig = Figure(figsize=(10, 4.5))
         ax = fig.add_subplot()
         for src in dict.fromkeys(r["source"] for r in self.rows if r["source"] != "none"):
             rows = [r for r in self.rows if r["source"] == src
@@ -104,7 +104,7 @@ class DetectionResult:
                ylabel="fraction of records rejected", ylim=(-0.02, 1.02),
                title=f"{self.scenario}: detection power of the residual verdict "
                      f"({self.estimator}, {self.records} records per level)")
-        ax.legend(fontsize=7, loc="upper left")
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
         return fig
 
 
