@@ -175,14 +175,18 @@ def bench_records(scenario, rate_hz=10.0, repeats=2):
             estimate_record(scenario, read_record(path), name)          # compile/load
             t_in = best_of(lambda: estimate_record(scenario, read_record(path), name),
                            repeats)
+            import resource
+            c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "mcstudy", "estimate", str(scenario.source),
                             str(path), "--estimator", name, "--json"], check=True, cwd=ROOT,
                            capture_output=True, text=True)
             t_cmd = time.perf_counter() - t0
-            print(f"  estimate --estimator {name:<8}   {t_cmd:8.1f} s command, {t_in:6.1f} s "
-                  f"in process   (target <= {target} s)")
-            out[name] = {"command_s": t_cmd, "in_process_s": t_in}
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+            print(f"  estimate --estimator {name:<8}   {t_cmd:8.1f} s command ({cpu:.1f} s CPU),"
+                  f" {t_in:6.1f} s in process   (target <= {target} s)")
+            out[name] = {"command_s": t_cmd, "command_cpu_s": cpu, "in_process_s": t_in}
     return out
 
 
