@@ -242,6 +242,7 @@ def _read_table(path, fmt):
         except (pd.errors.ParserError, UnicodeDecodeError) as e:
             msg = str(e).strip().splitlines()[-1]
             raise RecordError(f"{path}: not a CSV table ({msg})") from None
+        df.columns = [str(c).strip() for c in df.columns]
         return list(df.columns), df
     import pyarrow as pa
     import pyarrow.parquet as pq
