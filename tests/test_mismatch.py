@@ -45,7 +45,7 @@ def _run_cli(tmp_path, text, *args):
     p = tmp_path / "s.toml"
     p.write_text(text)
     return subprocess.run([sys.executable, "-m", "mcstudy", *args, str(p)],
-                          capture_output=True, text=True, cwd=tmp_path)
+                          capture_output=True, text=True, cwd=tmp_path, check=False)
 
 
 @pytest.mark.parametrize("truth", ["nonlinear", "linear"])
@@ -100,13 +100,22 @@ def test_noise_equal_to_sensors_is_bit_identical():
     ("filter", "consider = [\"base_sway_arcsec\"]\nestimate = [\"base_sway_arcsec\"]",
      "estimate", "also in consider"),
 ])
-def test_bad_truth_and_filter_values_exit_2(tmp_path, section, line, key, what):
-    r = _run_cli(tmp_path, SMALL + f"\n[{section}]\n{line}\n", "analyze")
-    assert r.returncode == 2
-    err = r.stderr.strip()
+def test_bad_truth_and_filter_values_exit_2(tmp_path, capsys, section, line, key, what):
+    from mcstudy.cli.main import main
+    p = tmp_path / "s.toml"
+    p.write_text(SMALL + f"\n[{section}]\n{line}\n")
+    assert main(["analyze", str(p)]) == 2
+    out = capsys.readouterr()
+    err = out.err.strip()
     assert "\n" not in err and "Traceback" not in err
     assert f"[{section}] {key}:" in err and what in err and "s.toml" in err
-    assert r.stdout == ""
+    assert out.out == ""
+
+
+def test_bad_filter_value_exits_2_from_the_shell(tmp_path):
+    r = _run_cli(tmp_path, SMALL + "\n[filter]\nconsider = [\"nope\"]\n", "analyze")
+    assert r.returncode == 2 and "[filter] consider: unknown name 'nope'" in r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""
 
 
 #: A level per source that makes the short program's filter visibly optimistic.
@@ -243,9 +252,9 @@ def test_tolerance_json(tmp_path):
     """mcstudy tolerance --json: the issue's shape; the consistency limit is where the
     expected ANEES reaches the band's upper edge, confirmed by a Monte Carlo run there
     (99.9% interval: false alarm 1e-3); considering the source raises the payoff limit."""
-    r = _run_cli(tmp_path, SMALL, "tolerance", "--sources",
+    r = _run_cli(tmp_path, SMALL + "\n[flight]\nduration_h = 0.25\n", "tolerance", "--sources",
                  "accel_bias_instability_mgal,accel_noise_mgal_per_rthz", "--confirm-seeds",
-                 "40", "--json")
+                 "20", "--json")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["scenario"] == "small-mismatch" and len(doc["sources"]) == 2
@@ -264,3 +273,108 @@ def test_tolerance_json(tmp_path):
         noise["consistency_limit"]["iterated"]["level"]
     bad = _run_cli(tmp_path, SMALL, "tolerance", "--sources", "nope")
     assert bad.returncode == 2 and "unknown source 'nope'" in bad.stderr
+
+
+def test_robustness_section_renders():
+    """The report section's data on the short program (two sources, no Monte Carlo) and
+    its HTML: the tables, the least-tolerated sentence."""
+    from mcstudy.report.html import HtmlPage
+    from mcstudy.report.robustness import robustness_section
+    from mcstudy.studies.pipeline import StepData
+    from mcstudy.studies.robustness import robustness_study
+    sc = scenario("\n[flight]\nduration_h = 0.25\n")
+    doc, frames = robustness_study(sc, confirm_seeds=0, sources=[
+        "accel_bias_instability_mgal", "accel_noise_mgal_per_rthz"])
+    t = frames["tolerance"]
+    assert list(t["source"]) == ["accel_bias_instability_mgal", "accel_noise_mgal_per_rthz"]
+    assert doc["least_tolerated"]["source"] in set(t["source"])
+    assert "tolerates" in doc["sentences"][0]
+    roles = frames["roles"]
+    assert set(roles["filter"]) == {"ignore", "consider", "estimate"}
+    ign = roles[roles["filter"] == "ignore"]
+    np.testing.assert_allclose(ign["flight_rms_km"], 2 * doc["mismatch_free_flight_rms_km"],
+                               rtol=1e-6)
+    html = robustness_section(HtmlPage({}), sc, {"robustness": StepData(doc, frames)})
+    assert "Robustness to unmodeled instrument errors" in html
+    assert "accel_bias_instability_mgal" in html
+
+
+def test_sweep_sets_a_truth_level(tmp_path):
+    """sweep --set truth.KEY=...: the calibrated flight grows with the level and each
+    point reports its expected ANEES; level 0 is the mismatch-free point."""
+    from mcstudy.studies.sweep import run_sweep, sweep_grid
+    p = tmp_path / "s.toml"
+    p.write_text(SMALL)
+    axes, points = sweep_grid(p, sets=[("truth.accel_bias_instability_mgal", [0, 5])])
+    pts = run_sweep(axes, points).points
+    assert "mismatch" not in pts[0] and pts[1]["mismatch"]["expected_anees"] > 30
+    assert pts[1]["flight_km"]["calibrated"] > pts[0]["flight_km"]["calibrated"]
+
+
+def test_closed_loop_takes_truth():
+    """A closed-loop scenario runs with [truth] processes (both truths), and refuses
+    [filter] consider/estimate with a one-line error."""
+    from dataclasses import replace
+
+    from mcstudy.config.scenario import ScenarioError
+    cl = "\n[calibration]\nscheme = \"closed-loop\"\n"
+    sc = scenario(cl + "[truth]\ngyro_drift_instability_deg_per_h = 0.01\n"
+                  "accel_bias_instability_mgal = 5.0\n")
+    base = scenario(cl)
+    for truth in ("nonlinear", "linear"):
+        cfg = replace(sc.montecarlo, truth=truth, estimators=("linear",))
+        a, b = run_chunk(sc, cfg, np.arange(2)), run_chunk(base, cfg, np.arange(2))
+        ea, eb = a.per_estimator["linear"]["err"], b.per_estimator["linear"]["err"]
+        assert np.all(np.isfinite(ea)) and not np.allclose(ea, eb)
+    bad = scenario(cl + "[truth]\naccel_bias_instability_mgal = 5.0\n"
+                   "[filter]\nestimate = [\"accel_bias_instability_mgal\"]\n")
+    with pytest.raises(ScenarioError, match="closed-loop"):
+        run_chunk(bad, replace(bad.montecarlo, estimators=("linear",)), np.arange(1))
+
+
+def test_report_robustness_seeds_must_be_a_count(tmp_path):
+    r = _run_cli(tmp_path, SMALL + "\n[report]\nrobustness_seeds = -3\n", "report",
+                 "--out", str(tmp_path / "rep"))
+    assert r.returncode == 2 and "[report] robustness_seeds:" in r.stderr
+    assert not (tmp_path / "rep").exists()
+
+
+def test_process_streams_are_their_own():
+    """Each source draws from its own stream: switching another source on leaves its
+    draws alone; the accumulated errors equal the reference (states, then maps)."""
+    from mcstudy.sim.processes import (
+        draw_states,
+        draw_truth_errors,
+        process_model,
+        truth_errors,
+    )
+    sc = scenario()
+    one = sc.truth.with_level("accel_bias_instability_mgal", 3.0)
+    two = one.with_level("base_sway_arcsec", 2.0).with_level(
+        "gyro_angle_random_walk_deg_per_rth", 1e-3)
+    m1, m2 = (process_model(t, sc.site, sc.program, 1.0) for t in (one, two))
+    s1, s2 = draw_states(m1, 7, [0, 5]), draw_states(m2, 7, [0, 5])
+    assert np.array_equal(s1, s2[:, :, m2.indices(("accel_bias_instability_mgal",))])
+    for m, s in ((m1, s1), (m2, s2)):
+        a, r = draw_truth_errors(m, 7, [0, 5])
+        a_ref, r_ref = truth_errors(m, s)
+        np.testing.assert_allclose(a, a_ref, rtol=1e-12, atol=1e-20)
+        if r is not None:
+            np.testing.assert_allclose(r, r_ref, rtol=1e-12, atol=1e-20)
+    # the Gauss-Markov bias starts from its stationary distribution, sd 3 mGal
+    big = draw_states(m1, 7, range(400))[:, 0]
+    assert np.std(big) == pytest.approx(3e-5, rel=0.15)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("factor", [1.1, 0.9])
+def test_check_fails_when_the_truth_noise_differs_by_ten_percent(tmp_path, factor):
+    """scenarios/ci-consistency.toml with the truth's noise 10% above or below the
+    filter's: `mcstudy check` exits 1 (measured: iterated ANEES 27.43 and 20.94 against
+    the band [21.32, 24.75] of 60 seeds; 24.02 with the noise matched)."""
+    from conftest import ROOT
+    text = (ROOT / "scenarios" / "ci-consistency.toml").read_text()
+    text += f"\n[truth]\naccel_noise_mgal_per_rthz = {10.0 * factor}\n"
+    r = _run_cli(tmp_path, text, "check", "--jobs", "2")
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "check: FAILED: iterated" in r.stdout

@@ -44,7 +44,7 @@ from mcstudy.sim.processes import process_model
 N = LAYOUT.n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _general_pass(rows, diag, q, h, r, P, given, use_given, mask, gains, variances, keep,
                   p_grid):
     """Covariance pass of a model whose transition is the identity except its first
@@ -266,7 +266,10 @@ class MismatchResult:
 
     @property
     def expected_anees(self):
-        """Expected NEES of the 23 parameters, ``trace(P_filter^-1 P_true)``."""
+        """Expected NEES of the 23 parameters, ``trace(P_filter^-1 P_true)`` (exactly 23
+        when the truth is the filter's model)."""
+        if self.p_true is self.covariance.p_final:
+            return float(N)
         return expected_nees(self.covariance.p_final, self.p_true, self.covariance.prior_sd)
 
 
@@ -285,6 +288,24 @@ def _result_from(model, program, var, p_final, gains):
         p_final=pf * np.outer(sd, sd), ratio_history=ratio, gains_normalized=gains[:, :N],
         segment_boundaries_s=program.boundaries_s, max_tilt_rad=max_tilt_rad(program),
         min_eigenvalue=float(np.linalg.eigvalsh(p_final)[0]), max_asymmetry=0.0)
+
+
+def _plain(model, program, step_s, grid_every_s=60.0):
+    """:func:`mcstudy.estimation.covariance.analyze` on a model already discretized
+    (the same operations, so the same numbers to the bit)."""
+    from mcstudy.estimation.kalman import covariance_pass
+    n = model.disc.steps
+    every = max(1, round(grid_every_s / step_s))
+    cp = covariance_pass(model.phi_dyn, model.h, model.r, np.eye(N),
+                         grid_steps=range(every, n + 1, every))
+    sd = model.prior_sd
+    ratio_hist = np.sqrt(np.maximum(cp.variances, 0.0))
+    return CovarianceResult(
+        times_s=model.disc.times_s, prior_sd=sd, sd_history=ratio_hist * sd,
+        p_final=cp.p_final * np.outer(sd, sd), ratio_history=ratio_hist,
+        gains_normalized=cp.gains, segment_boundaries_s=program.boundaries_s,
+        max_tilt_rad=max_tilt_rad(program), min_eigenvalue=cp.min_eigenvalue,
+        max_asymmetry=cp.max_asymmetry)
 
 
 def analyze_mismatch(scenario, truth=None, filt=None, covariance=None, model=None):
@@ -316,7 +337,7 @@ def analyze_mismatch(scenario, truth=None, filt=None, covariance=None, model=Non
     ign = procs.select([k for k, v in roles.items() if v == "ignore"])
     model = model or normalized_model(scenario.site, sensors, scenario.prior, scenario.program)
     if est.n == 0 and con.n == 0:
-        cov = covariance or analyze(scenario.site, sensors, scenario.prior, scenario.program)
+        cov = covariance or _plain(model, scenario.program, sensors.step_s)
         if ign.n == 0 and ratio == 1.0:
             return MismatchResult(cov, cov.p_final, cov.sd_history, roles, 1.0)
         fm = filter_model(model, est, con)
