@@ -336,7 +336,9 @@ def test_parquet_non_numeric_column(tmp_path):
 
 
 def test_truth_processes_reach_the_record_as_in_montecarlo(tmp_path):
-    """With [truth] processes a 1 Hz record is still exactly seed K's Monte Carlo data."""
+    """With [truth] processes a 1 Hz record is still seed K's Monte Carlo data (the
+    kernel adds the process errors after the commanded force is subtracted, so writing
+    the accelerometer output and reading it back rounds once: 1e-9 relative, not bits)."""
     p = tmp_path / "mis.toml"
     p.write_text(CI.read_text() + "\n[truth]\naccel_bias_instability_mgal = 5.0\n"
                  "gyro_drift_instability_deg_per_h = 0.003\n")
@@ -346,7 +348,9 @@ def test_truth_processes_reach_the_record_as_in_montecarlo(tmp_path):
     assert rec.meta["truth"]["truth_section"]["accel_bias_instability_mgal"] == 5.0
     for name in ("linear", "iterated"):
         est = R.estimate_record(sc, rec, name)
-        assert np.array_equal(est.estimate_si, mc.estimators[name].estimate_final[0])
+        s = mc.estimators[name]
+        assert _close(est.estimate_si, s.estimate_final[0], est.sd_si), name
+        assert abs(est.nees - s.nees_final[0]) <= 1e-9 * s.nees_final[0], name
 
 
 def test_detection_power_counts(tiny):

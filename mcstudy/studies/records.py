@@ -139,20 +139,18 @@ def simulate_record(scenario, seed, rate_hz=None, increments=False, master_seed=
     n = len(step_times(scenario.program, h)) - 1
     params, noise = draw_seed(sd, scenario.truth.noise_sd_m_per_s2(scenario.sensors), n,
                               master, seed)
-    accel_err, rate_err = draw_truth_errors(scenario_processes(scenario), master, [seed])
+    accel_err, gyro_err = draw_truth_errors(scenario_processes(scenario), master, [seed])
     if m > 1:   # the [truth] processes live on the filter grid: interpolated onto the rows
         noise = fine_noise(scenario, master, seed, n * m, dt)[None]
         if accel_err is not None:
             accel_err = _fine(accel_err[0], m)[None]
-        if rate_err is not None:     # a rate held over each step, as defined
-            rate_err = np.repeat(rate_err, m, axis=1)
+        if gyro_err is not None:     # a rate held over each step, as defined
+            gyro_err = np.repeat(gyro_err, m, axis=1)
     else:
         noise = noise[None]
-    if accel_err is not None:
-        noise = noise + accel_err
     inputs = truth_inputs(scenario.site, scenario.program, dt)
     rec = simulate_nonlinear(inputs, params[None], noise, record_steps=[0, n * m],
-                             rate_error=rate_err)
+                             accel_err=accel_err, gyro_err=gyro_err)
     z = rec.z[0]
     kind = "increments" if increments else "samples"
     if increments:
