@@ -72,6 +72,7 @@ nav:
       - Program design: guide/design.md
       - Closed-loop calibration: guide/schemes.md
       - Model mismatch: guide/mismatch.md
+      - Records: guide/records.md
   - Theory:
       - Frames and conventions: theory/frames.md
       - The model: theory/model.md

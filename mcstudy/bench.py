@@ -155,6 +155,41 @@ def bench_report(scenario, jobs=2):
     return {"cold_s": walls["cold"], "warm_s": walls["warm"]}
 
 
+def bench_records(scenario, rate_hz=10.0, repeats=2):
+    """``mcstudy estimate`` of one record of the scenario's program sampled at
+    ``rate_hz`` (the paper's 3 h at 10 Hz: 108,000 rows), each estimator: the command as a
+    fresh process, and reading plus estimating in process (best of ``repeats``)."""
+    import subprocess
+    import sys
+    import tempfile
+
+    from mcstudy.io.records import read_record, write_record
+    from mcstudy.studies.records import estimate_record, simulate_record
+    print(f"records, {scenario.name}, one {scenario.program.duration_s / 3600:g} h record "
+          f"at {rate_hz:g} Hz:")
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="mcstudy-bench-records-") as tmp:
+        path = Path(tmp) / "run1.csv"
+        write_record(path, simulate_record(scenario, 0, rate_hz=rate_hz))
+        for name, target in (("linear", 5), ("iterated", 15)):
+            estimate_record(scenario, read_record(path), name)          # compile/load
+            t_in = best_of(lambda: estimate_record(scenario, read_record(path), name),
+                           repeats)
+            import resource
+            c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "mcstudy", "estimate", str(scenario.source),
+                            str(path), "--estimator", name, "--json"], check=True, cwd=ROOT,
+                           capture_output=True, text=True)
+            t_cmd = time.perf_counter() - t0
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+            print(f"  estimate --estimator {name:<8}   {t_cmd:8.1f} s command ({cpu:.1f} s CPU),"
+                  f" {t_in:6.1f} s in process   (target <= {target} s)")
+            out[name] = {"command_s": t_cmd, "command_cpu_s": cpu, "in_process_s": t_in}
+    return out
+
+
 ALL_SOURCES = {"accel_bias_instability_mgal": 1.0, "accel_bias_random_walk_mgal_per_rth": 1.0,
                "accel_bias_trend_mgal_per_h": 1.0, "accel_scale_nonlinearity_per_g": 1e-6,
                "gyro_drift_instability_deg_per_h": 1e-3,
@@ -410,7 +445,8 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--seeds", type=int, default=1000)
     parser.add_argument("--only", choices=("covariance", "montecarlo", "sweep", "report",
-                                           "kernels", "first-result", "mismatch"))
+                                           "kernels", "first-result", "mismatch",
+                                           "records"))
     parser.add_argument("--suite", action="store_true",
                         help="also time the test suite, today's and the pre-issue-17 one")
     args = parser.parse_args(argv)
@@ -427,6 +463,8 @@ def main(argv=None):
         bench_sweep(scenario)
     if args.only in (None, "report"):
         bench_report(scenario)
+    if args.only in (None, "records"):
+        bench_records(scenario)
     if args.only in (None, "mismatch"):
         bench_mismatch(scenario, seeds=args.seeds)
 
