@@ -60,12 +60,169 @@ def rms_ratio_interval(rms_ratio, n_seeds, level=LEVEL):
 
 
 def binomial_interval(successes, n, level=LEVEL):
-    """Clopper-Pearson interval of a proportion (exact, conservative)."""
+    """Clopper-Pearson interval of a proportion (exact, conservative: it misses the true
+    proportion with probability at most ``1 - level``, its false-alarm rate)."""
     res = stats.binomtest(int(successes), int(n)).proportion_ci(confidence_level=level,
                                                                 method="exact")
     return float(res.low), float(res.high)
 
 
 def verdict(anees, band):
-    """True when the ANEES lies inside its band."""
+    """True when the ANEES lies inside its band (two-sided: too small fails too).
+
+    With the band of :func:`anees_band` at ``level`` the false-alarm rate is ``1 - level``
+    (:func:`band_false_alarm`); the power against a NEES inflation is
+    :func:`band_power`.
+    """
     return bool(band[0] <= anees <= band[1])
+
+
+# --- false-alarm rates, power, effect sizes and family-wise verdicts ------------------
+
+#: practical equivalence margin of the NEES inflation factor: sigmas right within 5 %
+#: (true error variance between 0.95^2 and 1.05^2 of the stated one)
+EQUIVALENCE_MARGIN = (0.9025, 1.1025)
+#: the alternatives every verdict states its power against: the true error covariance is
+#: this factor times the estimator's (NEES inflated by 10 %, or deflated by 10 %)
+ALTERNATIVES = (0.9, 1.1)
+
+
+def band_false_alarm(level=LEVEL):
+    """False-alarm rate of :func:`verdict` with the band of ``level``: ``1 - level``, exact
+    for a consistent linear-Gaussian estimator (``n_seeds * ANEES`` is then chi-square)."""
+    return round(1.0 - level, 12)
+
+
+def band_power(n_seeds, dof, inflation, level=LEVEL, band=None):
+    """Probability that the ANEES leaves its band when the true error covariance is
+    ``inflation`` times the estimator's.
+
+    Then ``n_seeds * ANEES / inflation`` is chi-square with ``n_seeds * dof`` degrees of
+    freedom, so the power is exact (for Gaussian errors):
+    ``P(chi2 < N lo / c) + P(chi2 > N hi / c)``.
+
+    Parameters
+    ----------
+    n_seeds, dof : int
+    inflation : float or array_like
+        NEES inflation factor of the alternative (1: the null, power = false-alarm rate).
+    level : float
+        Two-sided probability of the band (ignored when ``band`` is given).
+    band : (float, float) or None
+        The band, default :func:`anees_band`.
+    """
+    lo, hi = band if band is not None else anees_band(n_seeds, dof, level)
+    c = np.asarray(inflation, dtype=float)
+    k = n_seeds * dof
+    p = stats.chi2.cdf(n_seeds * lo / c, k) + stats.chi2.sf(n_seeds * hi / c, k)
+    return p if p.ndim else float(p)
+
+
+def power_dict(n_seeds, dof, level=LEVEL, band=None, alternatives=ALTERNATIVES):
+    """``{"inflation_0.9": p, "inflation_1.1": p}``: :func:`band_power` at each of the
+    stated alternatives (the ``power`` key of the JSON documents)."""
+    return {f"inflation_{c:g}": band_power(n_seeds, dof, c, level, band) for c in alternatives}
+
+
+def anees_pvalue(anees, n_seeds, dof):
+    """Two-sided p-value of an ANEES under consistency (``2 min(F, 1 - F)`` of the
+    chi-square of ``n_seeds * dof`` degrees of freedom)."""
+    k = n_seeds * dof
+    x = n_seeds * float(anees)
+    return float(min(1.0, 2.0 * min(stats.chi2.cdf(x, k), stats.chi2.sf(x, k))))
+
+
+def inflation_interval(anees, n_seeds, dof, level=LEVEL):
+    """Confidence interval of the NEES inflation factor ``c`` (true error covariance over
+    the estimator's) from an observed ANEES: ``N ANEES / c`` is chi-square with ``N dof``
+    degrees of freedom, so ``c`` lies in ``[N ANEES / chi2_{1-a}, N ANEES / chi2_a]``
+    with probability ``level`` (exact for Gaussian errors; the point estimate is
+    ``ANEES / dof``)."""
+    a = (1.0 - level) / 2.0
+    lo, hi = stats.chi2.ppf([1.0 - a, a], n_seeds * dof)
+    x = n_seeds * float(anees)
+    return float(x / lo), float(x / hi)
+
+
+def equivalence(anees, n_seeds, dof, margin=EQUIVALENCE_MARGIN, alpha=0.05):
+    """Equivalence verdict (two one-sided tests, TOST): the inflation factor is shown to
+    lie inside ``margin`` when its ``1 - 2 alpha`` interval does.
+
+    False-alarm rate (equivalence claimed while the true factor is outside the margin) at
+    most ``alpha``, exactly ``alpha`` at a margin's edge.
+
+    Returns
+    -------
+    dict
+        ``equivalent``, ``margin``, ``alpha``, ``interval`` (the ``1 - 2 alpha`` one),
+        ``false_alarm`` (= ``alpha``) and ``power`` (probability of showing equivalence
+        when the estimator is exactly consistent, factor 1).
+    """
+    lo, hi = inflation_interval(anees, n_seeds, dof, level=1.0 - 2.0 * alpha)
+    k = n_seeds * dof
+    # equivalent iff c_lo <= N A / chi2_{1-alpha} and N A / chi2_{alpha} <= c_hi
+    q_hi, q_lo = stats.chi2.ppf([1.0 - alpha, alpha], k)
+    a_lo, a_hi = margin[0] * q_hi / n_seeds, margin[1] * q_lo / n_seeds
+    power = (float(stats.chi2.cdf(n_seeds * a_hi, k) - stats.chi2.cdf(n_seeds * a_lo, k))
+             if a_hi > a_lo else 0.0)
+    return {"equivalent": bool(margin[0] <= lo and hi <= margin[1]), "margin": list(margin),
+            "alpha": float(alpha), "interval": [lo, hi], "false_alarm": float(alpha),
+            "power": power}
+
+
+def holm(pvalues, alpha):
+    """Holm's step-down procedure: which hypotheses are rejected at family-wise rate
+    ``alpha`` (for any dependence between the tests; uniformly more powerful than
+    Bonferroni). Returns a bool array, True where rejected."""
+    p = np.asarray(pvalues, dtype=float)
+    order = np.argsort(p, kind="stable")
+    m = len(p)
+    reject = np.zeros(m, dtype=bool)
+    for rank, i in enumerate(order):
+        if p[i] > alpha / (m - rank):
+            break
+        reject[i] = True
+    return reject
+
+
+def joint_verdict(anees, group_anees, n_seeds, dof, group_dofs, alpha=1.0 - LEVEL):
+    """Family-wise verdict of the overall ANEES and every group's (Holm at ``alpha``).
+
+    The family's false-alarm rate (some test rejects although the estimator is
+    consistent) is at most ``alpha`` whatever the correlation between the groups; its
+    power against a uniform inflation ``c`` is at least that of the overall test alone at
+    ``alpha / (1 + n_groups)`` (Holm's first step), stated as ``power``.
+
+    Returns
+    -------
+    dict
+        ``consistent``, ``method``, ``false_alarm``, ``p_values`` (overall first, then the
+        groups, in order), ``rejected`` (same order) and ``power``.
+    """
+    p = [anees_pvalue(anees, n_seeds, dof)] + [
+        anees_pvalue(a, n_seeds, d) for a, d in zip(group_anees, group_dofs)]
+    rej = holm(p, alpha)
+    m = len(p)
+    return {"consistent": bool(not rej.any()), "method": "holm",
+            "false_alarm": round(float(alpha), 12),
+            "p_values": p, "rejected": [bool(r) for r in rej],
+            "power": power_dict(n_seeds, dof, level=1.0 - alpha / m)}
+
+
+def binomial_power(n, p, shift=0.1, level=LEVEL):
+    """Probability that the Clopper-Pearson interval of ``n`` trials of true proportion
+    ``p`` excludes ``p - shift`` and ``p + shift`` (whichever lies in [0, 1]; the smaller
+    probability of the two): the interval's power to tell a proportion ``shift`` away.
+    Exact (a sum over the binomial distribution)."""
+    from scipy.stats import beta as beta_dist
+    n = int(n)
+    k = np.arange(n + 1)
+    a = (1.0 - level) / 2.0
+    lo = np.where(k == 0, 0.0, beta_dist.ppf(a, np.maximum(k, 1), n - k + 1))
+    hi = np.where(k == n, 1.0, beta_dist.ppf(1.0 - a, k + 1, np.maximum(n - k, 1)))
+    pmf = stats.binom.pmf(k, n, p)
+    out = []
+    for q in (p - shift, p + shift):
+        if 0.0 <= q <= 1.0:
+            out.append(float(np.sum(pmf[(q < lo) | (q > hi)])))
+    return min(out) if out else 0.0

@@ -24,11 +24,17 @@ from mcstudy import __version__
 from mcstudy.config.scenario import MonteCarloConfig
 from mcstudy.estimation.consistency import (
     anees_band,
+    band_false_alarm,
+    equivalence,
     group_nees,
+    inflation_interval,
+    joint_verdict,
     nees,
+    power_dict,
     rms_ratio_interval,
     verdict,
 )
+from mcstudy.estimation.gate import ALPHA, gate
 from mcstudy.estimation.covariance import normalized_model
 from mcstudy.estimation.estimators import (
     grid_steps,
@@ -45,6 +51,7 @@ from mcstudy.sim.truth import simulate_linear, simulate_nonlinear, truth_inputs
 #: estimator is consistent), or when its estimate is non-finite or did not converge
 DIVERGENCE_PROBABILITY = 1.0 - 1e-12
 GROUP_SLICES = tuple(LAYOUT.group_slices[g] for g in LAYOUT.groups)
+GROUP_DOFS = tuple(s.stop - s.start for s in GROUP_SLICES)
 
 
 
@@ -475,14 +482,45 @@ def summary_dict(result, flight=None):
             sl = LAYOUT.group_slices[g]
             band = s.band(sl.stop - sl.start)
             groups[g] = {"anees": float(s.group_anees[-1, j]), "anees_band": list(band),
-                         "consistent": verdict(s.group_anees[-1, j], band)}
+                         "consistent": verdict(s.group_anees[-1, j], band),
+                         **effect_fields(float(s.group_anees[-1, j]), s.n_seeds,
+                                         sl.stop - sl.start)}
         doc["estimators"][name] = {
             "anees": s.anees_final, "anees_band": list(s.band()), "consistent": s.consistent,
             "parameters": params, "groups": groups, "diverged": s.diverged,
             "divergence": s.divergence,
             "mean_iterations": float(np.mean(s.iterations)),
             "expected_consistent": name in cfg.expected(),
+            **effect_fields(s.anees_final, s.n_seeds, LAYOUT.n),
+            "joint": joint_verdict(s.anees_final, s.group_anees[-1], s.n_seeds, LAYOUT.n,
+                                   GROUP_DOFS),
+            "gate": gate_summary(s).to_dict(),
         }
         if flight is not None:
             doc["estimators"][name]["flight"] = flight[name]
     return doc
+
+
+def effect_fields(anees, n_seeds, dof):
+    """The statistical fields of one ANEES verdict in the JSON documents (added beside
+    ``anees``, ``anees_band`` and ``consistent``).
+
+    ``dof``; ``false_alarm`` of the 95 % band (0.05, exact for Gaussian errors);
+    ``power`` against a NEES inflation of 0.9 and 1.1 (exact, see
+    :func:`mcstudy.estimation.consistency.band_power`); the effect size ``inflation``
+    (ANEES / dof) with its 95 % interval ``inflation_ci``; and the equivalence verdict
+    ``equivalent`` (TOST at 5 % against the margin [0.9025, 1.1025]: sigmas right within
+    5 %) with its details in ``equivalence``.
+    """
+    eq = equivalence(anees, n_seeds, dof)
+    return {"dof": int(dof), "false_alarm": band_false_alarm(), "power": power_dict(n_seeds, dof),
+            "inflation": float(anees) / dof,
+            "inflation_ci": list(inflation_interval(anees, n_seeds, dof)),
+            "equivalent": eq["equivalent"], "equivalence": eq}
+
+
+def gate_summary(summary, alpha=ALPHA):
+    """The CI gate (:func:`mcstudy.estimation.gate.gate`) of one estimator's summary:
+    overall and group NEES averaged over seeds and the whole time grid, and divergence."""
+    return gate(summary.anees, summary.group_anees, summary.n_seeds, LAYOUT.n, GROUP_DOFS,
+                LAYOUT.groups, diverged=summary.diverged, alpha=alpha)
