@@ -4,11 +4,23 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from stats_check import assert_rate, assert_rate_at_most
+
 from mcstudy.estimation.consistency import (
+    EQUIVALENCE_MARGIN,
     anees_band,
+    anees_pvalue,
+    band_false_alarm,
+    band_power,
     binomial_interval,
+    binomial_power,
+    equivalence,
     group_nees,
+    holm,
+    inflation_interval,
+    joint_verdict,
     nees,
+    power_dict,
     rms_ratio_interval,
     verdict,
 )
@@ -33,29 +45,152 @@ def test_anees_band_matches_the_documented_example():
     assert verdict(23.0, (lo, hi)) and not verdict(123.4, (lo, hi))
 
 
-def test_band_coverage_on_simulated_consistent_errors():
-    """95 % of ANEES values of a consistent estimator fall in the band: over 2000
-    simulated studies of 50 seeds the coverage is 0.95 +- 0.012 (3 sigma)."""
+def test_correlated_covariance_nees_uses_the_whole_matrix():
+    """Exact: two strongly correlated states, an error against the correlation. The NEES
+    is 2 / (1 - 0.99) = 200; the diagonal alone would say 2."""
+    cov = np.array([[1.0, 0.99], [0.99, 1.0]])
+    assert nees(np.array([1.0, -1.0]), cov) == pytest.approx(200.0, rel=1e-12)
+    assert nees(np.array([1.0, 1.0]), cov) == pytest.approx(2.0 / 1.99, rel=1e-12)
+    g = group_nees(np.array([[1.0, -1.0, 2.0]]), np.diag([1.0, 1.0, 4.0]) + np.pad(
+        cov - np.eye(2), ((0, 1), (0, 1))), (slice(0, 2), slice(2, 3)))
+    np.testing.assert_allclose(g, [[200.0, 1.0]], rtol=1e-12)
+
+
+def test_band_is_two_sided_an_over_conservative_filter_fails():
+    """Exact: sigmas 10 % too large make the ANEES about 0.83 dof; that is outside the
+    band (as is 1.2 dof, too optimistic), and the power of both is what band_power says."""
+    lo, hi = anees_band(200, 23)
+    assert not verdict(0.83 * 23, (lo, hi)) and not verdict(1.2 * 23, (lo, hi))
+    assert verdict(lo, (lo, hi)) and verdict(hi, (lo, hi))
+    assert not verdict(np.nextafter(lo, 0), (lo, hi)) and not verdict(np.nextafter(hi, 99),
+                                                                       (lo, hi))
+    assert band_false_alarm() == 0.05 and band_false_alarm(0.999) == pytest.approx(1e-3)
+    assert band_power(200, 23, 1.0) == pytest.approx(0.05, rel=1e-9)
+
+
+def test_band_false_alarm_and_power_by_simulation():
+    """Each stated rate against 4000 simulated studies of 50 seeds (chi-square NEES of 23
+    dof, times the inflation factor). Each check accepts the count's central 99.9 % under
+    the stated rate (false-alarm rate of the test 1e-3 per rate; five rates: 5e-3)."""
     rng = np.random.default_rng(1)
-    lo, hi = anees_band(50, 23)
-    anees = rng.chisquare(23, size=(2000, 50)).mean(axis=1)
-    cover = np.mean((anees >= lo) & (anees <= hi))
-    assert abs(cover - 0.95) < 0.012
+    n_seeds, trials = 50, 4000
+    base = rng.chisquare(23, size=(trials, n_seeds)).mean(axis=1)
+    band = anees_band(n_seeds, 23)
+    for c in (1.0, 0.9, 1.05, 1.1, 1.15):
+        outside = int(np.sum(~((base * c >= band[0]) & (base * c <= band[1]))))
+        assert_rate(outside, trials, band_power(n_seeds, 23, c), what=f"inflation {c}")
+    pw = power_dict(n_seeds, 23)
+    assert set(pw) == {"inflation_0.9", "inflation_1.1"}
+    assert pw["inflation_1.1"] == band_power(n_seeds, 23, 1.1)
+
+
+def test_group_band_false_alarm_by_simulation():
+    """Group bands of 1, 2, 3 and 9 dof: each leaves its 95 % band 5 % of the time
+    (4000 studies of 60 seeds; test false-alarm rate 1e-3 per group)."""
+    rng = np.random.default_rng(8)
+    for d in (1, 2, 3, 9):
+        a = rng.chisquare(d, size=(4000, 60)).mean(axis=1)
+        lo, hi = anees_band(60, d)
+        assert_rate(int(np.sum((a < lo) | (a > hi))), 4000, 0.05, what=f"dof {d}")
 
 
 def test_rms_ratio_interval_covers_the_truth():
+    """Coverage 95 % over 4000 simulated studies (test false-alarm rate 1e-3)."""
     rng = np.random.default_rng(2)
-    n, hits = 40, 0
-    for _ in range(2000):
-        x = rng.standard_normal(n) * 1.3          # true ratio 1.3
-        lo, hi = rms_ratio_interval(np.sqrt(np.mean(x**2)), n)
-        hits += lo <= 1.3 <= hi
-    assert abs(hits / 2000 - 0.95) < 0.015
+    n = 40
+    x = rng.standard_normal((4000, n)) * 1.3          # true ratio 1.3
+    lo, hi = rms_ratio_interval(np.sqrt(np.mean(x**2, axis=1)), n)
+    assert_rate(int(np.sum((lo > 1.3) | (hi < 1.3))), 4000, 0.05, what="non-coverage")
     lo, hi = rms_ratio_interval(1.0, 100)
     assert lo < 1.0 < hi
     assert lo == pytest.approx(np.sqrt(100 / stats.chi2.ppf(0.975, 100)))
 
 
-def test_binomial_interval():
+def test_inflation_interval_coverage_and_closed_form():
+    """The inflation factor's 95 % interval covers the true factor 95 % of the time
+    (4000 studies of 30 seeds at factor 1.07; test false-alarm rate 1e-3)."""
+    lo, hi = inflation_interval(23.0, 200, 23)
+    assert lo == pytest.approx(4600 / stats.chi2.ppf(0.975, 4600), rel=1e-12)
+    assert hi == pytest.approx(4600 / stats.chi2.ppf(0.025, 4600), rel=1e-12)
+    rng = np.random.default_rng(3)
+    a = 1.07 * rng.chisquare(23, size=(4000, 30)).mean(axis=1)
+    miss = sum(not (lo <= 1.07 <= hi) for lo, hi in (inflation_interval(x, 30, 23) for x in a))
+    assert_rate(miss, 4000, 0.05, what="non-coverage")
+
+
+def test_equivalence_false_alarm_at_the_margin_and_power_at_one():
+    """TOST: at a margin's edge equivalence is claimed at most 5 % of the time; at factor 1
+    with the rate equivalence() states as its power (4000 studies of 200 seeds each;
+    test false-alarm rate 1e-3 per check)."""
+    rng = np.random.default_rng(4)
+    base = rng.chisquare(23 * 200, size=4000) / 200           # ANEES of 200 seeds
+    for edge in EQUIVALENCE_MARGIN:
+        claimed = sum(equivalence(edge * a, 200, 23)["equivalent"] for a in base)
+        assert_rate(claimed, 4000, 0.05, what=f"equivalence at {edge}")
+    eq = equivalence(23.0, 200, 23)
+    claimed = sum(equivalence(a, 200, 23)["equivalent"] for a in base)
+    assert_rate(claimed, 4000, eq["power"], what="equivalence power")
+    assert eq["equivalent"] and eq["false_alarm"] == 0.05 and eq["margin"] == [0.9025, 1.1025]
+    assert not equivalence(23.0, 10, 23)["equivalent"]         # too few seeds to show it
+    assert not equivalence(1.2 * 23, 5000, 23)["equivalent"]
+
+
+def test_pvalue_and_holm_are_exact():
+    lo, hi = anees_band(60, 23)
+    assert anees_pvalue(lo, 60, 23) == pytest.approx(0.05, rel=1e-9)
+    assert anees_pvalue(hi, 60, 23) == pytest.approx(0.05, rel=1e-9)
+    assert anees_pvalue(stats.chi2.median(60 * 23) / 60, 60, 23) == pytest.approx(1.0)
+    # Holm at 0.05 over 4: thresholds 0.0125, 0.05/3, 0.025, 0.05 in increasing order
+    np.testing.assert_array_equal(holm([0.012, 0.03, 0.016, 0.9], 0.05),
+                                  [True, False, True, False])
+    np.testing.assert_array_equal(holm([0.02, 0.001, 0.2, 0.3], 0.05),
+                                  [False, True, False, False])
+    np.testing.assert_array_equal(holm([0.01, 0.015, 0.024, 0.04], 0.05), [True] * 4)
+
+
+def test_joint_verdict_family_wise_rate_by_simulation():
+    """The overall and 7 group verdicts of a consistent estimator with strongly
+    correlated groups reject jointly at most 5 % of the time (2000 simulated studies of
+    20 seeds; test false-alarm rate 1e-3); the uncorrected family rejects far more."""
+    rng = np.random.default_rng(5)
+    sizes = (3, 9, 3, 3, 2, 2, 1)
+    edges = np.cumsum((0,) + sizes)
+    slices = tuple(slice(a, b) for a, b in zip(edges[:-1], edges[1:]))
+    a = rng.standard_normal((23, 23))
+    cov = a @ a.T / 23 + 0.1 * np.eye(23)
+    chol = np.linalg.cholesky(cov)
+    joint = naive = 0
+    e = rng.standard_normal((2000, 20, 23)) @ chol.T
+    totals, all_groups = nees(e, cov).mean(axis=1), group_nees(e, cov, slices).mean(axis=1)
+    for total, groups in zip(totals, all_groups):
+        j = joint_verdict(total, groups, 20, 23, sizes)
+        joint += not j["consistent"]
+        naive += not all(verdict(x, anees_band(20, d)) for x, d in zip(
+            [total, *groups], (23, *sizes)))
+    assert_rate_at_most(joint, 2000, 0.05, what="Holm family-wise rate")
+    assert naive > 0.2 * 2000                       # the uncorrected family: about 30 %
+    assert len(j["p_values"]) == 8 and j["method"] == "holm" and j["false_alarm"] == 0.05
+
+
+def test_binomial_interval_coverage_and_power():
+    """Clopper-Pearson: at most 5 % non-coverage (exact, summed over the binomial), and
+    by simulation; its stated power against a proportion 0.1 away by simulation too
+    (test false-alarm rate 1e-3 each)."""
     lo, hi = binomial_interval(95, 100)
-    assert lo < 0.95 < hi and 0.88 < lo < 0.9 and 0.98 < hi < 0.99
+    assert 0.88 < lo < 0.89 and 0.98 < hi < 0.99
+    assert lo == pytest.approx(stats.beta.ppf(0.025, 95, 6), rel=1e-9)
+    assert hi == pytest.approx(stats.beta.ppf(0.975, 96, 5), rel=1e-9)
+    n, p = 120, 0.8
+    k = np.arange(n + 1)
+    ci = [binomial_interval(x, n) for x in k]
+    miss = np.array([not (a <= p <= b) for a, b in ci])
+    assert float(np.sum(stats.binom.pmf(k, n, p)[miss])) <= 0.05
+    rng = np.random.default_rng(6)
+    draws = rng.binomial(n, p, size=4000)
+    assert_rate_at_most(int(np.sum(miss[draws])), 4000, 0.05, what="non-coverage")
+    far = np.array([not (a <= p - 0.1 <= b) for a, b in ci])
+    assert_rate(int(np.sum(far[draws])), 4000, float(np.sum(stats.binom.pmf(k, n, p)[far])),
+                what="power")
+    assert binomial_power(n, p, 0.1) == pytest.approx(min(
+        float(np.sum(stats.binom.pmf(k, n, p)[far])),
+        float(np.sum(stats.binom.pmf(k, n, p)[[not (a <= p + 0.1 <= b) for a, b in ci]]))))

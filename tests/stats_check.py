@@ -1,0 +1,39 @@
+"""Exact acceptance regions for tests of statistical claims (false-alarm rate 1e-3).
+
+A simulated count of events of probability ``p`` in ``n`` independent trials is checked
+against the binomial distribution itself, so the test's own false-alarm rate is stated
+and exact: at most ``fa`` (split evenly over the two tails) when the claim holds.
+"""
+
+from scipy import stats
+
+FA = 1e-3  #: false-alarm rate of every statistical test of the suite
+
+
+def binomial_region(n, p, fa=FA):
+    """Counts ``lo..hi`` holding at least ``1 - fa`` of Binomial(n, p)."""
+    lo = int(stats.binom.ppf(fa / 2, n, p))
+    hi = int(stats.binom.isf(fa / 2, n, p))
+    # ppf/isf bracket the tails conservatively: P(k < lo) + P(k > hi) <= fa
+    return lo, hi
+
+
+def assert_rate(k, n, p, fa=FA, what="rate"):
+    """The count ``k`` of ``n`` is compatible with probability ``p`` (two-sided)."""
+    lo, hi = binomial_region(n, p, fa)
+    assert lo <= k <= hi, f"{what}: {k}/{n} = {k / n:.4f}, expected {p:.4f} " \
+                          f"(accepting {lo}..{hi}, false-alarm rate {fa:g})"
+
+
+def assert_rate_at_most(k, n, p, fa=FA, what="rate"):
+    """The count ``k`` of ``n`` is compatible with a probability of at most ``p``."""
+    hi = int(stats.binom.isf(fa, n, p))
+    assert k <= hi, f"{what}: {k}/{n} = {k / n:.4f} > {p:.4f} (accepting <= {hi}, " \
+                    f"false-alarm rate {fa:g})"
+
+
+def assert_rate_at_least(k, n, p, fa=FA, what="rate"):
+    """The count ``k`` of ``n`` is compatible with a probability of at least ``p``."""
+    lo = int(stats.binom.ppf(fa, n, p))
+    assert k >= lo, f"{what}: {k}/{n} = {k / n:.4f} < {p:.4f} (accepting >= {lo}, " \
+                    f"false-alarm rate {fa:g})"
