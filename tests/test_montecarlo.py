@@ -9,9 +9,19 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from mcstudy.estimation.consistency import anees_band
+from stats_check import assert_rate, assert_rate_at_most
+
+from mcstudy.estimation.consistency import anees_band, inflation_interval, joint_verdict
 from mcstudy.io.scenario import load_scenario
-from mcstudy.studies.montecarlo import chunks, run_chunk, run_montecarlo, summary_dict
+from mcstudy.model.errormodel import LAYOUT
+from mcstudy.studies.montecarlo import (
+    GROUP_DOFS,
+    chunks,
+    gate_summary,
+    run_chunk,
+    run_montecarlo,
+    summary_dict,
+)
 
 SMALL = """
 schema_version = 1
@@ -86,30 +96,65 @@ def test_a_seed_replays_alone(small):
 
 
 def test_linear_filter_is_consistent_against_the_linear_truth(ci):
-    """Control case. Fixed seeds: deterministic. Under consistency the chance of leaving
-    the 95 % band is 5 %; the margin asserted below is reported by the test itself."""
+    """Control case (consistent by construction, linear-Gaussian: every rate below is
+    exact). The overall ANEES and the 7 group ANEES, jointly by Holm at a family-wise
+    false-alarm rate of 1e-3, and the CI gate over the whole time grid at 1e-3: a
+    correct change that reshuffles the random streams turns this red with probability
+    at most 2e-3."""
     r = run_montecarlo(ci, replace(ci.montecarlo, truth="linear", estimators=("linear",)),
                        jobs=2)
     s = r.estimators["linear"]
-    lo, hi = anees_band(s.n_seeds, 23)
-    assert lo <= s.anees_final <= hi, (s.anees_final, lo, hi)
-    # and per group, each in its own band
-    sizes = (3, 9, 3, 3, 2, 2, 1)
-    for j, d in enumerate(sizes):
-        glo, ghi = anees_band(s.n_seeds, d)
-        assert glo <= s.group_anees[-1, j] <= ghi, (j, s.group_anees[-1, j], glo, ghi)
+    j = joint_verdict(s.anees_final, s.group_anees[-1], s.n_seeds, 23, GROUP_DOFS, alpha=1e-3)
+    assert j["consistent"], j["p_values"]
+    g = gate_summary(s, alpha=1e-3)
+    assert g.passed, g.to_dict()
 
 
 def test_iterated_is_consistent_and_linear_is_not_against_the_nonlinear_truth(ci):
+    """The relinearizing estimator passes the gate at a family-wise 1e-3 (its NEES is
+    chi-square to first order in the small residual nonlinearity); the paper's linear
+    filter fails by four orders of magnitude: its ANEES is 3.5e5 with the full
+    covariance (the correlated errors it misses; the diagonal alone would give 287)."""
     r = run_montecarlo(ci, ci.montecarlo, jobs=2)
     it, lin = r.estimators["iterated"], r.estimators["linear"]
-    assert it.consistent, (it.anees_final, it.band())
+    g = gate_summary(it, alpha=1e-3)
+    assert g.passed, g.to_dict()
     assert it.diverged == 0
-    # the paper's linear filter misses second-order terms of tens of mGal
-    assert lin.anees_final > 10 * lin.band()[1]
+    assert lin.anees_final > 1e4 * 23
+    assert not gate_summary(lin).passed
     doc = summary_dict(r)
     assert doc["estimators"]["iterated"]["expected_consistent"]
     assert not doc["estimators"]["linear"]["expected_consistent"]
+    assert doc["estimators"]["iterated"]["gate"]["passed"] == gate_summary(it).passed
+
+
+def test_golden_values_of_three_seeds(ci):
+    """Pinned results of seeds 0-2 of the CI scenario (master seed 20091), so that a
+    change of the seed recipe, the draw order, the truth or an estimator cannot move the
+    published numbers silently. Exact for the drawn parameters (pure generator output);
+    1e-9 relative for the nonlinear truth and 1e-7 for estimates and ANEES (round-off of
+    compiled kernels that may be reordered)."""
+    from mcstudy.sim.rng import draw_seed
+    p, n = draw_seed(np.ones(23), 0.5, 4, 20091, 3)
+    np.testing.assert_array_equal(p[:4], [-1.7429076844443754, 0.6926652551448317,
+                                          -0.30141398427401456, -0.12782968829489347])
+    np.testing.assert_array_equal(n[0], [0.33894752986443766, 0.37805976114320355])
+    r = run_montecarlo(ci, replace(ci.montecarlo, seeds=3), jobs=1)
+    cols = [0, 3, 20, 22]
+    np.testing.assert_allclose(r.true_final[1, cols], [
+        -5.6831622039263969e-03, -5.3396903061796155e-05, -2.2870232571868576e-05,
+        -4.8586994363459477e-05], rtol=1e-9)
+    it, lin = r.estimators["iterated"], r.estimators["linear"]
+    np.testing.assert_allclose(it.estimate_final[1, cols], [
+        -5.6889843012085106e-03, -5.3105191077608909e-05, -1.0804704731993306e-06,
+        -4.0075677509671851e-05], rtol=1e-7)
+    np.testing.assert_allclose(lin.estimate_final[1, cols], [
+        -5.7246887038127827e-03, -4.1131345859446324e-05, -2.8831849257036435e-05,
+        -3.8218456823603446e-05], rtol=1e-7)
+    np.testing.assert_allclose(it.nees_final, [33.12669622562662, 27.765646998455274,
+                                               25.052850895592442], rtol=1e-7)
+    assert it.anees_final == pytest.approx(28.648398039891447, rel=1e-7)
+    assert lin.anees_final == pytest.approx(85837.00015027382, rel=1e-7)
 
 
 def test_run_json_contract(small, tmp_path):
@@ -128,6 +173,7 @@ def test_run_json_contract(small, tmp_path):
         assert set(e) >= {"anees", "anees_band", "consistent", "parameters"}
         assert [p["label"] for p in e["parameters"]][:2] == ["beta_1", "beta_2"]
         assert len(e["parameters"]) == 23
+        _check_groups(e, doc["seeds"])
         p = e["parameters"][20]
         assert p["label"] == "df_1" and p["unit"] == "mGal"
         assert set(p) >= {"mean_error", "rms_error", "mean_sd", "rms_over_sd", "rms_over_sd_ci"}
@@ -143,9 +189,64 @@ def test_run_json_contract(small, tmp_path):
     assert json.loads((out / "summary.json").read_text())["scenario_hash"] == small.hash
 
 
+def _check_groups(e, n_seeds):
+    """Every field of the groups document, recomputed from its own numbers: dof per
+    group, the band of that dof, the verdict, the effect size and its interval."""
+    assert list(e["groups"]) == list(LAYOUT.groups)
+    for (g, v), d in zip(e["groups"].items(), GROUP_DOFS):
+        sl = LAYOUT.group_slices[g]
+        assert v["dof"] == d == sl.stop - sl.start
+        assert set(v) == {"anees", "anees_band", "consistent", "dof", "false_alarm", "power",
+                          "inflation", "inflation_ci", "equivalent", "equivalence"}
+        assert v["anees_band"] == pytest.approx(list(anees_band(n_seeds, d)), rel=1e-12)
+        lo, hi = v["anees_band"]
+        assert v["consistent"] == (lo <= v["anees"] <= hi)
+        assert v["inflation"] == pytest.approx(v["anees"] / d, rel=1e-12)
+        assert v["inflation_ci"] == pytest.approx(list(inflation_interval(v["anees"], n_seeds,
+                                                                          d)), rel=1e-12)
+        assert v["false_alarm"] == 0.05 and set(v["power"]) == {"inflation_0.9",
+                                                                 "inflation_1.1"}
+        assert v["equivalent"] == v["equivalence"]["equivalent"]
+    assert e["dof"] == 23 and e["inflation"] == pytest.approx(e["anees"] / 23, rel=1e-12)
+    j = e["joint"]
+    assert j["method"] == "holm" and j["false_alarm"] == 0.05 and len(j["p_values"]) == 8
+    assert j["consistent"] == (not any(j["rejected"]))
+    assert e["gate"]["false_alarm"] == 0.01 and [
+        v["dof"] for v in e["gate"]["groups"].values()] == list(GROUP_DOFS)
+
+
+def test_group_nees_is_computed_per_group_with_its_own_dimension(small):
+    """Exact: the engine's group NEES is each group's NEES with the group's marginal
+    covariance, recomputed here for the linear filter (whose covariance is the same for
+    every seed), and its full NEES uses the full matrix; the summary's groups document
+    is filled from them."""
+    from mcstudy.estimation.consistency import nees
+    from mcstudy.studies.montecarlo import _setup
+    r = run_chunk(small, small.montecarlo, np.arange(5))
+    d = r.per_estimator["linear"]
+    cov = _setup(small, small.montecarlo).linear.cov[0]            # (G, 23, 23)
+    assert d["group_nees"].shape == d["nees"].shape + (7,)
+    for g in (1, -1):
+        np.testing.assert_allclose(d["nees"][:, g], nees(d["err"][:, g], cov[g]), rtol=1e-9)
+        for j, name in enumerate(LAYOUT.groups):
+            sl = LAYOUT.group_slices[name]
+            np.testing.assert_allclose(d["group_nees"][:, g, j],
+                                       nees(d["err"][:, g, sl], cov[g][sl, sl]), rtol=1e-9)
+    res = run_montecarlo(small, small.montecarlo)
+    doc = summary_dict(res)
+    for name, e in doc["estimators"].items():
+        _check_groups(e, doc["seeds"])
+        np.testing.assert_allclose([v["anees"] for v in e["groups"].values()],
+                                   res.estimators[name].group_anees[-1], rtol=1e-12)
+
+
 def test_check_exit_codes(small, tmp_path):
+    """The control case passes at a family-wise false-alarm rate of 1e-3 (exact: linear
+    truth and filter); the linear filter against the nonlinear truth fails (its NEES is
+    10^4 times too large: power 1 to machine precision)."""
     ok = subprocess.run([sys.executable, "-m", "mcstudy", "check", small.source, "--truth",
-                         "linear", "--estimator", "linear", "--seeds", "11"],
+                         "linear", "--estimator", "linear", "--seeds", "11",
+                         "--false-alarm", "0.001"],
                         capture_output=True, text=True, cwd=ROOT)
     bad_path = tmp_path / "bad.toml"
     bad_path.write_text(SMALL.replace("grid_every_s = 120",
@@ -153,29 +254,58 @@ def test_check_exit_codes(small, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "mcstudy", "check", str(bad_path)],
                          capture_output=True, text=True, cwd=ROOT)
     assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert ok.stdout.startswith("linear: NEES inflation")
     assert "linear: ANEES" in ok.stdout and "check: passed" in ok.stdout
     assert bad.returncode == 1, bad.stdout + bad.stderr
     assert "INCONSISTENT" in bad.stdout and "check: FAILED: linear" in bad.stdout
+    # --expect: any estimator against any truth; without it the control case has nothing
+    # to check in a scenario that expects another estimator
+    exp_path = tmp_path / "exp.toml"
+    exp_path.write_text(SMALL.replace("grid_every_s = 120",
+                                      "grid_every_s = 120\nexpect_consistent = [\"iterated\"]"))
+    base = [sys.executable, "-m", "mcstudy", "check", str(exp_path), "--truth", "linear",
+            "--seeds", "11", "--false-alarm", "0.001", "--json"]
+    none = subprocess.run(base + ["--estimator", "linear"], capture_output=True, text=True,
+                          cwd=ROOT)
+    assert none.returncode == 1 and json.loads(none.stdout)["check"]["expected"] == []
+    got = subprocess.run(base + ["--expect", "linear"], capture_output=True, text=True,
+                         cwd=ROOT)
+    assert got.returncode == 0, got.stdout + got.stderr
+    doc = json.loads(got.stdout)
+    assert list(doc["estimators"]) == ["linear"]          # only the expected one ran
+    assert doc["check"] == {"passed": True, "expected": ["linear"], "failed": [],
+                            "false_alarm": 0.001}
+    assert doc["estimators"]["linear"]["gate"]["false_alarm"] == 0.001
 
 
-@pytest.mark.parametrize("truth, estimator", [("nonlinear", "iterated"), ("linear", "linear")])
-def test_consistency_verdict_is_not_one_lucky_seed(ci, truth, estimator):
-    """Ten master seeds: a consistent estimator lands in the 95 % band with probability
-    0.95 each, so in at least 8 of 10 with probability 0.988 (binomial)."""
-    inside = 0
-    for master in range(1, 11):
-        cfg = replace(ci.montecarlo, master_seed=master, truth=truth, estimators=(estimator,))
-        inside += run_montecarlo(ci, cfg, jobs=2).estimators[estimator].consistent
-    assert inside >= 8, inside
+def test_band_and_joint_false_alarm_on_the_control_case(ci):
+    """The stated rates, re-measured on the real control case (linear truth and filter,
+    exact chi-square): 30 batches of 40 seeds. The overall 95 % band is left with
+    probability 0.05 and the Holm joint verdict (8 tests) rejects with probability at
+    most 0.05; each count is checked against its binomial region (test false-alarm rate
+    1e-3 each). The slow suite repeats this at 100 batches."""
+    out = joint = 0
+    for master in range(1, 31):
+        cfg = replace(ci.montecarlo, seeds=40, master_seed=master, truth="linear",
+                      estimators=("linear",))
+        s = run_montecarlo(ci, cfg, jobs=2).estimators["linear"]
+        out += not s.consistent
+        joint += not joint_verdict(s.anees_final, s.group_anees[-1], 40, 23,
+                                   GROUP_DOFS)["consistent"]
+    assert_rate(out, 30, 0.05, what="overall band")
+    assert_rate_at_most(joint, 30, 0.05, what="Holm joint verdict")
 
 
-@pytest.mark.slow
 def test_paper_scenario_iterated_is_consistent_at_the_covariance_sigmas(paper):
-    """The paper scenario at its default 200 seeds: the relinearizing estimator is
-    consistent and its sigmas are the covariance analysis' (within 1 %)."""
+    """The headline result, in the default suite: the paper scenario at its default 200
+    seeds, the relinearizing estimator passes the gate (overall and groups over the
+    whole time grid) at a family-wise false-alarm rate of 1e-3, and its sigmas are the
+    covariance analysis' (within 1 %: deterministic, the Laplace covariance does not
+    depend on the noise draws beyond second order)."""
     from mcstudy.estimation.covariance import analyze
     r = run_montecarlo(paper, replace(paper.montecarlo, estimators=("iterated",)), jobs=2)
     s = r.estimators["iterated"]
-    assert s.consistent, (s.anees_final, s.band())
+    g = gate_summary(s, alpha=1e-3)
+    assert g.passed, g.to_dict()
     ca = analyze(paper.site, paper.sensors, paper.prior, paper.program)
     np.testing.assert_allclose(s.mean_sd[-1], ca.posterior_sd, rtol=0.01)

@@ -111,23 +111,84 @@ def verdict_lines(doc):
     return lines
 
 
-def cmd_check(args):
-    from mcstudy.studies.montecarlo import summary_dict
-    scenario = load_scenario(args.scenario)
+def _expect_config(scenario, args):
+    """The check's settings: ``--expect`` names the estimators required to be consistent
+    (any estimator against any truth); by default only those are run."""
+    from dataclasses import replace
     cfg = _montecarlo_config(scenario, args)
+    if args.expect:
+        want = tuple(dict.fromkeys(args.expect))
+        runs = cfg.estimators if args.estimator else want
+        cfg = replace(cfg, estimators=tuple(dict.fromkeys(runs + want)), expect_consistent=want)
+    elif not args.estimator and cfg.expected():
+        cfg = replace(cfg, estimators=cfg.expected())
+    return cfg
+
+
+def gate_lines(name, g):
+    """The check's report of one estimator, leading with the effect size."""
+    pw = g["power"]
+    eq = g["equivalence"]
+    o = g["overall"]
+    bad = [k for k, v in g["groups"].items() if not v["inside"]]
+    lines = [
+        f"{name}: NEES inflation {g['inflation']:.3f} (95% interval {g['inflation_ci'][0]:.3f}"
+        f"-{g['inflation_ci'][1]:.3f}; sigmas right within 5%: "
+        f"{'shown' if eq['equivalent'] else 'not shown'}, TOST at {eq['alpha']:g}), "
+        f"{g['n_seeds']} seeds, NEES averaged over the whole time grid",
+        f"  gate (family-wise false alarm {g['false_alarm']:.2g}; power "
+        f"{pw['inflation_1.1']:.1%} against inflation 1.1, {pw['inflation_0.9']:.1%} against "
+        f"0.9): overall {o['statistic']:.4g} in [{o['band'][0]:.3f}, {o['band'][1]:.3f}]: "
+        f"{'inside' if o['inside'] else 'OUTSIDE'}; groups "
+        + (f"OUTSIDE their bands: " + ", ".join(
+            f"{k} {g['groups'][k]['inflation']:.3f}" for k in bad) if bad else
+           "all inside their bands")
+        + (f"; {g['diverged']} seeds DIVERGED" if g["diverged"] else "; no seed diverged")
+        + f": {'passed' if g['passed'] else 'FAILED'}"]
+    return lines
+
+
+def cmd_check(args):
+    from mcstudy.studies.montecarlo import gate_summary, summary_dict
+    scenario = load_scenario(args.scenario)
+    cfg = _expect_config(scenario, args)
     result = _run_with_progress(scenario, cfg, args)
     doc = summary_dict(result)
-    for line in verdict_lines(doc):
-        print(line)
-    failed = [n for n, e in doc["estimators"].items()
-              if e["expected_consistent"] and (not e["consistent"] or e["diverged"])]
     expected = [n for n, e in doc["estimators"].items() if e["expected_consistent"]]
+    failed = []
+    lines = []
+    for n in expected:
+        g = gate_summary(result.estimators[n], alpha=args.false_alarm).to_dict()
+        doc["estimators"][n]["gate"] = g
+        lines += gate_lines(n, g)
+        if not g["passed"]:
+            failed.append(n)
+    lines += verdict_lines(doc)
     if not expected:
-        print("check: no estimator is expected to be consistent; nothing to check")
-        return 1
-    print("check: " + ("FAILED: " + ", ".join(failed) if failed else
-                       "passed: " + ", ".join(expected) + " consistent"))
-    return 1 if failed else 0
+        lines.append("check: no estimator is expected to be consistent; nothing to check "
+                     "(name one with --expect)")
+    else:
+        lines.append("check: " + ("FAILED: " + ", ".join(failed) if failed else
+                                  "passed: " + ", ".join(expected) + " consistent"))
+    doc["check"] = {"passed": bool(expected) and not failed, "expected": expected,
+                    "failed": failed, "false_alarm": args.false_alarm}
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        for line in lines:
+            print(line)
+    return 1 if failed or not expected else 0
+
+
+def _rate(text):
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 < value < 1.0:
+        import argparse
+        raise argparse.ArgumentTypeError(f"expected a probability between 0 and 1, got {text!r}")
+    return value
 
 
 def register(sub):
@@ -149,6 +210,15 @@ def register(sub):
                                            "(with --backend dask)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
         p.set_defaults(func=func)
+        if name == "check":
+            from mcstudy.estimation.gate import ALPHA
+            p.add_argument("--expect", action="append", choices=ESTIMATORS,
+                           help="estimator required to be consistent (repeatable; default: "
+                                "the scenario's expect_consistent); only these run unless "
+                                "--estimator is given")
+            p.add_argument("--false-alarm", type=_rate, default=ALPHA, metavar="RATE",
+                           help=f"family-wise false-alarm rate of the gate (default {ALPHA})")
+            add_json(p)
         if name == "run":
             p.add_argument("--out", help="output folder (default reports/<scenario>/montecarlo)")
             add_json(p)

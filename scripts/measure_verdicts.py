@@ -1,0 +1,73 @@
+"""Re-measure the figures of issue 14 on the control case (linear truth, linear filter):
+the joint verdict's false-alarm rate over batches of 60 seeds, and the CI gate's
+false-alarm rate and power over batches of the CI scenario's seeds, the alternatives
+obtained by scaling the NEES (exact for the linear-Gaussian control case: inflating the
+true error covariance by c multiplies every NEES by c in distribution).
+
+Usage: ``python scripts/measure_verdicts.py [BATCHES] [--jobs 2]`` (prints one JSON).
+"""
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from mcstudy.estimation.consistency import anees_band, joint_verdict
+from mcstudy.estimation.gate import gate
+from mcstudy.io.scenario import load_scenario
+from mcstudy.model.errormodel import LAYOUT
+from mcstudy.studies.montecarlo import GROUP_DOFS, run_montecarlo
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("batches", type=int, nargs="?", default=100)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--joint-seeds", type=int, default=60)
+    a = ap.parse_args(argv)
+    ci = load_scenario(ROOT / "scenarios" / "ci-consistency.toml")
+    t0 = time.perf_counter()
+    out = {"batches": a.batches, "control": "ci-consistency, linear truth, linear filter"}
+    # joint verdict (Holm at 5 %) and the old rule (all 8 bands at 95 %), 60 seeds
+    joint = old = overall = 0
+    for b in range(a.batches):
+        cfg = replace(ci.montecarlo, seeds=a.joint_seeds, master_seed=1 + b, truth="linear",
+                      estimators=("linear",))
+        s = run_montecarlo(ci, cfg, jobs=a.jobs).estimators["linear"]
+        j = joint_verdict(s.anees_final, s.group_anees[-1], s.n_seeds, LAYOUT.n, GROUP_DOFS)
+        joint += not j["consistent"]
+        inside = [anees_band(s.n_seeds, d)[0] <= x <= anees_band(s.n_seeds, d)[1]
+                  for x, d in zip([s.anees_final, *s.group_anees[-1]], (LAYOUT.n, *GROUP_DOFS))]
+        old += not all(inside)
+        overall += not inside[0]
+    out["joint"] = {"seeds": a.joint_seeds, "holm_5pct_rejections": joint,
+                    "old_all_bands_rejections": old, "overall_band_rejections": overall}
+    # the gate at the CI scenario's seeds
+    factors = (1.0, 1.05, 1.10, 1.15, 0.90)
+    rej = {c: 0 for c in factors}
+    stated = {}
+    for b in range(a.batches):
+        cfg = replace(ci.montecarlo, master_seed=5001 + b, truth="linear", estimators=("linear",))
+        s = run_montecarlo(ci, cfg, jobs=a.jobs).estimators["linear"]
+        limit = s.nees_limit
+        for c in factors:
+            div = int(np.sum(~(c * s.nees_final <= limit)))
+            g = gate(c * s.anees, c * s.group_anees, s.n_seeds, LAYOUT.n, GROUP_DOFS,
+                     LAYOUT.groups, diverged=div)
+            rej[c] += not g.passed
+            stated = g.power
+    out["gate"] = {"seeds": ci.montecarlo.seeds, "rejections": {f"{c:g}": rej[c] for c in factors},
+                   "stated_power": stated}
+    out["wall_time_s"] = time.perf_counter() - t0
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
