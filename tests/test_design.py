@@ -39,10 +39,17 @@ def test_violations_are_reported(paper, limits):
 
 
 def test_search_respects_constraints_and_beats_the_paper(paper, limits):
+    from mcstudy.studies.design import _score
     res = search(paper, limits, budget=6, polish=4, jobs=1, seed=1)
     assert limits.violations(res.best_program) == []
     assert res.baseline_feasible
-    assert res.best_km <= res.baseline_km
+    # the claim that can fail: the search finds a program far better than the paper's
+    # (deterministic: fixed search seed), and the figure it reports is the best
+    # program's own, recomputed independently, and the least of all it evaluated
+    assert res.best_blocks != "baseline" and res.best_km < 0.5 * res.baseline_km
+    assert _score(paper, res.best_program) == pytest.approx(res.best_km, rel=1e-12)
+    assert res.best_km == pytest.approx(min(h[0] for h in res.history), rel=1e-12)
+    assert _score(paper, paper.program) == pytest.approx(res.baseline_km, rel=1e-12)
     assert res.evaluated >= 7
     # under tighter limits the paper's program is infeasible, and the result obeys them
     tight = Constraints(limits.duration_s, 30 * units.DEG_PER_H, np.radians(20.0), 1.0)

@@ -69,7 +69,9 @@ def test_linear_model_agrees_with_nonlinear_navigation_for_small_errors(paper):
         rel = np.abs(lin[:, :4] - nl[:, :4]).max(axis=0) / np.abs(nl[:, :4]).max(axis=0)
         # first order: the difference shrinks with the errors (second-order terms)
         assert rel.max() < tol, (scale, rel)
-    assert validate(cfg, paper.site, m, paper.prior.sd_si, draws=2).max() < 0.1
+    # the README's claim: linear and nonlinear position errors agree to 3.1 % over the 3
+    # random draws `mcstudy flight` makes (deterministic: draws from seed 0)
+    assert validate(cfg, paper.site, m, paper.prior.sd_si, draws=3).max() <= 0.031
 
 
 def test_gyrocompass_attitude_is_a_steady_state(paper):
@@ -106,18 +108,26 @@ def test_initial_covariances(paper):
 
 def test_end_to_end_rms_matches_the_covariance_prediction():
     """The consistent estimator's seeds, flown with their own residual errors, give an
-    RMS whose 95 % interval contains the covariance prediction."""
+    RMS whose 99.9 % interval contains the covariance prediction, and a reliability
+    (fraction under the threshold) whose 99.9 % Clopper-Pearson interval contains the
+    reliability the predicted Gaussian gives (10^6 draws of it: error 5e-4). Test
+    false-alarm rate at most 2e-3 (1e-3 each; the RMS interval's Satterthwaite
+    approximation is good to a few per cent of that rate at 120 seeds)."""
     from mcstudy.io.scenario import load_scenario
     ci = load_scenario(ROOT / "scenarios" / "ci-consistency.toml")
     ci = replace(ci, flight=FlightConfig())
-    r = run_montecarlo(ci, replace(ci.montecarlo, seeds=120), jobs=2)
+    r = run_montecarlo(ci, replace(ci.montecarlo, seeds=120, estimators=("iterated",)), jobs=2)
     res, L_end = scenario_flight(ci)
     e2e = end_to_end(res, r.true_final, r.estimators["iterated"].estimate_final,
                      ci.prior.sd_si, L_end, ci.site)
-    lo, hi = e2e.rms_interval_m()
+    lo, hi = e2e.rms_interval_m(0.999)
     assert lo <= e2e.predicted_m <= hi, (lo, e2e.predicted_m, hi)
-    rlo, rhi = e2e.reliability_interval()
-    assert rlo <= e2e.reliability <= rhi
+    x = np.random.default_rng(0).standard_normal((10**6, 2)) @ np.linalg.cholesky(
+        e2e.predicted_cov_m2).T
+    predicted = float(np.mean(np.linalg.norm(x, axis=1) < e2e.threshold_m))
+    rlo, rhi = e2e.reliability_interval(0.999)
+    assert rlo <= predicted <= rhi, (rlo, predicted, rhi)
+    assert 0.2 < predicted < 0.9            # the threshold is informative here
 
 
 def test_flight_json_contract(tmp_path):

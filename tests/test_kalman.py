@@ -106,3 +106,36 @@ def test_measurements_never_increase_variance(seed, n, p):
         assert np.linalg.eigvalsh(pk)[0] > 0
     const = res.variances[:, p:]
     assert np.all(np.diff(const, axis=0) <= 1e-12 * const[:-1])
+
+
+def test_joseph_update_is_right_for_a_suboptimal_gain():
+    """Exact: with half the optimal gain the updated error (I - K H) e - K v has the
+    covariance [I - K H, -K] diag(P, R) [I - K H, -K]^T; the Joseph form gives it, the
+    short form (I - K H) P does not (it is right only for the optimal gain). With the
+    optimal gain both agree, and the dense reference loop is the Joseph one."""
+    from mcstudy.estimation.kalman import joseph_update
+    rng = np.random.default_rng(9)
+    a = rng.standard_normal((5, 5))
+    P = a @ a.T + np.eye(5)
+    H = rng.standard_normal((2, 5))
+    r = np.array([0.3, 2.0])
+    K_opt = P @ H.T @ np.linalg.inv(H @ P @ H.T + np.diag(r))
+    K = 0.5 * K_opt
+    L = np.hstack([np.eye(5) - K @ H, -K])
+    big = np.zeros((7, 7))
+    big[:5, :5], big[5:, 5:] = P, np.diag(r)
+    exact = L @ big @ L.T
+    np.testing.assert_allclose(joseph_update(P, H, r, K), exact, rtol=1e-12, atol=1e-12)
+    short = (np.eye(5) - K @ H) @ P
+    assert np.abs(short - exact).max() > 0.05 * np.abs(exact).max()
+    np.testing.assert_allclose(joseph_update(P, H, r, K_opt), (np.eye(5) - K_opt @ H) @ P,
+                               rtol=0, atol=1e-12)
+    # by simulation too: 200 000 draws, each entry within 4.4 standard errors (1e-3 over
+    # the 15 distinct entries)
+    e = rng.standard_normal((200000, 5)) @ np.linalg.cholesky(P).T
+    v = rng.standard_normal((200000, 2)) * np.sqrt(r)
+    post = e @ (np.eye(5) - K @ H).T - v @ K.T
+    sample = post.T @ post / len(post)
+    d = np.sqrt(np.diag(exact))
+    se = np.sqrt((exact ** 2 + np.outer(d ** 2, d ** 2)) / len(post))
+    assert np.all(np.abs(sample - exact) < 4.4 * se)

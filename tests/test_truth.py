@@ -98,11 +98,20 @@ def test_noise_enters_measurements_additively(short_program, site, prior):
 
 
 def test_draws_follow_the_prior(prior):
-    x = draw_parameters(prior.sd_si, np.random.default_rng(5), 4000)
-    assert x.shape == (4000, 23)
-    # sample sd within 5 % of the prior (the 99.9 % interval for n = 4000 is about +-3.7 %)
-    np.testing.assert_allclose(x.std(axis=0) / prior.sd_si, 1.0, rtol=0.05)
-    again = draw_parameters(prior.sd_si, np.random.default_rng(5), 4000)
+    """Exact chi-square test per parameter: sum (x / sigma)^2 over 40 000 draws is
+    chi-square of 40 000 dof, accepted in its central 1 - 1e-3 / 23 (the 23 tests
+    together: false-alarm rate 1e-3). That bounds every sample sd within 1.5 % of the
+    prior sigma; a draw 3 % off fails for every parameter."""
+    from scipy import stats
+    x = draw_parameters(prior.sd_si, np.random.default_rng(5), 40000)
+    assert x.shape == (40000, 23)
+    q = np.sum((x / prior.sd_si) ** 2, axis=0)
+    lo, hi = stats.chi2.ppf([0.5e-3 / 23, 1 - 0.5e-3 / 23], 40000)
+    assert np.all((lo <= q) & (q <= hi)), q / 40000
+    assert np.sqrt(hi / 40000) < 1.015 and np.sqrt(lo / 40000) > 0.985
+    assert not np.any((lo <= 1.03**2 * q) & (1.03**2 * q <= hi))
+    assert np.abs(x.mean(axis=0) / prior.sd_si).max() < 4.3 / np.sqrt(40000)  # 1e-3 / 23 each
+    again = draw_parameters(prior.sd_si, np.random.default_rng(5), 40000)
     np.testing.assert_array_equal(x, again)
 
 

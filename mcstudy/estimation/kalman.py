@@ -219,6 +219,30 @@ def covariance_pass(phi_dyn, h, r, p0, grid_steps=()):
     return CovariancePass(P, variances, gains, p_grid, float(min_eig), float(worst[0]))
 
 
+def joseph_update(P, H, r, K):
+    """Joseph-form covariance after a measurement update with any gain ``K``.
+
+    ``(I - K H) P (I - K H)^T + K R K^T``, the covariance of ``(I - K H) e - K v`` for an
+    error ``e`` of covariance ``P`` and noise ``v`` of covariance ``R = diag(r)``: right for
+    a suboptimal gain too, where the short form ``(I - K H) P`` is not.
+
+    Parameters
+    ----------
+    P : ndarray, shape (n, n)
+    H : ndarray, shape (m, n)
+    r : array_like, shape (m,)
+    K : ndarray, shape (n, m)
+
+    Returns
+    -------
+    ndarray, shape (n, n), symmetric
+    """
+    R = np.diag(np.asarray(r, dtype=float))
+    A = np.eye(P.shape[0]) - K @ H
+    out = A @ P @ A.T + K @ R @ K.T
+    return 0.5 * (out + out.T)
+
+
 def joseph_loop_dense(phi, h, r, p0):
     """Textbook per-step Kalman covariance loop with full matrices (reference, benchmark).
 
