@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 SCENARIO ?= scenarios/paper.toml
 JOBS ?= 2
 
-.PHONY: venv test test-slow report bench clean
+.PHONY: venv test test-slow report bench mutate clean
 
 venv: $(STAMP)
 
@@ -31,6 +31,14 @@ report: venv
 
 bench: venv
 	$(BIN)/python -m mcstudy.bench
+
+# Mutation testing of the statistical core ([tool.mutmut] in pyproject.toml; slow: tens
+# of minutes on 2 cores). Prints the kill rate; survivors: docs/theory/verdicts.md.
+mutate: venv
+	rm -rf mutants
+	$(BIN)/mutmut run --max-children 2 || true
+	$(BIN)/mutmut results --all true > mutants/results.txt || true
+	$(BIN)/python -c "import re, collections; c = collections.Counter(l.rsplit(': ', 1)[-1].strip() for l in open('mutants/results.txt') if ': ' in l); k = c['killed'] + c['timeout']; n = sum(c.values()); print(dict(c)); print(f'kill rate {k}/{n} = {k / max(n, 1):.1%}')"
 
 clean:
 	rm -rf $(VENV) reports/*/ .pytest_cache .hypothesis
