@@ -150,3 +150,28 @@ def test_flight_json_contract(tmp_path):
                                   "calibrated_attitude": "calibration",
                                   "platform_azimuth": "as-calibrated"}
     assert doc["validation"]["draws"] == 1
+
+
+def test_flight_verdict_rates_are_stated_and_exact():
+    """The end-to-end verdicts' stated rates: the prediction check misses a correct
+    prediction 5 % of the time (its power at ratio 1 is its false-alarm rate, exactly, in
+    the Satterthwaite model), and more often the further the truth is; the reliability
+    interval's power is an exact binomial sum, verified by simulation (4000 draws; test
+    false-alarm rate 1e-3)."""
+    from stats_check import assert_rate
+
+    from mcstudy.estimation.consistency import binomial_interval
+    from mcstudy.studies.flight import EndToEnd, prediction_power, reliability_rates
+    e2e = EndToEnd(np.ones(120), 1.0, np.diag([1.0, 0.5]), 2.0)
+    same = prediction_power(e2e, 1.0)
+    assert same == {"rms_ratio_1": pytest.approx(0.05, rel=1e-9)}
+    p11 = prediction_power(e2e)
+    assert set(p11) == {"rms_ratio_1.1", "rms_ratio_0.909"} and min(p11.values()) > 0.05
+    r = reliability_rates(120, 0.7)
+    assert r["false_alarm"] == 0.05
+    draws = np.random.default_rng(3).binomial(120, 0.7, size=4000)
+    cis = {k: binomial_interval(k, 120) for k in np.unique(draws)}
+    lo_miss = sum(not (cis[k][0] <= 0.6 <= cis[k][1]) for k in draws)
+    hi_miss = sum(not (cis[k][0] <= 0.8 <= cis[k][1]) for k in draws)
+    assert_rate(min(lo_miss, hi_miss), 4000, r["power"]["shift_0.1"], fa=2e-3,
+                what="reliability power")

@@ -66,13 +66,14 @@ def cmd_design(args):
                               "duration_s": sg.duration_s} for sg in res.best_program.segments]}}
     if args.seeds:
         from mcstudy.studies.flight import scenario_end_to_end
-        from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
+        from mcstudy.studies.montecarlo import run_montecarlo, summary_dict, verdict_fields
         cfg = dreplace(best_sc.montecarlo, seeds=args.seeds, estimators=("iterated",))
         r = run_montecarlo(best_sc, cfg, jobs=args.jobs)
         flight = scenario_end_to_end(best_sc, r)
         e = summary_dict(r, flight)["estimators"]["iterated"]
         doc["montecarlo"] = {"seeds": args.seeds, "estimator": "iterated", "anees": e["anees"],
                              "anees_band": e["anees_band"], "consistent": e["consistent"],
+                             **verdict_fields(e),
                              "flight": {k: e["flight"][k] for k in (
                                  "rms_position_km", "rms_position_ci_km", "predicted_km",
                                  "reliability")}}

@@ -225,6 +225,31 @@ def end_to_end(result, true_final, estimate_final, prior_sd, L_end, site):
                     pos_end @ p0 @ pos_end.T, cfg.reliability_threshold_km * units.KM)
 
 
+def reliability_rates(n, fraction):
+    """The reliability interval's ``false_alarm`` (Clopper-Pearson 95 %: it misses the
+    true fraction with probability at most 0.05) and ``power``: the probability that it
+    excludes a fraction 0.1 away from the true one, taken as the observed (exact,
+    :func:`mcstudy.estimation.consistency.binomial_power`)."""
+    from mcstudy.estimation.consistency import binomial_power
+    return {"false_alarm": 0.05, "power": {"shift_0.1": binomial_power(n, fraction, 0.1)}}
+
+
+def prediction_power(e2e, ratio=1.1):
+    """Probability that ``prediction_inside_ci`` is false when the true RMS is ``ratio``
+    (1.1 and 1 / 1.1) times the prediction: ``{"rms_ratio_1.1": p, "rms_ratio_0.909": p}``
+    (Satterthwaite chi-square of the interval; its false-alarm rate is 0.05)."""
+    from scipy import stats
+    lam = np.linalg.eigvalsh(e2e.predicted_cov_m2)
+    nu = len(e2e.errors_m) * lam.sum() ** 2 / np.sum(lam ** 2)
+    q_lo, q_hi = stats.chi2.ppf([0.025, 0.975], nu)
+    out = {}
+    for r in (ratio, 1.0 / ratio):
+        # the interval misses the prediction when rms^2 / pred^2 > q_hi / nu or < q_lo / nu
+        out[f"rms_ratio_{r:.3g}"] = float(stats.chi2.sf(q_hi / r**2, nu)
+                                          + stats.chi2.cdf(q_lo / r**2, nu))
+    return out
+
+
 def end_to_end_dict(e2e):
     """JSON figures of an end-to-end run (km)."""
     km = units.KM
@@ -236,7 +261,9 @@ def end_to_end_dict(e2e):
             "prediction_inside_ci": bool(lo <= e2e.predicted_m <= hi),
             "percentiles_km": {str(p): float(np.percentile(e2e.errors_m, p) / km) for p in q},
             "reliability": {"threshold_km": e2e.threshold_m / km, "fraction": e2e.reliability,
-                            "ci": list(e2e.reliability_interval())},
+                            "ci": list(e2e.reliability_interval()),
+                            **reliability_rates(len(e2e.errors_m), e2e.reliability)},
+            "prediction_false_alarm": 0.05, "prediction_power": prediction_power(e2e),
             "ecdf": {"error_km": (srt / km).tolist(),
                      "probability": (np.arange(1, len(srt) + 1) / len(srt)).tolist()}}
 

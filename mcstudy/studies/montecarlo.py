@@ -524,6 +524,18 @@ def effect_fields(anees, n_seeds, dof):
             "equivalent": eq["equivalent"], "equivalence": eq}
 
 
+#: the statistical fields a confirmation (sweep point, design, scheme comparison) copies
+#: from an estimator's document beside ``anees``, ``anees_band`` and ``consistent``
+VERDICT_KEYS = ("false_alarm", "power", "inflation", "inflation_ci", "equivalent")
+
+
+def verdict_fields(e):
+    """``{k: e[k] for k in VERDICT_KEYS}`` of an estimator document of :func:`summary_dict`:
+    the band's false-alarm rate (0.05), its power against NEES inflation 0.9 and 1.1, the
+    inflation factor with its 95 % interval and the equivalence verdict."""
+    return {k: e[k] for k in VERDICT_KEYS}
+
+
 def gate_summary(summary, alpha=ALPHA):
     """The CI gate (:func:`mcstudy.estimation.gate.gate`) of one estimator's summary:
     overall and group NEES averaged over seeds and the whole time grid, and divergence."""

@@ -62,8 +62,9 @@ def linearization_residual(scenario, seeds=20, master_seed=1):
 
 
 def _anees(doc):
+    from mcstudy.studies.montecarlo import verdict_fields
     return {n: {"anees": e["anees"], "anees_band": e["anees_band"],
-                "consistent": e["consistent"], "diverged": e["diverged"]}
+                "consistent": e["consistent"], "diverged": e["diverged"], **verdict_fields(e)}
             for n, e in doc["estimators"].items()}
 
 

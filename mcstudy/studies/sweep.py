@@ -96,8 +96,9 @@ def evaluate_point(scenario, seeds=None):
     if seeds:
         from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
         doc = summary_dict(run_montecarlo(scenario, replace(scenario.montecarlo, seeds=seeds)))
+        from mcstudy.studies.montecarlo import verdict_fields
         out["montecarlo"] = {n: {"anees": e["anees"], "anees_band": e["anees_band"],
-                                 "consistent": e["consistent"]}
+                                 "consistent": e["consistent"], **verdict_fields(e)}
                              for n, e in doc["estimators"].items()}
     return out
 
