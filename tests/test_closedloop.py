@@ -95,12 +95,17 @@ def test_known_input_model_matches_the_closed_loop_truth_to_first_order(ci):
 
 def test_linear_filter_is_consistent_against_the_linear_closed_loop_truth(ci):
     """The control case with the loop closed: the filter with the known-input term
-    (including Gamma u) is consistent; the test can fail."""
+    (including Gamma u) is consistent; the test can fail. The CI gate (overall and
+    groups over the whole time grid) at a family-wise false-alarm rate of 1e-3 (exact:
+    linear-Gaussian; 200 seeds: power 0.87 against a 10 % NEES inflation, 0.94 against
+    a 10 % deflation)."""
+    from mcstudy.studies.montecarlo import gate_summary
     cl = replace(ci, calibration=LoopConfig(scheme="closed-loop"))
-    r = run_montecarlo(cl, replace(cl.montecarlo, truth="linear", estimators=("linear",)),
-                       jobs=2)
+    r = run_montecarlo(cl, replace(cl.montecarlo, truth="linear",
+                                   estimators=("linear",)), jobs=2)
     s = r.estimators["linear"]
-    assert s.consistent, (s.anees_final, s.band())
+    g = gate_summary(s, alpha=1e-3)
+    assert g.passed, g.to_dict()
 
 
 def test_closed_loop_halves_the_linearization_residual(paper):
