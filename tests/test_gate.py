@@ -129,3 +129,39 @@ def test_check_passes_the_unchanged_ci_scenario(tmp_path, capsys):
     assert out.splitlines()[0].startswith("iterated: NEES inflation")
     assert "check: passed: iterated consistent" in out
     assert load_scenario(_ci_variant(tmp_path)).montecarlo.seeds == 200
+
+
+@pytest.mark.slow
+def test_joint_and_gate_rates_at_scale_on_the_control_case():
+    """The issue's measurements at scale, on the real control case (linear truth and
+    filter of the CI scenario; exact chi-square, so scaling every NEES by c is the
+    alternative 'true error covariance c times the filter's'): the Holm joint verdict
+    over 100 batches of 60 seeds rejects at most 5 %; the gate over 50 batches of the CI
+    scenario's 200 seeds fails at most 1 % of the consistent batches and at least its
+    stated power of the batches inflated by 10 % and deflated by 10 %. Each count
+    against its binomial region (test false-alarm rate 1e-3 each)."""
+    from dataclasses import replace
+
+    from mcstudy.estimation.consistency import joint_verdict
+    from mcstudy.studies.montecarlo import GROUP_DOFS, run_montecarlo
+    ci = load_scenario(ROOT / "scenarios" / "ci-consistency.toml")
+    joint = 0
+    for b in range(100):
+        cfg = replace(ci.montecarlo, seeds=60, master_seed=1 + b, truth="linear",
+                      estimators=("linear",))
+        s = run_montecarlo(ci, cfg, jobs=2).estimators["linear"]
+        joint += not joint_verdict(s.anees_final, s.group_anees[-1], 60, 23,
+                                   GROUP_DOFS)["consistent"]
+    assert_rate_at_most(joint, 100, 0.05, what="Holm joint verdict")
+    fails = {1.0: 0, 1.1: 0, 0.9: 0}
+    for b in range(50):
+        cfg = replace(ci.montecarlo, master_seed=5001 + b, truth="linear",
+                      estimators=("linear",))
+        s = run_montecarlo(ci, cfg, jobs=2).estimators["linear"]
+        for c in fails:
+            g = gate(c * s.anees, c * s.group_anees, s.n_seeds, 23, GROUP_DOFS, LAYOUT.groups,
+                     diverged=int(np.sum(~(c * s.nees_final <= s.nees_limit))))
+            fails[c] += not g.passed
+    assert_rate_at_most(fails[1.0], 50, ALPHA, what="gate false alarm")
+    for c in (1.1, 0.9):
+        assert_rate_at_least(fails[c], 50, g.power[f"inflation_{c:g}"], what=f"power {c}")
