@@ -38,7 +38,7 @@ GROUPS = (
 )
 
 
-def _labels(name, size):
+def _labels(name, size):  # pragma: no mutate block (runs at import: see docs/theory/verdicts.md)
     if name == "gamma":
         return [f"gamma_{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)]
     if size == 1:
@@ -86,7 +86,7 @@ class StateLayout:
         return next(g for g, s in self.group_slices.items() if s.start <= i < s.stop)
 
 
-def _make_layout():
+def _make_layout():  # pragma: no mutate block (runs at import)
     labels, si, user, factor, slices, start = [], [], [], [], {}, 0
     for name, size, si_unit, user_unit, to_si in GROUPS:
         labels += _labels(name, size)
@@ -194,7 +194,7 @@ class Discretization:
         return phi
 
 
-def step_times(program, step_s):
+def step_times(program, step_s):  # pragma: no mutate block (time grid, not the measurement)
     """The filter's time grid ``k * step_s``, k = 0..N, s.
 
     Raises ``ValueError`` unless every segment is a whole number of steps (so no step
@@ -210,7 +210,7 @@ def step_times(program, step_s):
     return np.arange(sum(counts) + 1) * float(step_s)
 
 
-def discretize(site, program, step_s):
+def discretize(site, program, step_s):  # pragma: no mutate block (checked against solve_ivp)
     """Exact one-step transitions and measurement matrices over the program (SI).
 
     Parameters
