@@ -165,3 +165,49 @@ def test_joint_and_gate_rates_at_scale_on_the_control_case():
     assert_rate_at_most(fails[1.0], 50, ALPHA, what="gate false alarm")
     for c in (1.1, 0.9):
         assert_rate_at_least(fails[c], 50, g.power[f"inflation_{c:g}"], what=f"power {c}")
+
+
+def test_gate_document_is_complete_and_exact():
+    """Exact: every field of the gate's document, recomputed from the definitions (bands
+    at alpha/2 overall and alpha/14 per group, inclusive edges, the statistics as the
+    time averages, intervals, power, equivalence)."""
+    from mcstudy.estimation.consistency import anees_band, equivalence, inflation_interval
+    rng = np.random.default_rng(0)
+    a = 23.0 + rng.standard_normal(5) * 0.3
+    ga = np.array(SIZES, dtype=float) * (1.0 + 0.02 * rng.standard_normal((5, 7)))
+    g = gate(list(a), ga.tolist(), 150, 23, SIZES, LAYOUT.groups, alpha=0.02)
+    d = g.to_dict()
+    assert set(d) == {"passed", "false_alarm", "power", "method", "n_seeds", "dof",
+                      "inflation", "inflation_ci", "overall", "groups", "diverged",
+                      "equivalence"}
+    assert d["passed"] is True and d["false_alarm"] == 0.02 and d["n_seeds"] == 150
+    assert d["dof"] == 23 and d["diverged"] == 0 and "Bonferroni" in d["method"]
+    t = float(np.mean(a))
+    assert d["inflation"] == pytest.approx(t / 23, rel=1e-14)
+    assert d["inflation_ci"] == pytest.approx(list(inflation_interval(t, 150, 23)), rel=1e-14)
+    assert d["equivalence"] == equivalence(t, 150, 23)
+    assert d["power"] == {f"inflation_{c:g}": pytest.approx(band_power(150, 23, c, 0.99),
+                                                            rel=1e-12) for c in (0.9, 1.1)}
+    band = list(anees_band(150, 23, 0.99))
+    assert d["overall"] == {"statistic": pytest.approx(t, rel=1e-14), "band": band,
+                            "inside": True, "alpha": 0.01, "dof": 23}
+    for j, (name, v) in enumerate(d["groups"].items()):
+        tg = float(np.mean(ga[:, j]))
+        assert v == {"dof": SIZES[j], "statistic": pytest.approx(tg, rel=1e-14),
+                     "band": list(anees_band(150, SIZES[j], 1 - 0.01 / 7)), "inside": True,
+                     "alpha": pytest.approx(0.01 / 7, rel=1e-14),
+                     "inflation": pytest.approx(tg / SIZES[j], rel=1e-14),
+                     "inflation_ci": pytest.approx(list(inflation_interval(tg, 150, SIZES[j])),
+                                                   rel=1e-14)}
+    # the band edges are inside (inclusive), a hair beyond is outside
+    lo, hi = band
+    for edge, inside in ((lo, True), (hi, True), (np.nextafter(lo, 0), False),
+                         (np.nextafter(hi, 99), False)):
+        r = gate(np.full(2, edge), ga[:2], 150, 23, SIZES, LAYOUT.groups, alpha=0.02)
+        assert r.overall["inside"] is inside and r.passed is inside
+    glo, ghi = anees_band(150, 1, 1 - 0.01 / 7)
+    for edge, inside in ((glo, True), (ghi, True), (np.nextafter(ghi, 99), False)):
+        gg = ga[:2].copy()
+        gg[:, 6] = edge
+        r = gate(np.full(2, 23.0), gg, 150, 23, SIZES, LAYOUT.groups, alpha=0.02)
+        assert r.groups["alpha"]["inside"] is inside and r.passed is inside
