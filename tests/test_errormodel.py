@@ -103,11 +103,12 @@ def test_step_times_require_whole_steps(site):
     assert discretize(site, Program((Segment((w, 0, 0), 5.0),)), 1.0).steps == 5
 
 
-def test_group_of_every_index_including_group_edges():
-    """Exact: each of the 23 indices belongs to the group whose slice holds it (first
-    and last index of every group included)."""
+def test_group_of_every_label_including_group_edges():
+    """Exact: each of the 23 labels belongs to the group whose slice holds it (first and
+    last state of every group included)."""
     for g, sl in LAYOUT.group_slices.items():
         for i in range(sl.start, sl.stop):
-            assert LAYOUT.group_of(i) == g
-    assert [LAYOUT.group_of(i) for i in (0, 2, 3, 11, 12, 22)] == [
+            assert LAYOUT.group_of(LAYOUT.labels[i]) == g
+    assert [LAYOUT.group_of(lbl) for lbl in ("beta_1", "beta_3", "gamma_11", "gamma_33",
+                                             "nu_1", "alpha")] == [
         "beta", "beta", "gamma", "gamma", "nu", "alpha"]
