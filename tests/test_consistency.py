@@ -194,3 +194,23 @@ def test_binomial_interval_coverage_and_power():
     assert binomial_power(n, p, 0.1) == pytest.approx(min(
         float(np.sum(stats.binom.pmf(k, n, p)[far])),
         float(np.sum(stats.binom.pmf(k, n, p)[[not (a <= p + 0.1 <= b) for a, b in ci]]))))
+
+
+@pytest.mark.parametrize("n, p, shift", [(5, 0.5, 0.3), (12, 0.05, 0.1), (12, 0.95, 0.1),
+                                         (30, 0.7, 0.2), (8, 0.5, 0.6), (1, 0.0, 0.5)])
+def test_binomial_power_and_interval_exact_at_small_n(n, p, shift):
+    """Exact: binomial_power is the binomial sum over every count k = 0..n of the
+    Clopper-Pearson interval of k (its edges at k = 0 and k = n included) excluding
+    p - shift or p + shift, the smaller of the two (0 when neither lies in [0, 1]); the
+    interval at another level is the beta quantiles of that level."""
+    k = np.arange(n + 1)
+    ci = [binomial_interval(x, n) for x in k]
+    pmf = stats.binom.pmf(k, n, p)
+    sides = [float(np.sum(pmf[[not (a <= q <= b) for a, b in ci]]))
+             for q in (p - shift, p + shift) if 0.0 <= q <= 1.0]
+    assert binomial_power(n, p, shift) == pytest.approx(min(sides) if sides else 0.0,
+                                                        rel=1e-9, abs=1e-15)
+    lo, hi = binomial_interval(max(1, n // 2), n, level=0.999)
+    assert lo == pytest.approx(stats.beta.ppf(0.0005, max(1, n // 2), n - max(1, n // 2) + 1),
+                               rel=1e-9)
+    assert binomial_interval(0, n)[0] == 0.0 and binomial_interval(n, n)[1] == 1.0
