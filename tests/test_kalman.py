@@ -139,3 +139,33 @@ def test_joseph_update_is_right_for_a_suboptimal_gain():
     d = np.sqrt(np.diag(exact))
     se = np.sqrt((exact ** 2 + np.outer(d ** 2, d ** 2)) / len(post))
     assert np.all(np.abs(sample - exact) < 4.4 * se)
+
+
+def test_error_transition_and_information_matrix_against_dense_products(short_model):
+    """Exact: the error transition is the product of (I - K_k H_k) Phi_k with the pass's
+    gains, and with them the prior's share A P0 A^T plus the noise's share
+    sum_k B_k K_k R K_k^T B_k^T is the final covariance; the information matrix is
+    sum_k Phi_k0^T H_k^T R^-1 H_k Phi_k0, so (P0^-1 + Y)^-1 carried to t_N is P_N."""
+    from mcstudy.estimation.kalman import error_transition, information_matrix
+    m = short_model
+    phi_dyn, h = m.phi_dyn[:200], m.h[:200]
+    n_steps = phi_dyn.shape[0]
+    cp = covariance_pass(phi_dyn, h, m.r, np.eye(23))
+    phi = np.broadcast_to(np.eye(23), (n_steps, 23, 23)).copy()
+    phi[:, :3, :] = phi_dyn
+    a = np.eye(23)
+    noise = np.zeros((23, 23))
+    R = np.diag(m.r)
+    for k in range(n_steps):
+        step = (np.eye(23) - cp.gains[k] @ h[k]) @ phi[k]
+        a = step @ a
+        noise = step @ noise @ step.T + cp.gains[k] @ R @ cp.gains[k].T
+    A = error_transition(phi_dyn, h, cp.gains)
+    np.testing.assert_allclose(A, a, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(A @ A.T + noise, cp.p_final, rtol=0, atol=1e-9)
+    y = information_matrix(phi_dyn, h, m.r)
+    phi0 = cumulative_transition(phi_dyn)
+    ref = sum(phi0[k].T @ h[k].T @ np.diag(1.0 / m.r) @ h[k] @ phi0[k] for k in range(n_steps))
+    np.testing.assert_allclose(y, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    p_n = phi0[-1] @ np.linalg.inv(np.eye(23) + y) @ phi0[-1].T
+    np.testing.assert_allclose(p_n, cp.p_final, rtol=0, atol=1e-9)
