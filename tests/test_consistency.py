@@ -214,3 +214,47 @@ def test_binomial_power_and_interval_exact_at_small_n(n, p, shift):
     assert lo == pytest.approx(stats.beta.ppf(0.0005, max(1, n // 2), n - max(1, n // 2) + 1),
                                rel=1e-9)
     assert binomial_interval(0, n)[0] == 0.0 and binomial_interval(n, n)[1] == 1.0
+
+
+def test_equivalence_region_power_and_document_exact():
+    """Exact: equivalence holds for an ANEES inside [m0 chi2_{1-a} / N, m1 chi2_a / N]
+    (the TOST region) and not a hair outside; its stated power is the chi-square
+    probability of that region; with too few seeds the region is empty (power 0)."""
+    n, d = 60, 23
+    k = n * d
+    q_hi, q_lo = stats.chi2.ppf([0.95, 0.05], k)
+    a_lo, a_hi = 0.9025 * q_hi / n, 1.1025 * q_lo / n
+    assert a_lo < 23 < a_hi
+    for a, want in ((a_lo * (1 + 1e-9), True), (a_hi * (1 - 1e-9), True),
+                    (a_lo * (1 - 1e-9), False), (a_hi * (1 + 1e-9), False)):
+        assert equivalence(a, n, d)["equivalent"] is want, a
+    eq = equivalence(23.0, n, d)
+    assert eq == {"equivalent": True, "margin": [0.9025, 1.1025], "alpha": 0.05,
+                  "interval": list(inflation_interval(23.0, n, d, level=0.9)),
+                  "false_alarm": 0.05,
+                  "power": pytest.approx(stats.chi2.cdf(n * a_hi, k) - stats.chi2.cdf(n * a_lo, k),
+                                         rel=1e-12)}
+    assert 0.5 < eq["power"] < 0.99
+    few = equivalence(23.0, 5, d)
+    assert few["power"] == 0.0 and not few["equivalent"]
+
+
+def test_holm_threshold_is_inclusive_and_power_statements_exact():
+    """Exact: Holm rejects a p-value equal to its threshold alpha / (m - rank); the joint
+    verdict's power is the overall band's at 1 - alpha / 8; band_power with an explicit
+    band and with an array of factors."""
+    np.testing.assert_array_equal(holm([0.0125, 0.9], 0.025), [True, False])
+    np.testing.assert_array_equal(holm([0.0125, 0.025], 0.025), [True, True])
+    np.testing.assert_array_equal(holm([0.3, 0.3], 0.025), [False, False])
+    j = joint_verdict(23.0, (3, 9, 3, 3, 2, 2, 1), 100, 23, (3, 9, 3, 3, 2, 2, 1), alpha=0.04)
+    assert j["power"] == pytest.approx(power_dict(100, 23, level=1 - 0.04 / 8), rel=1e-12)
+    assert j["false_alarm"] == 0.04 and j["rejected"] == [False] * 8 and j["consistent"]
+    band = (22.0, 24.0)
+    assert band_power(100, 23, 1.0, band=band) == pytest.approx(
+        stats.chi2.cdf(2200, 2300) + stats.chi2.sf(2400, 2300), rel=1e-12)
+    assert power_dict(100, 23, band=band)["inflation_1.1"] == pytest.approx(
+        band_power(100, 23, 1.1, band=band), rel=1e-12)
+    arr = band_power(100, 23, [0.9, 1.0, 1.1])
+    assert isinstance(arr, np.ndarray) and arr.shape == (3,)
+    assert arr[1] == pytest.approx(0.05, rel=1e-9)
+    assert isinstance(band_power(100, 23, 1.1), float)

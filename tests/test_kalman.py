@@ -169,3 +169,30 @@ def test_error_transition_and_information_matrix_against_dense_products(short_mo
     np.testing.assert_allclose(y, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
     p_n = phi0[-1] @ np.linalg.inv(np.eye(23) + y) @ phi0[-1].T
     np.testing.assert_allclose(p_n, cp.p_final, rtol=0, atol=1e-9)
+
+
+def test_pass_reports_its_health_and_names_bad_input(short_model):
+    """Exact: the pass's smallest eigenvalue is the least over the kept grid and the end;
+    its asymmetry is round-off (a finite float near 1e-16 relative); each non-finite
+    input and a zero-eigenvalue covariance are named, with the step."""
+    m = short_model
+    res = covariance_pass(m.phi_dyn[:300], m.h[:300], m.r, np.eye(23), grid_steps=[50, 300])
+    lam = min(np.linalg.eigvalsh(p)[0] for p in list(res.p_grid) + [res.p_final])
+    assert res.min_eigenvalue == pytest.approx(lam, rel=1e-9)
+    assert isinstance(res.max_asymmetry, float) and 0.0 <= res.max_asymmetry < 1e-12
+    assert res.variances.shape == (301, 23) and res.gains.shape == (300, 23, 2)
+    np.testing.assert_array_equal(res.variances[0], np.ones(23))
+    args = {"phi_dyn": m.phi_dyn[:10], "h": m.h[:10], "r": m.r, "p0": np.eye(23)}
+    for name in args:
+        bad = dict(args)
+        bad[name] = np.array(args[name], dtype=float)
+        bad[name].flat[0] = np.nan
+        with pytest.raises(ValueError, match=f"^covariance_pass: {name} has non-finite"):
+            covariance_pass(bad["phi_dyn"], bad["h"], bad["r"], bad["p0"])
+    with pytest.raises(ValueError, match="^covariance_pass: measurement variances must be > 0$"):
+        covariance_pass(m.phi_dyn[:10], m.h[:10], np.array([0.0, 1.0]), np.eye(23))
+    from mcstudy.estimation.kalman import _check
+    with pytest.raises(NumericalHealthError, match="positive definiteness at step 7: "):
+        _check(np.diag([1.0, 0.0]), 7)
+    with pytest.raises(NumericalHealthError, match="^covariance became non-finite at step 3$"):
+        _check(np.diag([1.0, np.inf]), 3)
