@@ -179,7 +179,11 @@ def test_pass_reports_its_health_and_names_bad_input(short_model):
     res = covariance_pass(m.phi_dyn[:300], m.h[:300], m.r, np.eye(23), grid_steps=[50, 300])
     lam = min(np.linalg.eigvalsh(p)[0] for p in list(res.p_grid) + [res.p_final])
     assert res.min_eigenvalue == pytest.approx(lam, rel=1e-9)
-    assert isinstance(res.max_asymmetry, float) and 0.0 <= res.max_asymmetry < 1e-12
+    assert isinstance(res.max_asymmetry, float) and 0.0 < res.max_asymmetry < 1e-12
+    bad_p0 = np.eye(23)
+    bad_p0[5, 5] = -1e-3
+    with pytest.raises(NumericalHealthError, match="positive definiteness at step 10: "):
+        covariance_pass(m.phi_dyn[:10], m.h[:10], m.r, bad_p0)
     assert res.variances.shape == (301, 23) and res.gains.shape == (300, 23, 2)
     np.testing.assert_array_equal(res.variances[0], np.ones(23))
     args = {"phi_dyn": m.phi_dyn[:10], "h": m.h[:10], "r": m.r, "p0": np.eye(23)}
