@@ -198,7 +198,8 @@ def test_binomial_interval_coverage_and_power():
 
 @pytest.mark.parametrize("n, p, shift", [(5, 0.5, 0.3), (12, 0.05, 0.1), (12, 0.95, 0.1),
                                          (30, 0.7, 0.2), (8, 0.5, 0.6), (1, 0.0, 0.5),
-                                         (10, 0.3, 0.3), (10, 0.7, 0.3)])
+                                         (10, 0.3, 0.3), (10, 0.7, 0.3), (10, 0.6, 0.6),
+                                         (10, 0.4, 0.6)])
 def test_binomial_power_and_interval_exact_at_small_n(n, p, shift):
     """Exact: binomial_power is the binomial sum over every count k = 0..n of the
     Clopper-Pearson interval of k (its edges at k = 0 and k = n included) excluding
