@@ -191,6 +191,7 @@ def test_binomial_interval_coverage_and_power():
     far = np.array([not (a <= p - 0.1 <= b) for a, b in ci])
     assert_rate(int(np.sum(far[draws])), 4000, float(np.sum(stats.binom.pmf(k, n, p)[far])),
                 what="power")
+    assert binomial_power(n, p) == binomial_power(n, p, 0.1)      # the documented default
     assert binomial_power(n, p, 0.1) == pytest.approx(min(
         float(np.sum(stats.binom.pmf(k, n, p)[far])),
         float(np.sum(stats.binom.pmf(k, n, p)[[not (a <= p + 0.1 <= b) for a, b in ci]]))))
