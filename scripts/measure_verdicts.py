@@ -5,6 +5,9 @@ obtained by scaling the NEES (exact for the linear-Gaussian control case: inflat
 true error covariance by c multiplies every NEES by c in distribution).
 
 Usage: ``python scripts/measure_verdicts.py [BATCHES] [--jobs 2]`` (prints one JSON).
+``--physics NOISE,...`` instead measures the gate on the real case (the ``iterated``
+estimator against the nonlinear truth) with the truth's accelerometer noise at each
+level (mGal/sqrt(Hz); the filter's is 10): the fraction of batches the gate fails.
 """
 
 import argparse
@@ -30,8 +33,11 @@ def main(argv=None):
     ap.add_argument("batches", type=int, nargs="?", default=100)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--joint-seeds", type=int, default=60)
+    ap.add_argument("--physics", help="truth noise levels, e.g. 10,11,9")
     a = ap.parse_args(argv)
     ci = load_scenario(ROOT / "scenarios" / "ci-consistency.toml")
+    if a.physics:
+        return physics(a, ci)
     t0 = time.perf_counter()
     out = {"batches": a.batches, "control": "ci-consistency, linear truth, linear filter"}
     # joint verdict (Holm at 5 %) and the old rule (all 8 bands at 95 %), 60 seeds
@@ -64,6 +70,33 @@ def main(argv=None):
             stated = g.power
     out["gate"] = {"seeds": ci.montecarlo.seeds, "rejections": {f"{c:g}": rej[c] for c in factors},
                    "stated_power": stated}
+    out["wall_time_s"] = time.perf_counter() - t0
+    print(json.dumps(out))
+    return 0
+
+
+def physics(a, ci):
+    """Gate failures of ``iterated`` against the nonlinear truth with a mismatched noise."""
+    import tempfile
+
+    from mcstudy.studies.montecarlo import gate_summary
+    t0 = time.perf_counter()
+    out = {"batches": a.batches, "case": "ci-consistency, nonlinear truth, iterated",
+           "fails": {}, "inflation": {}}
+    text = (ROOT / "scenarios" / "ci-consistency.toml").read_text()
+    for level in a.physics.split(","):
+        with tempfile.TemporaryDirectory() as tmp:
+            f = Path(tmp) / "ci.toml"
+            f.write_text(text + f"\n[truth]\naccel_noise_mgal_per_rthz = {float(level)}\n")
+            sc = load_scenario(f)
+        fails, infl = 0, []
+        for b in range(a.batches):
+            cfg = replace(sc.montecarlo, master_seed=9001 + b, estimators=("iterated",))
+            g = gate_summary(run_montecarlo(sc, cfg, jobs=a.jobs).estimators["iterated"])
+            fails += not g.passed
+            infl.append(g.inflation)
+        out["fails"][level] = fails
+        out["inflation"][level] = float(np.mean(infl))
     out["wall_time_s"] = time.perf_counter() - t0
     print(json.dumps(out))
     return 0
