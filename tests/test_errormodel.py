@@ -101,3 +101,14 @@ def test_step_times_require_whole_steps(site):
     assert len(step_times(p, 0.5)) == 22
     w = 60 * units.DEG_PER_H
     assert discretize(site, Program((Segment((w, 0, 0), 5.0),)), 1.0).steps == 5
+
+
+def test_group_of_every_label_including_group_edges():
+    """Exact: each of the 23 labels belongs to the group whose slice holds it (first and
+    last state of every group included)."""
+    for g, sl in LAYOUT.group_slices.items():
+        for i in range(sl.start, sl.stop):
+            assert LAYOUT.group_of(LAYOUT.labels[i]) == g
+    assert [LAYOUT.group_of(lbl) for lbl in ("beta_1", "beta_3", "gamma_11", "gamma_33",
+                                             "nu_1", "alpha")] == [
+        "beta", "beta", "gamma", "gamma", "nu", "alpha"]

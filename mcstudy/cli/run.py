@@ -17,7 +17,7 @@ from mcstudy.io.scenario import load_scenario
 from mcstudy.cli.common import api  # imported on first use
 
 
-def _run(scenario, args, flight, checkpoint=None):
+def _run(scenario, args, flight, checkpoint=None, estimators=None, expect_consistent=None):
     """:func:`mcstudy.run_montecarlo` with the command line's overrides and progress bar,
     checkpointing to ``checkpoint``; failures become messages and exit statuses."""
     import shutil
@@ -30,9 +30,10 @@ def _run(scenario, args, flight, checkpoint=None):
     show = not getattr(args, "quiet", False) and sys.stderr.isatty()
     try:
         return api.run_montecarlo(
-            scenario, seeds=args.seeds, jobs=args.jobs, estimators=args.estimator,
-            truth=args.truth, chunk_size=args.chunk_size, progress=show, flight=flight,
-            checkpoint=checkpoint, backend=args.backend, scheduler=args.scheduler)
+            scenario, seeds=args.seeds, jobs=args.jobs,
+            estimators=estimators or args.estimator, truth=args.truth,
+            chunk_size=args.chunk_size, progress=show, flight=flight, checkpoint=checkpoint,
+            backend=args.backend, scheduler=args.scheduler, expect_consistent=expect_consistent)
     except CheckpointMismatch as e:
         raise ScenarioError(str(e)) from None
     except MonteCarloIncomplete as e:
@@ -107,19 +108,84 @@ def verdict_lines(doc):
     return lines
 
 
+def _expect_config(scenario, args):
+    """The check's estimators and expectation: ``--expect`` names the estimators required
+    to be consistent (any estimator against any truth); by default only those are run.
+    Returns ``(estimators, expect_consistent)`` for :func:`mcstudy.run_montecarlo`."""
+    cfg = api.montecarlo_config(scenario, estimators=args.estimator, truth=args.truth)
+    if args.expect:
+        want = tuple(dict.fromkeys(args.expect))
+        runs = cfg.estimators if args.estimator else want
+        return tuple(dict.fromkeys(runs + want)), want
+    if not args.estimator and cfg.expected():
+        return cfg.expected(), None
+    return args.estimator, None
+
+
+def gate_lines(name, g):
+    """The check's report of one estimator, leading with the effect size."""
+    pw = g["power"]
+    eq = g["equivalence"]
+    o = g["overall"]
+    bad = [k for k, v in g["groups"].items() if not v["inside"]]
+    lines = [
+        f"{name}: NEES inflation {g['inflation']:.3f} (95% interval {g['inflation_ci'][0]:.3f}"
+        f"-{g['inflation_ci'][1]:.3f}; sigmas right within 5%: "
+        f"{'shown' if eq['equivalent'] else 'not shown'}, TOST at {eq['alpha']:g}), "
+        f"{g['n_seeds']} seeds, NEES averaged over the whole time grid",
+        f"  gate (family-wise false alarm {g['false_alarm']:.2g}; power "
+        f"{pw['inflation_1.1']:.1%} against inflation 1.1, {pw['inflation_0.9']:.1%} against "
+        f"0.9): overall {o['statistic']:.4g} in [{o['band'][0]:.3f}, {o['band'][1]:.3f}]: "
+        f"{'inside' if o['inside'] else 'OUTSIDE'}; groups "
+        + ("OUTSIDE their bands: " + ", ".join(
+            f"{k} {g['groups'][k]['inflation']:.3f}" for k in bad) if bad else
+           "all inside their bands")
+        + (f"; {g['diverged']} seeds DIVERGED" if g["diverged"] else "; no seed diverged")
+        + f": {'passed' if g['passed'] else 'FAILED'}"]
+    return lines
+
+
 def cmd_check(args):
-    doc = _run(load_scenario(args.scenario), args, flight=False).to_dict()
-    for line in verdict_lines(doc):
-        print(line)
-    failed = [n for n, e in doc["estimators"].items()
-              if e["expected_consistent"] and (not e["consistent"] or e["diverged"])]
+    from mcstudy.studies.montecarlo import gate_summary
+    scenario = load_scenario(args.scenario)
+    estimators, expect = _expect_config(scenario, args)
+    mc = _run(scenario, args, flight=False, estimators=estimators, expect_consistent=expect)
+    result, doc = mc.result, mc.to_dict()
     expected = [n for n, e in doc["estimators"].items() if e["expected_consistent"]]
+    failed = []
+    lines = []
+    for n in expected:
+        g = gate_summary(result.estimators[n], alpha=args.false_alarm).to_dict()
+        doc["estimators"][n]["gate"] = g
+        lines += gate_lines(n, g)
+        if not g["passed"]:
+            failed.append(n)
+    lines += verdict_lines(doc)
     if not expected:
-        print("check: no estimator is expected to be consistent; nothing to check")
-        return 1
-    print("check: " + ("FAILED: " + ", ".join(failed) if failed else
-                       "passed: " + ", ".join(expected) + " consistent"))
-    return 1 if failed else 0
+        lines.append("check: no estimator is expected to be consistent; nothing to check "
+                     "(name one with --expect)")
+    else:
+        lines.append("check: " + ("FAILED: " + ", ".join(failed) if failed else
+                                  "passed: " + ", ".join(expected) + " consistent"))
+    doc["check"] = {"passed": bool(expected) and not failed, "expected": expected,
+                    "failed": failed, "false_alarm": args.false_alarm}
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        for line in lines:
+            print(line)
+    return 1 if failed or not expected else 0
+
+
+def _rate(text):
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 < value < 1.0:
+        import argparse
+        raise argparse.ArgumentTypeError(f"expected a probability between 0 and 1, got {text!r}")
+    return value
 
 
 def register(sub):
@@ -141,6 +207,15 @@ def register(sub):
                                            "(with --backend dask)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
         p.set_defaults(func=func)
+        if name == "check":
+            from mcstudy.estimation.gate import ALPHA
+            p.add_argument("--expect", action="append", choices=ESTIMATORS,
+                           help="estimator required to be consistent (repeatable; default: "
+                                "the scenario's expect_consistent); only these run unless "
+                                "--estimator is given")
+            p.add_argument("--false-alarm", type=_rate, default=ALPHA, metavar="RATE",
+                           help=f"family-wise false-alarm rate of the gate (default {ALPHA})")
+            add_json(p)
         if name == "run":
             p.add_argument("--out", help="output folder (default reports/<scenario>/montecarlo)")
             add_json(p)

@@ -120,7 +120,8 @@ def analyze(scenario: ScenarioLike) -> AnalysisStudy:
 
 def montecarlo_config(scenario: Scenario, *, seeds: int | None = None,
                       estimators: Sequence[str] | None = None, truth: str | None = None,
-                      chunk_size: int | None = None, master_seed: int | None = None):
+                      chunk_size: int | None = None, master_seed: int | None = None,
+                      expect_consistent: Sequence[str] | None = None):
     """The scenario's ``[montecarlo]`` settings with the given overrides (None: keep).
 
     Returns
@@ -152,6 +153,8 @@ def montecarlo_config(scenario: Scenario, *, seeds: int | None = None,
         over["chunk_size"] = int(chunk_size)
     if master_seed is not None:
         over["master_seed"] = int(master_seed)
+    if expect_consistent is not None:
+        over["expect_consistent"] = tuple(dict.fromkeys(expect_consistent))
     return replace(scenario.montecarlo, **over)
 
 
@@ -160,14 +163,15 @@ def run_montecarlo(scenario: ScenarioLike, *, seeds: int | None = None, jobs: in
                    chunk_size: int | None = None, master_seed: int | None = None,
                    progress: Progress = None, flight: bool | None = None,
                    checkpoint: str | os.PathLike | None = None, backend: str = "local",
-                   scheduler: str | None = None) -> MonteCarloStudy:
+                   scheduler: str | None = None,
+                   expect_consistent: Sequence[str] | None = None) -> MonteCarloStudy:
     """Monte Carlo run: random truths, every estimator on the same measurements, and
     their consistency statistics.
 
     Parameters
     ----------
     scenario : Scenario or path
-    seeds, estimators, truth, chunk_size, master_seed
+    seeds, estimators, truth, chunk_size, master_seed, expect_consistent
         Overrides of the scenario's ``[montecarlo]`` (None: the scenario's).
         Results do not depend on ``chunk_size`` or ``jobs``.
     jobs : int
@@ -206,7 +210,8 @@ def run_montecarlo(scenario: ScenarioLike, *, seeds: int | None = None, jobs: in
     from mcstudy.studies.montecarlo import run_montecarlo as _run
     sc = _scenario(scenario)
     cfg = montecarlo_config(sc, seeds=seeds, estimators=estimators, truth=truth,
-                            chunk_size=chunk_size, master_seed=master_seed)
+                            chunk_size=chunk_size, master_seed=master_seed,
+                            expect_consistent=expect_consistent)
     if backend == "dask" and not scheduler:
         raise ValueError("backend='dask' needs a scheduler address tcp://HOST:PORT")
     result = _with_progress(
@@ -496,8 +501,10 @@ def design(scenario: ScenarioLike, *, max_tilt_deg: float | None = None,
     if seeds:
         e = run_montecarlo(best_sc, seeds=seeds, estimators=("iterated",), jobs=jobs,
                            flight=True).to_dict()["estimators"]["iterated"]
+        from mcstudy.studies.montecarlo import verdict_fields
         mc = {"seeds": seeds, "estimator": "iterated", "anees": e["anees"],
               "anees_band": e["anees_band"], "consistent": e["consistent"],
+              **verdict_fields(e),
               "flight": {k: e["flight"][k] for k in (
                   "rms_position_km", "rms_position_ci_km", "predicted_km", "reliability")}}
     return DesignStudy(sc, c, res, best_sc, base, best,
