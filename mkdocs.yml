@@ -79,6 +79,7 @@ nav:
       - Numerics: theory/numerics.md
       - Estimators: theory/estimators.md
       - Statistics: theory/statistics.md
+      - Verdicts, rates and power: theory/verdicts.md
   - Reading of the paper: paper.md
   - Developers: developer.md
   - API reference: api.md

@@ -4,7 +4,7 @@ false-alarm rate and power over batches of the CI scenario's seeds, the alternat
 obtained by scaling the NEES (exact for the linear-Gaussian control case: inflating the
 true error covariance by c multiplies every NEES by c in distribution).
 
-Usage: ``python scripts/measure_verdicts.py [BATCHES] [--jobs 2]`` (prints one JSON).
+Usage: ``python tests/measure_verdicts.py [BATCHES] [--jobs 2]`` (prints one JSON).
 ``--physics NOISE,...`` instead measures the gate on the real case (the ``iterated``
 estimator against the nonlinear truth) with the truth's accelerometer noise at each
 level (mGal/sqrt(Hz); the filter's is 10): the fraction of batches the gate fails.
