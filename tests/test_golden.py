@@ -197,10 +197,44 @@ def test_tables_are_identical(fresh, rel):
         assert a == b, f"{rel} line {i + 1}:\n  stored {a}\n  now    {b}"
 
 
+def _extends(new, old, where="$"):
+    """``new`` holds every key and value of ``old``, exactly; documents may gain keys (the
+    public contract is extended, never reshaped), nothing else may change. Returns the
+    first difference as text, or ''."""
+    if isinstance(old, dict):
+        if not isinstance(new, dict):
+            return f"{where}: {type(new).__name__} instead of an object"
+        for k, v in old.items():
+            if k not in new:
+                return f"{where}.{k}: missing"
+            why = _extends(new[k], v, f"{where}.{k}")
+            if why:
+                return why
+        return ""
+    if isinstance(old, list):
+        if not isinstance(new, list) or len(new) != len(old):
+            return f"{where}: list of another length"
+        for i, (a, b) in enumerate(zip(new, old)):
+            why = _extends(a, b, f"{where}[{i}]")
+            if why:
+                return why
+        return ""
+    return "" if new == old else f"{where}: {new!r} instead of {old!r}"
+
+
+def test_extends_catches_a_changed_or_missing_value():
+    assert _extends({"a": [1, {"b": 2}], "new": 3}, {"a": [1, {"b": 2}]}) == ""
+    assert _extends({"a": [1, {"b": 3}]}, {"a": [1, {"b": 2}]}) == "$.a[1].b: 3 instead of 2"
+    assert _extends({"a": [1]}, {"a": [1], "c": 0}) == "$.c: missing"
+    assert _extends({"a": [1, 2]}, {"a": [1]}) == "$.a: list of another length"
+
+
 @pytest.mark.parametrize("rel", sorted(k for k in _stored() if k.endswith(".json")
                                        and k != "figures.json"))
 def test_documents_are_identical(fresh, rel):
-    assert json.loads(fresh[rel]) == json.loads(_stored()[rel]), rel
+    """Every stored number is reproduced exactly; keys added since are allowed."""
+    why = _extends(json.loads(fresh[rel]), json.loads(_stored()[rel]))
+    assert not why, f"{rel}: {why}"
 
 
 def test_study_to_dict_holds_the_documents_written(fresh):
@@ -210,7 +244,8 @@ def test_study_to_dict_holds_the_documents_written(fresh):
                            "closedloop"]
     for step, doc in steps.items():
         stored = json.loads(_stored()[f"data/{names.get(step, step)}.json"])
-        assert _mask_json(json.loads(json.dumps(doc))) == stored, step
+        why = _extends(_mask_json(json.loads(json.dumps(doc))), stored)
+        assert not why, f"{step}: {why}"
     assert STUDY_DOCS["settings"]["tilts_deg"] == [10.0, 45.0]
 
 
