@@ -618,6 +618,13 @@ def test_hash_of_dropped_segment_differs(tmp_path):
 
 STEPS = st.sampled_from([0.1, 0.25, 0.5, 1.0, 2.0, 5.0])
 SIGMA = st.floats(min_value=1e-9, max_value=1e3, allow_nan=False, allow_infinity=False)
+
+
+def _in_range(section, key):
+    """Floats inside the stated valid range of a key (mcstudy.config.limits.RANGES)."""
+    from mcstudy.config.limits import RANGES
+    lo, hi, _ = RANGES[(section, key)]
+    return st.floats(min_value=lo, max_value=hi, allow_nan=False, allow_infinity=False)
 RATE = st.floats(min_value=-2000.0, max_value=2000.0, allow_nan=False, allow_infinity=False)
 
 
@@ -637,7 +644,8 @@ def valid_documents(draw):
     if draw(st.booleans()):
         doc["site"]["earth_rate_rad_per_s"] = draw(st.floats(0.0, 1e-4))
     doc["sensors"] = {"step_s": step,
-                      "accel_noise_mgal_per_rthz": draw(SIGMA)}
+                      "accel_noise_mgal_per_rthz": draw(_in_range("sensors",
+                                                                  "accel_noise_mgal_per_rthz"))}
     prior, sd = {}, []
     for key, (group, default) in PRIOR_KEYS.items():
         size = _group_size(key)
@@ -646,10 +654,10 @@ def valid_documents(draw):
         if form == "omit":
             values = [default] * size
         elif form == "scalar":
-            v = draw(SIGMA)
+            v = draw(_in_range("prior", key))
             prior[key], values = v, [v] * size
         else:
-            values = draw(st.lists(SIGMA, min_size=size, max_size=size))
+            values = draw(st.lists(_in_range("prior", key), min_size=size, max_size=size))
             prior[key] = ([values[0:3], values[3:6], values[6:9]] if form == "matrix"
                           else list(values))
         sd += values

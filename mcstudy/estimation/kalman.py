@@ -60,8 +60,13 @@ def _check(p, k):
     """Raise if ``p`` (after step k) is non-finite or not positive definite."""
     if not np.all(np.isfinite(p)):
         raise NumericalHealthError(f"covariance became non-finite at step {k}")
-    lam = np.linalg.eigvalsh(p)[0]
-    if lam <= 0.0:
+    eig = np.linalg.eigvalsh(p)
+    lam = eig[0]
+    # an eigenvalue within round-off of zero is not resolvable: each of the k updates
+    # rounds by about n eps |P|, independently, so their sum grows as sqrt(k); below that
+    # the covariance is positive semidefinite to working precision
+    tol = p.shape[0] * np.finfo(float).eps * max(1.0, abs(eig[-1])) * np.sqrt(max(k, 1))
+    if lam <= -tol:
         raise NumericalHealthError(
             f"covariance lost positive definiteness at step {k}: min eigenvalue {lam:.3e}")
     return lam

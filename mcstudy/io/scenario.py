@@ -6,12 +6,16 @@ naming the file, the section and the key (see :func:`load_scenario`).
 """
 
 import difflib
+import errno
 import math
+import os
+import stat
 import tomllib
 import unicodedata
 from pathlib import Path
 
 from mcstudy import units
+from mcstudy.config import limits
 from mcstudy.config.scenario import (
     ATTITUDES_CAL,
     ATTITUDES_UNCAL,
@@ -66,7 +70,6 @@ AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
 
 
-
 def _hint(key, allowed):
     """`` (did you mean 'x'?)`` for the closest valid name, or ''. A name that is the
     start of a valid one (a key written without its unit suffix) counts as close."""
@@ -97,16 +100,23 @@ class _Reader:
             if key not in allowed:
                 self.fail(section, key, f"unknown key{_hint(key, allowed)}")
 
-    def number(self, section, key, value, *, positive=False, nonnegative=False):
+    def number(self, section, key, value, *, positive=False, nonnegative=False,
+               ranged=True):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            self.fail(section, key, f"expected a number, got {type(value).__name__} {value!r}")
-        value = float(value)
+            self.fail(section, key, f"expected a number, got {type(value).__name__} "
+                      f"{_short(value)}")
+        try:
+            value = float(value)
+        except OverflowError:                       # an integer beyond the float range
+            self.fail(section, key, f"must be finite, got {_short(value)}")
         if not math.isfinite(value):
             self.fail(section, key, f"must be finite, got {value!r}")
         if positive and value <= 0.0:
             self.fail(section, key, f"must be > 0, got {value!r}")
         if nonnegative and value < 0.0:
             self.fail(section, key, f"must be >= 0, got {value!r}")
+        if ranged:
+            limits.check_range(self.fail, section, key, value)
         return value
 
     def vector(self, section, key, value, size, **kw):
@@ -118,12 +128,14 @@ class _Reader:
             return [self.number(section, key, v, **kw) for v in flat]
         return [self.number(section, key, value, **kw)] * size
 
-    def integer(self, section, key, value, *, minimum=1):
+    def integer(self, section, key, value, *, minimum=1, maximum=2**63 - 1):
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(section, key, f"expected a whole number, got {type(value).__name__} "
-                      f"{value!r}")
+                      f"{_short(value)}")
         if value < minimum:
-            self.fail(section, key, f"must be >= {minimum}, got {value!r}")
+            self.fail(section, key, f"must be >= {minimum}, got {_short(value)}")
+        if value > maximum:
+            self.fail(section, key, f"must be <= {maximum}, got {_short(value)}")
         return value
 
     def names(self, section, key, value, allowed):
@@ -131,7 +143,7 @@ class _Reader:
             self.fail(section, key, f"expected a non-empty list of names from {list(allowed)}")
         for v in value:
             if not isinstance(v, str) or v not in allowed:
-                self.fail(section, key, f"unknown name {v!r}{_hint(v, allowed)}; "
+                self.fail(section, key, f"unknown name {_short(v)}{_hint(v, allowed)}; "
                           f"choose from {list(allowed)}")
         if len(set(value)) != len(value):
             self.fail(section, key, "names must not repeat")
@@ -139,7 +151,7 @@ class _Reader:
 
     def choice(self, section, key, value, allowed):
         if not isinstance(value, str) or value not in allowed:
-            self.fail(section, key, f"expected one of {list(allowed)}, got {value!r}")
+            self.fail(section, key, f"expected one of {list(allowed)}, got {_short(value)}")
         return value
 
     def table(self, doc, key):
@@ -149,23 +161,111 @@ class _Reader:
         return value
 
 
-def _read_toml(path):
-    p = Path(path)
-    if not p.exists():
-        raise ScenarioError(_one_line(f"{path}: no such file"))
-    if p.is_dir():
-        raise ScenarioError(_one_line(f"{path}: is a directory, not a scenario file"))
+def _short(value, limit=60):
+    """``repr`` of a value, cut to ``limit`` characters (a value may be huge)."""
+    if isinstance(value, (list, dict)):
+        return f"a {type(value).__name__}"
     try:
-        text = p.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ScenarioError(_one_line(f"{path}: not UTF-8 text (byte {e.start})")) from None
+        text = repr(value)
+    except ValueError:                  # an int too long to print
+        return "a very large number"
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _open_regular(path):
+    """Open ``path`` for reading only if it is a regular file; refuse anything else
+    (FIFO, device, folder, socket) before reading from it, with a message that says
+    what it is."""
+    shown = _one_line(str(path))
+    if str(path) == "":
+        raise ScenarioError("(empty path): no scenario file given")
+    if "\0" in str(path):
+        raise ScenarioError(f"{shown}: the path contains a NUL character")
+    try:
+        st = os.stat(path)
     except OSError as e:
-        raise ScenarioError(_one_line(f"{path}: cannot read ({e.strerror})")) from None
+        if e.errno == errno.ELOOP:
+            raise ScenarioError(f"{shown}: symbolic link loop") from None
+        if e.errno == errno.ENOENT:
+            if os.path.islink(path):
+                raise ScenarioError(f"{shown}: broken symbolic link (its target "
+                                    "does not exist)") from None
+            raise ScenarioError(f"{shown}: no such file") from None
+        if e.errno == errno.ENOTDIR:
+            raise ScenarioError(f"{shown}: no such file (a part of the path is not a "
+                                "folder)") from None
+        if e.errno == errno.ENAMETOOLONG:
+            raise ScenarioError(f"{_short(shown)}: file name too long") from None
+        raise ScenarioError(f"{shown}: cannot read ({e.strerror})") from None
+    kind = _file_kind(st.st_mode)
+    if kind:
+        raise ScenarioError(f"{shown}: is {kind}, not a scenario file")
+    try:                                # O_NONBLOCK: a FIFO swapped in meanwhile won't block
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError as e:
+        raise ScenarioError(f"{shown}: cannot read ({e.strerror})") from None
+    kind = _file_kind(os.fstat(fd).st_mode)
+    if kind:
+        os.close(fd)
+        raise ScenarioError(f"{shown}: is {kind}, not a scenario file")
+    return fd
+
+
+def _file_kind(mode):
+    """'' for a regular file, else what it is."""
+    if stat.S_ISREG(mode):
+        return ""
+    return ("a directory" if stat.S_ISDIR(mode) else "a FIFO (named pipe)"
+            if stat.S_ISFIFO(mode) else "a character device" if stat.S_ISCHR(mode)
+            else "a block device" if stat.S_ISBLK(mode) else "a socket"
+            if stat.S_ISSOCK(mode) else "not a regular file")
+
+
+def _nesting(doc):
+    """Deepest nesting of tables and arrays in a parsed document (iteratively)."""
+    deepest, todo = 0, [(doc, 1)]
+    while todo:
+        value, depth = todo.pop()
+        deepest = max(deepest, depth)
+        if depth > limits.MAX_NESTING:
+            return depth
+        items = value.values() if isinstance(value, dict) else value
+        todo.extend((v, depth + 1) for v in items if isinstance(v, (dict, list)))
+    return deepest
+
+
+def _read_toml(path):
+    shown = _one_line(str(path))
+    fd = _open_regular(path)
+    with os.fdopen(fd, "rb") as f:
+        try:
+            data = f.read(limits.FILE_MAX_BYTES + 1)
+        except OSError as e:
+            raise ScenarioError(f"{shown}: cannot read ({e.strerror})") from None
+    if len(data) > limits.FILE_MAX_BYTES:
+        raise ScenarioError(f"{shown}: larger than {limits.FILE_MAX_BYTES} bytes, "
+                            "not a scenario file")
+    if data.startswith(b"\xef\xbb\xbf"):
+        raise ScenarioError(f"{shown}: starts with a UTF-8 byte-order mark (BOM); save it "
+                            "as UTF-8 without BOM")
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise ScenarioError(f"{shown}: is UTF-16 text (byte-order mark); save it as UTF-8")
     try:
-        return tomllib.loads(text)
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{shown}: not UTF-8 text (byte {e.start})") from None
+    try:
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         msg = str(e).splitlines()[0]
-        raise ScenarioError(_one_line(f"{path}: invalid TOML: {msg}")) from None
+        raise ScenarioError(_one_line(f"{shown}: invalid TOML: {msg}")) from None
+    except RecursionError:
+        raise ScenarioError(f"{shown}: arrays or tables nested too deeply (at most "
+                            f"{limits.MAX_NESTING} levels)") from None
+    if _nesting(doc) > limits.MAX_NESTING:
+        raise ScenarioError(f"{shown}: arrays or tables nested too deeply (at most "
+                            f"{limits.MAX_NESTING} levels)")
+    return doc
 
 
 def _segment(rd, i, seg, step_s):
@@ -178,9 +278,15 @@ def _segment(rd, i, seg, step_s):
             if other in seg:
                 rd.fail(sec, other, "give either axis with rate_deg_per_h, "
                         "or rate_vector_deg_per_h, not both")
-        rate = rd.vector(sec, "rate_vector_deg_per_h", seg["rate_vector_deg_per_h"], 3)
+        rate = rd.vector(sec, "rate_vector_deg_per_h", seg["rate_vector_deg_per_h"], 3,
+                         ranged=False)
         if not isinstance(seg["rate_vector_deg_per_h"], list):
             rd.fail(sec, "rate_vector_deg_per_h", "expected a list of 3 numbers")
+        norm = math.sqrt(sum(v * v for v in rate))
+        lo, hi, why = limits.RANGES[("program", "rate_deg_per_h")]
+        if norm > hi:
+            rd.fail(sec, "rate_vector_deg_per_h", f"magnitude {norm:g} deg/h is outside the "
+                    f"valid range 0..{hi:g} ({why}; see docs/guide/input-ranges.md)")
     else:
         if "axis" not in seg:
             rd.fail(sec, "axis", "missing (give axis and rate_deg_per_h, "
@@ -197,9 +303,15 @@ def _segment(rd, i, seg, step_s):
     if "duration_h" in seg:
         duration = rd.number(sec, "duration_h", seg["duration_h"], positive=True) * units.HOUR
         dkey = "duration_h"
+        if not math.isfinite(duration):
+            rd.fail(sec, dkey, f"must be finite, got {seg['duration_h']!r}")
     else:
         duration = rd.number(sec, "duration_s", seg["duration_s"], positive=True)
         dkey = "duration_s"
+    total_h = limits.RANGES[("program", "duration_total_h")][1]
+    if duration > total_h * units.HOUR:
+        rd.fail(sec, dkey, f"segment of {duration / units.HOUR:g} h is longer than the valid "
+                f"program of at most {total_h:g} h (see docs/guide/input-ranges.md)")
     if duration < step_s:
         rd.fail(sec, dkey, f"segment of {duration:g} s is shorter than the step of {step_s:g} s")
     count = duration / step_s
@@ -215,9 +327,10 @@ def _montecarlo(rd, t, step_s):
     d = MonteCarloConfig()
     kw = {}
     if "seeds" in t:
-        kw["seeds"] = rd.integer(sec, "seeds", t["seeds"])
+        kw["seeds"] = rd.integer(sec, "seeds", t["seeds"], maximum=2**63 - 1)
     if "master_seed" in t:
-        kw["master_seed"] = rd.integer(sec, "master_seed", t["master_seed"], minimum=0)
+        kw["master_seed"] = rd.integer(sec, "master_seed", t["master_seed"], minimum=0,
+                                       maximum=2**128 - 1)
     if "estimators" in t:
         kw["estimators"] = rd.names(sec, "estimators", t["estimators"], ESTIMATORS)
     if "truth" in t:
@@ -229,13 +342,14 @@ def _montecarlo(rd, t, step_s):
             rd.fail(sec, "grid_every_s", f"must be a whole number of {step_s:g} s steps")
         kw["grid_every_s"] = g
     if "chunk_size" in t:
-        kw["chunk_size"] = rd.integer(sec, "chunk_size", t["chunk_size"])
+        kw["chunk_size"] = rd.integer(sec, "chunk_size", t["chunk_size"], maximum=10**6)
     if "expect_consistent" in t:
         v = t["expect_consistent"]
         kw["expect_consistent"] = () if v == [] else rd.names(sec, "expect_consistent", v,
                                                               ESTIMATORS)
     if "max_iterations" in t:
-        kw["max_iterations"] = rd.integer(sec, "max_iterations", t["max_iterations"])
+        kw["max_iterations"] = rd.integer(sec, "max_iterations", t["max_iterations"],
+                                          maximum=100)
     return MonteCarloConfig(**{**d.__dict__, **kw})
 
 
@@ -250,6 +364,8 @@ def _flight(rd, t):
     for key in ("heading_mean_rad", "heading_amplitude_rad"):
         if key in t:
             kw[key] = rd.number(sec, key, t[key])
+            if abs(kw[key]) > 100.0:
+                rd.fail(sec, key, f"{kw[key]!r} rad is outside the valid range -100..100")
     for key, allowed in (("uncalibrated_attitude", ATTITUDES_UNCAL),
                          ("calibrated_attitude", ATTITUDES_CAL),
                          ("platform_azimuth", AZIMUTHS)):
@@ -261,6 +377,36 @@ def _flight(rd, t):
         rd.fail(sec, "step_s", f"the flight of {cfg.duration_s:g} s is not a whole number of "
                 f"{cfg.step_s:g} s steps")
     return cfg
+
+
+def flight_latitudes_deg(cfg, site):
+    """Smallest and largest latitude along the flight's track, deg (the snake's north
+    velocity integrated in steps of 1 s)."""
+    import numpy as np
+
+    from mcstudy.model.flight import snake
+    t = np.arange(0.0, cfg.duration_s + 1.0, 1.0)
+    v, _ = snake(cfg, t)
+    lat = site.latitude_rad + np.concatenate([[0.0], np.cumsum(v[1:, 1])]) / 6.371e6
+    return float(np.degrees(lat.min())), float(np.degrees(lat.max()))
+
+
+def check_flight_latitude(cfg, site, path):
+    """Refuse a flight whose track leaves the latitudes the flight error model holds
+    for (:data:`mcstudy.config.limits.FLIGHT_MAX_LATITUDE_DEG`).
+
+    Raises
+    ------
+    ScenarioError
+    """
+    lo, hi = flight_latitudes_deg(cfg, site)
+    worst = max(abs(lo), abs(hi))
+    limit = limits.FLIGHT_MAX_LATITUDE_DEG
+    if worst > limit:
+        raise ScenarioError(_one_line(
+            f"{path}: [site] latitude_deg: the flight reaches latitude {worst:.1f} deg; the "
+            f"flight error model (latitude and longitude, ENU frame) holds up to |latitude| "
+            f"{limit:g} deg (see docs/guide/input-ranges.md)"))
 
 
 def _calibration(rd, t):
@@ -287,16 +433,28 @@ def parse_scenario(doc, path="<scenario>"):
     ScenarioError
     """
     rd = _Reader(path)
+    if not isinstance(doc, dict):
+        rd.fail("", "(document)", f"expected a table of sections, got {type(doc).__name__}")
+    if _nesting(doc) > limits.MAX_NESTING:
+        rd.fail("", "(document)", f"arrays or tables nested too deeply (at most "
+                f"{limits.MAX_NESTING} levels)")
     for key, value in doc.items():
         if key not in TOP_KEYS and key not in OTHER_SECTIONS:
             rd.fail("", key, f"unknown section or key{_hint(key, TOP_KEYS + OTHER_SECTIONS)}")
     version = doc.get("schema_version", SCHEMA_VERSION)
-    if isinstance(version, bool) or version != SCHEMA_VERSION:
-        rd.fail("", "schema_version", f"this mcstudy reads schema_version = {SCHEMA_VERSION}, "
-                f"got {version!r}")
+    if type(version) is not int or version != SCHEMA_VERSION:
+        rd.fail("", "schema_version", f"this mcstudy reads schema_version = {SCHEMA_VERSION} "
+                f"(a whole number), got {_short(version)}")
     name = doc.get("name", Path(path).stem)
     if not isinstance(name, str) or not name or "/" in name or name.startswith("."):
-        rd.fail("", "name", f"expected a non-empty file-name-safe string, got {name!r}")
+        rd.fail("", "name", f"expected a non-empty file-name-safe string, got {_short(name)}")
+    if any(unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp", "Cs") for c in name) or (
+            "\\" in name):
+        rd.fail("", "name", f"must not contain control characters or backslashes, got "
+                f"{_short(name)}")
+    if len(name) > limits.NAME_MAX_CHARS or len(name.encode("utf-8", "replace")) > 200:
+        rd.fail("", "name", f"at most {limits.NAME_MAX_CHARS} characters (200 bytes in UTF-8), "
+                f"got {len(name)}")
     description = doc.get("description", "")
     if not isinstance(description, str):
         rd.fail("", "description", f"expected a string, got {type(description).__name__}")
@@ -305,7 +463,7 @@ def parse_scenario(doc, path="<scenario>"):
     rd.check_keys("site", site_t, SITE_KEYS)
     if "latitude_deg" not in site_t:
         rd.fail("site", "latitude_deg", "missing")
-    lat = rd.number("site", "latitude_deg", site_t["latitude_deg"])
+    lat = rd.number("site", "latitude_deg", site_t["latitude_deg"], ranged=False)
     if abs(lat) > 90.0:
         rd.fail("site", "latitude_deg", f"must lie within -90..90, got {lat!r}")
     lat_rad = lat * units.DEG
@@ -339,9 +497,20 @@ def parse_scenario(doc, path="<scenario>"):
         rd.fail("", "program", "expected an array of tables [[program]]")
     program = Program(tuple(_segment(rd, i, s, step) for i, s in enumerate(segs)))
 
+    total_h = limits.RANGES[("program", "duration_total_h")][1]
+    if program.duration_s > total_h * units.HOUR:
+        rd.fail("program", "duration_h", f"the program lasts {program.duration_s / 3600:g} h, "
+                f"longer than the valid {total_h:g} h (see docs/guide/input-ranges.md)")
     montecarlo = _montecarlo(rd, rd.table(doc, "montecarlo"), step)
     flight = _flight(rd, rd.table(doc, "flight")) if "flight" in doc else None
+    if flight is not None:
+        check_flight_latitude(flight, site, rd.path)
     calibration = _calibration(rd, rd.table(doc, "calibration"))
+    if calibration.closed and calibration.azimuth == "held" and (
+            abs(lat) > limits.HELD_AZIMUTH_MAX_LATITUDE_DEG):
+        rd.fail("calibration", "azimuth", f"\"held\" needs |latitude| <= "
+                f"{limits.HELD_AZIMUTH_MAX_LATITUDE_DEG:g} deg (its gyrocompass gain grows as "
+                f"1/cos(latitude)), the site is at {lat:g} deg; use \"free\"")
     sections = {k: doc[k] for k in OTHER_SECTIONS if k in doc}
     for k, v in sections.items():
         if not isinstance(v, dict):
