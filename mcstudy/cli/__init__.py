@@ -1,5 +1,11 @@
 """The command line: ``mcstudy COMMAND ...``."""
 
-from mcstudy.cli.main import main
+import sys
+
+try:
+    from mcstudy.cli.main import main
+except KeyboardInterrupt:          # Ctrl-C while the modules load: no traceback
+    sys.stderr.write("mcstudy: interrupted while starting; nothing was written\n")
+    raise SystemExit(130) from None
 
 __all__ = ["main"]

@@ -22,8 +22,7 @@ from mcstudy.cli import (
     sweep,
 )
 from mcstudy.cli.common import EXIT_FAILED, EXIT_INPUT
-from mcstudy.config.scenario import ScenarioError
-from mcstudy.estimation.kalman import NumericalHealthError
+from mcstudy.cli.errors import debug_requested
 
 __all__ = ["COMMANDS", "EXIT_FAILED", "EXIT_INPUT", "build_parser", "main"]
 
@@ -48,18 +47,17 @@ def build_parser():
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    """Run one command; every error is one line and an exit status (see
+    :mod:`mcstudy.cli.errors`); ``--debug`` anywhere shows tracebacks instead."""
+    from mcstudy.cli.errors import EXIT_INTERRUPTED, guarded
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = debug_requested(argv)
     try:
-        return args.func(args)
-    except ScenarioError as e:
-        print(f"mcstudy: error: {e}", file=sys.stderr)
-        return EXIT_INPUT
-    except BrokenPipeError:               # output piped into `head` and the like
-        sys.stderr.close()
-        return 0
-    except NumericalHealthError as e:
-        print(f"mcstudy: error: numerical failure: {e}", file=sys.stderr)
-        return EXIT_FAILED
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:
+        print("mcstudy: interrupted; nothing was written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return guarded(args.func, args, debug)
 
 
 if __name__ == "__main__":

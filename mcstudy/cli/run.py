@@ -10,7 +10,6 @@ from mcstudy.cli.common import (
     add_json,
     add_scenario,
     positive_int,
-    writable_parent,
 )
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
@@ -43,10 +42,19 @@ def _run_with_progress(scenario, cfg, args, checkpoint=None):
         MonteCarloIncomplete,
         run_montecarlo,
     )
-    if checkpoint is not None and getattr(args, "fresh", False):
-        shutil.rmtree(checkpoint, ignore_errors=True)
+    from mcstudy.cli.errors import cap_jobs, check_scheduler
+    from mcstudy.config.limits import check_budget
     if args.backend == "dask" and not args.scheduler:
         raise ScenarioError("--backend dask needs --scheduler tcp://HOST:PORT")
+    check_budget(scenario, seeds=cfg.seeds, chunk_size=cfg.chunk_size, jobs=args.jobs,
+                 what=f"mcstudy {args.command}")
+    cap_jobs(args, cfg.seeds, cfg.chunk_size)
+    if args.backend == "dask":
+        check_scheduler(args.scheduler)
+    if checkpoint is not None and getattr(args, "fresh", False):
+        shutil.rmtree(checkpoint, ignore_errors=True)
+    if checkpoint is not None:
+        cfg = _resume_settings(checkpoint, scenario, cfg)
     show = not getattr(args, "quiet", False) and sys.stderr.isatty()
     try:
         with tqdm(total=cfg.seeds, unit="seed", file=sys.stderr, disable=not show,
@@ -61,6 +69,10 @@ def _run_with_progress(scenario, cfg, args, checkpoint=None):
             print(f"mcstudy: seeds {seeds[0]}-{seeds[-1]} failed: {why}", file=sys.stderr)
         kept = f"; {e.saved} chunks are saved in {checkpoint}, rerun to retry only the " \
                "failed ones" if checkpoint else ""
+        if all("NumericalHealthError" in why or "FloatingPointError" in why
+               for _, why in e.failures):
+            kept += " (numerical failures repeat on a rerun: the scenario is at the edge of " \
+                    "what the model handles)"
         print(f"mcstudy: error: {len(e.failures)} chunk(s) failed{kept}", file=sys.stderr)
         raise SystemExit(EXIT_FAILED) from None
     except KeyboardInterrupt:
@@ -70,20 +82,63 @@ def _run_with_progress(scenario, cfg, args, checkpoint=None):
         raise SystemExit(130) from None
 
 
+def _resume_settings(checkpoint, scenario, cfg):
+    """The settings to resume with: a saved partial run that differs from ``cfg`` only in
+    the chunk size is resumed with its own chunk size (results do not depend on it);
+    chunk files that cannot be read (a truncated write) are removed, to be recomputed."""
+    from dataclasses import replace
+    f = Path(checkpoint) / "manifest.json"
+    if not f.is_file():
+        return cfg
+    try:
+        have = json.loads(f.read_text())
+        saved = int(have["config"]["chunk_size"])
+        same = {**have["config"], "chunk_size": cfg.chunk_size}
+    except (OSError, ValueError, KeyError, TypeError):
+        return cfg
+    from mcstudy.studies.montecarlo import _manifest
+    want = _manifest(scenario, cfg)
+    if saved != cfg.chunk_size and {**have, "config": same} == want:
+        print(f"mcstudy: note: resuming {checkpoint} with its chunk size of {saved} seeds "
+              "(results do not depend on it)", file=sys.stderr)
+        cfg = replace(cfg, chunk_size=saved)
+    _drop_unreadable_chunks(checkpoint)
+    return cfg
+
+
+def _drop_unreadable_chunks(checkpoint):
+    """Remove chunk files of a checkpoint that cannot be read whole (they are recomputed)."""
+    from mcstudy.studies.montecarlo import load_chunk
+    for p in sorted(Path(checkpoint).glob("chunk-*.npz")):
+        try:
+            chunk = load_chunk(p)
+            for d in chunk.per_estimator.values():
+                for v in d.values():
+                    v.sum()
+        except Exception:                  # noqa: BLE001 - any damage means recompute
+            print(f"mcstudy: note: {p} is damaged (a truncated write?); recomputing it",
+                  file=sys.stderr)
+            p.unlink()
+
+
 def cmd_run(args):
     import shutil
 
+    from mcstudy.io.outdir import check_writable, claim
     from mcstudy.report.core import write_montecarlo
     from mcstudy.studies.flight import scenario_end_to_end
     from mcstudy.studies.montecarlo import summary_dict
     scenario = load_scenario(args.scenario)
     cfg = _montecarlo_config(scenario, args)
-    out = Path(args.out) if args.out else Path("reports") / scenario.name / "montecarlo"
-    writable_parent(out)
-    partial = out.parent / f"{out.name}.partial"
+    out = Path(args.out) if args.out is not None else (
+        Path("reports") / scenario.name / "montecarlo")
+    folder = claim(out, "run", scenario.hash, force=args.force)
+    resolved = out.resolve()
+    partial = resolved.parent / f"{resolved.name}.partial"
+    check_writable(partial, "checkpoint folder")
     result = _run_with_progress(scenario, cfg, args, checkpoint=partial)
     flight = scenario_end_to_end(scenario, result) if scenario.flight else None
-    write_montecarlo(result, out, flight)
+    folder.commit(lambda tmp: write_montecarlo(result, tmp, flight))
     shutil.rmtree(partial, ignore_errors=True)
     doc = summary_dict(result, flight)
     if args.json:
@@ -154,3 +209,6 @@ def register(sub):
             add_json(p)
             p.add_argument("--fresh", action="store_true",
                            help="discard the saved chunks of an interrupted run")
+            p.add_argument("--force", action="store_true",
+                           help="write into a folder holding other files or results (files "
+                                "mcstudy did not write are kept, never overwritten)")

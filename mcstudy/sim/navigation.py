@@ -9,6 +9,12 @@ from mcstudy.physics.earth import EARTH_RADIUS_M
 from mcstudy.physics.rotation import exp_so3, log_so3, skew
 
 
+#: Right-hand-side evaluations per second of flight beyond which the integration is
+#: stopped (DOP853 needs about 0.1 per s on the snake; a collapse of the step means the
+#: problem left the model's range, e.g. at a pole).
+MAX_EVALUATIONS_PER_S = 200.0
+
+
 def simulate_navigation(cfg, site, c_pn, theta, phi0, t_eval):
     """Nonlinear navigation simulation: true snake, erroneous instruments, the INS
     integrating its own solution (the reference the error model is validated against).
@@ -37,7 +43,14 @@ def simulate_navigation(cfg, site, c_pn, theta, phi0, t_eval):
     d1, d2, df1, df2, al = theta[15:20]
     c_np = c_pn.T
 
+    limit = [MAX_EVALUATIONS_PER_S * float(np.max(t_eval)) + 10000]
+
     def rhs(t, y):
+        limit[0] -= 1
+        if limit[0] < 0:
+            raise FloatingPointError(f"nonlinear navigation check: the integrator's step "
+                                     f"collapsed at t = {t:.6g} s (latitude "
+                                     f"{np.degrees(y[0]):.4g} deg)")
         lat, _, lat_h, _, ve_h, vn_h = y[:6]
         c = y[6:].reshape(3, 3)
         v, dv = snake(cfg, np.array([t]))

@@ -135,15 +135,39 @@ class DesignResult:
     history: list          # (km, blocks or "baseline") per evaluation, in order
 
 
-def search(scenario, c, budget=60, polish=20, jobs=1, seed=0):
+#: Random draws allowed per candidate wanted before the search gives up on the
+#: constraints (most draws are feasible when any are: the family is built to fit them).
+DRAWS_PER_CANDIDATE = 50
+#: Wall-clock limit of the search, s (the polish stops there, keeping the best so far).
+MAX_WALL_S = 3600.0
+
+
+class DesignInfeasible(ValueError):
+    """The constraints admit no program of the family."""
+
+
+def search(scenario, c, budget=60, polish=20, jobs=1, seed=0, max_wall_s=MAX_WALL_S):
     """Random search over the block family, then Nelder-Mead on the best's parameters.
 
     The scenario's own program is evaluated too; when it satisfies the constraints it is
-    a candidate, so the result is never worse than it by the objective.
+    a candidate, so the result is never worse than it by the objective. Bounded: at most
+    ``DRAWS_PER_CANDIDATE * budget`` random draws (:class:`DesignInfeasible` when none is
+    feasible), ``polish`` objective evaluations, and ``max_wall_s`` seconds of polish.
     """
+    import time
+    deadline = time.monotonic() + max_wall_s
     rng = np.random.default_rng(seed)
     cands = []
+    draws = 0
     while len(cands) < budget:
+        draws += 1
+        if draws > DRAWS_PER_CANDIDATE * budget or time.monotonic() > deadline:
+            if not cands:
+                raise DesignInfeasible(
+                    f"no program of the family meets the constraints after {draws - 1} "
+                    "random draws (is the duration long enough to tilt and return at the "
+                    "maximum rate?)")
+            break
         blocks = random_blocks(rng, c, int(rng.integers(1, 4)))
         prog = block_program(blocks, c)
         if prog is not None and not c.violations(prog):
@@ -171,6 +195,8 @@ def search(scenario, c, budget=60, polish=20, jobs=1, seed=0):
             x0 += [phi, np.arctanh(2 * frac - 1), ps]
 
         def f(x):
+            if time.monotonic() > deadline:
+                raise _TimeUp
             prog = block_program(unpack(x, n), c)
             if prog is None or c.violations(prog):
                 return 1e9
@@ -178,15 +204,22 @@ def search(scenario, c, budget=60, polish=20, jobs=1, seed=0):
             history.append((km, unpack(x, n)))
             return km
 
-        res = minimize(f, np.array(x0), method="Nelder-Mead",
-                       options={"maxfev": polish, "xatol": 1e-3, "fatol": 1e-4})
-        if res.fun < best_km:
+        try:
+            res = minimize(f, np.array(x0), method="Nelder-Mead",
+                           options={"maxfev": polish, "xatol": 1e-3, "fatol": 1e-4})
+        except _TimeUp:
+            res = None
+        if res is not None and res.fun < best_km:
             best_blocks = unpack(res.x, n)
             best_prog, best_km = block_program(best_blocks, c), float(res.fun)
     if base_ok and baseline_km <= best_km:
         best_prog, best_km, best_blocks = scenario.program, baseline_km, "baseline"
     return DesignResult(best_prog, best_km, best_blocks, baseline_km, base_ok, len(history),
                         history)
+
+
+class _TimeUp(Exception):
+    pass
 
 
 def constraints_tag(c):

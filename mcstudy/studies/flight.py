@@ -152,10 +152,16 @@ def flight_analysis(cfg, site, prior_sd, posterior_cov, L_end, grid_every_s=60.0
 
 
 
+#: Most nonlinear navigation runs :func:`validate` makes (each takes seconds).
+MAX_VALIDATE_DRAWS = 100
+
+
 def validate(cfg, site, model, prior_sd, draws=3, seed=0):
     """Linear error model against :func:`simulate_navigation` for random prior draws
     (gyrocompass initial attitude). Returns the largest relative difference of the
     position error over the flight, per draw (relative to the largest error)."""
+    if not 0 <= draws <= MAX_VALIDATE_DRAWS:
+        raise ValueError(f"validate: draws must lie in 0..{MAX_VALIDATE_DRAWS}, got {draws}")
     rng = np.random.default_rng(seed)
     g = gyrocompass_map(site, model.c_pn)
     rel = []
@@ -249,6 +255,8 @@ def scenario_flight(scenario, cfg=None, grid_every_s=60.0, covariance=None):
     from mcstudy.estimation.covariance import analyze
     from mcstudy.model.program import model_attitude
     cfg = cfg or scenario.flight or FlightConfig()
+    from mcstudy.io.scenario import check_flight_latitude
+    check_flight_latitude(cfg, scenario.site, scenario.source or "<scenario>")
     ca = covariance or analyze(scenario.site, scenario.sensors, scenario.prior,
                                scenario.program)
     L_end = model_attitude(scenario.program, [scenario.program.duration_s])[0]

@@ -47,6 +47,9 @@ def with_max_tilt(program, tilt_rad):
     ValueError
         If the program has no tilting segment or the tilt cannot be reached.
     """
+    if not (math.isfinite(tilt_rad) and 0.0 < tilt_rad <= math.pi / 2):
+        raise ValueError(f"a maximum tilt must lie in 0..90 deg (not 0), got "
+                         f"{math.degrees(tilt_rad) if math.isfinite(tilt_rad) else tilt_rad:g}")
     if not any(tilting(s) for s in program.segments):
         raise ValueError("the program has no tilting segment to scale")
 
@@ -225,7 +228,10 @@ def sweep_grid(path, tilts=None, segments=None, sets=()):
         d = copy.deepcopy(doc)
         for key, _ in sets:
             set_value(d, key, values[key])
-        sc = parse_scenario(d, str(path))
+        label = str(path) if not sets else f"{path} with --set " + ",".join(
+            f"{key}={values[key]}" for key, _ in sets)
+        sc = parse_scenario(d, label)
+        sc = dreplace(sc, source=str(path))
         prog = sc.program
         try:
             if "tilt_deg" in values:

@@ -1,0 +1,208 @@
+"""The one error path of the command line.
+
+Every exception a command raises ends here and becomes one line on stderr:
+
+- bad input (:class:`ScenarioError`, and what argparse rejects): exit 2;
+- a numerical failure (:class:`NumericalHealthError`, overflow, a singular matrix):
+  exit 1, with the step and the quantity the message names;
+- Ctrl-C: exit 130, with where the finished work is kept (see :func:`interrupted`);
+- anything else (a bug, a full disk, memory): exit 1 with the exception's kind.
+
+No traceback reaches the user unless ``--debug`` is given (anywhere on the command
+line) or ``MCSTUDY_DEBUG=1``.
+"""
+
+import os
+import sys
+
+from mcstudy.config.scenario import ScenarioError
+
+EXIT_INPUT = 2
+EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130
+
+
+class Interrupted(Exception):
+    """Ctrl-C, with a note on where the finished work is kept."""
+
+    def __init__(self, where=""):
+        super().__init__(where)
+        self.where = where
+
+
+def one_line(text, limit=2000):
+    """``text`` on one line (line breaks shown as ``\\n``), cut to ``limit`` characters."""
+    text = str(text).replace("\r", "\\r").replace("\n", "\\n")
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def debug_requested(argv):
+    """True (and ``--debug`` removed from ``argv``, in place) when asked for tracebacks."""
+    found = "--debug" in argv
+    while "--debug" in argv:
+        argv.remove("--debug")
+    return found or os.environ.get("MCSTUDY_DEBUG", "") not in ("", "0")
+
+
+def say(text):
+    try:
+        print(f"mcstudy: {one_line(text)}", file=sys.stderr)
+    except (OSError, ValueError):       # stderr closed
+        pass
+
+
+def guarded(func, args, debug=False):
+    """Run ``func(args)`` and turn every exception into one line and an exit status."""
+    from mcstudy.estimation.kalman import NumericalHealthError
+    try:
+        return func(args)
+    except SystemExit:
+        raise
+    except ScenarioError as e:
+        if debug:
+            raise
+        say(f"error: {e}")
+        return EXIT_INPUT
+    except BrokenPipeError:               # output piped into `head` and the like
+        try:
+            sys.stdout = open(os.devnull, "w")
+            sys.stderr.close()
+        except OSError:
+            pass
+        return 0
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        say("interrupted; nothing was written")
+        return EXIT_INTERRUPTED
+    except Interrupted as e:
+        if debug:
+            raise
+        say(f"interrupted{'; ' + e.where if e.where else '; nothing was written'}")
+        return EXIT_INTERRUPTED
+    except NumericalHealthError as e:
+        if debug:
+            raise
+        say(f"error: numerical failure: {e}")
+        return EXIT_FAILED
+    except (ArithmeticError, _linalg_error()) as e:
+        if debug:
+            raise
+        say(f"error: numerical failure: {type(e).__name__}: {e}")
+        return EXIT_FAILED
+    except MemoryError:
+        if debug:
+            raise
+        say("error: out of memory; lower the seeds, --jobs or the program's steps "
+            "(MCSTUDY_MAX_MEMORY_GB sets the budget checked before the work)")
+        return EXIT_FAILED
+    except RecursionError:
+        if debug:
+            raise
+        say("error: input nested too deeply")
+        return EXIT_INPUT
+    except OSError as e:
+        if debug:
+            raise
+        where = f" {e.filename}" if getattr(e, "filename", None) else ""
+        say(f"error: cannot complete:{where} {e.strerror or e}")
+        return EXIT_FAILED
+    except Exception as e:                # noqa: BLE001 - the last line of defence
+        if debug:
+            raise
+        say(f"error: internal error: {type(e).__name__}: {e} (rerun with --debug for the "
+            "traceback and please report it)")
+        return EXIT_FAILED
+
+
+def _linalg_error():
+    import numpy as np
+    return np.linalg.LinAlgError
+
+
+# --- argument types and checks the commands share (input: exit 2, one line) -----------
+
+def bounded_float(low, high, *, low_open=False, what="a number"):
+    """argparse type: a finite float in ``low..high`` (``low`` excluded if ``low_open``)."""
+    import argparse
+    import math
+
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        ok = math.isfinite(value) and (value > low if low_open else value >= low) and (
+            value <= high)
+        if not ok:
+            bound = f"{'above' if low_open else 'at least'} {low:g} and at most {high:g}"
+            raise argparse.ArgumentTypeError(f"expected {what} {bound}, got {text!r}")
+        return value
+    return parse
+
+
+def bounded_int(low, high, what="a whole number"):
+    """argparse type: a whole number in ``low..high``."""
+    import argparse
+
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected {what} in {low}..{high}, got {text!r}")
+        return value
+    return parse
+
+
+def bounded_list(low, high, kind=float, *, low_open=False, what="values"):
+    """argparse type: comma-separated finite numbers in ``low..high``."""
+    import argparse
+    import math
+
+    def parse(text):
+        try:
+            values = [kind(v) for v in text.split(",") if v.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected comma-separated numbers, got {text!r}") from None
+        if not values:
+            raise argparse.ArgumentTypeError("expected at least one value")
+        for v in values:
+            if not (math.isfinite(v) and (v > low if low_open else v >= low) and v <= high):
+                raise argparse.ArgumentTypeError(
+                    f"expected {what} {'above' if low_open else 'from'} {low:g} "
+                    f"{'and at most' if low_open else 'to'} {high:g}, got {v!r}")
+        if len(values) > 1000:
+            raise argparse.ArgumentTypeError("at most 1000 values")
+        return values
+    return parse
+
+
+def cap_jobs(args, seeds=0, chunk_size=1, points=None):
+    """Cap ``args.jobs`` at the chunks (or ``points``) and the cores, in place."""
+    from mcstudy.config.limits import capped_jobs, cores
+    if not hasattr(args, "jobs"):
+        return 1
+    if points is not None:
+        args.jobs = max(1, min(args.jobs, points, cores()))
+    else:
+        args.jobs = capped_jobs(args.jobs, seeds, chunk_size)
+    return args.jobs
+
+
+def check_scheduler(address, timeout_s=10.0):
+    """Refuse, within ``timeout_s``, a Dask scheduler address that does not answer."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ScenarioError("--backend dask needs the `distributed` package "
+                            "(pip install 'mcstudy[cluster]')") from None
+    try:
+        client = Client(address, timeout=f"{timeout_s}s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError, TypeError) as e:
+        raise ScenarioError(f"--scheduler {address}: no Dask scheduler answered within "
+                            f"{timeout_s:g} s ({type(e).__name__}: {one_line(e, 200)})") from None
+    client.close()
+
