@@ -37,7 +37,9 @@ def analysis_json(scenario, result):
 
 
 def cmd_analyze(args):
+    from mcstudy.config.limits import check_budget
     scenario = load_scenario(args.scenario)
+    check_budget(scenario, what="mcstudy analyze")
     result = _analysis(scenario)
     doc = analysis_json(scenario, result)
     if args.json:

@@ -10,8 +10,6 @@ from mcstudy.cli.common import (
     add_jobs,
     add_json,
     add_scenario,
-    positive_int,
-    writable_parent,
 )
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
@@ -26,22 +24,41 @@ def cmd_design(args):
     from mcstudy.model.program import max_tilt_rad
     from mcstudy.studies.design import Constraints, constraints_tag, search
     from mcstudy.studies.sweep import evaluate_point
+    from mcstudy.cli.errors import cap_jobs
+    from mcstudy.config.limits import check_budget
+    from mcstudy.io.outdir import claim_file
+    from mcstudy.studies.design import DesignInfeasible
     scenario = load_scenario(args.scenario)
     prog = scenario.program
     c = Constraints(
-        duration_s=(args.duration_h * units.HOUR if args.duration_h else prog.duration_s),
-        max_rate_rad_per_s=(args.max_rate_deg_per_h * units.DEG_PER_H if args.max_rate_deg_per_h
+        duration_s=(args.duration_h * units.HOUR if args.duration_h is not None
+                    else prog.duration_s),
+        max_rate_rad_per_s=(args.max_rate_deg_per_h * units.DEG_PER_H
+                            if args.max_rate_deg_per_h is not None
                             else max(float(np.linalg.norm(r)) for r in prog.rates)),
-        max_tilt_rad=(np.radians(args.max_tilt_deg) if args.max_tilt_deg
+        max_tilt_rad=(np.radians(args.max_tilt_deg) if args.max_tilt_deg is not None
                       else max_tilt_rad(prog)),
         step_s=scenario.sensors.step_s)
+    steps = c.duration_s / c.step_s
+    if steps < 1:
+        raise ScenarioError(f"--duration-h {args.duration_h}: shorter than one step of "
+                            f"{c.step_s:g} s")
+    from dataclasses import replace as _replace
+    from mcstudy.config.scenario import Program, Segment
+    check_budget(_replace(scenario, program=Program((Segment((0.0, 0.0, 0.0), c.duration_s),))),
+                 seeds=args.seeds, jobs=args.jobs, passes=args.budget, what="mcstudy design")
+    cap_jobs(args, points=args.budget)
     if c.max_rate_rad_per_s <= 0 or c.max_tilt_rad <= 0:
         raise ScenarioError(f"{args.scenario}: design: the constraints leave no motion "
                             "(maximum rate or tilt is zero)")
     tag = constraints_tag(c)
-    out = Path(args.out_scenario) if args.out_scenario else Path("scenarios") / f"best-{tag}.toml"
-    writable_parent(out)
-    res = search(scenario, c, budget=args.budget, polish=args.polish, jobs=args.jobs)
+    from mcstudy.cli.errors import out_path
+    out = out_path(args.out_scenario, Path("scenarios") / f"best-{tag}.toml", "--out-scenario")
+    claim_file(out, "# Found by `mcstudy design")
+    try:
+        res = search(scenario, c, budget=args.budget, polish=args.polish, jobs=args.jobs)
+    except DesignInfeasible as e:
+        raise ScenarioError(f"{args.scenario}: design under {tag}: {e}") from None
     header = (f"Found by `mcstudy design {args.scenario}` (mcstudy {__version__}): the best of "
               f"{res.evaluated} programs\nunder: duration {c.duration_s / 3600:g} h, rate <= "
               f"{c.max_rate_rad_per_s / units.DEG_PER_H:g} deg/h, tilt <= "
@@ -98,13 +115,21 @@ def cmd_design(args):
 def register(sub):
     p = sub.add_parser("design", help="search for a program better than the scenario's")
     add_scenario(p)
-    p.add_argument("--max-tilt-deg", type=float, help="tilt limit (default: the program's)")
-    p.add_argument("--duration-h", type=float, help="total duration (default: the program's)")
-    p.add_argument("--max-rate-deg-per-h", type=float,
+    from mcstudy.cli.errors import bounded_float, bounded_int
+    p.add_argument("--max-tilt-deg", type=bounded_float(0.0, 90.0, low_open=True,
+                                                        what="a tilt in deg"),
+                   help="tilt limit (default: the program's)")
+    p.add_argument("--duration-h", type=bounded_float(0.0, 240.0, low_open=True,
+                                                      what="a duration in h"),
+                   help="total duration (default: the program's)")
+    p.add_argument("--max-rate-deg-per-h", type=bounded_float(0.0, 3.6e5, low_open=True,
+                                                              what="a rate in deg/h"),
                    help="rate limit (default: the program's largest rate)")
-    p.add_argument("--budget", type=positive_int, default=60, help="random candidates")
-    p.add_argument("--polish", type=int, default=20, help="Nelder-Mead evaluations")
-    p.add_argument("--seeds", type=int, default=100,
+    p.add_argument("--budget", type=bounded_int(1, 10000), default=60,
+                   help="random candidates")
+    p.add_argument("--polish", type=bounded_int(0, 10000), default=20,
+                   help="Nelder-Mead evaluations")
+    p.add_argument("--seeds", type=bounded_int(0, 10**7), default=100,
                    help="Monte Carlo seeds confirming the best (0: skip)")
     add_jobs(p)
     p.add_argument("--out-scenario", help="scenario file to write (default "

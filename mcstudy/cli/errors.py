@@ -206,3 +206,14 @@ def check_scheduler(address, timeout_s=10.0):
                             f"{timeout_s:g} s ({type(e).__name__}: {one_line(e, 200)})") from None
     client.close()
 
+
+
+def out_path(text, default, flag="--out"):
+    """The output path a flag gives (refusing an empty one), or ``default``."""
+    from pathlib import Path
+    if text is None:
+        return Path(default)
+    if not text.strip():
+        raise ScenarioError(f"{flag} {text!r}: empty path (give a folder; `.` is the current "
+                            "one)" if flag == "--out" else f"{flag} {text!r}: empty path")
+    return Path(text)

@@ -10,7 +10,9 @@ from mcstudy.io.scenario import load_scenario
 
 def cmd_flight(args):
     from mcstudy.studies.flight import flight_dict, scenario_flight, validate
+    from mcstudy.config.limits import check_budget
     scenario = load_scenario(args.scenario)
+    check_budget(scenario, what="mcstudy flight")
     res, _ = scenario_flight(scenario)
     val = validate(res.config, scenario.site, res.model, scenario.prior.sd_si,
                    draws=args.validate) if args.validate else None
@@ -42,6 +44,9 @@ def register(sub):
     p = sub.add_parser("flight", help="what the calibration buys in flight (covariance)")
     add_scenario(p)
     add_json(p)
-    p.add_argument("--validate", type=int, default=3, metavar="N",
+    from mcstudy.cli.errors import bounded_int
+    from mcstudy.studies.flight import MAX_VALIDATE_DRAWS
+    p.add_argument("--validate", type=bounded_int(0, MAX_VALIDATE_DRAWS), default=3,
+                   metavar="N",
                    help="check the error model against N nonlinear flights (0: skip)")
     p.set_defaults(func=cmd_flight)

@@ -15,6 +15,11 @@ def _mc_for_observability(scenario, args):
     from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
     if args.seeds:
         from dataclasses import replace
+
+        from mcstudy.cli.errors import cap_jobs
+        from mcstudy.config.limits import check_budget
+        check_budget(scenario, seeds=args.seeds, jobs=args.jobs, what="mcstudy observability")
+        cap_jobs(args, args.seeds, scenario.montecarlo.chunk_size)
         cfg = replace(scenario.montecarlo, seeds=args.seeds)
         name = (cfg.expected() or ("iterated",))[0]
         cfg = replace(cfg, estimators=(name,))
@@ -23,18 +28,29 @@ def _mc_for_observability(scenario, args):
         path = Path(args.montecarlo) if args.montecarlo else (
             Path("reports") / scenario.name / "montecarlo")
         f = path / "summary.json"
+        if args.montecarlo is not None and not path.is_dir():
+            raise ScenarioError(f"--montecarlo {args.montecarlo}: no such folder")
+        if args.montecarlo is not None and not f.is_file():
+            raise ScenarioError(f"--montecarlo {args.montecarlo}: holds no summary.json "
+                                "(give the folder `mcstudy run` wrote)")
         if not f.is_file():
             return None, None, None
         try:
             doc = json.loads(f.read_text())
-        except (OSError, ValueError):
+        except (OSError, ValueError, UnicodeDecodeError, RecursionError):
             raise ScenarioError(f"{f}: not a readable Monte Carlo summary") from None
+        if not isinstance(doc, dict) or not isinstance(doc.get("estimators"), dict):
+            raise ScenarioError(f"{f}: not a Monte Carlo summary (no estimators table)")
         if doc.get("scenario_hash") != scenario.hash:
             print(f"mcstudy: note: {f} is for another version of the scenario; "
                   "Monte Carlo view left out", file=sys.stderr)
             return None, None, None
     from mcstudy.studies.observability import montecarlo_ratios
-    return montecarlo_ratios(scenario, doc)
+    try:
+        return montecarlo_ratios(scenario, doc)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
+        raise ScenarioError(f"{args.montecarlo or path}/summary.json: not a Monte Carlo "
+                            f"summary of this mcstudy ({type(e).__name__}: {e})") from None
 
 
 def cmd_observability(args):
@@ -43,7 +59,9 @@ def cmd_observability(args):
         earth_rate_off,
         observability_dict,
     )
+    from mcstudy.config.limits import check_budget
     scenario = load_scenario(args.scenario)
+    check_budget(scenario, what="mcstudy observability")
     rms, seeds, mc_name = _mc_for_observability(scenario, args)
     res = analyze_observability(scenario, rms, seeds)
     structural = analyze_observability(earth_rate_off(scenario))

@@ -11,10 +11,17 @@ def cmd_report(args):
     from mcstudy.report.core import build_report, report_settings
     scenario = load_scenario(args.scenario)
     settings = report_settings(scenario)
-    out = Path(args.out) if args.out else Path("reports") / scenario.name
+    from mcstudy.config.limits import check_budget
+    from mcstudy.io.outdir import claim
+    check_budget(scenario, seeds=scenario.montecarlo.seeds, jobs=args.jobs,
+                 what="mcstudy report")
+    from mcstudy.cli.errors import out_path
+    out = out_path(args.out, Path("reports") / scenario.name)
+    folder = claim(out, "report", scenario.hash, force=args.force)
     writable_parent(out)
     show = not args.quiet and sys.stderr.isatty()
     res = build_report(scenario, out, settings, jobs=args.jobs, progress=show)
+    folder.record()
     print(f"wrote {out}/ (index.html: {res.figures} figures, {res.tables} tables, also as "
           f"PNG and CSV) in {res.wall_time_s:.1f} s")
     for row in res.steps.itertuples(index=False):
@@ -31,4 +38,7 @@ def register(sub):
     p.add_argument("--out", help="output folder (default reports/<scenario name>)")
     add_jobs(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder holding other files or results (files "
+                        "mcstudy did not write are kept, never overwritten)")
     p.set_defaults(func=cmd_report)

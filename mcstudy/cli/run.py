@@ -130,8 +130,8 @@ def cmd_run(args):
     from mcstudy.studies.montecarlo import summary_dict
     scenario = load_scenario(args.scenario)
     cfg = _montecarlo_config(scenario, args)
-    out = Path(args.out) if args.out is not None else (
-        Path("reports") / scenario.name / "montecarlo")
+    from mcstudy.cli.errors import out_path
+    out = out_path(args.out, Path("reports") / scenario.name / "montecarlo")
     folder = claim(out, "run", scenario.hash, force=args.force)
     resolved = out.resolve()
     partial = resolved.parent / f"{resolved.name}.partial"

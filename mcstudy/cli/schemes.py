@@ -8,7 +8,11 @@ from mcstudy.io.scenario import load_scenario
 
 def cmd_compare_schemes(args):
     from mcstudy.studies.schemes import compare_schemes
+    from mcstudy.cli.errors import cap_jobs
+    from mcstudy.config.limits import check_budget
     scenario = load_scenario(args.scenario)
+    check_budget(scenario, seeds=4 * args.seeds, jobs=args.jobs, what="mcstudy compare-schemes")
+    cap_jobs(args, 4 * args.seeds, scenario.montecarlo.chunk_size)
     doc = compare_schemes(scenario, seeds=args.seeds, jobs=args.jobs)
     if args.json:
         print(json.dumps(doc))

@@ -8,11 +8,11 @@ from mcstudy.cli.common import (
     add_jobs,
     add_json,
     add_scenario,
-    number_list,
     positive_int,
     set_arg,
     writable_parent,
 )
+from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
 
 
@@ -21,12 +21,24 @@ def cmd_sweep(args):
 
     from mcstudy.report.core import write_sweep
     from mcstudy.studies.sweep import run_sweep, sweep_dict, sweep_frame
+    from mcstudy.cli.errors import cap_jobs
+    from mcstudy.config.limits import check_budget
+    from mcstudy.io.outdir import claim
     scenario = load_scenario(args.scenario)
     from mcstudy.studies.sweep import sweep_grid
+    from mcstudy.cli.errors import out_path
+    out = out_path(args.out, Path("reports") / scenario.name / "sweep")
+    folder = claim(out, "sweep", scenario.hash, force=args.force)
     axes, points = sweep_grid(args.scenario, args.tilt_deg, args.segments, args.set or ())
-    out = Path(args.out) if args.out else Path("reports") / scenario.name / "sweep"
-    writable_parent(out)
-    cache = Path("reports") / scenario.name / ".cache" / "sweep"
+    if len(points) > 10000:
+        raise ScenarioError(f"{args.scenario}: sweep: {len(points)} points, more than 10000")
+    for pt in points:
+        check_budget(pt.scenario, seeds=args.seeds or 0, jobs=args.jobs, passes=len(points),
+                     what="mcstudy sweep")
+    cap_jobs(args, points=len(points))
+    # the cache of a sweep into its own --out folder stays inside that folder
+    cache = (out / ".cache" / "sweep" if args.out is not None
+             else Path("reports") / scenario.name / ".cache" / "sweep")
     writable_parent(cache)
     show = not args.quiet and sys.stderr.isatty()
     with tqdm(total=len(points), unit="point", file=sys.stderr, disable=not show,
@@ -34,7 +46,7 @@ def cmd_sweep(args):
         res = run_sweep(axes, points, seeds=args.seeds, jobs=args.jobs, cache_dir=cache,
                         progress=bar.update)
     doc = sweep_dict(scenario.name, res)
-    write_sweep(sweep_frame(res), doc, axes, out)
+    folder.commit(lambda tmp: write_sweep(sweep_frame(res), doc, axes, tmp))
     if args.json:
         print(json.dumps(doc))
         return 0
@@ -55,8 +67,11 @@ def cmd_sweep(args):
 def register(sub):
     p = sub.add_parser("sweep", help="sensitivity study over tilt, segment count or any key")
     add_scenario(p)
-    p.add_argument("--tilt-deg", type=number_list, help="maximum tilts, e.g. 5,10,20,45")
-    p.add_argument("--segments", type=lambda t: number_list(t, int),
+    from mcstudy.cli.errors import bounded_list
+    p.add_argument("--tilt-deg", type=bounded_list(0.0, 90.0, low_open=True,
+                                                   what="maximum tilts in deg"),
+                   help="maximum tilts, e.g. 5,10,20,45")
+    p.add_argument("--segments", type=bounded_list(1, 1000, int, what="segment counts"),
                    help="segment counts, e.g. 1,2,3")
     p.add_argument("--set", action="append", type=set_arg, metavar="KEY=V1,V2",
                    help="any numeric scenario key, e.g. sensors.accel_noise_mgal_per_rthz=1,10")
@@ -65,4 +80,7 @@ def register(sub):
     p.add_argument("--out", help="output folder (default reports/<scenario>/sweep)")
     add_json(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder holding other files or results (files "
+                        "mcstudy did not write are kept, never overwritten)")
     p.set_defaults(func=cmd_sweep)

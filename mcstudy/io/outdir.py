@@ -123,6 +123,16 @@ class OutputFolder:
         return names
 
 
+    def record(self):
+        """After a command that wrote its folder itself (``mcstudy report``): list as
+        this command's every entry that is not the user's nor owned elsewhere."""
+        names = sorted(e.name for e in self.path.iterdir() if e.name not in self.foreign
+                       and not _owned_elsewhere(e))
+        write_manifest(self.path, {"command": self.command,
+                                   "scenario_hash": self.scenario_hash, "files": names})
+        return names
+
+
 def write_manifest(folder, doc):
     """Write the manifest atomically."""
     fd, tmp = tempfile.mkstemp(prefix=".manifest.", dir=folder)

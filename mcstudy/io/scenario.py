@@ -599,6 +599,7 @@ def write_variant(path, base_doc, name, description, program, header=""):
                 "program": program_document(program)})
     text = "".join(f"# {line}\n" for line in header.splitlines()) + tomli_w.dumps(doc)
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     with os.fdopen(fd, "w") as f:
         f.write(text)
