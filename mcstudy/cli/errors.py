@@ -193,19 +193,30 @@ def cap_jobs(args, seeds=0, chunk_size=1, points=None):
 
 
 def check_scheduler(address, timeout_s=10.0):
-    """Refuse, within ``timeout_s``, a Dask scheduler address that does not answer."""
+    """Refuse, within ``timeout_s``, a Dask scheduler address that does not answer (asks
+    the scheduler for its identity over one connection, under a hard deadline)."""
+    import asyncio
     try:
-        from distributed import Client
+        from distributed.core import rpc
     except ImportError:
         raise ScenarioError("--backend dask needs the `distributed` package "
                             "(pip install 'mcstudy[cluster]')") from None
-    try:
-        client = Client(address, timeout=f"{timeout_s}s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError, TypeError) as e:
-        raise ScenarioError(f"--scheduler {address}: no Dask scheduler answered within "
-                            f"{timeout_s:g} s ({type(e).__name__}: {one_line(e, 200)})") from None
-    client.close()
 
+    async def identity():
+        r = rpc(address, timeout=timeout_s)
+        try:
+            return await r.identity()
+        finally:
+            await r.close_rpc()
+
+    try:
+        asyncio.run(asyncio.wait_for(identity(), timeout_s))
+    except (asyncio.TimeoutError, TimeoutError):
+        raise ScenarioError(f"--scheduler {address}: no Dask scheduler answered within "
+                            f"{timeout_s:g} s") from None
+    except Exception as e:                # noqa: BLE001 - refused, bad address, protocol
+        raise ScenarioError(f"--scheduler {address}: no Dask scheduler answers there "
+                            f"({type(e).__name__}: {one_line(e, 200)})") from None
 
 
 def out_path(text, default, flag="--out"):

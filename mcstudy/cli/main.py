@@ -57,7 +57,11 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("mcstudy: interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED
-    return guarded(args.func, args, debug)
+    from joblib import parallel_config
+
+    from mcstudy.config.limits import die_with_parent
+    with parallel_config(backend="loky", initializer=die_with_parent):   # no orphan workers
+        return guarded(args.func, args, debug)
 
 
 if __name__ == "__main__":

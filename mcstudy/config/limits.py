@@ -218,3 +218,28 @@ def check_range(fail, section, key, value, unit=""):
         fail(section, key, f"{value!r} is outside the valid range {lo:g}..{hi:g}{unit} "
              f"({why}; see docs/guide/input-ranges.md)")
     return value
+
+
+def die_with_parent():
+    """Initializer of worker processes: the worker ends when the process that started it
+    ends, even by SIGKILL (Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; everywhere: a
+    watcher thread that polls the parent's pid twice a second)."""
+    import signal
+    import threading
+    import time
+    parent = os.getppid()
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)        # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError, ValueError):
+        pass
+    if os.getppid() != parent:                          # died before prctl took hold
+        os._exit(1)
+
+    def watch():
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent:
+                os._exit(1)
+    threading.Thread(target=watch, daemon=True, name="mcstudy-parent-watch").start()
