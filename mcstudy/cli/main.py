@@ -8,6 +8,7 @@ command is a new module and one entry in :data:`COMMANDS`.
 """
 
 import argparse
+import os
 import sys
 
 from mcstudy import __version__
@@ -60,7 +61,8 @@ def main(argv=None):
     from joblib import parallel_config
 
     from mcstudy.config.limits import die_with_parent
-    with parallel_config(backend="loky", initializer=die_with_parent):   # no orphan workers
+    with parallel_config(backend="loky", initializer=die_with_parent,    # no orphan workers
+                         initargs=(os.getpid(),)):
         return guarded(args.func, args, debug)
 
 

@@ -220,14 +220,15 @@ def check_range(fail, section, key, value, unit=""):
     return value
 
 
-def die_with_parent():
+def die_with_parent(parent=None):
     """Initializer of worker processes: the worker ends when the process that started it
-    ends, even by SIGKILL (Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; everywhere: a
-    watcher thread that polls the parent's pid twice a second)."""
+    (pid ``parent``, default the current parent) ends, even by SIGKILL (Linux:
+    ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; everywhere: a watcher thread that polls the
+    parent's pid twice a second)."""
     import signal
     import threading
     import time
-    parent = os.getppid()
+    parent = os.getppid() if parent is None else parent
     try:
         import ctypes
         libc = ctypes.CDLL(None, use_errno=True)

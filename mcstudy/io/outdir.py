@@ -245,8 +245,10 @@ def claim_file(path, marker, force=False):
     ------
     ScenarioError
     """
-    check_writable(path, "output file")
+    if str(path).strip() == "":
+        raise ScenarioError(f"output file {str(path)!r}: empty path")
     p = Path(path)
+    check_writable(p.parent, "output file's folder")
     if p.is_dir():
         raise ScenarioError(f"{path}: output file is a folder")
     if p.exists() or p.is_symlink():

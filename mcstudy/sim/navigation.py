@@ -13,6 +13,7 @@ from mcstudy.physics.rotation import exp_so3, log_so3, skew
 #: stopped (DOP853 needs about 0.1 per s on the snake; a collapse of the step means the
 #: problem left the model's range, e.g. at a pole).
 MAX_EVALUATIONS_PER_S = 200.0
+MIN_EVALUATIONS = 10000
 
 
 def simulate_navigation(cfg, site, c_pn, theta, phi0, t_eval):
@@ -43,7 +44,7 @@ def simulate_navigation(cfg, site, c_pn, theta, phi0, t_eval):
     d1, d2, df1, df2, al = theta[15:20]
     c_np = c_pn.T
 
-    limit = [MAX_EVALUATIONS_PER_S * float(np.max(t_eval)) + 10000]
+    limit = [MAX_EVALUATIONS_PER_S * float(np.max(t_eval)) + MIN_EVALUATIONS]
 
     def rhs(t, y):
         limit[0] -= 1
