@@ -21,6 +21,8 @@ test: venv
 	$(BIN)/python -m pytest
 	$(BIN)/mcstudy check scenarios/ci-consistency.toml --jobs 2
 
+# Includes the long fuzz profile (tests/test_fuzz.py: 10,000 scenario documents and 1,000
+# command lines; FUZZ_LONG_EXAMPLES and FUZZ_LONG_CLI_EXAMPLES change the counts).
 test-slow: venv
 	$(BIN)/python -m pytest -m slow
 
