@@ -207,6 +207,8 @@ def _snapshot(root, skip):
             continue
         for f in filenames:
             p = d / f
+            if p in skip:
+                continue
             try:
                 st_ = p.lstat()
             except OSError:
