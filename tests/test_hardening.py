@@ -572,3 +572,25 @@ def test_8_resume_with_another_chunk_size(tmp_path, capsys):
     a = json.loads((tmp_path / "a" / "summary.json").read_text())
     b = json.loads((tmp_path / "b" / "summary.json").read_text())
     assert a["estimators"] == b["estimators"]
+
+
+# --- and: no command deletes or overwrites a file it did not write ---------------------
+
+def test_report_force_never_overwrites_the_users_file(tmp_path, capsys):
+    f = tmp_path / "r"
+    f.mkdir()
+    (f / "index.html").write_text("my page")
+    t0 = time.perf_counter()
+    assert refused(*cli(["report", CI, "--out", f, "--force"], capsys),
+                   "would overwrite index.html")
+    assert time.perf_counter() - t0 < 10.0            # before any computation
+    assert (f / "index.html").read_text() == "my page"
+
+
+def test_run_never_takes_a_users_folder_as_its_checkpoint(tmp_path, capsys):
+    mine = tmp_path / "o.partial"
+    mine.mkdir()
+    (mine / "data.txt").write_text("mine")
+    assert refused(*cli(["run", short_ci(tmp_path), "--out", tmp_path / "o", "--fresh"],
+                        capsys), "did not write")
+    assert (mine / "data.txt").read_text() == "mine"

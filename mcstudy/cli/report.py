@@ -17,7 +17,11 @@ def cmd_report(args):
                  what="mcstudy report")
     from mcstudy.cli.errors import out_path
     out = out_path(args.out, Path("reports") / scenario.name)
-    folder = claim(out, "report", scenario.hash, force=args.force)
+    # what the report writes at its top level (a file of the user's by one of these names
+    # is never overwritten, not even with --force)
+    folder = claim(out, "report", scenario.hash, force=args.force, names=(
+        "index.html", "covariance.csv", "covariance.md", "sigma_over_prior.png", "data",
+        "figures", "tables"))
     writable_parent(out)
     show = not args.quiet and sys.stderr.isatty()
     res = build_report(scenario, out, settings, jobs=args.jobs, progress=show)

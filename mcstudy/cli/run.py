@@ -136,6 +136,10 @@ def cmd_run(args):
     resolved = out.resolve()
     partial = resolved.parent / f"{resolved.name}.partial"
     check_writable(partial, "checkpoint folder")
+    if partial.exists() and (not partial.is_dir() or (
+            any(partial.iterdir()) and not (partial / "manifest.json").is_file())):
+        raise ScenarioError(f"{partial}: exists and mcstudy did not write it (the checkpoint "
+                            "of this --out would go there); rename it or choose another --out")
     result = _run_with_progress(scenario, cfg, args, checkpoint=partial)
     flight = scenario_end_to_end(scenario, result) if scenario.flight else None
     folder.commit(lambda tmp: write_montecarlo(result, tmp, flight))
