@@ -52,7 +52,10 @@ def cmd_analyze(args):
     if "note" in doc:
         print(f"scheme: {doc['scheme']}; {doc['note']}")
     h = doc["health"]
-    print(f"numerical health: covariance positive definite throughout (smallest eigenvalue "
+    pd_words = ("positive definite throughout" if h["min_eigenvalue_normalized"] > 0 else
+                "positive semidefinite to working precision (an eigenvalue within round-off "
+                "of zero)")
+    print(f"numerical health: covariance {pd_words} (smallest eigenvalue "
           f"{h['min_eigenvalue_normalized']:.2e} in prior-normalized units), worst asymmetry "
           f"before symmetrizing {h['max_asymmetry_normalized']:.1e}")
     print(f"{'label':<10} {'unit':<16} {'prior':>11} {'posterior':>11} {'ratio':>8}")
