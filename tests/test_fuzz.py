@@ -245,7 +245,8 @@ def check_case(argv, scenario_bytes=None, outputs=()):
             # default reports/ and scenarios/ folders (and the run's checkpoint sibling)
             owned = set()
             for i, a in enumerate(argv[:-1]):
-                if a in ("--out", "--out-scenario") and argv[i + 1].strip():
+                if a in ("--out", "--out-scenario") and argv[i + 1].strip() and (
+                        "\0" not in argv[i + 1]):
                     p = (work / argv[i + 1]).resolve()
                     owned |= {p, p.parent / f"{p.name}.partial"} if a == "--out" else {p}
             owned |= {work / "reports", work / "scenarios"}

@@ -227,4 +227,6 @@ def out_path(text, default, flag="--out"):
     if not text.strip():
         raise ScenarioError(f"{flag} {text!r}: empty path (give a folder; `.` is the current "
                             "one)" if flag == "--out" else f"{flag} {text!r}: empty path")
+    if "\0" in text:
+        raise ScenarioError(f"{flag} {text!r}: the path contains a NUL character")
     return Path(text)
