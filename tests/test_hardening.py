@@ -383,8 +383,10 @@ def test_5_ctrl_c_in_the_first_second_exits_130(tmp_path, delay):
     if "init_import_site" in err:         # still in Python's own start-up, before mcstudy
         pytest.skip("the signal came while the interpreter imported its site module")
     assert "Traceback" not in err, err
-    if p.returncode == -signal.SIGINT:    # the signal came before Python's handler existed
-        assert err == ""
+    if p.returncode == -signal.SIGINT:
+        # killed by SIGINT (the shell shows 130): before Python's handler existed (no
+        # output), or Python re-raised the signal at exit after our one line
+        assert err == "" or (len(err.strip().splitlines()) == 1 and "interrupted" in err), err
         return
     assert p.returncode == 130, (p.returncode, err)
     assert len(err.strip().splitlines()) == 1 and "interrupted" in err, err
