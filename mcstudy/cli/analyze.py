@@ -7,7 +7,11 @@ from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_analyze(args):
-    res = api.analyze(args.scenario)       # with [truth]: true_sd, optimism (issue 15)
+    from mcstudy.config.limits import check_budget
+    from mcstudy.io.scenario import load_scenario
+    scenario = load_scenario(args.scenario)
+    check_budget(scenario, what="mcstudy analyze")
+    res = api.analyze(scenario)       # with [truth]: true_sd, optimism (issue 15)
     scenario, result, doc = res.scenario, res.covariance, res.to_dict()
     if args.json:
         print(json.dumps(doc))
@@ -19,7 +23,10 @@ def cmd_analyze(args):
     if "note" in doc:
         print(f"scheme: {doc['scheme']}; {doc['note']}")
     h = doc["health"]
-    print(f"numerical health: covariance positive definite throughout (smallest eigenvalue "
+    pd_words = ("positive definite throughout" if h["min_eigenvalue_normalized"] > 0 else
+                "positive semidefinite to working precision (an eigenvalue within round-off "
+                "of zero)")
+    print(f"numerical health: covariance {pd_words} (smallest eigenvalue "
           f"{h['min_eigenvalue_normalized']:.2e} in prior-normalized units), worst asymmetry "
           f"before symmetrizing {h['max_asymmetry_normalized']:.1e}")
     if "mismatch" not in doc:

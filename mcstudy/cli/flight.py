@@ -9,7 +9,11 @@ from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_flight(args):
-    res = api.flight(args.scenario, validate=args.validate)
+    from mcstudy.config.limits import check_budget
+    from mcstudy.io.scenario import load_scenario
+    scenario = load_scenario(args.scenario)
+    check_budget(scenario, what="mcstudy flight")
+    res = api.flight(scenario, validate=args.validate)
     scenario, val, doc = res.scenario, res.validation, res.to_dict()
     if args.json:
         print(json.dumps(doc))
@@ -38,6 +42,9 @@ def register(sub):
     p = sub.add_parser("flight", help="what the calibration buys in flight (covariance)")
     add_scenario(p)
     add_json(p)
-    p.add_argument("--validate", type=int, default=3, metavar="N",
+    from mcstudy.cli.errors import bounded_int
+    from mcstudy.studies.flight import MAX_VALIDATE_DRAWS
+    p.add_argument("--validate", type=bounded_int(0, MAX_VALIDATE_DRAWS), default=3,
+                   metavar="N",
                    help="check the error model against N nonlinear flights (0: skip)")
     p.set_defaults(func=cmd_flight)

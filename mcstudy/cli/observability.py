@@ -10,10 +10,16 @@ from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_observability(args):
+    from mcstudy.cli.errors import cap_jobs
+    from mcstudy.config.limits import check_budget
     scenario = load_scenario(args.scenario)
+    check_budget(scenario, seeds=args.seeds or 0, jobs=args.jobs, what="mcstudy observability")
+    if args.seeds:
+        cap_jobs(args, args.seeds, scenario.montecarlo.chunk_size)
     saved = Path(args.montecarlo) if args.montecarlo else (
         Path("reports") / scenario.name / "montecarlo")
-    obs = api.observability(scenario, montecarlo=saved, seeds=args.seeds, jobs=args.jobs)
+    obs = api.observability(scenario, montecarlo=saved, seeds=args.seeds, jobs=args.jobs,
+                            montecarlo_required=args.montecarlo is not None)
     for note in obs.notes:
         print(f"mcstudy: note: {note}", file=sys.stderr)
     seeds, mc_name, doc = obs.mc_seeds, obs.mc_estimator, obs.to_dict()

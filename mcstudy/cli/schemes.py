@@ -7,7 +7,13 @@ from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_compare_schemes(args):
-    res = api.compare_schemes(args.scenario, seeds=args.seeds, jobs=args.jobs)
+    from mcstudy.cli.errors import cap_jobs
+    from mcstudy.config.limits import check_budget
+    from mcstudy.io.scenario import load_scenario
+    scenario = load_scenario(args.scenario)
+    check_budget(scenario, seeds=4 * args.seeds, jobs=args.jobs, what="mcstudy compare-schemes")
+    cap_jobs(args, 4 * args.seeds, scenario.montecarlo.chunk_size)
+    res = api.compare_schemes(scenario, seeds=args.seeds, jobs=args.jobs)
     scenario, doc = res.scenario, res.to_dict()
     if args.json:
         print(json.dumps(doc))

@@ -8,28 +8,39 @@ from mcstudy.cli.common import (
     add_jobs,
     add_json,
     add_scenario,
-    number_list,
     positive_int,
     set_arg,
     writable_parent,
 )
+from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
 from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_sweep(args):
+    from mcstudy.cli.errors import cap_jobs, out_path
+    from mcstudy.config.limits import check_budget
+    from mcstudy.io.outdir import claim
     from mcstudy.report.files import write_sweep
+    from mcstudy.studies.sweep import sweep_grid
     scenario = load_scenario(args.scenario)
-    out = Path(args.out) if args.out else Path("reports") / scenario.name / "sweep"
-    cache = Path("reports") / scenario.name / ".cache" / "sweep"
-    writable_parent(out)
+    out = out_path(args.out, Path("reports") / scenario.name / "sweep")
+    folder = claim(out, "sweep", scenario.hash, force=args.force)
+    axes, points = sweep_grid(args.scenario, args.tilt_deg, args.segments, args.set or ())
+    if len(points) > 10000:
+        raise ScenarioError(f"{args.scenario}: sweep: {len(points)} points, more than 10000")
+    for pt in points:
+        check_budget(pt.scenario, seeds=args.seeds or 0, jobs=args.jobs, passes=len(points),
+                     what="mcstudy sweep")
+    cap_jobs(args, points=len(points))
+    # the cache of a sweep into its own --out folder stays inside that folder
+    cache = (out / ".cache" / "sweep" if args.out is not None
+             else Path("reports") / scenario.name / ".cache" / "sweep")
     writable_parent(cache)
-    sw = api.sweep(scenario, tilt_deg=args.tilt_deg, segments=args.segments, set=args.set,
-                   seeds=args.seeds, jobs=args.jobs, cache_dir=cache,
-                   progress=not args.quiet and sys.stderr.isatty())
-    res, axes, doc = sw.result, sw.axes, sw.to_dict()
-    points = res.points
-    write_sweep(sw.to_frame(), doc, axes, out)
+    sw = api.sweep_over(scenario, axes, points, seeds=args.seeds, jobs=args.jobs,
+                        cache_dir=cache, progress=not args.quiet and sys.stderr.isatty())
+    res, doc = sw.result, sw.to_dict()
+    folder.commit(lambda tmp: write_sweep(sw.to_frame(), doc, axes, tmp))
     if args.json:
         print(json.dumps(doc))
         return 0
@@ -50,8 +61,11 @@ def cmd_sweep(args):
 def register(sub):
     p = sub.add_parser("sweep", help="sensitivity study over tilt, segment count or any key")
     add_scenario(p)
-    p.add_argument("--tilt-deg", type=number_list, help="maximum tilts, e.g. 5,10,20,45")
-    p.add_argument("--segments", type=lambda t: number_list(t, int),
+    from mcstudy.cli.errors import bounded_list
+    p.add_argument("--tilt-deg", type=bounded_list(0.0, 90.0, low_open=True,
+                                                   what="maximum tilts in deg"),
+                   help="maximum tilts, e.g. 5,10,20,45")
+    p.add_argument("--segments", type=bounded_list(1, 1000, int, what="segment counts"),
                    help="segment counts, e.g. 1,2,3")
     p.add_argument("--set", action="append", type=set_arg, metavar="KEY=V1,V2",
                    help="any numeric scenario key, e.g. sensors.accel_noise_mgal_per_rthz=1,10")
@@ -60,4 +74,7 @@ def register(sub):
     p.add_argument("--out", help="output folder (default reports/<scenario>/sweep)")
     add_json(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder holding other files or results (files "
+                        "mcstudy did not write are kept, never overwritten)")
     p.set_defaults(func=cmd_sweep)

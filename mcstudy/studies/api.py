@@ -222,24 +222,40 @@ def run_montecarlo(scenario: ScenarioLike, *, seeds: int | None = None, jobs: in
     return MonteCarloStudy(sc, result, scenario_end_to_end(sc, result) if with_flight else None)
 
 
-def _saved_summary(scenario: Scenario, folder):
-    """A saved ``run`` summary of ``scenario`` in ``folder`` (or None and a note)."""
-    f = Path(folder) / "summary.json"
+def _saved_summary(scenario: Scenario, folder, required=False):
+    """A saved ``run`` summary of ``scenario`` in ``folder`` (or None and a note).
+    ``required``: the folder was named explicitly, so its absence is an error."""
+    from mcstudy.studies.observability import montecarlo_ratios
+    path = Path(folder)
+    f = path / "summary.json"
+    if required and not path.is_dir():
+        raise ScenarioError(f"--montecarlo {folder}: no such folder")
+    if required and not f.is_file():
+        raise ScenarioError(f"--montecarlo {folder}: holds no summary.json "
+                            "(give the folder `mcstudy run` wrote)")
     if not f.is_file():
         return None, None
     try:
         doc = json.loads(f.read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, UnicodeDecodeError, RecursionError):
         raise ScenarioError(f"{f}: not a readable Monte Carlo summary") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("estimators"), dict):
+        raise ScenarioError(f"{f}: not a Monte Carlo summary (no estimators table)")
     if doc.get("scenario_hash") != scenario.hash:
         return None, (f"{f} is for another version of the scenario; "
                       "Monte Carlo view left out")
+    try:
+        montecarlo_ratios(scenario, doc)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
+        raise ScenarioError(f"{f}: not a Monte Carlo summary of this mcstudy "
+                            f"({type(e).__name__}: {e})") from None
     return doc, None
 
 
 def observability(scenario: ScenarioLike, *,
                   montecarlo: MonteCarloStudy | Mapping | str | os.PathLike | None = None,
-                  seeds: int | None = None, jobs: int = 1) -> ObservabilityStudy:
+                  seeds: int | None = None, jobs: int = 1,
+                  montecarlo_required: bool = False) -> ObservabilityStudy:
     """Which parameters and combinations the program pins down: covariance, information
     and Monte Carlo views, and the structural case with Earth rate off.
 
@@ -256,6 +272,9 @@ def observability(scenario: ScenarioLike, *,
         consistent, else ``iterated``), instead of ``montecarlo``.
     jobs : int
         Worker processes of that run.
+    montecarlo_required : bool
+        A ``montecarlo`` folder that does not hold a run summary is an error (the
+        command line's ``--montecarlo``), not a silent omission.
 
     Returns
     -------
@@ -283,7 +302,7 @@ def observability(scenario: ScenarioLike, *,
     elif isinstance(montecarlo, Mapping):
         doc = montecarlo
     elif montecarlo is not None:
-        doc, note = _saved_summary(sc, montecarlo)
+        doc, note = _saved_summary(sc, montecarlo, required=montecarlo_required)
         notes = (note,) if note else ()
     else:
         doc = None
