@@ -73,6 +73,7 @@ nav:
       - Closed-loop calibration: guide/schemes.md
       - Model mismatch: guide/mismatch.md
       - Records: guide/records.md
+      - Input ranges and limits: guide/input-ranges.md
   - Theory:
       - Frames and conventions: theory/frames.md
       - The model: theory/model.md

@@ -509,11 +509,11 @@ def test_7_numerical_failure_is_exit_1_with_step_and_quantity(tmp_path, capsys, 
 
 
 def test_7_unexpected_error_is_one_line_and_debug_shows_the_traceback(capsys, monkeypatch):
-    from mcstudy.cli import analyze as cmd
+    from mcstudy.studies import api
 
-    def boom(scenario, result):
+    def boom(scenario):
         raise TypeError("boom")
-    monkeypatch.setattr(cmd, "analysis_json", boom)
+    monkeypatch.setattr(api, "analyze", boom)
     code, out, err = cli(["analyze", PAPER], capsys)
     assert code == 1 and "internal error: TypeError: boom" in err and "Traceback" not in err
     with pytest.raises(TypeError):

@@ -174,7 +174,7 @@ def test_error_transition_and_information_matrix_against_dense_products(short_mo
 def test_pass_reports_its_health_and_names_bad_input(short_model):
     """Exact: the pass's smallest eigenvalue is the least over the kept grid and the end;
     its asymmetry is round-off (a finite float near 1e-16 relative); each non-finite
-    input and a zero-eigenvalue covariance are named, with the step."""
+    input and a covariance with an eigenvalue below round-off are named, with the step."""
     m = short_model
     res = covariance_pass(m.phi_dyn[:300], m.h[:300], m.r, np.eye(23), grid_steps=[50, 300])
     lam = min(np.linalg.eigvalsh(p)[0] for p in list(res.p_grid) + [res.p_final])
@@ -196,7 +196,10 @@ def test_pass_reports_its_health_and_names_bad_input(short_model):
     with pytest.raises(ValueError, match="^covariance_pass: measurement variances must be > 0$"):
         covariance_pass(m.phi_dyn[:10], m.h[:10], np.array([0.0, 1.0]), np.eye(23))
     from mcstudy.estimation.kalman import _check
+    # a zero eigenvalue is positive semidefinite to working precision (round-off of
+    # n eps |P| sqrt(k) is tolerated); one clearly below it is a loss of definiteness
+    assert _check(np.diag([1.0, 0.0]), 7) == 0.0
     with pytest.raises(NumericalHealthError, match="positive definiteness at step 7: "):
-        _check(np.diag([1.0, 0.0]), 7)
+        _check(np.diag([1.0, -1e-12]), 7)
     with pytest.raises(NumericalHealthError, match="^covariance became non-finite at step 3$"):
         _check(np.diag([1.0, np.inf]), 3)

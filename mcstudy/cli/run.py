@@ -126,7 +126,6 @@ def cmd_run(args):
     folder.commit(lambda tmp: write_montecarlo(result, tmp, mc.flight))
     shutil.rmtree(partial, ignore_errors=True)
     doc = mc.to_dict()
-    _add_mismatch(doc, scenario)
     if args.json:
         print(json.dumps(doc))
         return 0
@@ -140,20 +139,6 @@ def cmd_run(args):
     for line in verdict_lines(doc):
         print(line)
     return 0
-
-
-def _add_mismatch(doc, scenario):
-    """``mismatch`` (issue 15) when the truth differs from the filter's model: the
-    ``[truth]`` and ``[filter]`` settings and the expected ANEES of the analysis."""
-    sc = scenario
-    if not (sc.truth.differs(sc.sensors) or sc.filter.consider or sc.filter.estimate):
-        return doc
-    from mcstudy.estimation.suboptimal import analyze_mismatch
-    doc["mismatch"] = {"truth": sc.truth.to_dict(), "active": list(sc.truth.active_processes),
-                       "consider": list(sc.filter.consider),
-                       "estimate": list(sc.filter.estimate),
-                       "expected_anees": analyze_mismatch(sc).expected_anees}
-    return doc
 
 
 def verdict_lines(doc):

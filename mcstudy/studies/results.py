@@ -113,9 +113,20 @@ class MonteCarloStudy:
     flight: dict | None = None
 
     def to_dict(self) -> dict:
-        """The ``mcstudy run --json`` document."""
+        """The ``mcstudy run --json`` document (with ``mismatch`` when the scenario's
+        truth differs from the filter's model: the ``[truth]`` and ``[filter]`` settings
+        and the expected ANEES of the suboptimal-filter analysis)."""
         from mcstudy.studies.montecarlo import summary_dict
-        return summary_dict(self.result, self.flight)
+        doc = summary_dict(self.result, self.flight)
+        sc = self.scenario
+        if sc.truth.differs(sc.sensors) or sc.filter.consider or sc.filter.estimate:
+            from mcstudy.estimation.suboptimal import analyze_mismatch
+            doc["mismatch"] = {"truth": sc.truth.to_dict(),
+                               "active": list(sc.truth.active_processes),
+                               "consider": list(sc.filter.consider),
+                               "estimate": list(sc.filter.estimate),
+                               "expected_anees": analyze_mismatch(sc).expected_anees}
+        return doc
 
     def to_frame(self):
         """One row per estimator and parameter at the final time (file units):
