@@ -75,14 +75,22 @@ def _check(p, k):
 
 
 @numba.njit(cache=True, nogil=True)
-def _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid, worst):
-    """Compiled recursion of :func:`covariance_pass`; ``P`` is updated in place.
+def _joseph_pass(rows, diag, q, h, r, P, given, use_given, mask, gains, variances, keep,
+                 p_grid, worst):
+    """Compiled Joseph-form covariance recursion, ``P`` updated in place: the model's
+    transition is the identity except its first ``p`` rows (``rows``, dense) and a
+    diagonal ``diag`` elsewhere, with diagonal process noise ``q``; the update uses the
+    optimal gain (rows multiplied by ``mask``: 0 for consider states) or, with
+    ``use_given``, the ``given`` gains. ``worst[0]`` collects the largest asymmetry before
+    symmetrizing. The paper's filter (:func:`covariance_pass`) is the case ``diag = 1``,
+    ``q = 0``, ``mask = 1``: those factors are exact in floating point, so it is the
+    plain Joseph pass to the last bit.
 
     Written as explicit loops over the structure (only ``p`` rows move in the
     prediction; ``m`` is small), since a per-step numpy loop of 23 x 23 products is
     dominated by call overhead.
     """
-    n_steps, p_dyn, n = phi_dyn.shape
+    n_steps, p_dyn, n = rows.shape
     m = h.shape[1]
     top = np.empty((p_dyn, n))
     pht = np.empty((n, m))
@@ -95,61 +103,69 @@ def _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid, worst):
     for i in range(n):
         variances[0, i] = P[i, i]
     for k in range(n_steps):
-        F = phi_dyn[k]
-        # predict: top = [F G] P, then P_aa = top [F G]^T, P_ac = top_c
+        F = rows[k]
         for a in range(p_dyn):
             for j in range(n):
                 acc = 0.0
-                for q in range(n):
-                    acc += F[a, q] * P[q, j]
+                for c in range(n):
+                    acc += F[a, c] * P[c, j]
                 top[a, j] = acc
         for a in range(p_dyn):
             for b in range(p_dyn):
                 acc = 0.0
-                for q in range(n):
-                    acc += top[a, q] * F[b, q]
+                for c in range(n):
+                    acc += top[a, c] * F[b, c]
                 paa[a, b] = acc
+        for i in range(p_dyn, n):
+            for j in range(p_dyn, n):
+                P[i, j] *= diag[i] * diag[j]
+            P[i, i] += q[i]
         for a in range(p_dyn):
             for j in range(p_dyn, n):
-                P[a, j] = top[a, j]
-                P[j, a] = top[a, j]
+                v = top[a, j] * diag[j]
+                P[a, j] = v
+                P[j, a] = v
             for b in range(p_dyn):
                 P[a, b] = paa[a, b]
-        # update, Joseph form
         H = h[k]
         for i in range(n):
             for c in range(m):
                 acc = 0.0
-                for q in range(n):
-                    acc += P[i, q] * H[c, q]
+                for j in range(n):
+                    acc += P[i, j] * H[c, j]
                 pht[i, c] = acc
-        for c in range(m):
-            for d in range(m):
-                acc = 0.0
-                for q in range(n):
-                    acc += H[c, q] * pht[q, d]
-                s[c, d] = acc
-            s[c, c] += r[c]
-        sinv = np.linalg.inv(s)
-        for i in range(n):
+        if use_given:
+            for i in range(n):
+                for c in range(m):
+                    K[i, c] = given[k, i, c]
+        else:
             for c in range(m):
-                acc = 0.0
                 for d in range(m):
-                    acc += pht[i, d] * sinv[d, c]
-                K[i, c] = acc
-        for i in range(n):                 # M = (I - K H) P = P - K (P H^T)^T
+                    acc = 0.0
+                    for j in range(n):
+                        acc += H[c, j] * pht[j, d]
+                    s[c, d] = acc
+                s[c, c] += r[c]
+            sinv = np.linalg.inv(s)
+            for i in range(n):
+                for c in range(m):
+                    acc = 0.0
+                    for d in range(m):
+                        acc += pht[i, d] * sinv[d, c]
+                    K[i, c] = acc * mask[i]
+        for i in range(n):
             for j in range(n):
                 acc = P[i, j]
                 for c in range(m):
                     acc -= K[i, c] * pht[j, c]
                 M[i, j] = acc
-        for i in range(n):                 # M H^T
+        for i in range(n):
             for c in range(m):
                 acc = 0.0
-                for q in range(n):
-                    acc += M[i, q] * H[c, q]
+                for j in range(n):
+                    acc += M[i, j] * H[c, j]
                 mh[i, c] = acc
-        for i in range(n):                 # P = M (I - K H)^T + K R K^T, symmetrized
+        for i in range(n):
             for j in range(i + 1):
                 a1 = M[i, j]
                 a2 = M[j, i]
@@ -255,7 +271,9 @@ def covariance_pass(phi_dyn, h, r, p0, grid_steps=()):
     gains = np.empty((n_steps, n, m))
     p_grid = np.empty((steps.size, n, n))
     worst = np.zeros(1)
-    _joseph_pass(phi_dyn, h, r, P, keep, variances, gains, p_grid, worst)
+    ones = np.ones(n)
+    _joseph_pass(phi_dyn, ones, np.zeros(n), h, r, P, np.zeros((1, 1, m)), False, ones, gains,
+                 variances, keep, p_grid, worst)
     cp = CovariancePass(P, variances, gains, p_grid, _min_eigenvalue(steps, p_grid, P, n_steps),
                         float(worst[0]))
     with _PASSES_LOCK:

@@ -32,11 +32,10 @@ states over their ``ProcessModel.scale``.
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from mcstudy.estimation.covariance import CovarianceResult, analyze, normalized_model
-from mcstudy.estimation.kalman import NumericalHealthError
+from mcstudy.estimation.kalman import NumericalHealthError, _joseph_pass
 from mcstudy.model.errormodel import LAYOUT, N_DYN
 from mcstudy.model.program import max_tilt_rad
 from mcstudy.sim.processes import process_model
@@ -44,106 +43,6 @@ from mcstudy.sim.processes import process_model
 N = LAYOUT.n
 
 
-@numba.njit(cache=True, nogil=True)
-def _general_pass(rows, diag, q, h, r, P, given, use_given, mask, gains, variances, keep,
-                  p_grid):
-    """Covariance pass of a model whose transition is the identity except its first
-    ``p`` rows (``rows``, dense) and a diagonal ``diag`` elsewhere, with diagonal process
-    noise ``q``; Joseph update with the optimal gain (rows multiplied by ``mask``: 0 for
-    consider states) or with the ``given`` gains. ``P`` is updated in place."""
-    n_steps, p_dyn, n = rows.shape
-    m = h.shape[1]
-    top = np.empty((p_dyn, n))
-    pht = np.empty((n, m))
-    s = np.empty((m, m))
-    K = np.empty((n, m))
-    M = np.empty((n, n))
-    mh = np.empty((n, m))
-    paa = np.empty((p_dyn, p_dyn))
-    g = 0
-    for i in range(n):
-        variances[0, i] = P[i, i]
-    for k in range(n_steps):
-        F = rows[k]
-        for a in range(p_dyn):
-            for j in range(n):
-                acc = 0.0
-                for c in range(n):
-                    acc += F[a, c] * P[c, j]
-                top[a, j] = acc
-        for a in range(p_dyn):
-            for b in range(p_dyn):
-                acc = 0.0
-                for c in range(n):
-                    acc += top[a, c] * F[b, c]
-                paa[a, b] = acc
-        for i in range(p_dyn, n):
-            for j in range(p_dyn, n):
-                P[i, j] *= diag[i] * diag[j]
-            P[i, i] += q[i]
-        for a in range(p_dyn):
-            for j in range(p_dyn, n):
-                v = top[a, j] * diag[j]
-                P[a, j] = v
-                P[j, a] = v
-            for b in range(p_dyn):
-                P[a, b] = paa[a, b]
-        H = h[k]
-        for i in range(n):
-            for c in range(m):
-                acc = 0.0
-                for j in range(n):
-                    acc += P[i, j] * H[c, j]
-                pht[i, c] = acc
-        if use_given:
-            for i in range(n):
-                for c in range(m):
-                    K[i, c] = given[k, i, c]
-        else:
-            for c in range(m):
-                for d in range(m):
-                    acc = 0.0
-                    for j in range(n):
-                        acc += H[c, j] * pht[j, d]
-                    s[c, d] = acc
-                s[c, c] += r[c]
-            sinv = np.linalg.inv(s)
-            for i in range(n):
-                for c in range(m):
-                    acc = 0.0
-                    for d in range(m):
-                        acc += pht[i, d] * sinv[d, c]
-                    K[i, c] = acc * mask[i]
-        for i in range(n):
-            for j in range(n):
-                acc = P[i, j]
-                for c in range(m):
-                    acc -= K[i, c] * pht[j, c]
-                M[i, j] = acc
-        for i in range(n):
-            for c in range(m):
-                acc = 0.0
-                for j in range(n):
-                    acc += M[i, j] * H[c, j]
-                mh[i, c] = acc
-        for i in range(n):
-            for j in range(i + 1):
-                a1 = M[i, j]
-                a2 = M[j, i]
-                for c in range(m):
-                    kk = K[i, c] * K[j, c] * r[c]
-                    a1 += kk - mh[i, c] * K[j, c]
-                    a2 += kk - mh[j, c] * K[i, c]
-                v = 0.5 * (a1 + a2)
-                P[i, j] = v
-                P[j, i] = v
-        for i in range(n):
-            variances[k + 1, i] = P[i, i]
-            for c in range(m):
-                gains[k, i, c] = K[i, c]
-        if keep[k]:
-            p_grid[g] = P
-            g += 1
 
 
 @dataclass(frozen=True)
@@ -174,10 +73,10 @@ def run_pass(sm, r, given=None, grid_steps=None):
     steps = np.unique(np.asarray([] if grid_steps is None else grid_steps, dtype=int))
     keep[steps - 1] = True
     p_grid = np.empty((len(steps), sm.n, sm.n))
-    _general_pass(np.ascontiguousarray(sm.rows), sm.diag, sm.q, np.ascontiguousarray(sm.h),
-                  np.asarray(r, dtype=float), P,
-                  np.zeros((1, 1, 2)) if given is None else np.ascontiguousarray(given),
-                  given is not None, sm.mask, gains, variances, keep, p_grid)
+    _joseph_pass(np.ascontiguousarray(sm.rows), sm.diag, sm.q, np.ascontiguousarray(sm.h),
+                 np.asarray(r, dtype=float), P,
+                 np.zeros((1, 1, 2)) if given is None else np.ascontiguousarray(given),
+                 given is not None, sm.mask, gains, variances, keep, p_grid, np.zeros(1))
     if not np.all(np.isfinite(P)):
         raise NumericalHealthError("suboptimal covariance pass became non-finite")
     if grid_steps is not None:
