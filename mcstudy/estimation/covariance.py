@@ -122,9 +122,28 @@ def analyze(site, sensors, prior, program, grid_every_s=60.0):
     -------
     CovarianceResult
     """
-    model = normalized_model(site, sensors, prior, program)
+    return analyze_model(normalized_model(site, sensors, prior, program), program,
+                         sensors.step_s, grid_every_s)
+
+
+def analyze_model(model, program, step_s, grid_every_s=60.0):
+    """:func:`analyze` of a model already discretized (:func:`normalized_model`).
+
+    Parameters
+    ----------
+    model : NormalizedModel
+    program : mcstudy.config.Program
+    step_s : float
+        Filter step, s.
+    grid_every_s : float
+        Interval of the kept covariance grid, s.
+
+    Returns
+    -------
+    CovarianceResult
+    """
     n = model.disc.steps
-    every = max(1, int(round(grid_every_s / sensors.step_s)))
+    every = max(1, int(round(grid_every_s / step_s)))
     cp = covariance_pass(model.phi_dyn, model.h, model.r, np.eye(LAYOUT.n),
                          grid_steps=range(every, n + 1, every))
     sd = model.prior_sd

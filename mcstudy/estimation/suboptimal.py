@@ -34,7 +34,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mcstudy.estimation.covariance import CovarianceResult, analyze, normalized_model
+from mcstudy.estimation.covariance import (
+    CovarianceResult,
+    analyze,
+    analyze_model,
+    normalized_model,
+)
 from mcstudy.estimation.kalman import NumericalHealthError, _joseph_pass
 from mcstudy.model.errormodel import LAYOUT, N_DYN
 from mcstudy.model.program import max_tilt_rad
@@ -189,24 +194,6 @@ def _result_from(model, program, var, p_final, gains):
         min_eigenvalue=float(np.linalg.eigvalsh(p_final)[0]), max_asymmetry=0.0)
 
 
-def _plain(model, program, step_s, grid_every_s=60.0):
-    """:func:`mcstudy.estimation.covariance.analyze` on a model already discretized
-    (the same operations, so the same numbers to the bit)."""
-    from mcstudy.estimation.kalman import covariance_pass
-    n = model.disc.steps
-    every = max(1, round(grid_every_s / step_s))
-    cp = covariance_pass(model.phi_dyn, model.h, model.r, np.eye(N),
-                         grid_steps=range(every, n + 1, every))
-    sd = model.prior_sd
-    ratio_hist = np.sqrt(np.maximum(cp.variances, 0.0))
-    return CovarianceResult(
-        times_s=model.disc.times_s, prior_sd=sd, sd_history=ratio_hist * sd,
-        p_final=cp.p_final * np.outer(sd, sd), ratio_history=ratio_hist,
-        gains_normalized=cp.gains, segment_boundaries_s=program.boundaries_s,
-        max_tilt_rad=max_tilt_rad(program), min_eigenvalue=cp.min_eigenvalue,
-        max_asymmetry=cp.max_asymmetry)
-
-
 def analyze_mismatch(scenario, truth=None, filt=None, covariance=None, model=None):
     """Suboptimal-filter covariance analysis of a scenario.
 
@@ -236,7 +223,7 @@ def analyze_mismatch(scenario, truth=None, filt=None, covariance=None, model=Non
     ign = procs.select([k for k, v in roles.items() if v == "ignore"])
     model = model or normalized_model(scenario.site, sensors, scenario.prior, scenario.program)
     if est.n == 0 and con.n == 0:
-        cov = covariance or _plain(model, scenario.program, sensors.step_s)
+        cov = covariance or analyze_model(model, scenario.program, sensors.step_s)
         if ign.n == 0 and ratio == 1.0:
             return MismatchResult(cov, cov.p_final, cov.sd_history, roles, 1.0)
         fm = filter_model(model, est, con)
