@@ -5,9 +5,7 @@ A command lives in its own module of :mod:`mcstudy.cli` and exposes
 """
 
 import argparse
-from pathlib import Path
 
-from mcstudy.config.scenario import ScenarioError
 
 EXIT_INPUT = 2
 EXIT_FAILED = 1
@@ -67,18 +65,9 @@ def set_arg(text):
 
 def writable_parent(path):
     """Refuse an output folder that cannot be created or written, before computing
-    (by really creating and removing a temporary folder where it would go)."""
-    import tempfile
-    p = Path(path).resolve()
-    probe = p
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir():
-        raise ScenarioError(f"{path}: output path is inside a file, not a folder")
-    try:
-        Path(tempfile.mkdtemp(prefix=".mcstudy-probe-", dir=probe)).rmdir()
-    except OSError as e:
-        raise ScenarioError(f"{path}: output folder is not writable ({e.strerror})") from None
+    (:func:`mcstudy.io.outdir.check_writable`)."""
+    from mcstudy.io.outdir import check_writable
+    check_writable(path, "output folder")
 
 
 def add_scenario(p):
