@@ -58,3 +58,15 @@ def test_import_mcstudy_loads_no_engine():
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "[]"
+
+
+def test_help_loads_no_engine():
+    """``mcstudy --help`` (and every command's parser) loads no numerical library: the
+    parsers' defaults come from the configuration layer."""
+    code = ("import sys\nfrom mcstudy.cli.main import build_parser\nbuild_parser()\n"
+            "print(sorted({m.split('.')[0] for m in sys.modules if m.split('.')[0] in "
+            "('matplotlib', 'seaborn', 'numba', 'scipy', 'pandas')}))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"

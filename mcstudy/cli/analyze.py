@@ -2,8 +2,11 @@
 
 import json
 
-from mcstudy.cli.common import add_json, add_scenario
-from mcstudy.cli.common import api  # imported on first use
+from mcstudy.cli.common import (
+    add_json,
+    add_scenario,
+    api,  # imported on first use
+)
 
 
 def cmd_analyze(args):

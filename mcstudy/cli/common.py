@@ -6,7 +6,6 @@ A command lives in its own module of :mod:`mcstudy.cli` and exposes
 
 import argparse
 
-
 EXIT_INPUT = 2
 EXIT_FAILED = 1
 

@@ -7,9 +7,9 @@ from mcstudy.cli.common import (
     add_jobs,
     add_json,
     add_scenario,
+    api,  # imported on first use
 )
 from mcstudy.io.scenario import load_scenario
-from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_design(args):

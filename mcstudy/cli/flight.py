@@ -4,8 +4,11 @@ import json
 
 import numpy as np
 
-from mcstudy.cli.common import add_json, add_scenario
-from mcstudy.cli.common import api  # imported on first use
+from mcstudy.cli.common import (
+    add_json,
+    add_scenario,
+    api,  # imported on first use
+)
 
 
 def cmd_flight(args):
@@ -43,7 +46,7 @@ def register(sub):
     add_scenario(p)
     add_json(p)
     from mcstudy.cli.errors import bounded_int
-    from mcstudy.studies.flight import MAX_VALIDATE_DRAWS
+    from mcstudy.config.limits import MAX_VALIDATE_DRAWS
     p.add_argument("--validate", type=bounded_int(0, MAX_VALIDATE_DRAWS), default=3,
                    metavar="N",
                    help="check the error model against N nonlinear flights (0: skip)")

@@ -4,9 +4,14 @@ import json
 import sys
 from pathlib import Path
 
-from mcstudy.cli.common import add_jobs, add_json, add_scenario, positive_int
+from mcstudy.cli.common import (
+    add_jobs,
+    add_json,
+    add_scenario,
+    api,  # imported on first use
+    positive_int,
+)
 from mcstudy.io.scenario import load_scenario
-from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_observability(args):

@@ -9,11 +9,11 @@ from mcstudy.cli.common import (
     add_jobs,
     add_json,
     add_scenario,
+    api,  # imported on first use
     positive_int,
 )
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
-from mcstudy.cli.common import api  # imported on first use
 
 
 def _run(scenario, args, flight, checkpoint=None, estimators=None, expect_consistent=None):
@@ -256,7 +256,7 @@ def register(sub):
         p.add_argument("--quiet", action="store_true", help="no progress bar")
         p.set_defaults(func=func)
         if name == "check":
-            from mcstudy.estimation.gate import ALPHA
+            from mcstudy.config.limits import GATE_FALSE_ALARM as ALPHA
             p.add_argument("--expect", action="append", choices=ESTIMATORS,
                            help="estimator required to be consistent (repeatable; default: "
                                 "the scenario's expect_consistent); only these run unless "

@@ -2,8 +2,13 @@
 
 import json
 
-from mcstudy.cli.common import add_jobs, add_json, add_scenario, positive_int
-from mcstudy.cli.common import api  # imported on first use
+from mcstudy.cli.common import (
+    add_jobs,
+    add_json,
+    add_scenario,
+    api,  # imported on first use
+    positive_int,
+)
 
 
 def cmd_compare_schemes(args):

@@ -8,13 +8,13 @@ from mcstudy.cli.common import (
     add_jobs,
     add_json,
     add_scenario,
+    api,  # imported on first use
     positive_int,
     set_arg,
     writable_parent,
 )
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
-from mcstudy.cli.common import api  # imported on first use
 
 
 def cmd_sweep(args):

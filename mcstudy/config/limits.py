@@ -15,6 +15,11 @@ from dataclasses import dataclass
 
 from mcstudy.config.scenario import ScenarioError
 
+#: default family-wise false-alarm rate of the CI gate (:mod:`mcstudy.estimation.gate`)
+GATE_FALSE_ALARM = 0.01
+#: most nonlinear flights ``mcstudy flight --validate`` runs
+MAX_VALIDATE_DRAWS = 100
+
 #: Valid ranges of scenario keys, in scenario-file units: key -> (low, high, why).
 #: ``low`` is inclusive unless the key is a sigma or duration (then > 0 is also required
 #: by the loader). A key missing here has no range beyond its type and sign.

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mcstudy.config.limits import GATE_FALSE_ALARM
 from mcstudy.estimation.consistency import (
     ALTERNATIVES,
     EQUIVALENCE_MARGIN,
@@ -45,7 +46,7 @@ from mcstudy.estimation.consistency import (
 )
 
 #: the gate's default family-wise false-alarm rate
-ALPHA = 0.01
+ALPHA = GATE_FALSE_ALARM
 
 
 @dataclass(frozen=True)

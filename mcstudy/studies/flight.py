@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcstudy import units
+from mcstudy.config.limits import MAX_VALIDATE_DRAWS  # noqa: F401 - most validate() draws
 from mcstudy.config.scenario import FlightConfig
 from mcstudy.model.errormodel import LAYOUT, N_DYN
 from mcstudy.model.flight import (
@@ -127,8 +128,6 @@ def flight_analysis(cfg, site, prior_sd, posterior_cov, L_end, grid_every_s=60.0
 
 
 
-#: Most nonlinear navigation runs :func:`validate` makes (each takes seconds).
-MAX_VALIDATE_DRAWS = 100
 
 
 def validate(cfg, site, model, prior_sd, draws=3, seed=0):
