@@ -52,8 +52,9 @@ def say(text):
 
 
 def guarded(func, args, debug=False):
-    """Run ``func(args)`` and turn every exception into one line and an exit status."""
-    from mcstudy.estimation.kalman import NumericalHealthError
+    """Run ``func(args)`` and turn every exception into one line and an exit status.
+    (Nothing is imported before the ``try``: a Ctrl-C while the engines load is caught
+    too.)"""
     try:
         return func(args)
     except SystemExit:
@@ -80,15 +81,14 @@ def guarded(func, args, debug=False):
             raise
         say(f"interrupted{'; ' + e.where if e.where else '; nothing was written'}")
         return EXIT_INTERRUPTED
-    except NumericalHealthError as e:
-        if debug:
-            raise
-        say(f"error: numerical failure: {e}")
-        return EXIT_FAILED
     except (ArithmeticError, _linalg_error()) as e:
         if debug:
             raise
-        say(f"error: numerical failure: {type(e).__name__}: {e}")
+        # mcstudy.estimation.kalman.NumericalHealthError (an ArithmeticError) names the
+        # step and the quantity itself; matched by name so that numba is not imported here
+        named = type(e).__name__ == "NumericalHealthError"
+        say(f"error: numerical failure: {e}" if named else
+            f"error: numerical failure: {type(e).__name__}: {e}")
         return EXIT_FAILED
     except MemoryError:
         if debug:
