@@ -25,7 +25,7 @@ from mcstudy.cli import (
     tolerance,
 )
 from mcstudy.cli.common import EXIT_FAILED, EXIT_INPUT
-from mcstudy.cli.errors import debug_requested
+from mcstudy.cli.errors import EXIT_INTERRUPTED, debug_requested, guarded
 
 __all__ = ["COMMANDS", "EXIT_FAILED", "EXIT_INPUT", "build_parser", "main"]
 
@@ -66,18 +66,17 @@ def _single_threaded_blas():
 def main(argv=None):
     """Run one command; every error is one line and an exit status (see
     :mod:`mcstudy.cli.errors`); ``--debug`` anywhere shows tracebacks instead."""
-    from mcstudy.cli.errors import EXIT_INTERRUPTED, guarded
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = debug_requested(argv)
-    try:
+    try:                                  # a Ctrl-C while the parser or joblib loads
         args = build_parser().parse_args(argv)
+        _single_threaded_blas()
+        from joblib import parallel_config
+
+        from mcstudy.config.limits import die_with_parent
     except KeyboardInterrupt:
         print("mcstudy: interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED
-    _single_threaded_blas()
-    from joblib import parallel_config
-
-    from mcstudy.config.limits import die_with_parent
     with parallel_config(backend="loky", initializer=die_with_parent,    # no orphan workers
                          initargs=(os.getpid(),)):
         return guarded(args.func, args, debug)
