@@ -83,7 +83,9 @@ def test_closed_loop_keeps_the_tilts_bounded(ci):
 
 def test_known_input_model_matches_the_closed_loop_truth_to_first_order(ci):
     """The linear model driven by the truth's own corrections: the residual against the
-    noise-free closed-loop truth is second order (halving the errors quarters it)."""
+    noise-free closed-loop truth is second order (halving the errors quarters it).
+    Not a statistical claim: the same four seeds' draws are scaled, so the ratio is a
+    property of the model for those draws (no lucky seed holds it; any seeds give 4)."""
     cl = replace(ci, calibration=LoopConfig(scheme="closed-loop"))
     res = []
     for scale in (0.2, 0.1, 0.05):

@@ -6,6 +6,7 @@ import json
 import sys
 
 from mcstudy.cli.common import EXIT_INPUT, add_json, add_scenario, positive_int
+from mcstudy.cli.errors import bounded_float, bounded_int
 from mcstudy.io.records import RecordError, check_writable, read_record, write_record
 from mcstudy.io.scenario import load_scenario
 
@@ -15,26 +16,9 @@ def _fail(e):
     return EXIT_INPUT
 
 
-def _rate(text):
-    import argparse
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a rate in Hz, got {text!r}")
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"expected a rate > 0 Hz, got {text!r}")
-    return v
-
-
-def _seed(text):
-    import argparse
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a seed index >= 0, got {text!r}")
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a seed index >= 0, got {text!r}")
-    return v
+#: argparse types of the record commands (:mod:`mcstudy.cli.errors`)
+_rate = bounded_float(0.0, 1e6, low_open=True, what="a rate in Hz")
+_seed = bounded_int(0, 10**12, what="a seed index")
 
 
 def cmd_simulate(args):
