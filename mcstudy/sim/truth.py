@@ -536,11 +536,12 @@ def _optional(a, S, n, k):
 
 
 def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None,
-                       accel_err=None, gyro_err=None):
+                       accel_err=None, gyro_err=None, per_seed=False):
     """Simulate the nonlinear truth for a batch of seeds (compiled).
 
-    Each seed is integrated on its own by the same code, so a seed's result does not
-    depend on which or how many other seeds share the batch.
+    The seeds of the batch are integrated together, seeds in the innermost axis
+    (:mod:`mcstudy.sim.batched`), each by the operations it would see alone, so a seed's
+    result does not depend on which or how many other seeds share the batch.
 
     Parameters
     ----------
@@ -558,6 +559,9 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None
         Additive accelerometer errors at t_1..t_N, m/s^2 (on top of ``noise``).
     gyro_err : ndarray, shape (S, N, 3), optional
         Additive gyro rate errors over each step (t_k to t_{k+1}), rad/s, platform axes.
+    per_seed : bool
+        Run the per-seed kernel (one seed after another, the engine before the batched
+        one; the same bits) instead of the batched one.
 
     Returns
     -------
@@ -571,8 +575,10 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None
     gains = np.zeros(3) if loop_gains is None else np.asarray(loop_gains, dtype=float)
     closed = bool(np.any(gains != 0))
     u = np.zeros((S, n, 3) if closed else (1, 1, 3))
-    _truth_kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
-                  inputs.step_s, params, np.ascontiguousarray(noise, dtype=float), mask, z, beta,
-                  gains, inputs.gravity, u, _optional(accel_err, S, n, 2),
-                  _optional(gyro_err, S, n, 3))
+    from mcstudy.sim.batched import truth_batch_kernel   # (it builds on this module)
+    kernel = _truth_kernel if per_seed else truth_batch_kernel
+    kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
+           inputs.step_s, params, np.ascontiguousarray(noise, dtype=float), mask, z, beta,
+           gains, inputs.gravity, u, _optional(accel_err, S, n, 2),
+           _optional(gyro_err, S, n, 3))
     return TruthRecord(z=z, beta=beta, params=params, steps=steps, u=u if closed else None)
