@@ -405,7 +405,8 @@ def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record
                     sens[s, q, i, j] = sens_rec[q, i, j] / sd[i]
 
 
-def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=None):
+def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=None,
+                 per_seed=False):
     """Gauss-Newton smoother estimates for a batch of measurement records.
 
     Parameters
@@ -426,11 +427,15 @@ def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=
         sigmas.
     u : ndarray, shape (S, N, 3), optional
         Closed-loop rate corrections (known inputs, from the measurements), rad/s.
+    per_seed : bool
+        Iterate one seed after another (the engine before the seed-batched passes of
+        :mod:`mcstudy.estimation.gauss_newton`; the same bits).
 
     Returns
     -------
     Estimates
     """
+    from mcstudy.estimation.gauss_newton import gn_batch_kernel
     steps = np.asarray(steps)
     n_steps = z.shape[1]
     mask = np.zeros(n_steps + 1, dtype=np.bool_)
@@ -441,11 +446,12 @@ def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=
     sens = np.empty((S, G, 3, 18))
     iters = np.empty(S, dtype=np.int64)
     conv = np.empty(S, dtype=np.bool_)
-    _gn_kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
-               inputs.step_s, np.asarray(prior_sd, dtype=float),
-               np.asarray(noise_var, dtype=float), np.ascontiguousarray(z), mask,
-               int(max_iter), float(tol), est, cov0, sens, iters, conv,
-               np.zeros((1, 1, 3)) if u is None else np.ascontiguousarray(u), u is not None)
+    kernel = _gn_kernel if per_seed else gn_batch_kernel
+    kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
+           inputs.step_s, np.asarray(prior_sd, dtype=float),
+           np.asarray(noise_var, dtype=float), np.ascontiguousarray(z), mask,
+           int(max_iter), float(tol), est, cov0, sens, iters, conv,
+           np.zeros((1, 1, 3)) if u is None else np.ascontiguousarray(u), u is not None)
     # covariance at the grid: T_k P0 T_k^T with T_k = [[sens_k, 0], [0, I]]
     T = np.broadcast_to(np.eye(n), (S, G, n, n)).copy()
     T[:, :, :N_DYN, :] = 0.0

@@ -1,0 +1,376 @@
+"""The iterated estimator's Gauss-Newton iterations batched over seeds (issue 17).
+
+:func:`gn_batch_kernel` runs the relinearization pass of
+:func:`mcstudy.estimation.estimators._gn_pass` for every seed still iterating at once,
+seeds in the innermost axis of every per-seed array (``sig[i, j, s]``, ``Y[i, j, s]``), so
+the inner loops run over seeds and vectorize; between passes each seed solves its own
+normal equations with the code of ``_gn_kernel`` and leaves the batch when it converges
+or reaches the iteration limit, exactly when it does alone. Every seed sees the
+operations of the per-seed pass in the same order (no fast-math; the skip of a zero
+Jacobian entry is a per-seed select), so the results are the per-seed kernel's bit for
+bit (tests/test_kernels.py).
+"""
+
+import numba
+import numpy as np
+
+from mcstudy.sim.batched import (
+    attitude_step_batch,
+    batch_workspace,
+    misalignment_into,
+    start_batch,
+)
+
+
+#: steps whose Jacobian rows are summed into the normal equations together
+BLOCK = 8
+
+
+@numba.njit(cache=True, nogil=True)
+def _sums_exact(jib, jb, rb, Y, g):
+    """The additions of the per-seed pass as written there: an entry whose Jacobian row
+    is zero is skipped (a select per seed)."""
+    n = Y.shape[0]
+    A = Y.shape[2]
+    for i in range(n):
+        ji = jib[i]
+        for kk in range(BLOCK):
+            for c in range(2):
+                for a in range(A):
+                    v = ji[kk, c, a]
+                    y = g[i, a] + v * rb[kk, c, a]
+                    g[i, a] = y if v != 0.0 else g[i, a]
+        for j in range(i + 1):
+            jj = jb[j]
+            yij = Y[i, j]
+            for kk in range(BLOCK):
+                for c in range(2):
+                    for a in range(A):
+                        v = ji[kk, c, a]
+                        y = yij[a] + v * jj[kk, c, a]
+                        yij[a] = y if v != 0.0 else yij[a]
+
+
+@numba.njit(cache=True, nogil=True)
+def _sums_finite(jib, jb, rb, Y, g):
+    """The same sums when every entry of the block is finite: a zero ``v`` then adds
+    ``+-0``, which leaves every sum as it is (a sum that starts at +0 is never -0), so
+    the select is dropped and the entry is held over the block's eight steps."""
+    n = Y.shape[0]
+    A = Y.shape[2]
+    for i in range(n):
+        ji = jib[i]
+        gi = g[i]
+        for a in range(A):
+            y = gi[a]
+            y = y + ji[0, 0, a] * rb[0, 0, a] + ji[0, 1, a] * rb[0, 1, a]
+            y = y + ji[1, 0, a] * rb[1, 0, a] + ji[1, 1, a] * rb[1, 1, a]
+            y = y + ji[2, 0, a] * rb[2, 0, a] + ji[2, 1, a] * rb[2, 1, a]
+            y = y + ji[3, 0, a] * rb[3, 0, a] + ji[3, 1, a] * rb[3, 1, a]
+            y = y + ji[4, 0, a] * rb[4, 0, a] + ji[4, 1, a] * rb[4, 1, a]
+            y = y + ji[5, 0, a] * rb[5, 0, a] + ji[5, 1, a] * rb[5, 1, a]
+            y = y + ji[6, 0, a] * rb[6, 0, a] + ji[6, 1, a] * rb[6, 1, a]
+            y = y + ji[7, 0, a] * rb[7, 0, a] + ji[7, 1, a] * rb[7, 1, a]
+            gi[a] = y
+        for j in range(i + 1):
+            jj = jb[j]
+            yij = Y[i, j]
+            for a in range(A):
+                y = yij[a]
+                y = y + ji[0, 0, a] * jj[0, 0, a] + ji[0, 1, a] * jj[0, 1, a]
+                y = y + ji[1, 0, a] * jj[1, 0, a] + ji[1, 1, a] * jj[1, 1, a]
+                y = y + ji[2, 0, a] * jj[2, 0, a] + ji[2, 1, a] * jj[2, 1, a]
+                y = y + ji[3, 0, a] * jj[3, 0, a] + ji[3, 1, a] * jj[3, 1, a]
+                y = y + ji[4, 0, a] * jj[4, 0, a] + ji[4, 1, a] * jj[4, 1, a]
+                y = y + ji[5, 0, a] * jj[5, 0, a] + ji[5, 1, a] * jj[5, 1, a]
+                y = y + ji[6, 0, a] * jj[6, 0, a] + ji[6, 1, a] * jj[6, 1, a]
+                y = y + ji[7, 0, a] * jj[7, 0, a] + ji[7, 1, a] * jj[7, 1, a]
+                yij[a] = y
+
+
+@numba.njit(cache=True, nogil=True)
+def normal_equations(jb, rb, kb, rinv, Y, g):
+    """Add the first ``kb`` steps of ``jb`` (23, BLOCK, 2, A) and ``rb`` (BLOCK, 2, A) to
+    ``Y`` (lower triangle) and ``g``: for each entry the additions of the per-seed pass,
+    step by step and measurement by measurement (``J^T R^-1 J``, ``J^T R^-1 r``, a zero
+    Jacobian entry skipped), in the same order. Steps ``kb..BLOCK`` are padded with zero
+    rows, which add nothing."""
+    n = Y.shape[0]
+    A = Y.shape[2]
+    jib = np.empty_like(jb)
+    finite = True
+    for i in range(n):
+        for kk in range(BLOCK):
+            for c in range(2):
+                rc = rinv[c]
+                for a in range(A):
+                    if kk < kb:
+                        v = jb[i, kk, c, a] * rc
+                        finite = finite and np.isfinite(v) and np.isfinite(jb[i, kk, c, a])
+                    else:
+                        v = 0.0
+                        jb[i, kk, c, a] = 0.0
+                    jib[i, kk, c, a] = v
+    for kk in range(BLOCK):
+        for c in range(2):
+            for a in range(A):
+                if kk < kb:
+                    finite = finite and np.isfinite(rb[kk, c, a])
+                else:
+                    rb[kk, c, a] = 0.0
+    if finite:
+        _sums_finite(jib, jb, rb, Y, g)
+    else:
+        _sums_exact(jib, jb, rb, Y, g)
+
+
+@numba.njit(cache=True, nogil=True)
+def gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act, x_si,
+                  record, Y, g, beta_rec, sens_rec, u, closed):
+    """One relinearization pass for the seeds ``act`` (indices into ``z``, ``u`` and the
+    records) about their rows of ``x_si`` (A, 23), SI: ``_gn_pass`` for each of them.
+
+    Fills ``Y`` (23, 23, L) (lower triangle) and ``g`` (23, L), ``L >= A`` lanes (the
+    lanes past ``A`` stay zero), and ``beta_rec[s]``, ``sens_rec[s]`` of each seed ``s``
+    in ``act`` at the recorded steps.
+    """
+    n_steps = w_nodes.shape[0]
+    n = sd.shape[0]
+    A = act.shape[0]
+    tau = np.empty(2)
+    tau[0] = step_s * 0.5 * (1.0 - 1.0 / np.sqrt(3.0))
+    tau[1] = step_s * 0.5 * (1.0 + 1.0 / np.sqrt(3.0))
+    c1, c2 = 0.5 * step_s, np.sqrt(3.0) * step_s * step_s / 12.0
+    ci, ig = np.empty((3, 3, A)), np.empty((3, 3, A))
+    rot, wq, fq, work = batch_workspace(A)
+    xt = np.empty((n, A))
+    for a in range(A):
+        for i in range(n):
+            xt[i, a] = x_si[a, i]
+    nu, rho = xt[12:15], xt[15:18]
+    start_batch(x_si, ci, ig)
+    uk = np.zeros((3, A))
+    sig = np.zeros((3, 18, A))
+    new = np.empty((3, 18, A))
+    for a in range(A):         # d eps0 / d beta0 = I - [b0 x] / 2, times the prior sigma
+        b0, b1, b2 = xt[0, a], xt[1, a], xt[2, a]
+        h01, h02, h12 = 0.5 * b2, -0.5 * b1, 0.5 * b0
+        h10, h20, h21 = -0.5 * b2, 0.5 * b1, -0.5 * b0
+        sig[0, 0, a], sig[1, 1, a], sig[2, 2, a] = ((1.0 + 0.0) * sd[0], (1.0 + 0.0) * sd[1],
+                                                    (1.0 + 0.0) * sd[2])
+        sig[0, 1, a], sig[0, 2, a], sig[1, 2, a] = ((0.0 + h01) * sd[1], (0.0 + h02) * sd[2],
+                                                    (0.0 + h12) * sd[2])
+        sig[1, 0, a], sig[2, 0, a], sig[2, 1, a] = ((0.0 + h10) * sd[0], (0.0 + h20) * sd[0],
+                                                    (0.0 + h21) * sd[1])
+    fz = np.empty((3, A))
+    lanes = Y.shape[2]
+    jb = np.zeros((n, BLOCK, 2, lanes))  # Jacobian rows of the last steps, not yet summed
+    rb = np.zeros((BLOCK, 2, lanes))     # and their residuals
+    kb = 0
+    wb = np.empty((3, A))
+    fb = np.empty((3, A))
+    ph = np.empty((2, 3, 3, A))
+    one = np.empty((3, 3))
+    bn = np.empty(3)
+    Y[:, :, :] = 0.0
+    g[:, :] = 0.0
+    rinv = np.empty(2)
+    rinv[0], rinv[1] = 1.0 / r[0], 1.0 / r[1]
+    rec = 0
+    if record[0]:
+        for a in range(A):
+            s = act[a]
+            for i in range(3):
+                beta_rec[s, 0, i] = xt[i, a]
+                for j in range(18):
+                    sens_rec[s, 0, i, j] = sd[j] if i == j else 0.0
+        rec = 1
+    w = 0.5 * step_s
+    for k in range(n_steps):
+        if closed:
+            for a in range(A):
+                s = act[a]
+                for i in range(3):
+                    uk[i, a] = u[s, k, i]
+        attitude_step_batch(ci, ig, nu, rho, w_nodes[k], g_nodes[k], tau, c1, c2, uk, rot, wq,
+                            fq, work)
+        for i in range(3):
+            for a in range(A):
+                wb[i, a] = 0.5 * (wq[0, i, a] + wq[1, i, a])
+                fb[i, a] = 0.5 * (fq[0, i, a] + fq[1, i, a])
+        # Sigma <- rot Sigma
+        for i in range(3):
+            for j in range(18):
+                for a in range(A):
+                    acc = 0.0
+                    acc += rot[i, 0, a] * sig[0, j, a]
+                    acc += rot[i, 1, a] * sig[1, j, a]
+                    acc += rot[i, 2, a] * sig[2, j, a]
+                    new[i, j, a] = acc
+        # + h [rho x][f x] Sigma
+        for j in range(18):
+            for a in range(A):
+                s0, s1, s2 = sig[0, j, a], sig[1, j, a], sig[2, j, a]
+                u0 = fb[1, a] * s2 - fb[2, a] * s1
+                u1 = fb[2, a] * s0 - fb[0, a] * s2
+                u2 = fb[0, a] * s1 - fb[1, a] * s0
+                new[0, j, a] += step_s * (rho[1, a] * u2 - rho[2, a] * u1)
+                new[1, j, a] += step_s * (rho[2, a] * u0 - rho[0, a] * u2)
+                new[2, j, a] += step_s * (rho[0, a] * u1 - rho[1, a] * u0)
+        # + sum_q (h/2) Phi(t_{k+1}, tau_q) B(tau_q), over B's nonzero pattern
+        for q in range(2):
+            dt = step_s - tau[q]
+            for a in range(A):
+                ph[q, 0, 0, a], ph[q, 1, 1, a], ph[q, 2, 2, a] = 1.0, 1.0, 1.0
+                ph[q, 0, 1, a], ph[q, 0, 2, a] = dt * wb[2, a], -dt * wb[1, a]
+                ph[q, 1, 2, a], ph[q, 1, 0, a] = dt * wb[0, a], -dt * wb[2, a]
+                ph[q, 2, 0, a], ph[q, 2, 1, a] = dt * wb[1, a], -dt * wb[0, a]
+        for q in range(2):
+            for i in range(3):
+                for p in range(3):
+                    for jj in range(3):
+                        j = 3 + 3 * p + jj
+                        wn, sj = w_nodes[k, q, jj], sd[j]
+                        for a in range(A):
+                            new[i, j, a] += w * (ph[q, i, p, a] * ((wn + uk[jj, a]) * sj))
+                    sj = sd[12 + p]
+                    for a in range(A):
+                        new[i, 12 + p, a] += w * (ph[q, i, p, a] * sj)
+                s15, s16, s17 = sd[15], sd[16], sd[17]
+                for a in range(A):
+                    f0, f1, f2 = fq[q, 0, a], fq[q, 1, a], fq[q, 2, a]
+                    new[i, 15, a] += w * (ph[q, i, 1, a] * (-f2 * s15)
+                                          + ph[q, i, 2, a] * (f1 * s15))
+                    new[i, 16, a] += w * (ph[q, i, 0, a] * (f2 * s16)
+                                          + ph[q, i, 2, a] * (-f0 * s16))
+                    new[i, 17, a] += w * (ph[q, i, 0, a] * (-f1 * s17)
+                                          + ph[q, i, 1, a] * (f0 * s17))
+        sig, new = new, sig
+        # measurement at t_{k+1}
+        g0, g1, g2 = g_steps[k + 1, 0], g_steps[k + 1, 1], g_steps[k + 1, 2]
+        fy0, fy1 = f_y[k + 1, 0], f_y[k + 1, 1]
+        for i in range(3):
+            for a in range(A):
+                fz[i, a] = ci[i, 0, a] * g0 + ci[i, 1, a] * g1 + ci[i, 2, a] * g2
+        for a in range(A):
+            s = act[a]
+            d1, d2, df1, df2, al = xt[18, a], xt[19, a], xt[20, a], xt[21, a], xt[22, a]
+            rb[kb, 0, a] = z[s, k, 0] - ((((1.0 + d1) * fz[0, a] + df1)) - fy0)
+            rb[kb, 1, a] = z[s, k, 1] - ((((1.0 + d2) * fz[1, a] + al * fz[0, a]) + df2) - fy1)
+            a00, a01, a02 = 0.0, -fz[2, a] * (1.0 + d1), fz[1, a] * (1.0 + d1)
+            a10 = fz[2, a] * (1.0 + d2)
+            a11 = -al * fz[2, a]
+            a12 = -fz[0, a] * (1.0 + d2) + al * fz[1, a]
+            for j in range(18):
+                s0, s1, s2 = sig[0, j, a], sig[1, j, a], sig[2, j, a]
+                jb[j, kb, 0, a] = a00 * s0 + a01 * s1 + a02 * s2
+                jb[j, kb, 1, a] = a10 * s0 + a11 * s1 + a12 * s2
+            jb[18, kb, 0, a], jb[20, kb, 0, a] = fz[0, a] * sd[18], sd[20]
+            jb[19, kb, 1, a], jb[21, kb, 1, a] = fz[1, a] * sd[19], sd[21]
+            jb[22, kb, 1, a] = fz[0, a] * sd[22]
+        kb += 1
+        if kb == BLOCK or k == n_steps - 1:
+            normal_equations(jb, rb, kb, rinv, Y, g)
+            kb = 0
+        if record[k + 1]:
+            for a in range(A):
+                s = act[a]
+                misalignment_into(ci, a, m_steps[k + 1], one, bn)
+                for i in range(3):
+                    beta_rec[s, rec, i] = -bn[i]
+                bb0, bb1, bb2 = -bn[0], -bn[1], -bn[2]
+                for j in range(18):
+                    s0, s1, s2 = sig[0, j, a], sig[1, j, a], sig[2, j, a]
+                    sens_rec[s, rec, 0, j] = s0 + 0.5 * (bb1 * s2 - bb2 * s1)
+                    sens_rec[s, rec, 1, j] = s1 + 0.5 * (bb2 * s0 - bb0 * s2)
+                    sens_rec[s, rec, 2, j] = s2 + 0.5 * (bb0 * s1 - bb1 * s0)
+            rec += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def gn_batch_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record,
+                    max_iter, tol, est, cov0, sens, iters, conv, u, closed):
+    """``_gn_kernel`` (same arguments, same numbers) with the passes batched over the
+    seeds still iterating."""
+    n = sd.shape[0]
+    S = z.shape[0]
+    G = est.shape[1]
+    beta_rec = np.zeros((S, G, 3))
+    sens_rec = np.zeros((S, G, 3, 18))
+    xn = np.zeros((S, n))
+    delta = np.zeros((S, n))
+    eye = np.eye(n)
+    Ys = np.empty((n, n))
+    gs = np.empty(n)
+    active = np.ones(S, dtype=np.bool_)
+    for s in range(S):
+        conv[s] = False
+        iters[s] = 0
+        cov0[s] = eye
+        if max_iter <= 0:
+            active[s] = False
+    while True:
+        A = 0
+        for s in range(S):
+            if active[s]:
+                A += 1
+        if A == 0:
+            break
+        act = np.empty(A, dtype=np.int64)
+        x_si = np.empty((A, n))
+        a = 0
+        for s in range(S):
+            if active[s]:
+                act[a] = s
+                for i in range(n):
+                    x_si[a, i] = xn[s, i] * sd[i]
+                a += 1
+        # the sums run over at least 24 lanes (zero past A): the vector loops need them
+        lanes = max(24, (A + 7) // 8 * 8)
+        Y = np.empty((n, n, lanes))
+        g = np.empty((n, lanes))
+        gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act, x_si,
+                      record, Y, g, beta_rec, sens_rec, u, closed)
+        for a in range(A):
+            s = act[a]
+            for i in range(n):
+                gs[i] = g[i, a]
+                for j in range(i + 1):
+                    Ys[i, j] = Y[i, j, a]
+                    Ys[j, i] = Y[i, j, a]
+            xs = xn[s]
+            Am = eye + Ys
+            L = np.linalg.cholesky(Am)
+            rhs = gs - xs
+            y = np.linalg.solve(L, rhs)
+            d = np.linalg.solve(L.T, y)
+            linv = np.linalg.solve(L, eye)
+            p0 = linv.T @ linv
+            for i in range(n):
+                xn[s, i] += d[i]
+                delta[s, i] = d[i]
+            iters[s] += 1
+            cov0[s] = p0
+            worst = 0.0
+            for i in range(n):
+                v = abs(d[i]) / np.sqrt(p0[i, i])
+                if v > worst:
+                    worst = v
+            if worst < tol:
+                conv[s] = True
+                active[s] = False
+            elif iters[s] >= max_iter:
+                active[s] = False
+    for s in range(S):
+        # estimates at the grid: model beta of the last pass, moved by the last step
+        for q in range(G):
+            for i in range(3):
+                acc = beta_rec[s, q, i]
+                for j in range(18):
+                    acc += sens_rec[s, q, i, j] * delta[s, j]
+                est[s, q, i] = acc / sd[i]
+            for i in range(3, n):
+                est[s, q, i] = xn[s, i]
+            for i in range(3):
+                for j in range(18):
+                    sens[s, q, i, j] = sens_rec[s, q, i, j] / sd[i]
