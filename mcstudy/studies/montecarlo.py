@@ -153,8 +153,10 @@ def run_chunk(scenario, config, indices):
         cov = np.broadcast_to(est.cov, err.shape + (LAYOUT.n,))
         sd = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))
         finite = np.all(np.isfinite(err), axis=(1, 2)) & np.all(np.isfinite(sd), axis=(1, 2))
+        from mcstudy.estimation.fastnees import nees_and_groups   # nees and group_nees, faster
+        e_nees, e_group = nees_and_groups(err, est.cov, GROUP_SLICES)
         out[name] = {
-            "err": err, "sd": sd, "nees": nees(err, cov), "group_nees": group_nees(err, cov, GROUP_SLICES),
+            "err": err, "sd": sd, "nees": e_nees, "group_nees": e_group,
             "estimate_final": est.x[:, -1] * m.prior_sd, "iterations": est.iterations,
             "converged": est.converged, "finite": finite,
         }
