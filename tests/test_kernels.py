@@ -159,3 +159,103 @@ def test_a_remembered_covariance_pass_is_the_pass(setup):
     fresh.gains[:] = 0.0                          # the caller changes its copy
     third = kalman.covariance_pass(m.phi_dyn, m.h, m.r, np.eye(23), grid_steps=grid[::3])
     np.testing.assert_array_equal(third.gains, first.gains)
+
+
+@pytest.mark.parametrize("scheme", ["open", "closed"])
+def test_batched_truth_is_the_per_seed_truth(setup, scheme):
+    """The seed-batched nonlinear truth gives the per-seed kernel's bits, with and without
+    the closed loop and the additive errors, for large errors too."""
+    sc, m, steps, params, noise, ti = setup
+    S, N = noise.shape[:2]
+    gains = [0.0, 0.0, 0.0] if scheme == "open" else [2e-3, 1e-6, 3e-4]
+    rng = np.random.default_rng(11)
+    extra = dict(accel_err=rng.standard_normal((S, N, 2)) * 1e-4,
+                 gyro_err=rng.standard_normal((S, N, 3)) * 1e-7)
+    for p, kw in ((params, {}), (params * 30.0, extra)):
+        a = simulate_nonlinear(ti, p, noise, record_steps=steps, loop_gains=gains, **kw)
+        b = simulate_nonlinear(ti, p, noise, record_steps=steps, loop_gains=gains,
+                               per_seed=True, **kw)
+        np.testing.assert_array_equal(a.z, b.z)
+        np.testing.assert_array_equal(a.beta, b.beta)
+        if scheme == "closed":
+            np.testing.assert_array_equal(a.u, b.u)
+
+
+@pytest.mark.parametrize("max_iter", [1, 3, 8])
+def test_batched_iterations_are_the_per_seed_iterations(setup, max_iter):
+    """The Gauss-Newton passes batched over the seeds still iterating give the per-seed
+    kernel's estimates, covariances and iteration counts bit for bit; seeds stop when
+    they converge (different counts in one batch), with and without a closed loop."""
+    from mcstudy.estimation.estimators import run_iterated
+    sc, m, steps, params, noise, ti = setup
+    p = params.copy()
+    p[0] *= 20.0                            # one seed far from the prior: more iterations
+    z = simulate_nonlinear(ti, p, noise, record_steps=steps).z
+    for u in (None, np.random.default_rng(5).standard_normal(noise.shape[:2] + (3,)) * 1e-6):
+        a = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u)
+        b = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u, per_seed=True)
+        for f in ("x", "cov", "iterations", "converged"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    if max_iter == 8:
+        assert len(set(a.iterations.tolist())) > 1      # the masks were exercised
+
+
+def test_fast_nees_is_numpy_nees():
+    """NEES with one factorization per grid time (numpy's LAPACK called directly) equals
+    consistency.nees and group_nees bit for bit, shared or per-seed covariances; a
+    singular covariance falls back to numpy (which raises as before)."""
+    from mcstudy.estimation import fastnees
+    from mcstudy.estimation.consistency import group_nees, nees
+    from mcstudy.studies.montecarlo import GROUP_SLICES
+    assert fastnees._kernel() is not None       # numpy's OpenBLAS found and self-checked
+    rng = np.random.default_rng(23)
+    S, G, n = 7, 9, 23
+    for lead in (1, S):
+        a = rng.standard_normal((lead, G, n, n))
+        scale = np.logspace(-8, 0, n)
+        cov = (a @ np.swapaxes(a, -1, -2) + 1e-3 * np.eye(n)) * scale[:, None] * scale
+        err = rng.standard_normal((S, G, n)) * np.sqrt(scale)
+        err[3, 2, 5] = np.nan
+        got = fastnees.nees_and_groups(err, cov, GROUP_SLICES)
+        np.testing.assert_array_equal(got[0], nees(err, cov))
+        np.testing.assert_array_equal(got[1], group_nees(err, cov, GROUP_SLICES))
+    cov[0, 0] = 0.0
+    with pytest.raises(np.linalg.LinAlgError):
+        fastnees.nees_and_groups(err, cov, GROUP_SLICES)
+
+
+@pytest.mark.parametrize("kb", [8, 5])
+def test_normal_equations_add_as_the_per_seed_pass(kb):
+    """The blocked normal-equation sums equal the per-seed pass's step-by-step additions
+    (a zero Jacobian entry skipped) bit for bit: on finite blocks with zero entries (the
+    vectorized sums) and on a block with a non-finite entry (the exact ones)."""
+    from mcstudy.estimation.gauss_newton import BLOCK, normal_equations
+    rng = np.random.default_rng(29)
+    n, lanes = 23, 24
+    rinv = np.array([1.0 / 3e-9, 1.0 / 7e-9])
+    for bad in (False, True):
+        jb = rng.standard_normal((n, BLOCK, 2, lanes)) * 1e-3
+        jb[rng.random(jb.shape) < 0.2] = 0.0
+        jb[:, :, :, 5] = -0.0
+        rb = rng.standard_normal((BLOCK, 2, lanes)) * 1e-5
+        if bad:
+            jb[4, 1, 0, 7] = np.inf
+        Y0 = rng.standard_normal((n, n, lanes)) * 1e-2
+        g0 = rng.standard_normal((n, lanes)) * 1e-2
+        Y0[:, :, 5], g0[:, 5] = 0.0, 0.0
+        Y, g = Y0.copy(), g0.copy()
+        want_Y, want_g = Y0.copy(), g0.copy()
+        for a in range(lanes):               # the per-seed pass's loop, lane by lane
+            for k in range(kb):
+                for c in range(2):
+                    for i in range(n):
+                        ji = jb[i, k, c, a] * rinv[c]
+                        if ji != 0.0:
+                            want_g[i, a] += ji * rb[k, c, a]
+                            for j in range(i + 1):
+                                want_Y[i, j, a] += ji * jb[j, k, c, a]
+        normal_equations(jb, rb, kb, rinv, Y, g)
+        low = np.tril(np.ones((n, n), dtype=bool))
+        np.testing.assert_array_equal(Y[low], want_Y[low])
+        np.testing.assert_array_equal(g, want_g)
+        assert np.signbit(Y[:, :, 5]).sum() == 0
