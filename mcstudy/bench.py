@@ -263,6 +263,9 @@ FLOPS = {
     # 185, normal equations 2*(21*3 + 2*276) = 1230
     "iterated pass": 300 + 324 + 432 + 700 + 35 + 185 + 1230,
 }
+# the seed-batched kernels (seeds innermost) do the per-seed kernels' arithmetic
+FLOPS["nonlinear truth, per seed"] = FLOPS["nonlinear truth"]
+FLOPS["iterated, per seed"] = FLOPS["iterated pass"]
 
 
 def machine_peak_gflops(n=2000, repeats=3):
@@ -297,21 +300,26 @@ def bench_kernels(scenario, seeds=20, repeats=3):
                                scenario.montecarlo.master_seed, range(seeds))
     z = simulate_nonlinear(ti, params, noise, record_steps=steps).z
     it = run_iterated(ti, m.prior_sd, m.r, z[:2], steps).iterations      # compile/load
-    iters = float(np.mean(run_iterated(ti, m.prior_sd, m.r, z[:4], steps).iterations))
+    iters = float(np.mean(run_iterated(ti, m.prior_sd, m.r, z, steps).iterations))
     kernels = {
         "linear truth": (lambda k: simulate_linear(m.disc, params[:k], noise[:k],
                                                    record_steps=steps), seeds, 1.0),
         "nonlinear truth": (lambda k: simulate_nonlinear(ti, params[:k], noise[:k],
                                                          record_steps=steps), seeds, 1.0),
+        "nonlinear truth, per seed": (lambda k: simulate_nonlinear(
+            ti, params[:k], noise[:k], record_steps=steps, per_seed=True), seeds, 1.0),
         "linear filter": (lambda k: run_linear(lin, z[:k]), seeds, 1.0),
-        "iterated pass": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps), 4, iters),
+        "iterated pass": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps), seeds,
+                          iters),
+        "iterated, per seed": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps,
+                                                      per_seed=True), seeds, iters),
     }
     del it
     peak = machine_peak_gflops()
     print(f"kernels, {scenario.name}, {n} steps, one chunk; machine peak (float64 matmul "
           f"2000 x 2000): {peak['all cores']:.1f} GFLOP/s on all cores, "
           f"{peak['one core']:.1f} on one")
-    print(f"  {'kernel':<16} {'seed-steps/s':>13} {'flop/seed-step':>15} {'GFLOP/s':>8} "
+    print(f"  {'kernel':<26} {'seed-steps/s':>13} {'flop/seed-step':>15} {'GFLOP/s':>8} "
           f"{'of 1-core peak':>15}   2 threads: {'seed-steps/s':>12} {'GFLOP/s':>8} "
           f"{'of peak':>8}")
     rows = {}
@@ -326,12 +334,33 @@ def bench_kernels(scenario, seeds=20, repeats=3):
             r1, r2 = k * n / t1, k * n / t2
             rows[name] = {"seed_steps_per_s": r1, "flops_per_seed_step": flops,
                           "gflops": r1 * flops / 1e9, "threads2_seed_steps_per_s": r2}
-            print(f"  {name:<16} {r1:13.3g} {flops:15.0f} {r1 * flops / 1e9:8.2f} "
+            print(f"  {name:<26} {r1:13.3g} {flops:15.0f} {r1 * flops / 1e9:8.2f} "
                   f"{r1 * flops / 1e9 / peak['one core']:15.1%}              {r2:12.3g} "
                   f"{r2 * flops / 1e9:8.2f} {r2 * flops / 1e9 / peak['all cores']:8.1%}")
     print(f"  (iterated: {iters:.1f} passes per seed on average, counted in its flops; the "
-          "2-thread column splits the chunk in two, as the thread pool does)")
+          "2-thread column splits the chunk in two, as the thread pool does; the per-seed "
+          "rows are the kernels before the seed-batched ones, the same bits)")
+    rows["nees"] = bench_nees(run_linear(lin, z), params, m, steps, repeats)
     return {"peak_gflops": peak, "kernels": rows}
+
+
+def bench_nees(est, params, m, steps, repeats=3):
+    """NEES and group NEES of one chunk of linear-filter estimates (covariance shared by
+    the seeds): numpy's per-seed solves against one factorization per grid time."""
+    from mcstudy.estimation.consistency import group_nees, nees
+    from mcstudy.estimation.fastnees import nees_and_groups
+    from mcstudy.studies.montecarlo import GROUP_SLICES
+    x_true = np.repeat(params[:, None, :] / m.prior_sd, len(steps), axis=1)
+    err = est.x - x_true
+    cov = np.broadcast_to(est.cov, err.shape + err.shape[-1:])
+    S, G = err.shape[:2]
+    nees_and_groups(err, est.cov, GROUP_SLICES)                              # compile/load
+    t_np = best_of(lambda: (nees(err, cov), group_nees(err, cov, GROUP_SLICES)), repeats)
+    t_fast = best_of(lambda: nees_and_groups(err, est.cov, GROUP_SLICES), repeats)
+    print(f"  NEES + group NEES, {S} seeds x {G} grid times (shared covariance): numpy "
+          f"{t_np / S * 1e3:.2f} ms/seed, one factorization per grid time "
+          f"{t_fast / S * 1e3:.2f} ms/seed ({t_np / t_fast:.1f} x)")
+    return {"numpy_ms_per_seed": t_np / S * 1e3, "shared_ms_per_seed": t_fast / S * 1e3}
 
 
 def _old_tree():

@@ -259,3 +259,22 @@ def test_normal_equations_add_as_the_per_seed_pass(kb):
         np.testing.assert_array_equal(Y[low], want_Y[low])
         np.testing.assert_array_equal(g, want_g)
         assert np.signbit(Y[:, :, 5]).sum() == 0
+
+
+def test_batched_closed_loop_filter_is_run_linear():
+    """The closed-loop linear filter batched over seeds (transition rows built on the fly,
+    one Joseph pass per seed in one loop) gives run_linear's estimates and covariances
+    bit for bit."""
+    from mcstudy.estimation.loopfilter import run_linear_closed
+    from mcstudy.studies.montecarlo import _setup
+    sc = load_scenario(ROOT / "scenarios" / "paper-closed-loop.toml")
+    st = _setup(sc, sc.montecarlo)
+    m = st.model
+    n = m.phi_dyn.shape[0]
+    params, noise = draw_batch(m.prior_sd, sc.sensors.noise_sd_m_per_s2, n, 9, range(3))
+    rec = simulate_nonlinear(st.inputs, params, noise, record_steps=st.steps,
+                             loop_gains=sc.calibration.gains(sc.site))
+    a = run_linear(st.linear, rec.z, u=rec.u)
+    b = run_linear_closed(st.linear, rec.z, rec.u)
+    for f in ("steps", "x", "cov", "iterations", "converged"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)

@@ -144,6 +144,9 @@ def run_chunk(scenario, config, indices):
         if aug is not None:
             est = (run_augmented_linear(aug, rec.z) if name == "linear" else
                    run_augmented_iterated(aug, st.inputs, rec.z, config.max_iterations))
+        elif name == "linear" and rec.u is not None:     # closed loop: seeds batched
+            from mcstudy.estimation.loopfilter import run_linear_closed
+            est = run_linear_closed(st.linear, rec.z, rec.u)
         elif name == "linear":
             est = run_linear(st.linear, rec.z, u=rec.u)
         else:
