@@ -278,3 +278,19 @@ def test_batched_closed_loop_filter_is_run_linear():
     b = run_linear_closed(st.linear, rec.z, rec.u)
     for f in ("steps", "x", "cov", "iterations", "converged"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+def test_flight_model_is_shared_by_assumption_variants():
+    """Flight models differing only in the attitude assumptions are one computation (the
+    report's flight variants): the same read-only arrays; another azimuth is another."""
+    from mcstudy.config.scenario import FlightConfig
+    from mcstudy.model import flight as mf
+    sc = load_scenario(CI)
+    cfg = replace(FlightConfig(), duration_h=0.05)
+    a = mf.flight_model(cfg, sc.site, 0.3)
+    b = mf.flight_model(replace(cfg, uncalibrated_attitude="prior",
+                                calibrated_attitude="gyrocompass"), sc.site, 0.3)
+    assert a is b and not a.phi0.flags.writeable
+    c = mf.flight_model(cfg, sc.site, 0.4)
+    assert c is not a
+    np.testing.assert_array_equal(mf._flight_model(cfg, sc.site, 0.3, 60.0).phi0, a.phi0)

@@ -181,8 +181,33 @@ class FlightModel:
 _GAUSS = 0.5 * (1.0 + np.array([-1.0, 1.0]) / np.sqrt(3.0))
 
 
+_MODELS = {}            # inputs -> FlightModel: the last few models of this process
+_MODELS_KEPT = 4
+
+
 def flight_model(cfg, site, azimuth_rad, grid_every_s=60.0):
-    """Propagate the error-model transition along the snake (4th-order Magnus steps)."""
+    """Propagate the error-model transition along the snake (4th-order Magnus steps).
+
+    The model depends on the trajectory, the site, the platform azimuth and the grid
+    only (not on the attitude assumptions), so the last few models of this process are
+    remembered by those inputs and shared (their arrays are read-only): the variants of a
+    flight analysis, which differ in the assumptions only, compute one.
+    """
+    key = (cfg.speed_m_per_s, cfg.heading_mean_rad, cfg.heading_amplitude_rad,
+           cfg.heading_period_s, cfg.duration_s, cfg.step_s, site, float(azimuth_rad),
+           float(grid_every_s))
+    model = _MODELS.get(key)
+    if model is None:
+        model = _flight_model(cfg, site, azimuth_rad, grid_every_s)
+        for a in (model.times_s, model.phi0, model.c_pn, model.lat):
+            a.setflags(write=False)
+        _MODELS[key] = model
+        while len(_MODELS) > _MODELS_KEPT:
+            _MODELS.pop(next(iter(_MODELS)), None)
+    return model
+
+
+def _flight_model(cfg, site, azimuth_rad, grid_every_s):
     h = cfg.step_s
     n = int(round(cfg.duration_s / h))
     t = np.arange(n + 1) * h
