@@ -169,8 +169,8 @@ def test_batched_truth_is_the_per_seed_truth(setup, scheme):
     S, N = noise.shape[:2]
     gains = [0.0, 0.0, 0.0] if scheme == "open" else [2e-3, 1e-6, 3e-4]
     rng = np.random.default_rng(11)
-    extra = dict(accel_err=rng.standard_normal((S, N, 2)) * 1e-4,
-                 gyro_err=rng.standard_normal((S, N, 3)) * 1e-7)
+    extra = {"accel_err": rng.standard_normal((S, N, 2)) * 1e-4,
+             "gyro_err": rng.standard_normal((S, N, 3)) * 1e-7}
     for p, kw in ((params, {}), (params * 30.0, extra)):
         a = simulate_nonlinear(ti, p, noise, record_steps=steps, loop_gains=gains, **kw)
         b = simulate_nonlinear(ti, p, noise, record_steps=steps, loop_gains=gains,

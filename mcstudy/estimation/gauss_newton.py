@@ -21,7 +21,6 @@ from mcstudy.sim.batched import (
     start_batch,
 )
 
-
 #: steps whose Jacobian rows are summed into the normal equations together
 BLOCK = 8
 
