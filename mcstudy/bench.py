@@ -266,6 +266,11 @@ FLOPS = {
 # the seed-batched kernels (seeds innermost) do the per-seed kernels' arithmetic
 FLOPS["nonlinear truth, per seed"] = FLOPS["nonlinear truth"]
 FLOPS["iterated, per seed"] = FLOPS["iterated pass"]
+# closed-loop linear filter, per seed-step: transition rows 108, Joseph pass (P Phi^T rows
+# 3174, Phi P Phi^T block 414, P H^T 2116, S 184, K 184, M 2116, M H^T 2116, symmetric
+# Joseph sum 276 * 19 = 5244), state update 347
+FLOPS["closed-loop filter"] = 108 + 3174 + 414 + 2116 + 184 + 184 + 2116 + 2116 + 5244 + 347
+FLOPS["closed-loop filter, per seed"] = FLOPS["closed-loop filter"]
 
 
 def machine_peak_gflops(n=2000, repeats=3):
@@ -315,6 +320,15 @@ def bench_kernels(scenario, seeds=20, repeats=3):
                                                       per_seed=True), seeds, iters),
     }
     del it
+    from mcstudy.estimation.loopfilter import run_linear_closed
+    cl = load_scenario(ROOT / "scenarios" / "paper-closed-loop.toml")
+    cl_rec = simulate_nonlinear(ti, params, noise, record_steps=steps,
+                                loop_gains=cl.calibration.gains(cl.site))
+    cl_seeds = min(seeds, 8)
+    kernels["closed-loop filter"] = (lambda k: run_linear_closed(lin, cl_rec.z[:k],
+                                                                 cl_rec.u[:k]), cl_seeds, 1.0)
+    kernels["closed-loop filter, per seed"] = (lambda k: run_linear(
+        lin, cl_rec.z[:k], u=cl_rec.u[:k]), cl_seeds, 1.0)
     peak = machine_peak_gflops()
     print(f"kernels, {scenario.name}, {n} steps, one chunk; machine peak (float64 matmul "
           f"2000 x 2000): {peak['all cores']:.1f} GFLOP/s on all cores, "
