@@ -235,30 +235,297 @@ def _accumulate(w, a, sq, sp0, d, axes, accel, rate, constant):
                     rate[k, axes[j]] += x[j]
 
 
+# --- the process streams, drawn inside the compiled loop --------------------------------
+#
+# numpy's PCG64 (128-bit LCG, XSL-RR output) and its ziggurat ``standard_normal``
+# (numpy/random/src/distributions/distributions.c), step for step, so that the compiled
+# loop draws exactly the numbers ``Generator(PCG64(...)).standard_normal`` gives
+# (tests/test_mismatch.py compares them) without a call through numpy per number.
+
+_PCG_MULT_HI = np.uint64(0x2360ED051FC65DA4)
+_PCG_MULT_LO = np.uint64(0x4385DF649FCCF645)
+_M32 = np.uint64(0xFFFFFFFF)
+_U32 = np.uint64(32)
+_U58 = np.uint64(58)
+_U64 = np.uint64(64)
+_U11 = np.uint64(11)
+_U8 = np.uint64(8)
+_U1 = np.uint64(1)
+_UFF = np.uint64(0xFF)
+_M52 = np.uint64(0x000FFFFFFFFFFFFF)
+
+
+@numba.njit(cache=True, nogil=True)
+def _mulhi(a, b):
+    """High 64 bits of the 128-bit product of two uint64."""
+    a_lo, a_hi = a & _M32, a >> _U32
+    b_lo, b_hi = b & _M32, b >> _U32
+    p0, p1, p2, p3 = a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi
+    mid = (p0 >> _U32) + (p1 & _M32) + (p2 & _M32)
+    return p3 + (p1 >> _U32) + (p2 >> _U32) + (mid >> _U32)
+
+
+def _ziggurat_tables():
+    """numpy's ziggurat tables (numba ships numpy's, for its own Generator support)."""
+    from numba.np.random import _constants as c
+    return (np.ascontiguousarray(c.ki_double, dtype=np.uint64),
+            np.ascontiguousarray(c.wi_double, dtype=float),
+            np.ascontiguousarray(c.fi_double, dtype=float),
+            float(c.ziggurat_nor_r), float(c.ziggurat_nor_inv_r))
+
+
+_ZIG_KI, _ZIG_WI, _ZIG_FI, _ZIG_R, _ZIG_INV_R = _ziggurat_tables()
+
+
+@numba.njit(cache=True, nogil=True)
+def _next_uint64(hi, lo, inc_hi, inc_lo):
+    """numpy's ``pcg64_next64`` on the state ``(hi, lo)``, increment ``(inc_hi, inc_lo)``:
+    step, then XSL-RR of the new state. Returns (output, new hi, new lo)."""
+    new_lo = lo * _PCG_MULT_LO
+    new_hi = _mulhi(lo, _PCG_MULT_LO) + lo * _PCG_MULT_HI + hi * _PCG_MULT_LO
+    out_lo = new_lo + inc_lo
+    new_hi = new_hi + inc_hi + (_U1 if out_lo < new_lo else np.uint64(0))
+    v = new_hi ^ out_lo
+    rot = new_hi >> _U58
+    return (v >> rot) | (v << ((_U64 - rot) & np.uint64(63))), new_hi, out_lo
+
+
+@numba.njit(cache=True, nogil=True)
+def _next_double(hi, lo, inc_hi, inc_lo):
+    r, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
+    return np.float64(r >> _U11) * (1.0 / 9007199254740992.0), hi, lo
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_tail(hi, lo, inc_hi, inc_lo, rabs):
+    """The ziggurat's tail beyond ``r`` (strip 0, rare): numpy's loop."""
+    while True:
+        u, hi, lo = _next_double(hi, lo, inc_hi, inc_lo)
+        xx = -_ZIG_INV_R * np.log1p(-u)
+        u, hi, lo = _next_double(hi, lo, inc_hi, inc_lo)
+        yy = -np.log1p(-u)
+        if yy + yy > xx * xx:
+            if ((rabs >> _U8) & _U1) != np.uint64(0):
+                return -(_ZIG_R + xx), hi, lo
+            return _ZIG_R + xx, hi, lo
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_slow(hi, lo, inc_hi, inc_lo, idx, rabs, x):
+    """numpy's ziggurat loop after its fast test failed on (idx, rabs, x)."""
+    while True:
+        if idx == 0:
+            return _normal_tail(hi, lo, inc_hi, inc_lo, rabs)
+        u, hi, lo = _next_double(hi, lo, inc_hi, inc_lo)
+        if ((_ZIG_FI[idx - 1] - _ZIG_FI[idx]) * u + _ZIG_FI[idx]) < np.exp(-0.5 * x * x):
+            return x, hi, lo
+        r, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
+        idx = np.intp(r & _UFF)
+        r = r >> _U8
+        rabs = (r >> _U1) & _M52
+        x = np.float64(np.int64(rabs)) * _ZIG_WI[idx]
+        if (r & _U1) != np.uint64(0):
+            x = -x
+        if rabs < _ZIG_KI[idx]:
+            return x, hi, lo
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _standard_normal(hi, lo, inc_hi, inc_lo):
+    """numpy's ziggurat ``random_standard_normal`` on a PCG64 state (as
+    :func:`_next_uint64`): the fast test here (inlined), the rest in
+    :func:`_normal_slow`. Returns (the normal, new hi, new lo)."""
+    r, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
+    idx = np.intp(r & _UFF)
+    r = r >> _U8
+    rabs = (r >> _U1) & _M52
+    x = np.float64(np.int64(rabs)) * _ZIG_WI[idx]     # rabs < 2**52: exact either way
+    if (r & _U1) != np.uint64(0):
+        x = -x
+    if rabs < _ZIG_KI[idx]:
+        return x, hi, lo
+    return _normal_slow(hi, lo, inc_hi, inc_lo, idx, rabs, x)
+
+
+_BLOCK = 128   #: steps per block of :func:`_draw_accumulate` (its buffers stay in cache)
+
+# how a source's states reach the errors (``_plan``): 0 the rate only (D = 0), 1 D = I,
+# 2 D diagonal, 3 anything else (every term of D, and the rate)
+_RATE, _UNIT, _DIAG, _GENERAL = 0, 1, 2, 3
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_rows(buf, rows, stride, j0, n, hi, lo, inc_hi, inc_lo):
+    """``buf[i * stride + j0 + j]`` (i < rows, j < n) = the stream's next normals, row by
+    row. Returns the stream's new state (hi, lo)."""
+    for i in range(rows):
+        b = i * stride + j0
+        for j in range(n):
+            w, hi, lo = _standard_normal(hi, lo, inc_hi, inc_lo)
+            buf[b + j] = w
+    return hi, lo
+
+
+@numba.njit(cache=True, nogil=True)
+def _draw_accumulate(pcg, offsets, a, sq, sp0, constant, kinds, dflat, axes, accel, rate):
+    """Draw every seed's process streams and write their errors to ``accel`` (S, N, 2)
+    and ``rate`` (S, N, 3).
+
+    Source m of seed r draws from the PCG64 state ``pcg[r, m]`` row by row - row k: its
+    states in order, as ``standard_normal((N + 1, n_states))`` would - and runs its
+    recursion ``s_0 = sqrt(p0) w_0``, ``s_k = a s_{k-1} + sqrt(q) w_k`` (a constant:
+    one row, ``s_k = s_0``). The errors: ``accel[r, k-1] = sum_m D_k s_k`` (k = 1..N)
+    and ``rate[r, k, axis] = sum_m s_k`` (k = 0..N-1, the rate over the next step), the
+    sources added in order to a sum that starts at zero, each source's ``D_k s_k`` summed
+    over its states first - the arithmetic of adding source by source into zeroed arrays,
+    so the result is bit-identical to that. ``kinds[m]`` (``_RATE`` .. ``_GENERAL``) skips
+    only terms that are exactly ``0 * s`` (adding them changes no sum) or ``1 * s``.
+
+    The steps run in blocks of :data:`_BLOCK`: per block and seed, each stream fills its
+    columns of a (block, ns) buffer of normals in one tight loop, then the recursions
+    and sums run over the block; the streams' states carry from block to block.
+    """
+    S, n_src = pcg.shape[0], pcg.shape[1]
+    n_steps = accel.shape[1]
+    ns = offsets[n_src]
+    d = dflat.reshape((n_steps, 2, ns))
+    hi = np.empty((S, n_src), dtype=np.uint64)
+    lo = np.empty((S, n_src), dtype=np.uint64)
+    x = np.empty((S, ns))
+    buf = np.empty(_BLOCK * ns)
+    g = np.empty(3)
+    for r in range(S):                           # row 0: s_0, and the rate over step 1
+        g[:] = 0.0
+        for m in range(n_src):
+            h, lw, ih, il = pcg[r, m, 0], pcg[r, m, 1], pcg[r, m, 2], pcg[r, m, 3]
+            for j in range(offsets[m], offsets[m + 1]):
+                w, h, lw = _standard_normal(h, lw, ih, il)
+                x[r, j] = w * sp0[m]
+                if axes[j] >= 0:
+                    g[axes[j]] += x[r, j]
+            hi[r, m], lo[r, m] = h, lw
+        if n_steps > 0:
+            rate[r, 0, 0], rate[r, 0, 1], rate[r, 0, 2] = g[0], g[1], g[2]
+    for k0 in range(1, n_steps + 1, _BLOCK):
+        rows = min(_BLOCK, n_steps + 1 - k0)
+        for r in range(S):
+            for m in range(n_src):
+                if not constant[m]:
+                    j0 = offsets[m]
+                    hi[r, m], lo[r, m] = _fill_rows(buf, rows, ns, j0, offsets[m + 1] - j0,
+                                                    hi[r, m], lo[r, m], pcg[r, m, 2],
+                                                    pcg[r, m, 3])
+            xr = x[r]
+            for i in range(rows):
+                k = k0 + i
+                b = i * ns
+                s0, s1, g0, g1, g2 = 0.0, 0.0, 0.0, 0.0, 0.0
+                for m in range(n_src):
+                    j0, j1 = offsets[m], offsets[m + 1]
+                    if not constant[m]:
+                        am, sqm = a[m], sq[m]
+                        for j in range(j0, j1):
+                            xr[j] = buf[b + j] * sqm + am * xr[j]
+                    kind = kinds[m]
+                    if kind == _UNIT:
+                        s0 += xr[j0]
+                        s1 += xr[j0 + 1]
+                    elif kind == _DIAG:
+                        s0 += d[k - 1, 0, j0] * xr[j0]
+                        s1 += d[k - 1, 1, j0 + 1] * xr[j0 + 1]
+                    elif kind == _GENERAL:
+                        acc = 0.0
+                        for j in range(j0, j1):
+                            acc += d[k - 1, 0, j] * xr[j]
+                        s0 += acc
+                        acc = 0.0
+                        for j in range(j0, j1):
+                            acc += d[k - 1, 1, j] * xr[j]
+                        s1 += acc
+                    if kind == _RATE or kind == _GENERAL:
+                        for j in range(j0, j1):
+                            ax = axes[j]
+                            if ax == 0:
+                                g0 += xr[j]
+                            elif ax == 1:
+                                g1 += xr[j]
+                            elif ax == 2:
+                                g2 += xr[j]
+                accel[r, k - 1, 0] = s0
+                accel[r, k - 1, 1] = s1
+                if k < n_steps:
+                    rate[r, k, 0], rate[r, k, 1], rate[r, k, 2] = g0, g1, g2
+
+
+def _kind(d, axes):
+    """The :func:`_draw_accumulate` kind of one source: its D (N, 2, n), rate axes (n,)."""
+    zero, one = np.all(d == 0.0, axis=0), np.all(d == 1.0, axis=0)
+    diag = np.eye(2, dtype=bool)
+    if np.all(zero):
+        return _RATE
+    if d.shape[2] == 2 and np.all(axes < 0):
+        if np.all(one[diag]) and np.all(zero[~diag]):
+            return _UNIT
+        if np.all(zero[~diag]):
+            return _DIAG
+    return _GENERAL
+
+
+def _pcg_states(master_seed, indices, sources):
+    """Initial PCG64 states of the process streams, (S, n_sources, 4) uint64: state hi,
+    lo, increment hi, lo (as :func:`process_generator` seeds them)."""
+    out = np.empty((len(indices), len(sources), 4), dtype=np.uint64)
+    mask = (1 << 64) - 1
+    for r, i in enumerate(indices):
+        for m, src in enumerate(sources):
+            s = np.random.PCG64(np.random.SeedSequence(int(master_seed), spawn_key=(
+                int(i), STREAM, PROCESS_KEYS.index(src)))).state["state"]
+            out[r, m] = (s["state"] >> 64, s["state"] & mask, s["inc"] >> 64, s["inc"] & mask)
+    return out
+
+
+_PLANS = {}
+
+
+def _plan(model):
+    """Per-source arrays of ``model`` for :func:`_draw_accumulate` (cached per model)."""
+    hit = _PLANS.get(id(model))
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    srcs = model.sources
+    idx = [model.indices((s,)) for s in srcs]
+    offsets = np.cumsum([0] + [len(i) for i in idx]).astype(np.intp)
+    first = np.array([i[0] for i in idx], dtype=int)
+    a, q, p0 = model.a[first], model.q[first], model.p0[first]
+    order = np.concatenate(idx)
+    d = model.d[:, :, order]
+    axes = np.ascontiguousarray(model.rate_axis[order]).astype(np.intp)
+    kinds = np.array([_kind(d[:, :, offsets[m]:offsets[m + 1]], axes[offsets[m]:offsets[m + 1]])
+                      for m in range(len(srcs))], dtype=np.intp)
+    plan = (offsets, np.ascontiguousarray(a, dtype=float), np.sqrt(q), np.sqrt(p0),
+            q == 0.0, kinds, np.ascontiguousarray(d).ravel(), axes)
+    _PLANS.clear()
+    _PLANS[id(model)] = (model, plan)
+    return plan
+
+
 def draw_truth_errors(model, master_seed, indices):
     """The additive accelerometer error at t_1..t_N (S, N, 2), m/s^2, and the platform
     rate error over steps 1..N (S, N, 3), rad/s, of the seeds ``indices`` (the same as
-    :func:`truth_errors` of :func:`draw_states`, accumulated source by source in a
-    compiled loop without keeping the states); ``(None, None)`` without processes, and
-    None for a kind (accelerometer or rate) no active process has."""
+    :func:`truth_errors` of :func:`draw_states`, drawn and accumulated source by source
+    in one compiled loop without keeping the states or the normals; it releases the
+    GIL); ``(None, None)`` without processes, and None for a kind (accelerometer or
+    rate) no active process has."""
     if model.n == 0:
         return None, None
     n = model.d.shape[0]
-    has_rate = bool(np.any(model.rate_axis >= 0))
-    has_accel = bool(np.any(model.d))
-    accel = np.zeros((len(indices), n, 2))
-    rate = np.zeros((len(indices), n, 3))
-    for src in model.sources:
-        idx = model.indices((src,))
-        d = np.ascontiguousarray(model.d[:, :, idx])
-        axes = np.ascontiguousarray(model.rate_axis[idx])
-        a, q, p0 = model.a[idx[0]], model.q[idx[0]], model.p0[idx[0]]
-        constant = q == 0.0
-        for r, i in enumerate(indices):
-            g = process_generator(master_seed, i, src)
-            w = g.standard_normal((1 if constant else n + 1, len(idx)))
-            _accumulate(w, float(a), float(np.sqrt(q)), float(np.sqrt(p0)), d, axes,
-                        accel[r], rate[r], constant)
+    offsets, a, sq, sp0, constant, kinds, dflat, axes = _plan(model)
+    has_rate = bool(np.any(axes >= 0))
+    has_accel = bool(np.any(kinds != _RATE))
+    accel = np.empty((len(indices), n, 2))
+    rate = np.empty((len(indices), n, 3))
+    _draw_accumulate(_pcg_states(master_seed, indices, model.sources), offsets, a, sq, sp0,
+                     constant, kinds, dflat, axes, accel, rate)
     return (accel if has_accel else None), (rate if has_rate else None)
 
 
