@@ -206,37 +206,87 @@ def _with_sources(scenario, sources):
     return replace(scenario, truth=truth)
 
 
-def bench_mismatch(scenario, repeats=3, seeds=1000, jobs=2):
+def _cold(fn):
+    """``fn`` with the process's remembered covariance passes forgotten first, so each
+    call computes its passes (kalman.covariance_pass remembers its last inputs)."""
+    from mcstudy.estimation import kalman
+
+    def run():
+        with kalman._PASSES_LOCK:
+            kalman._PASSES.clear()
+        return fn()
+    return run
+
+
+def _interleaved_best(fns, repeats):
+    """Best wall time of each of ``fns`` (name -> callable) over ``repeats`` rounds, the
+    calls alternating within a round so slow spells of a shared machine hit all alike."""
+    best = {k: float("inf") for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return best
+
+
+def bench_mismatch(scenario, repeats=5, seeds=1000, jobs=2, mc_repeats=3):
     """Issue 15: the suboptimal-filter analysis against the plain covariance analysis
     (one ignored Gauss-Markov bias), and a linear-truth Monte Carlo with every source on
-    against one without."""
+    against one without.
+
+    Both analyses run cold (no remembered pass: each computes its own passes, as a
+    command does), alternating, best of ``repeats``; the compiled recursions alone are
+    timed too. The Monte Carlo runs, with the same seeds, run, state and workers,
+    alternate ``mc_repeats`` times; each figure is the best (the load average is printed,
+    since two cores are shared)."""
+    import os
     from dataclasses import replace
 
-    from mcstudy.estimation.suboptimal import analyze_mismatch
+    from mcstudy.estimation.suboptimal import analyze_mismatch, filter_model, joint_model
+    from mcstudy.estimation.suboptimal import run_pass as sub_pass
+    from mcstudy.sim.processes import process_model
     from mcstudy.studies.montecarlo import run_montecarlo
     one = _with_sources(scenario, {"accel_bias_instability_mgal": 1.0})
     analyze_mismatch(one)                                      # compile / load
-    t_plain = best_of(lambda: analyze(scenario.site, scenario.sensors, scenario.prior,
-                                      scenario.program), repeats)
-    t_sub = best_of(lambda: analyze_mismatch(one), repeats)
+    t = _interleaved_best({
+        "plain": _cold(lambda: analyze(scenario.site, scenario.sensors, scenario.prior,
+                                       scenario.program)),
+        "sub": _cold(lambda: analyze_mismatch(one))}, repeats)
+    t_plain, t_sub = t["plain"], t["sub"]
+    model = normalized_model(scenario.site, scenario.sensors, scenario.prior, scenario.program)
+    procs = process_model(one.truth, one.site, one.program, one.sensors.step_s)
+    none = procs.select(())
+    fm = filter_model(model, none, none)
+    jm = joint_model(model, fm, procs)
+    pf, _, gains = sub_pass(fm, model.r)
+    given = np.zeros((gains.shape[0], jm.n, 2))
+    given[:, :fm.n] = gains
+    tp = _interleaved_best({"filter": lambda: sub_pass(fm, model.r),
+                            "joint": lambda: sub_pass(jm, model.r, given)}, repeats)
     print(f"suboptimal-filter analysis, {scenario.name}:")
     print(f"  plain covariance analysis           {t_plain * 1e3:8.1f} ms")
     print(f"  with one ignored source             {t_sub * 1e3:8.1f} ms")
     print(f"  ratio                               {t_sub / t_plain:8.2f} x   (target <= 2)")
+    print(f"  (cold: no remembered pass; best of {repeats}, alternating)")
+    print(f"  compiled pass, the filter's {fm.n} states {tp['filter'] * 1e3:8.1f} ms")
+    print(f"  compiled pass, joint {jm.n} states      {tp['joint'] * 1e3:8.1f} ms")
     every = _with_sources(scenario, ALL_SOURCES)
     cfg = replace(scenario.montecarlo, seeds=seeds, truth="linear", estimators=("linear",))
     run_montecarlo(every, replace(cfg, seeds=4, chunk_size=2))  # compile / load
-    walls = {}
-    for name, sc in (("without", scenario), ("every source", every)):
-        t0 = time.perf_counter()
-        run_montecarlo(sc, cfg, jobs=jobs)
-        walls[name] = time.perf_counter() - t0
+    load0 = os.getloadavg()[0]
+    walls = _interleaved_best({"without": lambda: run_montecarlo(scenario, cfg, jobs=jobs),
+                               "every source": lambda: run_montecarlo(every, cfg, jobs=jobs)},
+                              mc_repeats)
     r = walls["every source"] / walls["without"]
     print(f"linear-truth Monte Carlo, {seeds} seeds, linear filter, {jobs} workers:")
     print(f"  without [truth]                     {walls['without']:8.1f} s")
     print(f"  every source on                     {walls['every source']:8.1f} s")
     print(f"  ratio                               {r:8.2f} x   (target <= 1.5)")
+    print(f"  (best of {mc_repeats}, alternating; load average {load0:.2f} before, "
+          f"{os.getloadavg()[0]:.2f} after)")
     return {"plain_s": t_plain, "suboptimal_s": t_sub, "analysis_ratio": t_sub / t_plain,
+            "filter_pass_s": tp["filter"], "joint_pass_s": tp["joint"],
             "mc_without_s": walls["without"], "mc_every_s": walls["every source"],
             "mc_ratio": r}
 

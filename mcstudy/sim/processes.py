@@ -355,14 +355,11 @@ _RATE, _UNIT, _DIAG, _GENERAL = 0, 1, 2, 3
 
 
 @numba.njit(cache=True, nogil=True)
-def _fill_rows(buf, rows, stride, j0, n, hi, lo, inc_hi, inc_lo):
-    """``buf[i * stride + j0 + j]`` (i < rows, j < n) = the stream's next normals, row by
-    row. Returns the stream's new state (hi, lo)."""
-    for i in range(rows):
-        b = i * stride + j0
-        for j in range(n):
-            w, hi, lo = _standard_normal(hi, lo, inc_hi, inc_lo)
-            buf[b + j] = w
+def _fill(tmp, count, hi, lo, inc_hi, inc_lo):
+    """``tmp[:count]`` = the stream's next normals; returns its new state (hi, lo)."""
+    for i in range(count):
+        w, hi, lo = _standard_normal(hi, lo, inc_hi, inc_lo)
+        tmp[i] = w
     return hi, lo
 
 
@@ -381,9 +378,10 @@ def _draw_accumulate(pcg, offsets, a, sq, sp0, constant, kinds, dflat, axes, acc
     so the result is bit-identical to that. ``kinds[m]`` (``_RATE`` .. ``_GENERAL``) skips
     only terms that are exactly ``0 * s`` (adding them changes no sum) or ``1 * s``.
 
-    The steps run in blocks of :data:`_BLOCK`: per block and seed, each stream fills its
-    columns of a (block, ns) buffer of normals in one tight loop, then the recursions
-    and sums run over the block; the streams' states carry from block to block.
+    The steps run in blocks of :data:`_BLOCK`: per block, each stream of each seed fills
+    its normals in one tight loop into a (block, ns, S) buffer, then the recursions and
+    sums run over the block with the seeds innermost (vector loops); the streams' states
+    carry from block to block.
     """
     S, n_src = pcg.shape[0], pcg.shape[1]
     n_steps = accel.shape[1]
@@ -391,70 +389,80 @@ def _draw_accumulate(pcg, offsets, a, sq, sp0, constant, kinds, dflat, axes, acc
     d = dflat.reshape((n_steps, 2, ns))
     hi = np.empty((S, n_src), dtype=np.uint64)
     lo = np.empty((S, n_src), dtype=np.uint64)
-    x = np.empty((S, ns))
-    buf = np.empty(_BLOCK * ns)
-    g = np.empty(3)
-    for r in range(S):                           # row 0: s_0, and the rate over step 1
-        g[:] = 0.0
+    x = np.empty((ns, S))
+    buf = np.empty((_BLOCK, ns, S))
+    tmp = np.empty(_BLOCK * ns)
+    s0 = np.empty(S); s1 = np.empty(S); acc = np.empty(S); g = np.empty((3, S))
+    for r in range(S):
+        for i in range(3):
+            g[i, r] = 0.0
         for m in range(n_src):
             h, lw, ih, il = pcg[r, m, 0], pcg[r, m, 1], pcg[r, m, 2], pcg[r, m, 3]
             for j in range(offsets[m], offsets[m + 1]):
                 w, h, lw = _standard_normal(h, lw, ih, il)
-                x[r, j] = w * sp0[m]
+                x[j, r] = w * sp0[m]
                 if axes[j] >= 0:
-                    g[axes[j]] += x[r, j]
+                    g[axes[j], r] += x[j, r]
             hi[r, m], lo[r, m] = h, lw
         if n_steps > 0:
-            rate[r, 0, 0], rate[r, 0, 1], rate[r, 0, 2] = g[0], g[1], g[2]
+            rate[r, 0, 0], rate[r, 0, 1], rate[r, 0, 2] = g[0, r], g[1, r], g[2, r]
     for k0 in range(1, n_steps + 1, _BLOCK):
         rows = min(_BLOCK, n_steps + 1 - k0)
         for r in range(S):
             for m in range(n_src):
                 if not constant[m]:
-                    j0 = offsets[m]
-                    hi[r, m], lo[r, m] = _fill_rows(buf, rows, ns, j0, offsets[m + 1] - j0,
-                                                    hi[r, m], lo[r, m], pcg[r, m, 2],
-                                                    pcg[r, m, 3])
-            xr = x[r]
-            for i in range(rows):
-                k = k0 + i
-                b = i * ns
-                s0, s1, g0, g1, g2 = 0.0, 0.0, 0.0, 0.0, 0.0
-                for m in range(n_src):
-                    j0, j1 = offsets[m], offsets[m + 1]
-                    if not constant[m]:
-                        am, sqm = a[m], sq[m]
+                    j0, n = offsets[m], offsets[m + 1] - offsets[m]
+                    hi[r, m], lo[r, m] = _fill(tmp, rows * n, hi[r, m], lo[r, m], pcg[r, m, 2], pcg[r, m, 3])
+                    for i in range(rows):
+                        for j in range(n):
+                            buf[i, j0 + j, r] = tmp[i * n + j]
+        for i in range(rows):
+            k = k0 + i
+            for r in range(S):
+                s0[r] = 0.0; s1[r] = 0.0; g[0, r] = 0.0; g[1, r] = 0.0; g[2, r] = 0.0
+            for m in range(n_src):
+                j0, j1 = offsets[m], offsets[m + 1]
+                if not constant[m]:
+                    am, sqm = a[m], sq[m]
+                    for j in range(j0, j1):
+                        for r in range(S):
+                            x[j, r] = buf[i, j, r] * sqm + am * x[j, r]
+                kind = kinds[m]
+                if kind == _UNIT:
+                    for r in range(S):
+                        s0[r] += x[j0, r]
+                        s1[r] += x[j0 + 1, r]
+                elif kind == _DIAG:
+                    c0, c1 = d[k - 1, 0, j0], d[k - 1, 1, j0 + 1]
+                    for r in range(S):
+                        s0[r] += c0 * x[j0, r]
+                        s1[r] += c1 * x[j0 + 1, r]
+                elif kind == _GENERAL:
+                    for c in range(2):
+                        for r in range(S):
+                            acc[r] = 0.0
                         for j in range(j0, j1):
-                            xr[j] = buf[b + j] * sqm + am * xr[j]
-                    kind = kinds[m]
-                    if kind == _UNIT:
-                        s0 += xr[j0]
-                        s1 += xr[j0 + 1]
-                    elif kind == _DIAG:
-                        s0 += d[k - 1, 0, j0] * xr[j0]
-                        s1 += d[k - 1, 1, j0 + 1] * xr[j0 + 1]
-                    elif kind == _GENERAL:
-                        acc = 0.0
-                        for j in range(j0, j1):
-                            acc += d[k - 1, 0, j] * xr[j]
-                        s0 += acc
-                        acc = 0.0
-                        for j in range(j0, j1):
-                            acc += d[k - 1, 1, j] * xr[j]
-                        s1 += acc
-                    if kind == _RATE or kind == _GENERAL:
-                        for j in range(j0, j1):
-                            ax = axes[j]
-                            if ax == 0:
-                                g0 += xr[j]
-                            elif ax == 1:
-                                g1 += xr[j]
-                            elif ax == 2:
-                                g2 += xr[j]
-                accel[r, k - 1, 0] = s0
-                accel[r, k - 1, 1] = s1
-                if k < n_steps:
-                    rate[r, k, 0], rate[r, k, 1], rate[r, k, 2] = g0, g1, g2
+                            dc = d[k - 1, c, j]
+                            for r in range(S):
+                                acc[r] += dc * x[j, r]
+                        if c == 0:
+                            for r in range(S):
+                                s0[r] += acc[r]
+                        else:
+                            for r in range(S):
+                                s1[r] += acc[r]
+                if kind == _RATE or kind == _GENERAL:
+                    for j in range(j0, j1):
+                        ax = axes[j]
+                        if ax >= 0:
+                            for r in range(S):
+                                g[ax, r] += x[j, r]
+            for r in range(S):
+                accel[r, k - 1, 0] = s0[r]
+                accel[r, k - 1, 1] = s1[r]
+            if k < n_steps:
+                for r in range(S):
+                    rate[r, k, 0], rate[r, k, 1], rate[r, k, 2] = g[0, r], g[1, r], g[2, r]
 
 
 def _kind(d, axes):
