@@ -365,14 +365,14 @@ def _fill(tmp, count, hi, lo, inc_hi, inc_lo):
 
 @numba.njit(cache=True, nogil=True)
 def _draw_accumulate(pcg, offsets, a, sq, sp0, constant, kinds, dflat, axes, accel, rate):
-    """Draw every seed's process streams and write their errors to ``accel`` (S, N, 2)
-    and ``rate`` (S, N, 3).
+    """Draw every seed's process streams and write their errors to ``accel`` (N, 2, S)
+    and ``rate`` (N, 3, S) (seeds innermost, as the batched linear truth reads them).
 
     Source m of seed r draws from the PCG64 state ``pcg[r, m]`` row by row - row k: its
     states in order, as ``standard_normal((N + 1, n_states))`` would - and runs its
     recursion ``s_0 = sqrt(p0) w_0``, ``s_k = a s_{k-1} + sqrt(q) w_k`` (a constant:
-    one row, ``s_k = s_0``). The errors: ``accel[r, k-1] = sum_m D_k s_k`` (k = 1..N)
-    and ``rate[r, k, axis] = sum_m s_k`` (k = 0..N-1, the rate over the next step), the
+    one row, ``s_k = s_0``). The errors: ``accel[k-1, :, r] = sum_m D_k s_k`` (k = 1..N)
+    and ``rate[k, axis, r] = sum_m s_k`` (k = 0..N-1, the rate over the next step), the
     sources added in order to a sum that starts at zero, each source's ``D_k s_k`` summed
     over its states first - the arithmetic of adding source by source into zeroed arrays,
     so the result is bit-identical to that. ``kinds[m]`` (``_RATE`` .. ``_GENERAL``) skips
@@ -384,7 +384,7 @@ def _draw_accumulate(pcg, offsets, a, sq, sp0, constant, kinds, dflat, axes, acc
     carry from block to block.
     """
     S, n_src = pcg.shape[0], pcg.shape[1]
-    n_steps = accel.shape[1]
+    n_steps = accel.shape[0]
     ns = offsets[n_src]
     d = dflat.reshape((n_steps, 2, ns))
     hi = np.empty((S, n_src), dtype=np.uint64)
@@ -405,7 +405,7 @@ def _draw_accumulate(pcg, offsets, a, sq, sp0, constant, kinds, dflat, axes, acc
                     g[axes[j], r] += x[j, r]
             hi[r, m], lo[r, m] = h, lw
         if n_steps > 0:
-            rate[r, 0, 0], rate[r, 0, 1], rate[r, 0, 2] = g[0, r], g[1, r], g[2, r]
+            rate[0, 0, r], rate[0, 1, r], rate[0, 2, r] = g[0, r], g[1, r], g[2, r]
     for k0 in range(1, n_steps + 1, _BLOCK):
         rows = min(_BLOCK, n_steps + 1 - k0)
         for r in range(S):
@@ -458,11 +458,12 @@ def _draw_accumulate(pcg, offsets, a, sq, sp0, constant, kinds, dflat, axes, acc
                             for r in range(S):
                                 g[ax, r] += x[j, r]
             for r in range(S):
-                accel[r, k - 1, 0] = s0[r]
-                accel[r, k - 1, 1] = s1[r]
+                accel[k - 1, 0, r] = s0[r]
+                accel[k - 1, 1, r] = s1[r]
             if k < n_steps:
-                for r in range(S):
-                    rate[r, k, 0], rate[r, k, 1], rate[r, k, 2] = g[0, r], g[1, r], g[2, r]
+                for c in range(3):
+                    for r in range(S):
+                        rate[k, c, r] = g[c, r]
 
 
 def _kind(d, axes):
@@ -479,15 +480,130 @@ def _kind(d, axes):
     return _GENERAL
 
 
+# numpy's SeedSequence (numpy/random/bit_generator.pyx: pool of 4 uint32, hashmix, mix,
+# generate_state) and PCG64's seeding from it (pcg64_set_seed, pcg_setseq_128_srandom_r)
+_SS_INIT_A, _SS_MULT_A = np.uint64(0x43B0D7E5), np.uint64(0x931E8875)
+_SS_INIT_B, _SS_MULT_B = np.uint64(0x8B51F9DD), np.uint64(0x58F38DED)
+_SS_MIX_L, _SS_MIX_R = np.uint64(0xCA01F9DD), np.uint64(0x4973F715)
+_SS_SHIFT = np.uint64(16)
+_SS_POOL = 4
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _hashmix(value, h):
+    """numpy's ``hashmix`` (uint32 arithmetic, carried in uint64 and masked: numba widens
+    small integers). Returns (value, new hash constant)."""
+    value = (value ^ h) & _M32
+    h = (h * _SS_MULT_A) & _M32
+    value = (value * h) & _M32
+    return value ^ (value >> _SS_SHIFT), h
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mix(x, y):
+    res = (_SS_MIX_L * x - _SS_MIX_R * y) & _M32
+    return res ^ (res >> _SS_SHIFT)
+
+
+@numba.njit(cache=True, nogil=True)
+def _seed_sequence_state(entropy, n_entropy, out):
+    """``out`` (uint64 holding uint32 values, even length) = ``SeedSequence`` of the
+    assembled entropy words ``entropy[:n_entropy]`` ``.generate_state(len(out),
+    np.uint32)``."""
+    pool = np.empty(_SS_POOL, dtype=np.uint64)
+    h = _SS_INIT_A
+    for i in range(_SS_POOL):
+        pool[i], h = _hashmix(entropy[i] if i < n_entropy else np.uint64(0), h)
+    for i_src in range(_SS_POOL):
+        for i_dst in range(_SS_POOL):
+            if i_src != i_dst:
+                v, h = _hashmix(pool[i_src], h)
+                pool[i_dst] = _mix(pool[i_dst], v)
+    for i_src in range(_SS_POOL, n_entropy):
+        for i_dst in range(_SS_POOL):
+            v, h = _hashmix(entropy[i_src], h)
+            pool[i_dst] = _mix(pool[i_dst], v)
+    h = _SS_INIT_B
+    for i in range(out.shape[0]):
+        v = (pool[i % _SS_POOL] ^ h) & _M32
+        h = (h * _SS_MULT_B) & _M32
+        v = (v * h) & _M32
+        out[i] = v ^ (v >> _SS_SHIFT)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pcg_states_kernel(run_words, index_words, n_index_words, keys, out):
+    """``out[r, m]`` = the PCG64 state (hi, lo, inc hi, inc lo) of
+    ``PCG64(SeedSequence(master, spawn_key=(index_r, STREAM, keys[m])))``, from the
+    master seed's uint32 words ``run_words`` and each index's (``index_words[r,
+    :n_index_words[r]]``)."""
+    n_run = run_words.shape[0]
+    ent = np.zeros(max(n_run, _SS_POOL) + index_words.shape[1] + 2, dtype=np.uint64)
+    words = np.empty(8, dtype=np.uint64)
+    for r in range(out.shape[0]):
+        for m in range(out.shape[1]):
+            n = 0
+            for i in range(n_run):
+                ent[n] = np.uint64(run_words[i])
+                n += 1
+            while n < _SS_POOL:                    # spawn key given: run entropy padded
+                ent[n] = np.uint64(0)
+                n += 1
+            for i in range(n_index_words[r]):
+                ent[n] = np.uint64(index_words[r, i])
+                n += 1
+            ent[n] = np.uint64(STREAM)
+            ent[n + 1] = np.uint64(keys[m])
+            _seed_sequence_state(ent, n + 2, words)
+            v = np.empty(4, dtype=np.uint64)      # generate_state(4, uint64): word pairs
+            for i in range(4):
+                v[i] = words[2 * i] | (words[2 * i + 1] << _U32)
+            # pcg_setseq_128_srandom_r(initstate = (v0, v1), initseq = (v2, v3))
+            inc_hi = (v[2] << _U1) | (v[3] >> np.uint64(63))
+            inc_lo = (v[3] << _U1) | _U1
+            r1, hi, lo = _next_uint64(np.uint64(0), np.uint64(0), inc_hi, inc_lo)
+            lo2 = lo + v[1]
+            hi = hi + v[0] + (_U1 if lo2 < lo else np.uint64(0))
+            r1, hi, lo = _next_uint64(hi, lo2, inc_hi, inc_lo)
+            out[r, m, 0], out[r, m, 1], out[r, m, 2], out[r, m, 3] = hi, lo, inc_hi, inc_lo
+
+
+def _uint32_words(n):
+    """numpy's ``_int_to_uint32_array``: a non-negative int as little-endian uint32
+    words (0: one zero word)."""
+    n = int(n)
+    if n < 0:
+        raise ValueError("seed entropy must be non-negative")
+    words = [0] if n == 0 else []
+    while n > 0:
+        words.append(n & 0xFFFFFFFF)
+        n >>= 32
+    return words
+
+
 def _pcg_states(master_seed, indices, sources):
     """Initial PCG64 states of the process streams, (S, n_sources, 4) uint64: state hi,
-    lo, increment hi, lo (as :func:`process_generator` seeds them)."""
+    lo, increment hi, lo - those :func:`process_generator` seeds (numpy's SeedSequence
+    and PCG64 seeding, compiled; tests/test_mismatch.py compares them)."""
+    idx = [_uint32_words(i) for i in indices]
+    width = max((len(w) for w in idx), default=1)
+    index_words = np.zeros((len(idx), width), dtype=np.uint32)
+    for r, w in enumerate(idx):
+        index_words[r, :len(w)] = w
+    out = np.empty((len(idx), len(sources), 4), dtype=np.uint64)
+    _pcg_states_kernel(np.array(_uint32_words(master_seed), dtype=np.uint32), index_words,
+                       np.array([len(w) for w in idx], dtype=np.intp),
+                       np.array([PROCESS_KEYS.index(s) for s in sources], dtype=np.intp), out)
+    return out
+
+
+def _pcg_states_numpy(master_seed, indices, sources):
+    """:func:`_pcg_states` by numpy's own objects (the reference)."""
     out = np.empty((len(indices), len(sources), 4), dtype=np.uint64)
     mask = (1 << 64) - 1
     for r, i in enumerate(indices):
         for m, src in enumerate(sources):
-            s = np.random.PCG64(np.random.SeedSequence(int(master_seed), spawn_key=(
-                int(i), STREAM, PROCESS_KEYS.index(src)))).state["state"]
+            s = process_generator(master_seed, i, src).bit_generator.state["state"]
             out[r, m] = (s["state"] >> 64, s["state"] & mask, s["inc"] >> 64, s["inc"] & mask)
     return out
 
@@ -520,20 +636,22 @@ def _plan(model):
 def draw_truth_errors(model, master_seed, indices):
     """The additive accelerometer error at t_1..t_N (S, N, 2), m/s^2, and the platform
     rate error over steps 1..N (S, N, 3), rad/s, of the seeds ``indices`` (the same as
-    :func:`truth_errors` of :func:`draw_states`, drawn and accumulated source by source
-    in one compiled loop without keeping the states or the normals; it releases the
-    GIL); ``(None, None)`` without processes, and None for a kind (accelerometer or
-    rate) no active process has."""
+    :func:`truth_errors` of :func:`draw_states` to the last bit, drawn and summed in one
+    compiled loop that releases the GIL and keeps neither the states nor the normals);
+    ``(None, None)`` without processes, and None for a kind (accelerometer or rate) no
+    active process has. The arrays are views of (N, k, S) ones, seeds innermost, which
+    :func:`mcstudy.sim.truth.simulate_linear` takes without a copy."""
     if model.n == 0:
         return None, None
     n = model.d.shape[0]
     offsets, a, sq, sp0, constant, kinds, dflat, axes = _plan(model)
     has_rate = bool(np.any(axes >= 0))
     has_accel = bool(np.any(kinds != _RATE))
-    accel = np.empty((len(indices), n, 2))
-    rate = np.empty((len(indices), n, 3))
+    accel = np.empty((n, 2, len(indices)))        # seeds innermost; returned as (S, N, k)
+    rate = np.empty((n, 3, len(indices)))
     _draw_accumulate(_pcg_states(master_seed, indices, model.sources), offsets, a, sq, sp0,
                      constant, kinds, dflat, axes, accel, rate)
+    accel, rate = accel.transpose(2, 0, 1), rate.transpose(2, 0, 1)
     return (accel if has_accel else None), (rate if has_rate else None)
 
 

@@ -205,8 +205,9 @@ def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravi
     """The linear truth for a batch of seeds, seeds in the innermost axis of the state
     (``x[j, s]``) so the inner loops run over seeds and vectorize. Every seed sees the
     same operations in the same order as alone, so its result does not depend on the
-    batch. ``accel_err`` (S, N, 2) and ``gyro_err`` (S, N, 3): optional additive errors
-    (shape (0, 0, k): none); a gyro rate error reaches beta through ``b_u``."""
+    batch. ``accel_err`` (N, 2, S) and ``gyro_err`` (N, 3, S), seeds innermost as well:
+    optional additive errors (shape (0, 0, 0): none); a gyro rate error reaches beta
+    through ``b_u``."""
     n_steps, p_dyn, n = phi_dyn.shape
     S = params.shape[0]
     x = np.empty((n, S))
@@ -254,7 +255,7 @@ def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravi
                 for i in range(3):
                     c = b_u[k, a, i]
                     for s in range(S):
-                        xb[a, s] += c * gyro_err[s, k, i]
+                        xb[a, s] += c * gyro_err[k, i, s]
         for a in range(p_dyn):
             for s in range(S):
                 x[a, s] = xb[a, s]
@@ -269,7 +270,7 @@ def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravi
                 z[s, k, c] = acc[s] + noise[s, k, c]
             if has_acc:
                 for s in range(S):
-                    z[s, k, c] += accel_err[s, k, c]
+                    z[s, k, c] += accel_err[k, c, s]
         if closed:
             for s in range(S):
                 for i in range(3):
@@ -291,6 +292,18 @@ def _record_mask(n_steps, record_steps):
     mask = np.zeros(n_steps + 1, dtype=np.bool_)
     mask[steps] = True
     return steps, mask
+
+
+def _seeds_last(a, S, n, k):
+    """An optional per-seed input (S, n, k) as a contiguous (n, k, S) array (no copy when
+    it is a view of one, as :func:`mcstudy.sim.processes.draw_truth_errors` returns),
+    or (0, 0, 0) for none."""
+    if a is None:
+        return np.zeros((0, 0, 0))
+    a = np.asarray(a, dtype=float)
+    if a.shape != (S, n, k):
+        raise ValueError(f"expected shape {(S, n, k)}, got {a.shape}")
+    return np.ascontiguousarray(a.transpose(1, 2, 0))
 
 
 def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gravity=9.81,
@@ -328,8 +341,8 @@ def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gra
     _linear_kernel(np.ascontiguousarray(disc.phi_dyn), np.ascontiguousarray(disc.h), params,
                    np.ascontiguousarray(noise, dtype=float), mask, z, beta,
                    np.ascontiguousarray(disc.b_u), gains, float(gravity), float(
-                       disc.times_s[1] - disc.times_s[0]), u, _optional(accel_err, S, n, 2),
-                   _optional(gyro_err, S, n, 3))
+                       disc.times_s[1] - disc.times_s[0]), u, _seeds_last(accel_err, S, n, 2),
+                   _seeds_last(gyro_err, S, n, 3))
     return TruthRecord(z=z, beta=beta, params=params, steps=steps, u=u if closed else None)
 
 
