@@ -366,6 +366,97 @@ def test_process_streams_are_their_own():
     assert np.std(big) == pytest.approx(3e-5, rel=0.15)
 
 
+def _reference_errors(model, master_seed, indices):
+    """The process errors by numpy's own generators and the per-source loop (each
+    source's stream drawn with ``standard_normal((N + 1, n_states))``, its recursion run
+    and its ``D_k s_k`` added into zeroed arrays, source after source)."""
+    from mcstudy.sim.processes import process_generator
+    n = model.d.shape[0]
+    accel = np.zeros((len(indices), n, 2))
+    rate = np.zeros((len(indices), n, 3))
+    for src in model.sources:
+        idx = model.indices((src,))
+        d = model.d[:, :, idx]
+        a, q, p0 = model.a[idx[0]], model.q[idx[0]], model.p0[idx[0]]
+        constant = q == 0.0
+        for r, i in enumerate(indices):
+            w = process_generator(master_seed, i, src).standard_normal(
+                (1 if constant else n + 1, len(idx)))
+            x = w[0] * np.sqrt(p0)
+            for k in range(n + 1):
+                if k > 0 and not constant:
+                    x = w[k] * np.sqrt(q) + a * x
+                if k >= 1:
+                    for c in range(2):
+                        acc = 0.0
+                        for j in range(len(idx)):
+                            acc += d[k - 1, c, j] * x[j]
+                        accel[r, k - 1, c] += acc
+                if k < n:
+                    for j, ax in enumerate(model.rate_axis[idx]):
+                        if ax >= 0:
+                            rate[r, k, ax] += x[j]
+    return accel, rate
+
+
+def test_compiled_process_streams_are_numpys_to_the_bit():
+    """draw_truth_errors draws numpy's PCG64 / ziggurat numbers and seeds them as
+    SeedSequence does (compiled): the errors equal the per-source numpy reference to the
+    last bit, for every source at once, for any chunk of seeds and master seeds of one
+    and of several 32-bit words."""
+    from mcstudy.config.mismatch import PROCESS_KEYS
+    from mcstudy.sim.processes import (
+        _pcg_states,
+        _pcg_states_numpy,
+        draw_truth_errors,
+        process_model,
+    )
+    levels = {"accel_bias_instability_mgal": 3.0, "accel_bias_random_walk_mgal_per_rth": 2.0,
+              "accel_bias_trend_mgal_per_h": 5.0, "accel_scale_nonlinearity_per_g": 1e-5,
+              "gyro_drift_instability_deg_per_h": 1e-2,
+              "gyro_rate_random_walk_deg_per_h_per_rth": 1e-2,
+              "gyro_angle_random_walk_deg_per_rth": 1e-3,
+              "base_tilt_random_walk_arcsec_per_rth": 2.0, "base_sway_arcsec": 3.0}
+    sc = scenario()
+    truth = sc.truth
+    for k, v in levels.items():
+        truth = truth.with_level(k, v)
+    m = process_model(truth, sc.site, sc.program, 1.0)
+    assert m.sources == PROCESS_KEYS[:len(m.sources)] and len(m.sources) == 9
+    for master in (7, 2**40 + 3):
+        a_ref, r_ref = _reference_errors(m, master, [0, 3, 2**33])
+        a, r = draw_truth_errors(m, master, [0, 3, 2**33])
+        assert np.array_equal(a, a_ref) and np.array_equal(r, r_ref)
+        a1, r1 = draw_truth_errors(m, master, [3])       # a chunk of one: the same seed
+        assert np.array_equal(a1[0], a[1]) and np.array_equal(r1[0], r[1])
+    idx = [0, 1, 999, 2**32 - 1, 2**32, 2**64 + 5]
+    for master in (0, 12345, 2**32, 2**70 + 1):
+        assert np.array_equal(_pcg_states(master, idx, PROCESS_KEYS),
+                              _pcg_states_numpy(master, idx, PROCESS_KEYS))
+
+
+def test_compiled_normals_cover_numpys_rare_branches():
+    """The compiled ziggurat takes numpy's slow branches (the wedges and the tail beyond
+    3.65) as numpy does: a million normals of one stream, bit for bit."""
+    import numba
+
+    from mcstudy.sim.processes import _pcg_states, _standard_normal, process_generator
+
+    @numba.njit
+    def draw(st, n):
+        out = np.empty(n)
+        hi, lo = st[0], st[1]
+        for i in range(n):
+            out[i], hi, lo = _standard_normal(hi, lo, st[2], st[3])
+        return out
+
+    key = "gyro_angle_random_walk_deg_per_rth"
+    ours = draw(_pcg_states(11, [4], [key])[0, 0], 1_000_000)
+    ref = process_generator(11, 4, key).standard_normal(1_000_000)
+    assert np.array_equal(ours, ref)
+    assert np.sum(np.abs(ref) > 3.6541528853610088) > 100     # the tail was drawn
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("factor", [1.1, 0.9])
 def test_check_fails_when_the_truth_noise_differs_by_ten_percent(tmp_path, factor):

@@ -209,32 +209,6 @@ def truth_errors(model, states):
     return accel, rate
 
 
-@numba.njit(cache=True, nogil=True)
-def _accumulate(w, a, sq, sp0, d, axes, accel, rate, constant):
-    """Run one source's recursion ``s_0 = sqrt(p0) w_0``, ``s_k = a s_{k-1} + sqrt(q) w_k``
-    (a constant: ``s_k = s_0``) and add its errors: ``accel[k-1] += D_k s_k`` (k = 1..N)
-    and ``rate[k, axis] += s_k`` (k = 0..N-1, the rate over the next step)."""
-    n_steps = d.shape[0]
-    n = w.shape[1]
-    x = np.empty(n)
-    for j in range(n):
-        x[j] = w[0, j] * sp0
-    for k in range(n_steps + 1):
-        if k > 0 and not constant:
-            for j in range(n):
-                x[j] = w[k, j] * sq + a * x[j]
-        if k >= 1:
-            for c in range(2):
-                acc = 0.0
-                for j in range(n):
-                    acc += d[k - 1, c, j] * x[j]
-                accel[k - 1, c] += acc
-        if k < n_steps:
-            for j in range(n):
-                if axes[j] >= 0:
-                    rate[k, axes[j]] += x[j]
-
-
 # --- the process streams, drawn inside the compiled loop --------------------------------
 #
 # numpy's PCG64 (128-bit LCG, XSL-RR output) and its ziggurat ``standard_normal``
