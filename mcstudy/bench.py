@@ -218,19 +218,27 @@ def _cold(fn):
     return run
 
 
-def _interleaved_best(fns, repeats):
+def _interleaved_best(fns, repeats, cpu=None):
     """Best wall time of each of ``fns`` (name -> callable) over ``repeats`` rounds, the
-    calls alternating within a round so slow spells of a shared machine hit all alike."""
+    calls alternating within a round so slow spells of a shared machine hit all alike.
+    With a dict ``cpu``, also the best CPU time of the process (all its threads) per
+    name: less sensitive to other work on the machine than the wall time."""
+    import os
     best = {k: float("inf") for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():
+            c0 = os.times()
             t0 = time.perf_counter()
             fn()
             best[k] = min(best[k], time.perf_counter() - t0)
+            c1 = os.times()
+            if cpu is not None:
+                used = c1.user + c1.system - c0.user - c0.system
+                cpu[k] = min(cpu.get(k, float("inf")), used)
     return best
 
 
-def bench_mismatch(scenario, repeats=5, seeds=1000, jobs=2, mc_repeats=3):
+def bench_mismatch(scenario, repeats=5, seeds=1000, jobs=2, mc_repeats=5):
     """Issue 15: the suboptimal-filter analysis against the plain covariance analysis
     (one ignored Gauss-Markov bias), and a linear-truth Monte Carlo with every source on
     against one without.
@@ -275,9 +283,10 @@ def bench_mismatch(scenario, repeats=5, seeds=1000, jobs=2, mc_repeats=3):
     cfg = replace(scenario.montecarlo, seeds=seeds, truth="linear", estimators=("linear",))
     run_montecarlo(every, replace(cfg, seeds=4, chunk_size=2))  # compile / load
     load0 = os.getloadavg()[0]
+    cpu = {}
     walls = _interleaved_best({"without": lambda: run_montecarlo(scenario, cfg, jobs=jobs),
                                "every source": lambda: run_montecarlo(every, cfg, jobs=jobs)},
-                              mc_repeats)
+                              mc_repeats, cpu)
     r = walls["every source"] / walls["without"]
     print(f"linear-truth Monte Carlo, {seeds} seeds, linear filter, {jobs} workers:")
     print(f"  without [truth]                     {walls['without']:8.1f} s")
@@ -285,10 +294,16 @@ def bench_mismatch(scenario, repeats=5, seeds=1000, jobs=2, mc_repeats=3):
     print(f"  ratio                               {r:8.2f} x   (target <= 1.5)")
     print(f"  (best of {mc_repeats}, alternating; load average {load0:.2f} before, "
           f"{os.getloadavg()[0]:.2f} after)")
+    r_cpu = cpu["every source"] / cpu["without"]
+    print(f"  CPU time without [truth]            {cpu['without']:8.1f} s")
+    print(f"  CPU time every source on            {cpu['every source']:8.1f} s")
+    print(f"  CPU time ratio                      {r_cpu:8.2f} x   (all threads; steadier "
+          f"under load)")
     return {"plain_s": t_plain, "suboptimal_s": t_sub, "analysis_ratio": t_sub / t_plain,
             "filter_pass_s": tp["filter"], "joint_pass_s": tp["joint"],
             "mc_without_s": walls["without"], "mc_every_s": walls["every source"],
-            "mc_ratio": r}
+            "mc_ratio": r, "mc_cpu_without_s": cpu["without"],
+            "mc_cpu_every_s": cpu["every source"], "mc_cpu_ratio": r_cpu}
 
 
 # --- issue 17: time to first result ----------------------------------------------------
