@@ -32,6 +32,7 @@ states over their ``ProcessModel.scale``.
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from mcstudy.estimation.covariance import (
@@ -67,6 +68,130 @@ class StateModel:
         return self.p0.shape[0]
 
 
+@numba.njit(cache=True, nogil=True)
+def _given_gain_pass(rows, diag, q, h, r, P, given, fcols, n_fcols, hcols, n_hcols, gained,
+                     gains, variances, keep, p_grid, worst):
+    """:func:`mcstudy.estimation.kalman._joseph_pass` with ``use_given`` (the gains
+    ``given``), over the model's structure: the products run over the columns of
+    ``rows`` (``fcols[a, :n_fcols[a]]``) and of ``h`` (``hcols[c, :n_hcols[c]]``) that are
+    nonzero at some step, the rows of states whose gain is zero at every step
+    (``gained[i]`` False: ignored and considered states) skip the ``K pht'`` terms, and
+    the loops run with contiguous inner loops (vectorized). Every skipped term is an
+    exact ``0 * x`` and each sum keeps its terms' order, so the covariances equal the
+    generic pass's to the last bit (up to the sign of an exact zero)."""
+    n_steps, p_dyn, n = rows.shape
+    m = h.shape[1]
+    top = np.empty((p_dyn, n))
+    pht = np.empty((n, m))
+    phtT = np.empty((m, n))
+    KT = np.empty((m, n))
+    mhT = np.empty((m, n))
+    a1 = np.empty(n)
+    a2 = np.empty(n)
+    M = np.empty((n, n))
+    mh = np.empty((n, m))
+    paa = np.empty((p_dyn, p_dyn))
+    g = 0
+    for i in range(n):
+        variances[0, i] = P[i, i]
+    for k in range(n_steps):
+        F = rows[k]
+        for a in range(p_dyn):               # the same sums, each over c in order
+            for j in range(n):
+                top[a, j] = 0.0
+            for t in range(n_fcols[a]):
+                c = fcols[a, t]
+                f = F[a, c]
+                for j in range(n):
+                    top[a, j] += f * P[c, j]
+        for a in range(p_dyn):
+            for b in range(p_dyn):
+                acc = 0.0
+                for t in range(n_fcols[b]):
+                    c = fcols[b, t]
+                    acc += top[a, c] * F[b, c]
+                paa[a, b] = acc
+        for i in range(p_dyn, n):
+            for j in range(p_dyn, n):
+                P[i, j] *= diag[i] * diag[j]
+            P[i, i] += q[i]
+        for a in range(p_dyn):
+            for j in range(p_dyn, n):
+                v = top[a, j] * diag[j]
+                P[a, j] = v
+                P[j, a] = v
+            for b in range(p_dyn):
+                P[a, b] = paa[a, b]
+        H = h[k]
+        K = given[k]
+        for i in range(n):
+            for c in range(m):
+                acc = 0.0
+                for t in range(n_hcols[c]):
+                    j = hcols[c, t]
+                    acc += P[i, j] * H[c, j]
+                pht[i, c] = acc
+        for c in range(m):
+            for j in range(n):
+                phtT[c, j] = pht[j, c]
+        for i in range(n):
+            for j in range(n):
+                M[i, j] = P[i, j]
+            if gained[i]:
+                for c in range(m):
+                    kc = K[i, c]
+                    for j in range(n):
+                        M[i, j] -= kc * phtT[c, j]
+        for i in range(n):
+            for c in range(m):
+                acc = 0.0
+                for t in range(n_hcols[c]):
+                    j = hcols[c, t]
+                    acc += M[i, j] * H[c, j]
+                mh[i, c] = acc
+        for c in range(m):
+            for j in range(n):
+                KT[c, j] = K[j, c]
+                mhT[c, j] = mh[j, c]
+        for i in range(n):                   # the generic pass's sums, vectorized over j
+            for j in range(i + 1):
+                a1[j] = M[i, j]
+                a2[j] = M[j, i]
+            for c in range(m):
+                kic, mic, rc = K[i, c], mh[i, c], r[c]
+                for j in range(i + 1):
+                    kk = kic * KT[c, j] * rc
+                    a1[j] += kk - mic * KT[c, j]
+                    a2[j] += kk - mhT[c, j] * kic
+            for j in range(i + 1):
+                v = 0.5 * (a1[j] + a2[j])
+                d = abs(a1[j] - a2[j])
+                if d > worst[0]:
+                    worst[0] = d
+                P[i, j] = v
+                P[j, i] = v
+        for i in range(n):
+            variances[k + 1, i] = P[i, i]
+            for c in range(m):
+                gains[k, i, c] = K[i, c]
+        if keep[k]:
+            p_grid[g] = P
+            g += 1
+
+
+def _nonzero_columns(a):
+    """Per row of ``a`` (N, rows, n): the columns nonzero at some step, padded, and
+    their counts."""
+    nz = np.any(a != 0.0, axis=0)
+    cols = np.zeros((nz.shape[0], max(1, int(nz.sum(axis=1).max(initial=0)))), dtype=np.intp)
+    counts = np.zeros(nz.shape[0], dtype=np.intp)
+    for a_, row in enumerate(nz):
+        idx = np.flatnonzero(row)
+        cols[a_, :len(idx)] = idx
+        counts[a_] = len(idx)
+    return cols, counts
+
+
 def run_pass(sm, r, given=None, grid_steps=None):
     """Covariance pass of a :class:`StateModel`: ``(P_final, variances, gains)``, and
     the covariances after the updates of ``grid_steps`` (1..N) when they are given."""
@@ -78,10 +203,18 @@ def run_pass(sm, r, given=None, grid_steps=None):
     steps = np.unique(np.asarray([] if grid_steps is None else grid_steps, dtype=int))
     keep[steps - 1] = True
     p_grid = np.empty((len(steps), sm.n, sm.n))
-    _joseph_pass(np.ascontiguousarray(sm.rows), sm.diag, sm.q, np.ascontiguousarray(sm.h),
-                 np.asarray(r, dtype=float), P,
-                 np.zeros((1, 1, 2)) if given is None else np.ascontiguousarray(given),
-                 given is not None, sm.mask, gains, variances, keep, p_grid, np.zeros(1))
+    rows, h = np.ascontiguousarray(sm.rows), np.ascontiguousarray(sm.h)
+    if given is None:
+        _joseph_pass(rows, sm.diag, sm.q, h, np.asarray(r, dtype=float), P, np.zeros((1, 1, 2)),
+                     False, sm.mask, gains, variances, keep, p_grid, np.zeros(1))
+    else:                                  # the filter's gains given: exploit the structure
+        given = np.ascontiguousarray(given, dtype=float)
+        fcols, n_fcols = _nonzero_columns(rows)
+        hcols, n_hcols = _nonzero_columns(h)
+        _given_gain_pass(rows, np.asarray(sm.diag, dtype=float), np.asarray(sm.q, dtype=float),
+                         h, np.asarray(r, dtype=float), P, given, fcols, n_fcols, hcols,
+                         n_hcols, np.any(given != 0.0, axis=(0, 2)), gains, variances, keep,
+                         p_grid, np.zeros(1))
     if not np.all(np.isfinite(P)):
         raise NumericalHealthError("suboptimal covariance pass became non-finite")
     if grid_steps is not None:
@@ -107,8 +240,11 @@ def filter_model(model, procs_est, procs_con):
     states (in that order)."""
     n_steps = model.phi_dyn.shape[0]
     parts = [_process_columns(model, p) for p in (procs_est, procs_con)]
-    rows = np.concatenate([model.phi_dyn] + [p[0] for p in parts], axis=2)
-    h = np.concatenate([model.h] + [p[1] for p in parts], axis=2)
+    if procs_est.n + procs_con.n == 0:      # the paper's filter: its arrays, not copies
+        rows, h = model.phi_dyn, model.h
+    else:
+        rows = np.concatenate([model.phi_dyn] + [p[0] for p in parts], axis=2)
+        h = np.concatenate([model.h] + [p[1] for p in parts], axis=2)
     diag = np.concatenate([np.ones(N)] + [p[2] for p in parts])
     q = np.concatenate([np.zeros(N)] + [p[3] for p in parts])
     p0 = np.diag(np.concatenate([np.ones(N)] + [p[4] for p in parts]))
