@@ -251,7 +251,11 @@ def bench_mismatch(scenario, repeats=5, seeds=1000, jobs=2, mc_repeats=5):
     import os
     from dataclasses import replace
 
-    from mcstudy.estimation.suboptimal import analyze_mismatch, filter_model, joint_model
+    from mcstudy.estimation.suboptimal import (
+        analyze_mismatch,
+        filter_model,
+        joint_model,
+    )
     from mcstudy.estimation.suboptimal import run_pass as sub_pass
     from mcstudy.sim.processes import process_model
     from mcstudy.studies.montecarlo import run_montecarlo
@@ -267,7 +271,7 @@ def bench_mismatch(scenario, repeats=5, seeds=1000, jobs=2, mc_repeats=5):
     none = procs.select(())
     fm = filter_model(model, none, none)
     jm = joint_model(model, fm, procs)
-    pf, _, gains = sub_pass(fm, model.r)
+    _, _, gains = sub_pass(fm, model.r)
     given = np.zeros((gains.shape[0], jm.n, 2))
     given[:, :fm.n] = gains
     tp = _interleaved_best({"filter": lambda: sub_pass(fm, model.r),

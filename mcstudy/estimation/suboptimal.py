@@ -165,9 +165,7 @@ def _given_gain_pass(rows, diag, q, h, r, P, given, fcols, n_fcols, hcols, n_hco
                     a2[j] += kk - mhT[c, j] * kic
             for j in range(i + 1):
                 v = 0.5 * (a1[j] + a2[j])
-                d = abs(a1[j] - a2[j])
-                if d > worst[0]:
-                    worst[0] = d
+                worst[0] = max(worst[0], abs(a1[j] - a2[j]))
                 P[i, j] = v
                 P[j, i] = v
         for i in range(n):

@@ -535,10 +535,10 @@ def _pcg_states_kernel(run_words, index_words, n_index_words, keys, out):
             # pcg_setseq_128_srandom_r(initstate = (v0, v1), initseq = (v2, v3))
             inc_hi = (v[2] << _U1) | (v[3] >> np.uint64(63))
             inc_lo = (v[3] << _U1) | _U1
-            r1, hi, lo = _next_uint64(np.uint64(0), np.uint64(0), inc_hi, inc_lo)
+            _, hi, lo = _next_uint64(np.uint64(0), np.uint64(0), inc_hi, inc_lo)
             lo2 = lo + v[1]
             hi = hi + v[0] + (_U1 if lo2 < lo else np.uint64(0))
-            r1, hi, lo = _next_uint64(hi, lo2, inc_hi, inc_lo)
+            _, hi, lo = _next_uint64(hi, lo2, inc_hi, inc_lo)
             out[r, m, 0], out[r, m, 1], out[r, m, 2], out[r, m, 3] = hi, lo, inc_hi, inc_lo
 
 
