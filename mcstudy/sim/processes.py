@@ -329,15 +329,6 @@ _RATE, _UNIT, _DIAG, _GENERAL = 0, 1, 2, 3
 
 
 @numba.njit(cache=True, nogil=True)
-def _fill(tmp, count, hi, lo, inc_hi, inc_lo):
-    """``tmp[:count]`` = the stream's next normals; returns its new state (hi, lo)."""
-    for i in range(count):
-        w, hi, lo = _standard_normal(hi, lo, inc_hi, inc_lo)
-        tmp[i] = w
-    return hi, lo
-
-
-@numba.njit(cache=True, nogil=True)
 def _draw_accumulate(pcg, offsets, a, sq, sp0, constant, kinds, dflat, axes, accel, rate):
     """Draw every seed's process streams and write their errors to ``accel`` (N, 2, S)
     and ``rate`` (N, 3, S) (seeds innermost, as the batched linear truth reads them).
@@ -352,7 +343,7 @@ def _draw_accumulate(pcg, offsets, a, sq, sp0, constant, kinds, dflat, axes, acc
     so the result is bit-identical to that. ``kinds[m]`` (``_RATE`` .. ``_GENERAL``) skips
     only terms that are exactly ``0 * s`` (adding them changes no sum) or ``1 * s``.
 
-    The steps run in blocks of :data:`_BLOCK`: per block, each stream of each seed fills
+    The steps run in blocks of :data:`_BLOCK`: per block, each stream of each seed draws
     its normals in one tight loop into a (block, ns, S) buffer, then the recursions and
     sums run over the block with the seeds innermost (vector loops); the streams' states
     carry from block to block.
@@ -365,7 +356,6 @@ def _draw_accumulate(pcg, offsets, a, sq, sp0, constant, kinds, dflat, axes, acc
     lo = np.empty((S, n_src), dtype=np.uint64)
     x = np.empty((ns, S))
     buf = np.empty((_BLOCK, ns, S))
-    tmp = np.empty(_BLOCK * ns)
     s0 = np.empty(S); s1 = np.empty(S); acc = np.empty(S); g = np.empty((3, S))
     for r in range(S):
         for i in range(3):
@@ -386,10 +376,12 @@ def _draw_accumulate(pcg, offsets, a, sq, sp0, constant, kinds, dflat, axes, acc
             for m in range(n_src):
                 if not constant[m]:
                     j0, n = offsets[m], offsets[m + 1] - offsets[m]
-                    hi[r, m], lo[r, m] = _fill(tmp, rows * n, hi[r, m], lo[r, m], pcg[r, m, 2], pcg[r, m, 3])
+                    h, lw, ih, il = hi[r, m], lo[r, m], pcg[r, m, 2], pcg[r, m, 3]
                     for i in range(rows):
-                        for j in range(n):
-                            buf[i, j0 + j, r] = tmp[i * n + j]
+                        for j in range(j0, j0 + n):
+                            w, h, lw = _standard_normal(h, lw, ih, il)
+                            buf[i, j, r] = w
+                    hi[r, m], lo[r, m] = h, lw
         for i in range(rows):
             k = k0 + i
             for r in range(S):
