@@ -136,9 +136,32 @@ def cmd_run(args):
         on = [k for k in m["truth"] if k in m["active"]] or ["noise level"]
         print(f"truth differs from the filter's model ({', '.join(on)}); expected "
               f"ANEES from the suboptimal-filter covariance analysis {m['expected_anees']:.4g}")
-    for line in verdict_lines(doc):
+    for line in effect_lines(doc):
         print(line)
     return 0
+
+
+def effect_lines(doc):
+    """``mcstudy run``'s report of each estimator, leading with the effect size (as
+    ``check`` does): the NEES inflation factor at the final time with its 95% interval and
+    the equivalence verdict, the group factors, then the band verdict with its stated
+    false-alarm rate and power (:func:`verdict_lines`) and the family-wise joint verdict."""
+    lines = []
+    for (name, e), band in zip(doc["estimators"].items(), verdict_lines(doc)):
+        eq, pw, j = e["equivalence"], e["power"], e["joint"]
+        lo, hi = e["inflation_ci"]
+        groups = ", ".join(f"{g} {v['inflation']:.3f}" for g, v in e["groups"].items())
+        lines += [
+            f"{name}: NEES inflation {e['inflation']:.3f} (95% interval {lo:.3f}-{hi:.3f}; "
+            f"sigmas right within 5%: {'shown' if e['equivalent'] else 'not shown'}, TOST at "
+            f"{eq['alpha']:g}) at the final time over {doc['seeds']} seeds; groups: {groups}",
+            f"  band (false alarm {e['false_alarm']:g}; power {pw['inflation_1.1']:.1%} "
+            f"against inflation 1.1, {pw['inflation_0.9']:.1%} against 0.9): "
+            + band.split(": ", 1)[1],
+            f"  joint verdict of the overall and group bands ({j['method'].capitalize()}, "
+            f"family-wise false alarm {j['false_alarm']:g}): "
+            f"{'consistent' if j['consistent'] else 'INCONSISTENT'}"]
+    return lines
 
 
 def verdict_lines(doc):

@@ -41,7 +41,8 @@ from mcstudy.studies.settings import ReportSettings
 #: File name in ``data/`` of each step's document.
 DATA_NAMES = {"covariance": "analyze", "montecarlo": "montecarlo",
               "observability": "observability", "flight": "flight", "sweep": "sweep",
-              "closedloop": "closedloop", "robustness": "robustness"}
+              "closedloop": "closedloop", "robustness": "robustness",
+              "detection": "detection"}
 
 
 @dataclass(frozen=True)
@@ -154,6 +155,11 @@ def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | N
         from mcstudy.report.robustness import robustness_section
         body.append(robustness_section(page, scenario, steps))
         nav = SECTIONS + (("robustness", "Robustness"),)
+    if "detection" in steps:                         # issue 16, next to the robustness
+        from mcstudy.report.detection import detection_section
+        body.append(detection_section(page, scenario, steps,
+                                      "9" if "robustness" in steps else "8"))
+        nav = nav + (("detection", "Detection"),)
     html_text = html_document(scenario, body, nav)
     extra = {"settings": asdict(settings), "sweep_note": sweep_note,
              "provenance": dict(zip(prov["item"], prov["value"])), "steps": timing,

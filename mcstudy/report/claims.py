@@ -314,7 +314,13 @@ def headline_findings(scenario, steps, claims):
     out = []
     for n, e in mc["estimators"].items():
         lo, hi = e["anees_band"]
-        out.append(f"Consistency: the {n} estimator is "
+        lead = ""
+        if "inflation" in e:                              # issue 14: the effect size first
+            c_lo, c_hi = e["inflation_ci"]
+            lead = (f"NEES inflation {e['inflation']:.3g} (95% interval {c_lo:.3g}-{c_hi:.3g}; "
+                    f"sigmas right within 5%: {'shown' if e['equivalent'] else 'not shown'}); "
+                    "band verdict: ")
+        out.append(f"Consistency: the {n} estimator: {lead}"
                    f"{'consistent' if e['consistent'] else 'INCONSISTENT'} over {mc['seeds']} "
                    f"seeds (ANEES {e['anees']:.4g} against the 95% band [{lo:.2f}, {hi:.2f}])"
                    + (f"; {divergence_text(e)}." if e["diverged"] else "."))

@@ -105,6 +105,11 @@ def fig_robustness(steps):
     return out
 
 
+def fig_detection(steps):
+    from mcstudy.plotting.detection import detection_figure
+    return {"detection": detection_figure(steps["detection"].frames["detection"])}
+
+
 def figure_specs(steps):
     """The report's figure specs ``(name, function)``; each function maps the steps to
     ``{figure name: matplotlib Figure or PNG bytes}``."""
@@ -117,6 +122,8 @@ def figure_specs(steps):
         specs.append(("sweep", fig_sweep))
     if "robustness" in steps:
         specs.append(("robustness", fig_robustness))
+    if "detection" in steps:
+        specs.append(("detection", fig_detection))
     return specs
 
 

@@ -18,6 +18,7 @@ from mcstudy.report.claims import divergence_text, headline_findings
 from mcstudy.report.tables import (
     closed_loop_frame,
     consistency_tables,
+    effect_frame,
     earth_rate_off_frame,
     facts_frame,
     flight_tables,
@@ -185,26 +186,61 @@ def observability_section(page, steps):
     return section("observability", "3. Observability", parts)
 
 
+def effect_sentence(name, e, seeds):
+    """One estimator's consistency in words, leading with the effect size: the NEES
+    inflation factor with its 95% interval, overall and per group, and the equivalence
+    verdict against its margin; then the band verdict with its false-alarm rate and
+    power, and the family-wise joint verdict."""
+    eq = e["equivalence"]
+    lo_m, hi_m = eq["margin"]
+    lo, hi = e["inflation_ci"]
+    groups = "; ".join(f"{g} {v['inflation']:.3g} ({v['inflation_ci'][0]:.3g}-"
+                       f"{v['inflation_ci'][1]:.3g})" for g, v in e["groups"].items())
+    pw = e["power"]
+    j = e["joint"]
+    bad = [g for g, v in e["groups"].items() if not v["consistent"]]
+    return (f"{name}: NEES inflation {e['inflation']:.3g} (95% interval {lo:.3g}-{hi:.3g}); "
+            f"sigmas right within 5% (inflation inside [{lo_m:g}, {hi_m:g}], TOST at "
+            f"{eq['alpha']:g}): {'shown' if e['equivalent'] else 'not shown'}. Per group: "
+            f"{groups}. Band verdict: ANEES {e['anees']:.4g} against the 95% band "
+            f"[{e['anees_band'][0]:.2f}, {e['anees_band'][1]:.2f}] over {seeds} seeds: "
+            f"{'consistent' if e['consistent'] else 'INCONSISTENT'} (false-alarm rate "
+            f"{e['false_alarm']:g}; power {100 * pw['inflation_1.1']:.0f}% against a NEES "
+            f"inflation of 1.1 and {100 * pw['inflation_0.9']:.0f}% against 0.9); groups "
+            f"outside their band: {', '.join(bad) or 'none'}; joint verdict of the overall and "
+            f"group ANEES ({j['method'].capitalize()}, family-wise false-alarm rate "
+            f"{j['false_alarm']:g}): {'consistent' if j['consistent'] else 'INCONSISTENT'}")
+
+
 def consistency_section(page, steps):
     mc = steps["montecarlo"].doc
     anees, groups, params = consistency_tables(steps)
     sentences = []
     for n, e in mc["estimators"].items():
-        bad = [g for g, v in e["groups"].items() if not v["consistent"]]
         dev = np.max(np.abs(params[f"{n}_mean_sd_over_covariance_sd"] - 1.0))
-        sentences.append(f"{n}: ANEES {e['anees']:.4g} against [{e['anees_band'][0]:.2f}, "
-                         f"{e['anees_band'][1]:.2f}]: "
-                         f"{'consistent' if e['consistent'] else 'INCONSISTENT'}; groups "
-                         f"outside their band: {', '.join(bad) or 'none'}; its mean sigma "
-                         f"differs from the covariance analysis' posterior sigma by at most "
-                         f"{100 * dev:.1f}%" + (f"; {divergence_text(e)}." if e["diverged"]
-                                                else "."))
+        sentences.append(effect_sentence(n, e, mc["seeds"])
+                         + f"; its mean sigma differs from the covariance analysis' posterior "
+                           f"sigma by at most {100 * dev:.1f}%"
+                         + (f"; {divergence_text(e)}." if e["diverged"] else "."))
     parts = [_p(f"{mc['seeds']} seeds, master seed {mc['master_seed']}, {mc['truth']} truth. "
-                "Does each estimator's own covariance tell the truth about its error?"),
+                "Does each estimator's own covariance tell the truth about its error? The "
+                "effect size first: the NEES inflation factor (ANEES / dof; 1 when the "
+                "sigmas are right, 1.1 when the true error variance is 10% above the "
+                "claimed one) with its exact 95% chi-square interval, and whether the "
+                "interval shows the sigmas right within 5%; then the 95% band test, with "
+                "its false-alarm rate and its power at the seeds run."),
              _ul(sentences),
-             page.table("anees", anees, "ANEES verdicts at the end (95% chi-square band)"),
+             page.table("consistency_effect", effect_frame(steps),
+                        "Effect size per estimator, overall and per group: NEES inflation "
+                        "with its 95% interval, equivalence within the margin, and the band "
+                        "verdict with its false-alarm rate and power against an inflation of "
+                        "0.9 and 1.1", digits=5),
+             page.table("anees", anees, "ANEES verdicts at the end (95% chi-square band), "
+                                        "with the effect size, the rates and the joint "
+                                        "verdict"),
              page.table("group_nees", groups, "Per-group ANEES at the end (marginal "
-                                              "covariance of each group)", digits=4)]
+                                              "covariance of each group), with each "
+                                              "group's effect size", digits=4)]
     for n in mc["estimators"]:
         parts.append(page.figure(f"consistency_{n}", f"{n}: empirical RMS error with its 95% "
                                                      "interval against the filter sigma over "

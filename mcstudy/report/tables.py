@@ -89,8 +89,58 @@ def consistency_tables(steps):
             row[f"{n}_rms_over_sd_ci_low"] = p["rms_over_sd_ci"][0]
             row[f"{n}_rms_over_sd_ci_high"] = p["rms_over_sd_ci"][1]
             row[f"{n}_mean_sd_over_covariance_sd"] = p["mean_sd"] / post[p["label"]]
+    for row, e in zip(anees, mc["estimators"].values()):     # issue 14: appended columns
+        row.update(effect_columns(e))
+        j = e.get("joint") or {}
+        row.update({"joint_consistent": j.get("consistent"), "joint_method": j.get("method"),
+                    "joint_false_alarm": j.get("false_alarm")})
+    for n, e in mc["estimators"].items():
+        for g, v in e["groups"].items():
+            groups[g].update({f"{n}_{k}": x for k, x in effect_columns(v).items()})
     return (pd.DataFrame(anees), pd.DataFrame(list(groups.values())),
             pd.DataFrame(list(params.values())))
+
+
+def effect_columns(v):
+    """The effect size and the stated rates of one ANEES verdict (an estimator's or a
+    group's document of :func:`mcstudy.studies.montecarlo.summary_dict`), as table
+    columns: the NEES inflation factor (ANEES / dof) with its 95% interval, the
+    equivalence verdict against its margin (TOST), and the 95% band's false-alarm rate
+    and power against a NEES inflation of 0.9 and 1.1 (missing fields: None)."""
+    ci = v.get("inflation_ci") or [None, None]
+    eq = v.get("equivalence") or {}
+    margin = eq.get("margin") or [None, None]
+    power = v.get("power") or {}
+    return {"inflation": v.get("inflation"), "inflation_ci_low": ci[0],
+            "inflation_ci_high": ci[1], "equivalent": v.get("equivalent"),
+            "equivalence_margin_low": margin[0], "equivalence_margin_high": margin[1],
+            "equivalence_false_alarm": eq.get("false_alarm"),
+            "band_false_alarm": v.get("false_alarm"),
+            "band_power_inflation_0.9": power.get("inflation_0.9"),
+            "band_power_inflation_1.1": power.get("inflation_1.1")}
+
+
+def effect_frame(steps):
+    """The consistency section's leading table: per estimator, overall and per group,
+    the NEES inflation factor with its 95% interval and the equivalence verdict, then the
+    band verdict with its false-alarm rate and power."""
+    mc = steps["montecarlo"].doc
+    rows = []
+    for n, e in mc["estimators"].items():
+        for scope, v in [("overall", e)] + list(e["groups"].items()):
+            c = effect_columns(v)
+            rows.append({"estimator": n, "scope": scope, "dof": v.get("dof"),
+                         "inflation": c["inflation"], "inflation_ci_low": c["inflation_ci_low"],
+                         "inflation_ci_high": c["inflation_ci_high"],
+                         "equivalent": c["equivalent"],
+                         "margin_low": c["equivalence_margin_low"],
+                         "margin_high": c["equivalence_margin_high"],
+                         "anees": v["anees"], "band_low": v["anees_band"][0],
+                         "band_high": v["anees_band"][1], "in_band": v["consistent"],
+                         "band_false_alarm": c["band_false_alarm"],
+                         "band_power_inflation_0.9": c["band_power_inflation_0.9"],
+                         "band_power_inflation_1.1": c["band_power_inflation_1.1"]})
+    return pd.DataFrame(rows)
 
 
 def flight_tables(steps):

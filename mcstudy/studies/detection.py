@@ -79,6 +79,25 @@ class DetectionResult:
                        f"{100 * ci[0]:.0f}-{100 * ci[1]:.0f}%)")
         return out
 
+    def payoff_sentences(self):
+        """One sentence per source, computed from its row at the payoff limit: "a
+        <source> large enough to cost half the flight payoff is detected in N% of records
+        (95% interval a-b%)". Half the payoff: at the payoff limit the calibrated flight's
+        RMS error is ``payoff_factor`` (2) times its mismatch-free value, so calibration's
+        improvement factor (uncalibrated over calibrated RMS) is halved."""
+        out = []
+        half = "half" if self.payoff_factor == 2.0 else f"1 - 1/{self.payoff_factor:g} of"
+        grows = "doubles" if self.payoff_factor == 2.0 else \
+            f"grows {self.payoff_factor:g}-fold"
+        for src, (rate, ci) in self.at_payoff_limit().items():
+            lim = self.limits[src]["payoff"]
+            article = "an" if src[0] in "aeiou" else "a"
+            out.append(f"{article} {src} large enough to cost {half} the flight payoff "
+                       f"({lim:.3g} {SOURCES[src][2]}, at which the calibrated flight's RMS "
+                       f"position error {grows}) is detected in {100 * rate:.0f}% of records "
+                       f"(95% interval {100 * ci[0]:.0f}-{100 * ci[1]:.0f}%)")
+        return out
+
     def plot(self):
         """Detection rate against level over the payoff limit, one curve per source."""
         from matplotlib.figure import Figure
@@ -149,7 +168,8 @@ def default_levels(limits, n=N_LEVELS):
 
 
 def detection_power(scenario, sources=None, levels=None, records=40, rate_hz=None,
-                    estimator="iterated", alpha=FALSE_ALARM, payoff_factor=2.0, jobs=1):
+                    estimator="iterated", alpha=FALSE_ALARM, payoff_factor=2.0, jobs=1,
+                    limits=None):
     """Rejection rate of the residual verdict per source and level.
 
     Parameters
@@ -167,7 +187,11 @@ def detection_power(scenario, sources=None, levels=None, records=40, rate_hz=Non
     alpha : float
         Family-wise false-alarm rate of the verdict.
     jobs : int
-        Worker processes (joblib); results do not depend on it.
+        Worker threads (joblib); results do not depend on it.
+    limits : dict, optional
+        Source -> ``{"consistency": level or None, "payoff": level or None}`` (as
+        :func:`source_limits` returns, e.g. from the robustness section's tolerance run):
+        used instead of computing them.
 
     Returns
     -------
@@ -176,7 +200,10 @@ def detection_power(scenario, sources=None, levels=None, records=40, rate_hz=Non
     from joblib import Parallel, delayed
     sources = tuple(SOURCES) if sources is None else tuple(sources)
     need = [k for k in sources if not (levels and k in levels)]
+    given, limits = dict(limits or {}), {}
+    need = [k for k in need if k not in given]
     limits = source_limits(scenario, need, payoff_factor) if need else {}
+    limits.update({k: given[k] for k in sources if k in given})
     limits.update({k: {"consistency": None, "payoff": None} for k in sources
                    if k not in limits})
     plan = [(None, 0.0)]
@@ -185,8 +212,8 @@ def detection_power(scenario, sources=None, levels=None, records=40, rate_hz=Non
         for v in (default_levels(limits[key]) if lv is None else lv):
             plan.append((key, float(v)))
     run = delayed(_task)
-    out = (Parallel(n_jobs=jobs)(run(scenario, k, v, records, rate_hz, estimator, alpha)
-                                 for k, v in plan) if jobs > 1 else
+    out = (Parallel(n_jobs=jobs, prefer="threads")(         # the kernels release the GIL
+        run(scenario, k, v, records, rate_hz, estimator, alpha) for k, v in plan) if jobs > 1 else
            [_task(scenario, k, v, records, rate_hz, estimator, alpha) for k, v in plan])
     rows = []
     for (key, level), (rej, per) in zip(plan, out):

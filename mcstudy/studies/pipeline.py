@@ -27,7 +27,7 @@ from mcstudy.studies.tables import (
 
 CLOSED_LOOP_SEEDS = 100  #: seeds per scheme and prior case of the closed-loop comparison
 STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closedloop",
-         "robustness")
+         "robustness", "detection")
 
 
 @dataclass
@@ -176,6 +176,32 @@ def step_robustness(scenario, settings, ctx, steps):
     return StepData(doc, frames)
 
 
+def step_detection(scenario, settings, ctx, steps):
+    """Detection power of the residual verdict (``[report] detection_records``): each
+    source at its payoff limit (the robustness section's, when it ran) and the
+    mismatch-free control, ``detection_records`` simulated records each, at the filter
+    rate, estimated with the iterated estimator."""
+    from mcstudy.studies.detection import detection_power, source_limits
+    from mcstudy.studies.settings import detection_records
+    rb = steps.get("robustness")
+    if rb is not None:
+        est = rb.doc.get("consistent_estimator")
+        limits = {s["key"]: {"consistency": ((s["consistency_limit"] or {}).get(est) or {})
+                             .get("level") if est else None, "payoff": s["payoff_limit"]}
+                  for s in rb.doc["sources"]}
+    else:
+        limits = source_limits(scenario, None)
+    levels = {k: [v["payoff"]] if v["payoff"] is not None else [] for k, v in limits.items()}
+    res = detection_power(scenario, sources=list(limits), levels=levels,
+                          records=detection_records(scenario),
+                          estimator="iterated", jobs=ctx.jobs,
+                          limits=limits)
+    doc = res.to_dict()
+    doc["sentences"] = res.payoff_sentences()
+    doc["limits_from"] = "robustness" if rb is not None else "tolerance"
+    return StepData(doc, {"detection": res.to_frame().drop(columns=["rejected_by_test"])})
+
+
 def run_step(name, func, cache, *args):
     """Load a step from the cache or compute and store it; times either way."""
     t0 = time.perf_counter()
@@ -215,6 +241,10 @@ def run_steps(scenario, settings, cache, ctx, grid, sweep_cached=False):
     if robustness_seeds(scenario) is not None:
         steps["robustness"] = run_step("robustness", step_robustness, cache, scenario,
                                        settings, ctx, steps)
+    from mcstudy.studies.settings import detection_records
+    if detection_records(scenario) is not None:
+        steps["detection"] = run_step("detection", step_detection, cache, scenario,
+                                      settings, ctx, steps)
     return steps
 
 
@@ -252,6 +282,7 @@ class Study:
     jobs: int = 1
     cache_key: str = ""
     robustness: StepData = None
+    detection: StepData = None
 
     @property
     def steps(self):

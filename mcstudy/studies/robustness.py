@@ -62,8 +62,52 @@ def _role_result(clean, key, role, level, model=None):
                             model=model)
 
 
+def _source_tables(clean, s, model, flight, rms0, payoff_factor):
+    """One source's considered / estimated payoff limits (``s`` from :func:`tolerance`
+    run without them), its rows of the ``roles`` and ``optimism`` tables at its payoff
+    limit, and its payoff curves; a level's analysis is computed once (the curves pass
+    through the payoff limit)."""
+    from dataclasses import replace
+
+    from mcstudy.studies.tolerance import START, _role_limits
+    if s.key != "accel_noise_mgal_per_rthz":
+        s = replace(s, **{name: _role_limits(clean, s.key, role, flight, rms0, payoff_factor,
+                                             START[s.key], model)
+                          for name, role in (("considered", "consider"),
+                                             ("estimated", "estimate"))})
+    opt, curves, roles = [], [], []
+    if s.key == "accel_noise_mgal_per_rthz" or s.payoff_limit is None:
+        return s, opt, curves, roles
+    level, memo = s.payoff_limit, {}
+
+    def result(role, v):
+        if (role, v) not in memo:
+            memo[role, v] = _role_result(clean, s.key, role, v, model)
+        return memo[role, v]
+    for role in ("ignore", "consider", "estimate"):
+        for v in np.linspace(0.0, 2.0 * level, CURVE_POINTS):
+            r = result(role, float(v))
+            curves.append({"source": s.key, "unit": s.unit, "filter": role,
+                           "level": float(v),
+                           "flight_rms_km": flight.rms_m(r.p_true) / 1000.0})
+    for role in ("ignore", "consider", "estimate"):
+        r = result(role, level)
+        roles.append({"source": s.key, "level": level, "unit": s.unit, "filter": role,
+                      "expected_anees": r.expected_anees,
+                      "max_optimism": float(np.max(r.optimism)),
+                      "flight_rms_km": flight.rms_m(r.p_true) / 1000.0})
+        if role == "ignore":
+            opt += [{"source": s.key, "level": level, "label": lab, "optimism": float(o)}
+                    for lab, o in zip(LAYOUT.labels, r.optimism)]
+    return s, opt, curves, roles
+
+
 def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None):
     """The section's document and tables.
+
+    The sources' covariance analyses (the considered / estimated limits, the payoff
+    curves) run on ``jobs`` threads (the compiled filter pass releases the GIL); the
+    results do not depend on ``jobs``.
 
     Returns
     -------
@@ -72,6 +116,7 @@ def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None):
     frames : dict of pandas.DataFrame
         ``tolerance``, ``optimism``, ``payoff_curves``, ``roles``.
     """
+    from concurrent.futures import ThreadPoolExecutor
     from dataclasses import replace
 
     from mcstudy.estimation.covariance import analyze, normalized_model
@@ -80,9 +125,18 @@ def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None):
     cov = analyze(scenario.site, scenario.sensors, scenario.prior, scenario.program)
     model = normalized_model(scenario.site, scenario.sensors, scenario.prior, scenario.program)
     flight = _Flight(clean, cov)
-    tol = tolerance(scenario, sources, confirm_seeds=confirm_seeds, jobs=jobs, flight=flight)
+    tol = tolerance(scenario, sources, confirm_seeds=confirm_seeds, jobs=jobs, flight=flight,
+                    roles=())
+    rms0 = flight.rms_m(cov.p_final)                 # as tolerance() computes it
+    with ThreadPoolExecutor(max(1, int(jobs))) as pool:
+        done = list(pool.map(lambda s: _source_tables(clean, s, model, flight, rms0,
+                                                      tol.payoff_factor), tol.sources))
+    tol = replace(tol, sources=tuple(d[0] for d in done))
     doc = tol.to_dict()
-    rows, opt, curves, roles = [], [], [], []
+    rows = []
+    opt = [r for d in done for r in d[1]]
+    curves = [r for d in done for r in d[2]]
+    roles = [r for d in done for r in d[3]]
     est = tol.estimator
     for s in tol.sources:
         lim = (s.consistency_limit.get(est) or {}).get("level") if est else None
@@ -96,24 +150,6 @@ def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None):
                      "mc_seeds": m and m["seeds"], "mc_anees": m and m["anees"],
                      "mc_predicted_anees": m and m["predicted_anees"],
                      "mc_agrees": m and m["agrees"]})
-        if s.key == "accel_noise_mgal_per_rthz" or s.payoff_limit is None:
-            continue
-        level = s.payoff_limit
-        for role in ("ignore", "consider", "estimate"):
-            r = _role_result(clean, s.key, role, level, model)
-            roles.append({"source": s.key, "level": level, "unit": s.unit, "filter": role,
-                          "expected_anees": r.expected_anees,
-                          "max_optimism": float(np.max(r.optimism)),
-                          "flight_rms_km": flight.rms_m(r.p_true) / 1000.0})
-            if role == "ignore":
-                opt += [{"source": s.key, "level": level, "label": lab, "optimism": float(o)}
-                        for lab, o in zip(LAYOUT.labels, r.optimism)]
-        for role in ("ignore", "consider", "estimate"):
-            for v in np.linspace(0.0, 2.0 * level, CURVE_POINTS):
-                r = _role_result(clean, s.key, role, float(v), model)
-                curves.append({"source": s.key, "unit": s.unit, "filter": role,
-                               "level": float(v),
-                               "flight_rms_km": flight.rms_m(r.p_true) / 1000.0})
     table = pd.DataFrame(rows)
     doc["least_tolerated"], doc["sentences"] = _least_tolerated(scenario, table, doc)
     return doc, {"tolerance": table, "optimism": pd.DataFrame(opt),

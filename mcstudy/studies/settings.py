@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 from mcstudy.config.scenario import ScenarioError
 
-REPORT_KEYS = ("sweep_tilt_deg", "sweep_segments", "flight_validate_draws", "robustness_seeds")
+REPORT_KEYS = ("sweep_tilt_deg", "sweep_segments", "flight_validate_draws", "robustness_seeds",
+               "detection_records")
 DEFAULT_TILTS_DEG = (5.0, 10.0, 20.0, 30.0, 45.0, 60.0)
 DEFAULT_MAX_SEGMENTS = 3
 DEFAULT_VALIDATE_DRAWS = 3
@@ -107,6 +108,7 @@ def report_settings(scenario):
                             f"expected a whole number >= 0, got {draws!r}")
     user = "sweep_tilt_deg" in table or "sweep_segments" in table
     robustness_seeds(scenario)
+    detection_records(scenario)
     return ReportSettings(tuple(float(t) for t in tilts), tuple(int(c) for c in counts),
                           int(draws), user, tuple(notes))
 
@@ -127,6 +129,23 @@ def robustness_seeds(scenario):
         raise _report_error(scenario, "robustness_seeds",
                             f"expected a whole number >= 0, got {robust!r}")
     return robust
+
+
+def detection_records(scenario):
+    """``[report] detection_records``: simulated records per source (and for the
+    mismatch-free control) of the report's detection-power section, each source at its
+    payoff limit (issue 16), or None (the key absent): no detection section.
+
+    Raises
+    ------
+    ScenarioError
+        When it is not a whole number >= 1.
+    """
+    n = scenario.sections.get("report", {}).get("detection_records")
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+        raise _report_error(scenario, "detection_records",
+                            f"expected a whole number >= 1, got {n!r}")
+    return n
 
 
 def plan_sweep(scenario, settings):
