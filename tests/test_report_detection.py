@@ -165,16 +165,52 @@ def load_scenario_text(text, name="small.toml"):
     return parse_scenario(tomllib.loads(text), name)
 
 
-@pytest.mark.parametrize("value", ["0", "-2", "2.5", "true", '"3"'])
-def test_bad_detection_records_is_one_line_exit_2_nothing_written(tmp_path, value):
+@pytest.mark.parametrize("line,what", [
+    ("detection_records = 0", "whole number >= 1"),
+    ("detection_records = -2", "whole number >= 1"),
+    ("detection_records = 2.5", "whole number >= 1"),
+    ("detection_records = true", "whole number >= 1"),
+    ('detection_records = "3"', "whole number >= 1"),
+    ('robustness_detail = "some"', "expected one of 'full', 'limits'"),
+    ("robustness_detail = 1", "expected one of 'full', 'limits'"),
+])
+def test_bad_report_values_are_one_line_exit_2_nothing_written(tmp_path, line, what):
     path = tmp_path / "bad.toml"
-    path.write_text(SMALL.replace("detection_records = 3", f"detection_records = {value}"))
+    path.write_text(SMALL.replace("detection_records = 3", line))
     proc = mcstudy("report", path, "--out", tmp_path / "out")
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
-    assert str(path) in proc.stderr and "[report] detection_records:" in proc.stderr
-    assert "whole number >= 1" in proc.stderr
+    key = line.split(" =")[0]
+    assert str(path) in proc.stderr and f"[report] {key}:" in proc.stderr
+    assert what in proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
+
+
+def test_robustness_limits_only():
+    """``robustness_detail = "limits"``: the ignoring filter's limits exactly as
+    ``tolerance`` gives them, no considered / estimated limits, curves or optimism, and
+    the section says what it left out and what its confirmation can tell."""
+    from mcstudy.report.html import HtmlPage
+    from mcstudy.report.robustness import robustness_section
+    from mcstudy.studies.pipeline import StepData
+    from mcstudy.studies.robustness import robustness_study
+    from mcstudy.studies.tolerance import tolerance
+    sc = load_scenario_text(SMALL)
+    src = ["accel_bias_instability_mgal", "gyro_drift_instability_deg_per_h"]
+    doc, frames = robustness_study(sc, confirm_seeds=2, sources=src, detail="limits")
+    assert doc["detail"] == "limits"
+    assert all(len(frames[k]) == 0 for k in ("optimism", "payoff_curves", "roles"))
+    ref = tolerance(sc, src, confirm_seeds=0, roles=())
+    t = frames["tolerance"]
+    assert list(t["payoff_limit"]) == [s.payoff_limit for s in ref.sources]
+    assert list(t["consistency_limit"]) == [s.consistency_limit["iterated"]["level"]
+                                            for s in ref.sources]
+    assert t["considered_payoff_limit"].isna().all() and list(t["mc_seeds"]) == [2, 2]
+    page = HtmlPage({})
+    html = robustness_section(page, sc, {"robustness": StepData(doc, frames)})
+    assert "robustness_detail = &quot;limits&quot;" in html and "tolerates" in html
+    assert "confirmed by a Monte Carlo run of 2 seeds" in html
+    assert set(page.tables) == {"robustness_tolerance"}
 
 
 def test_ljung_box_is_statsmodels_bit_for_bit():

@@ -130,7 +130,7 @@ def test_paper_values_in_si():
                                [[w, 0, 0], [0, 0, w], [0, w, 0]], rtol=1e-15)
     assert [seg.duration_s for seg in segs] == pytest.approx([2700.0, 5400.0, 2700.0])
     assert s.program.duration_s == pytest.approx(10800.0)
-    assert s.sections == {}
+    assert set(s.sections) <= {"report"}           # the report's extra sections only
 
 
 # --------------------------------------------------------------------------------------

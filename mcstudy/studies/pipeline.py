@@ -171,8 +171,9 @@ def step_closed_loop(scenario, settings, ctx, steps):
 def step_robustness(scenario, settings, ctx, steps):
     """Tolerance to unmodeled instrument errors (``[report] robustness_seeds``)."""
     from mcstudy.studies.robustness import robustness_study
-    from mcstudy.studies.settings import robustness_seeds
-    doc, frames = robustness_study(scenario, robustness_seeds(scenario), ctx.jobs)
+    from mcstudy.studies.settings import robustness_detail, robustness_seeds
+    doc, frames = robustness_study(scenario, robustness_seeds(scenario), ctx.jobs,
+                                   detail=robustness_detail(scenario))
     return StepData(doc, frames)
 
 

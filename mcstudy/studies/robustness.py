@@ -102,8 +102,13 @@ def _source_tables(clean, s, model, flight, rms0, payoff_factor):
     return s, opt, curves, roles
 
 
-def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None):
+def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None, detail="full"):
     """The section's document and tables.
+
+    ``detail="limits"`` computes only the ignoring filter's tolerance (consistency and
+    payoff limits, their Monte Carlo confirmation, the sentences): no considered or
+    estimated limits, optimism, payoff curves or side-by-side table (their frames are
+    empty), about a twentieth of the cost of ``"full"`` on the paper's program.
 
     The sources' covariance analyses (the considered / estimated limits, the payoff
     curves) run on ``jobs`` threads (the compiled filter pass releases the GIL); the
@@ -128,9 +133,12 @@ def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None):
     tol = tolerance(scenario, sources, confirm_seeds=confirm_seeds, jobs=jobs, flight=flight,
                     roles=())
     rms0 = flight.rms_m(cov.p_final)                 # as tolerance() computes it
-    with ThreadPoolExecutor(max(1, int(jobs))) as pool:
-        done = list(pool.map(lambda s: _source_tables(clean, s, model, flight, rms0,
-                                                      tol.payoff_factor), tol.sources))
+    if detail == "limits":
+        done = [(s, [], [], []) for s in tol.sources]
+    else:
+        with ThreadPoolExecutor(max(1, int(jobs))) as pool:
+            done = list(pool.map(lambda s: _source_tables(clean, s, model, flight, rms0,
+                                                          tol.payoff_factor), tol.sources))
     tol = replace(tol, sources=tuple(d[0] for d in done))
     doc = tol.to_dict()
     rows = []
@@ -152,6 +160,7 @@ def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None):
                      "mc_agrees": m and m["agrees"]})
     table = pd.DataFrame(rows)
     doc["least_tolerated"], doc["sentences"] = _least_tolerated(scenario, table, doc)
+    doc["detail"] = detail
     return doc, {"tolerance": table, "optimism": pd.DataFrame(opt),
                  "payoff_curves": pd.DataFrame(curves), "roles": pd.DataFrame(roles)}
 

@@ -8,10 +8,11 @@ from dataclasses import dataclass
 from mcstudy.config.scenario import ScenarioError
 
 REPORT_KEYS = ("sweep_tilt_deg", "sweep_segments", "flight_validate_draws", "robustness_seeds",
-               "detection_records")
+               "robustness_detail", "detection_records")
 DEFAULT_TILTS_DEG = (5.0, 10.0, 20.0, 30.0, 45.0, 60.0)
 DEFAULT_MAX_SEGMENTS = 3
 DEFAULT_VALIDATE_DRAWS = 3
+ROBUSTNESS_DETAILS = ("full", "limits")  #: values of ``[report] robustness_detail``
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,7 @@ def report_settings(scenario):
                             f"expected a whole number >= 0, got {draws!r}")
     user = "sweep_tilt_deg" in table or "sweep_segments" in table
     robustness_seeds(scenario)
+    robustness_detail(scenario)
     detection_records(scenario)
     return ReportSettings(tuple(float(t) for t in tilts), tuple(int(c) for c in counts),
                           int(draws), user, tuple(notes))
@@ -129,6 +131,26 @@ def robustness_seeds(scenario):
         raise _report_error(scenario, "robustness_seeds",
                             f"expected a whole number >= 0, got {robust!r}")
     return robust
+
+
+def robustness_detail(scenario):
+    """``[report] robustness_detail``: ``"full"`` (the default: the tolerance table, the
+    considered and estimated limits, optimism, payoff curves and ignore / consider /
+    estimate side by side) or ``"limits"`` (the ignoring filter's tolerance table, its
+    Monte Carlo confirmation and the sentences only; see
+    :func:`mcstudy.studies.robustness.robustness_study`).
+
+    Raises
+    ------
+    ScenarioError
+        When it is neither.
+    """
+    d = scenario.sections.get("report", {}).get("robustness_detail", "full")
+    if d not in ROBUSTNESS_DETAILS:
+        raise _report_error(scenario, "robustness_detail",
+                            f"expected one of {', '.join(map(repr, ROBUSTNESS_DETAILS))}, "
+                            f"got {d!r}")
+    return d
 
 
 def detection_records(scenario):
