@@ -174,15 +174,26 @@ def load_scenario_text(text, name="small.toml"):
     ('robustness_detail = "some"', "expected one of 'full', 'limits'"),
     ("robustness_detail = 1", "expected one of 'full', 'limits'"),
 ])
-def test_bad_report_values_are_one_line_exit_2_nothing_written(tmp_path, line, what):
+def test_bad_report_values_name_the_file_section_and_key(tmp_path, line, what):
+    from mcstudy.config.scenario import ScenarioError
+    from mcstudy.studies.settings import report_settings
+    path = tmp_path / "bad.toml"
+    path.write_text(SMALL.replace("detection_records = 3", line))
+    with pytest.raises(ScenarioError) as e:
+        report_settings(load_scenario(path))
+    key = line.split(" =")[0]
+    text = str(e.value)
+    assert text.startswith(f"{path}: [report] {key}: ") and what in text and "\n" not in text
+
+
+@pytest.mark.parametrize("line", ["detection_records = 0", 'robustness_detail = "all"'])
+def test_bad_report_value_is_one_line_exit_2_nothing_written(tmp_path, line):
     path = tmp_path / "bad.toml"
     path.write_text(SMALL.replace("detection_records = 3", line))
     proc = mcstudy("report", path, "--out", tmp_path / "out")
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
-    key = line.split(" =")[0]
-    assert str(path) in proc.stderr and f"[report] {key}:" in proc.stderr
-    assert what in proc.stderr
+    assert str(path) in proc.stderr and f"[report] {line.split(' =')[0]}:" in proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
 
 
