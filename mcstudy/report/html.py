@@ -18,8 +18,8 @@ from mcstudy.report.claims import divergence_text, headline_findings
 from mcstudy.report.tables import (
     closed_loop_frame,
     consistency_tables,
-    effect_frame,
     earth_rate_off_frame,
+    effect_frame,
     facts_frame,
     flight_tables,
     observability_budget_frame,
