@@ -269,6 +269,10 @@ class Study:
         Worker processes the steps ran with.
     cache_key : str
         Key of the step cache (:func:`mcstudy.studies.cache.cache_key`).
+    robustness, detection : StepData or None
+        The robustness section's tolerance study (``[report] robustness_seeds``) and the
+        detection power of the residual verdict (``[report] detection_records``), None
+        when the key is absent.
     """
 
     scenario: object
