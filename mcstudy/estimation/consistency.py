@@ -9,9 +9,43 @@ covariance, and per parameter for the normalized error ``e_i / sigma_i``.
 """
 
 import numpy as np
-from scipy import stats
 
 LEVEL = 0.95  #: two-sided probability of the bands and intervals
+
+
+# The chi-square quantiles and tails come from scipy.special, exactly as scipy.stats.chi2
+# computes them (``ppf = 2 gammaincinv(k / 2, q)``, ``cdf = chdtr``, ``sf = chdtrc``; the
+# same bits, tests/test_consistency.py), so a Monte Carlo run does not import
+# scipy.stats (most of a command's start-up otherwise, issue 17).
+def chi2_ppf(q, k):
+    """``scipy.stats.chi2.ppf(q, k)`` for ``0 < q < 1``, ``k > 0``."""
+    from scipy.special import gammaincinv
+    return 2 * gammaincinv(np.asarray(k) / 2, np.asarray(q, dtype=float))
+
+
+def chi2_cdf(x, k):
+    """``scipy.stats.chi2.cdf(x, k)`` for ``x >= 0``, ``k > 0``."""
+    from scipy.special import chdtr
+    return chdtr(np.asarray(k), np.asarray(x, dtype=float))
+
+
+def chi2_sf(x, k):
+    """``scipy.stats.chi2.sf(x, k)`` for ``x >= 0``, ``k > 0``."""
+    from scipy.special import chdtrc
+    return chdtrc(np.asarray(k), np.asarray(x, dtype=float))
+
+
+def _beta_ppf(q, a, b):
+    """``scipy.stats.beta.ppf(q, a, b)`` for ``0 < q < 1``, ``a, b > 0`` (its ufunc)."""
+    from scipy.special._ufuncs import _beta_ppf as ppf
+    return ppf(np.asarray(q, dtype=float), np.asarray(a), np.asarray(b))
+
+
+def _binom_pmf(k, n, p):
+    """``scipy._binom_pmf(k, n, p)`` for ``0 <= k <= n`` (its ufunc, clipped to [0, 1]
+    as scipy.stats does)."""
+    from scipy.special._ufuncs import _binom_pmf as pmf
+    return np.clip(pmf(np.asarray(k), np.asarray(n), np.asarray(p, dtype=float)), 0, 1)
 
 
 def nees(err, cov):
@@ -42,7 +76,7 @@ def group_nees(err, cov, slices):
 def anees_band(n_seeds, dof, level=LEVEL):
     """Two-sided ``level`` band of the average NEES of ``n_seeds`` seeds with ``dof`` each."""
     a = (1.0 - level) / 2.0
-    lo, hi = stats.chi2.ppf([a, 1.0 - a], n_seeds * dof)
+    lo, hi = chi2_ppf([a, 1.0 - a], n_seeds * dof)
     return float(lo / n_seeds), float(hi / n_seeds)
 
 
@@ -54,7 +88,7 @@ def rms_ratio_interval(rms_ratio, n_seeds, level=LEVEL):
     chi2_{n, a})`` with probability ``level``.
     """
     a = (1.0 - level) / 2.0
-    lo, hi = stats.chi2.ppf([1.0 - a, a], n_seeds)
+    lo, hi = chi2_ppf([1.0 - a, a], n_seeds)
     r = np.asarray(rms_ratio, dtype=float)
     return r * np.sqrt(n_seeds / lo), r * np.sqrt(n_seeds / hi)
 
@@ -62,9 +96,18 @@ def rms_ratio_interval(rms_ratio, n_seeds, level=LEVEL):
 def binomial_interval(successes, n, level=LEVEL):
     """Clopper-Pearson interval of a proportion (exact, conservative: it misses the true
     proportion with probability at most ``1 - level``, its false-alarm rate)."""
-    res = stats.binomtest(int(successes), int(n)).proportion_ci(confidence_level=level,
-                                                                method="exact")
-    return float(res.low), float(res.high)
+    # scipy.stats.binomtest(k, n).proportion_ci(level, method="exact"), step by step
+    # (its _binom_exact_conf_int: Brent roots of the binomial tails, the same bits)
+    # without importing scipy.stats
+    from scipy.optimize import brentq
+    from scipy.special._ufuncs import _binom_cdf, _binom_sf
+    k, n = int(successes), int(n)
+    alpha = (1 - level) / 2
+    low = 0.0 if k == 0 else brentq(
+        lambda p: np.clip(_binom_sf(k - 1, n, p), 0, 1) - alpha, 0, 1)
+    high = 1.0 if k == n else brentq(
+        lambda p: np.clip(_binom_cdf(k, n, p), 0, 1) - alpha, 0, 1)
+    return float(low), float(high)
 
 
 def verdict(anees, band):
@@ -114,7 +157,7 @@ def band_power(n_seeds, dof, inflation, level=LEVEL, band=None):
     lo, hi = band if band is not None else anees_band(n_seeds, dof, level)
     c = np.asarray(inflation, dtype=float)
     k = n_seeds * dof
-    p = stats.chi2.cdf(n_seeds * lo / c, k) + stats.chi2.sf(n_seeds * hi / c, k)
+    p = chi2_cdf(n_seeds * lo / c, k) + chi2_sf(n_seeds * hi / c, k)
     return p if p.ndim else float(p)
 
 
@@ -129,7 +172,7 @@ def anees_pvalue(anees, n_seeds, dof):
     chi-square of ``n_seeds * dof`` degrees of freedom)."""
     k = n_seeds * dof
     x = n_seeds * float(anees)
-    return float(min(1.0, 2.0 * min(stats.chi2.cdf(x, k), stats.chi2.sf(x, k))))
+    return float(min(1.0, 2.0 * min(chi2_cdf(x, k), chi2_sf(x, k))))
 
 
 def inflation_interval(anees, n_seeds, dof, level=LEVEL):
@@ -139,7 +182,7 @@ def inflation_interval(anees, n_seeds, dof, level=LEVEL):
     with probability ``level`` (exact for Gaussian errors; the point estimate is
     ``ANEES / dof``)."""
     a = (1.0 - level) / 2.0
-    lo, hi = stats.chi2.ppf([1.0 - a, a], n_seeds * dof)
+    lo, hi = chi2_ppf([1.0 - a, a], n_seeds * dof)
     x = n_seeds * float(anees)
     return float(x / lo), float(x / hi)
 
@@ -161,9 +204,9 @@ def equivalence(anees, n_seeds, dof, margin=EQUIVALENCE_MARGIN, alpha=0.05):
     lo, hi = inflation_interval(anees, n_seeds, dof, level=1.0 - 2.0 * alpha)
     k = n_seeds * dof
     # equivalent iff c_lo <= N A / chi2_{1-alpha} and N A / chi2_{alpha} <= c_hi
-    q_hi, q_lo = stats.chi2.ppf([1.0 - alpha, alpha], k)
+    q_hi, q_lo = chi2_ppf([1.0 - alpha, alpha], k)
     a_lo, a_hi = margin[0] * q_hi / n_seeds, margin[1] * q_lo / n_seeds
-    power = (float(stats.chi2.cdf(n_seeds * a_hi, k) - stats.chi2.cdf(n_seeds * a_lo, k))
+    power = (float(chi2_cdf(n_seeds * a_hi, k) - chi2_cdf(n_seeds * a_lo, k))
              if a_hi > a_lo else 0.0)
     return {"equivalent": bool(margin[0] <= lo and hi <= margin[1]), "margin": list(margin),
             "alpha": float(alpha), "interval": [lo, hi], "false_alarm": float(alpha),
@@ -214,13 +257,12 @@ def binomial_power(n, p, shift=0.1, level=LEVEL):
     ``p`` excludes ``p - shift`` and ``p + shift`` (whichever lies in [0, 1]; the smaller
     probability of the two): the interval's power to tell a proportion ``shift`` away.
     Exact (a sum over the binomial distribution)."""
-    from scipy.stats import beta as beta_dist
     n = int(n)
     k = np.arange(n + 1)
     a = (1.0 - level) / 2.0
-    lo = np.where(k == 0, 0.0, beta_dist.ppf(a, np.maximum(k, 1), n - k + 1))
-    hi = np.where(k == n, 1.0, beta_dist.ppf(1.0 - a, k + 1, np.maximum(n - k, 1)))
-    pmf = stats.binom.pmf(k, n, p)
+    lo = np.where(k == 0, 0.0, _beta_ppf(a, np.maximum(k, 1), n - k + 1))
+    hi = np.where(k == n, 1.0, _beta_ppf(1.0 - a, k + 1, np.maximum(n - k, 1)))
+    pmf = _binom_pmf(k, n, p)
     out = []
     for q in (p - shift, p + shift):
         if 0.0 <= q <= 1.0:

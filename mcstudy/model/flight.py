@@ -37,7 +37,6 @@ navigation simulation (:func:`simulate_navigation`) can resolve.
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from mcstudy.model.errormodel import LAYOUT, N_DYN
 from mcstudy.physics.earth import EARTH_RADIUS_M
@@ -183,6 +182,7 @@ _GAUSS = 0.5 * (1.0 + np.array([-1.0, 1.0]) / np.sqrt(3.0))
 
 def flight_model(cfg, site, azimuth_rad, grid_every_s=60.0):
     """Propagate the error-model transition along the snake (4th-order Magnus steps)."""
+    import scipy.linalg
     h = cfg.step_s
     n = int(round(cfg.duration_s / h))
     t = np.arange(n + 1) * h

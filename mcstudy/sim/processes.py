@@ -47,7 +47,6 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.signal import lfilter
 
 from mcstudy.config.mismatch import PROCESS_KEYS, SOURCES
 from mcstudy.model.errormodel import step_times
@@ -179,6 +178,7 @@ def draw_states(model, master_seed, indices):
     Draw order within a source's stream: ``(N + 1, n_states)`` standard normals for a
     source with process noise (the first row gives ``s_0``), one row for a constant.
     """
+    from scipy.signal import lfilter
     n_t = model.d.shape[0] + 1
     out = np.zeros((len(indices), n_t, model.n))
     for src in model.sources:

@@ -30,7 +30,6 @@ from mcstudy.model.flight import (
 )
 from mcstudy.model.program import tilt_rad
 from mcstudy.physics.earth import EARTH_RADIUS_M
-from mcstudy.sim.navigation import simulate_navigation
 
 
 @dataclass(frozen=True)
@@ -134,6 +133,7 @@ def validate(cfg, site, model, prior_sd, draws=3, seed=0):
     """Linear error model against :func:`simulate_navigation` for random prior draws
     (gyrocompass initial attitude). Returns the largest relative difference of the
     position error over the flight, per draw (relative to the largest error)."""
+    from mcstudy.sim.navigation import simulate_navigation
     if not 0 <= draws <= MAX_VALIDATE_DRAWS:
         raise ValueError(f"validate: draws must lie in 0..{MAX_VALIDATE_DRAWS}, got {draws}")
     rng = np.random.default_rng(seed)
@@ -166,11 +166,11 @@ class EndToEnd:
         error is a weighted chi-square, approximated (Satterthwaite) by a chi-square of
         ``nu = n (l1 + l2)^2 / (l1^2 + l2^2)`` degrees of freedom (``l`` the eigenvalues of
         the predicted covariance)."""
-        from scipy import stats
+        from mcstudy.estimation.consistency import chi2_ppf
         lam = np.linalg.eigvalsh(self.predicted_cov_m2)
         nu = len(self.errors_m) * lam.sum() ** 2 / np.sum(lam ** 2)
         a = (1 - level) / 2
-        lo, hi = stats.chi2.ppf([1 - a, a], nu)
+        lo, hi = chi2_ppf([1 - a, a], nu)
         return self.rms_m * np.sqrt(nu / lo), self.rms_m * np.sqrt(nu / hi)
 
     @property
@@ -218,15 +218,15 @@ def prediction_power(e2e, ratio=1.1):
     """Probability that ``prediction_inside_ci`` is false when the true RMS is ``ratio``
     (1.1 and 1 / 1.1) times the prediction: ``{"rms_ratio_1.1": p, "rms_ratio_0.909": p}``
     (Satterthwaite chi-square of the interval; its false-alarm rate is 0.05)."""
-    from scipy import stats
+    from mcstudy.estimation.consistency import chi2_cdf, chi2_ppf, chi2_sf
     lam = np.linalg.eigvalsh(e2e.predicted_cov_m2)
     nu = len(e2e.errors_m) * lam.sum() ** 2 / np.sum(lam ** 2)
-    q_lo, q_hi = stats.chi2.ppf([0.025, 0.975], nu)
+    q_lo, q_hi = chi2_ppf([0.025, 0.975], nu)
     out = {}
     for r in (ratio, 1.0 / ratio):
         # the interval misses the prediction when rms^2 / pred^2 > q_hi / nu or < q_lo / nu
-        out[f"rms_ratio_{r:.3g}"] = float(stats.chi2.sf(q_hi / r**2, nu)
-                                          + stats.chi2.cdf(q_lo / r**2, nu))
+        out[f"rms_ratio_{r:.3g}"] = float(chi2_sf(q_hi / r**2, nu)
+                                          + chi2_cdf(q_lo / r**2, nu))
     return out
 
 

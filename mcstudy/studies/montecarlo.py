@@ -38,11 +38,6 @@ from mcstudy.estimation.consistency import (
     rms_ratio_interval,
     verdict,
 )
-from mcstudy.estimation.augmented import (
-    prepare_augmented,
-    run_augmented_iterated,
-    run_augmented_linear,
-)
 from mcstudy.estimation.gate import ALPHA, gate
 from mcstudy.estimation.covariance import normalized_model
 from mcstudy.estimation.estimators import (
@@ -102,9 +97,12 @@ _AUGMENTED = {}
 
 def _augmented(scenario, st):
     """The scenario's augmented filter (cached per process), or None."""
+    if not (scenario.filter.consider or scenario.filter.estimate):
+        return None                      # (the filter ignores every process: not imported)
     key = (scenario.hash, tuple(st.steps))
     if key in _AUGMENTED:                # (thread-safe: the value is returned, not looked up)
         return _AUGMENTED[key]
+    from mcstudy.estimation.augmented import prepare_augmented
     value = prepare_augmented(scenario, st.model, st.steps)
     _AUGMENTED.clear()
     _AUGMENTED[key] = value
@@ -142,6 +140,10 @@ def run_chunk(scenario, config, indices):
     aug = _augmented(scenario, st)       # [filter] consider/estimate: None when absent
     for name in config.estimators:
         if aug is not None:
+            from mcstudy.estimation.augmented import (
+                run_augmented_iterated,
+                run_augmented_linear,
+            )
             est = (run_augmented_linear(aug, rec.z) if name == "linear" else
                    run_augmented_iterated(aug, st.inputs, rec.z, config.max_iterations))
         elif name == "linear":
@@ -242,8 +244,8 @@ class EstimatorSummary:
     @property
     def nees_limit(self):
         """NEES beyond which a seed counts as diverged (see DIVERGENCE_PROBABILITY)."""
-        from scipy import stats
-        return float(stats.chi2.ppf(DIVERGENCE_PROBABILITY, LAYOUT.n))
+        from mcstudy.estimation.consistency import chi2_ppf
+        return float(chi2_ppf(DIVERGENCE_PROBABILITY, LAYOUT.n))
 
     @property
     def divergence(self):

@@ -8,17 +8,47 @@ program's path (the covariance analysis's tables are in :mod:`mcstudy.studies.an
 import json
 
 import numpy as np
-import pandas as pd
 
 from mcstudy import units
 from mcstudy.io.atomic import atomic_directory
 from mcstudy.model.errormodel import LAYOUT
 
 
-def montecarlo_parameter_frame(doc):
-    """One row per estimator and parameter at the final time, from a ``mcstudy run
-    --json`` document: ``estimator, group, label, unit, mean_error, rms_error, mean_sd,
-    rms_over_sd, rms_over_sd_ci_low, rms_over_sd_ci_high`` (file units)."""
+def _table(n, columns):
+    """A table of ``n`` rows as ordered columns (scalars broadcast, as a DataFrame's
+    constructor does): the one description of each table, from which both the frames
+    (:func:`montecarlo_tables`) and ``run``'s CSV files (:func:`write_montecarlo`, without
+    importing pandas) are made."""
+    return {k: np.asarray(v) if np.ndim(v) else np.full(n, v) for k, v in columns.items()}
+
+
+def _concat(tables):
+    return {k: np.concatenate([t[k] for t in tables]) for k in tables[0]}
+
+
+def _frame(table):
+    import pandas as pd
+    return pd.DataFrame(table)
+
+
+def _write_csv(path, table):
+    """``DataFrame(table).to_csv(path, index=False)`` byte for byte (pandas writes each
+    value's ``str``, NaN as an empty field, through the csv module), without pandas."""
+    import csv
+    import os
+    cols = []
+    for v in table.values():
+        text = v.astype(str)
+        if v.dtype.kind == "f":
+            text[np.isnan(v)] = ""
+        cols.append(text.tolist())
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f, lineterminator=os.linesep)
+        w.writerow(list(table))
+        w.writerows(zip(*cols))
+
+
+def _parameter_table(doc):
     rows = []
     for name, e in doc["estimators"].items():
         for p in e["parameters"]:
@@ -26,13 +56,27 @@ def montecarlo_parameter_frame(doc):
                 k: v for k, v in p.items() if k != "rms_over_sd_ci"},
                 "rms_over_sd_ci_low": p["rms_over_sd_ci"][0],
                 "rms_over_sd_ci_high": p["rms_over_sd_ci"][1]})
-    return pd.DataFrame(rows)
+    out = {}
+    for k in rows[0]:
+        values = [r[k] for r in rows]
+        numbers = [v for v in values if v is not None]
+        out[k] = (np.array([np.nan if v is None else v for v in values], dtype=float)
+                  if numbers and len(numbers) < len(values) and all(
+                      isinstance(v, (int, float)) for v in numbers) else np.array(values))
+    return out
 
 
-def _timegrid_frame(name, s, t):
+def montecarlo_parameter_frame(doc):
+    """One row per estimator and parameter at the final time, from a ``mcstudy run
+    --json`` document: ``estimator, group, label, unit, mean_error, rms_error, mean_sd,
+    rms_over_sd, rms_over_sd_ci_low, rms_over_sd_ci_high`` (file units)."""
+    return _frame(_parameter_table(doc))
+
+
+def _timegrid_tables(name, s, t):
     from mcstudy.estimation.consistency import rms_ratio_interval
     lo, hi = rms_ratio_interval(s.rms_over_sd, s.n_seeds)
-    return [pd.DataFrame({
+    return [_table(len(t), {
         "estimator": name, "time_s": t, "label": label, "group": LAYOUT.group_of(label),
         "mean_error": s.mean_error[:, i] / f, "rms_error": s.rms_error[:, i] / f,
         "mean_sd": s.mean_sd[:, i] / f, "rms_over_sd": s.rms_over_sd[:, i],
@@ -40,18 +84,45 @@ def _timegrid_frame(name, s, t):
         for i, (label, f) in enumerate(zip(LAYOUT.labels, LAYOUT.to_si))]
 
 
-def _nees_frames(name, s, t):
+def _nees_tables(name, s, t):
     from mcstudy.estimation.consistency import anees_band
     sizes = {g: sl.stop - sl.start for g, sl in LAYOUT.group_slices.items()}
     band = anees_band(s.n_seeds, LAYOUT.n)
-    out = [pd.DataFrame({"estimator": name, "time_s": t, "group": "all", "dof": LAYOUT.n,
-                         "anees": s.anees, "band_low": band[0], "band_high": band[1]})]
+    out = [_table(len(t), {"estimator": name, "time_s": t, "group": "all", "dof": LAYOUT.n,
+                           "anees": s.anees, "band_low": band[0], "band_high": band[1]})]
     for j, g in enumerate(LAYOUT.groups):
         b = anees_band(s.n_seeds, sizes[g])
-        out.append(pd.DataFrame({"estimator": name, "time_s": t, "group": g, "dof": sizes[g],
-                                 "anees": s.group_anees[:, j], "band_low": b[0],
-                                 "band_high": b[1]}))
+        out.append(_table(len(t), {"estimator": name, "time_s": t, "group": g,
+                                   "dof": sizes[g], "anees": s.group_anees[:, j],
+                                   "band_low": b[0], "band_high": b[1]}))
     return out
+
+
+def _montecarlo_tables(result):
+    """:func:`montecarlo_tables` as column tables (:func:`_table`)."""
+    from mcstudy.studies.montecarlo import summary_dict
+
+    parameters = _parameter_table(summary_dict(result))
+    grid, nees_rows, seed_tables, by_seed = [], [], [], []
+    t = result.times_s
+    for name, s in result.estimators.items():
+        grid += _timegrid_tables(name, s, t)
+        nees_rows += _nees_tables(name, s, t)
+        sf = _table(s.n_seeds, {"estimator": name, "seed": np.arange(s.n_seeds),
+                                "nees_final": s.nees_final, "iterations": s.iterations,
+                                "converged": s.converged, "finite": s.finite})
+        for j, g in enumerate(LAYOUT.groups):
+            sf[f"nees_{g}"] = s.group_nees_final[:, j]
+        seed_tables.append(sf)
+        wide = _table(s.n_seeds, {"estimator": name, "seed": np.arange(s.n_seeds)})
+        for j, x in enumerate(t):
+            wide[f"t_{x:g}s"] = s.nees_grid[:, j]
+        by_seed.append(wide)
+    nees_t = _concat(nees_rows)
+    nees_t["inside_band"] = (nees_t["anees"] >= nees_t["band_low"]) & (
+        nees_t["anees"] <= nees_t["band_high"])
+    return {"parameters": parameters, "timegrid": _concat(grid), "nees": nees_t,
+            "seeds": _concat(seed_tables), "nees_by_seed": _concat(by_seed)}
 
 
 def montecarlo_tables(result):
@@ -70,30 +141,7 @@ def montecarlo_tables(result):
         final NEES, group NEES, iterations, status), ``nees_by_seed`` (one row per
         estimator and seed, one column per grid time: the NEES of that seed).
     """
-    from mcstudy.studies.montecarlo import summary_dict
-
-    parameters = montecarlo_parameter_frame(summary_dict(result))
-    grid, nees_rows, seed_frames, by_seed = [], [], [], []
-    t = result.times_s
-    for name, s in result.estimators.items():
-        grid += _timegrid_frame(name, s, t)
-        nees_rows += _nees_frames(name, s, t)
-        sf = pd.DataFrame({"estimator": name, "seed": np.arange(s.n_seeds),
-                           "nees_final": s.nees_final, "iterations": s.iterations,
-                           "converged": s.converged, "finite": s.finite})
-        for j, g in enumerate(LAYOUT.groups):
-            sf[f"nees_{g}"] = s.group_nees_final[:, j]
-        seed_frames.append(sf)
-        wide = pd.DataFrame(s.nees_grid, columns=[f"t_{x:g}s" for x in t])
-        wide.insert(0, "seed", np.arange(s.n_seeds))
-        wide.insert(0, "estimator", name)
-        by_seed.append(wide)
-    nees_t = pd.concat(nees_rows, ignore_index=True)
-    nees_t["inside_band"] = (nees_t["anees"] >= nees_t["band_low"]) & (
-        nees_t["anees"] <= nees_t["band_high"])
-    return {"parameters": parameters, "timegrid": pd.concat(grid, ignore_index=True),
-            "nees": nees_t, "seeds": pd.concat(seed_frames, ignore_index=True),
-            "nees_by_seed": pd.concat(by_seed, ignore_index=True)}
+    return {k: _frame(v) for k, v in _montecarlo_tables(result).items()}
 
 
 def write_montecarlo(result, out_dir, flight=None):
@@ -102,14 +150,21 @@ def write_montecarlo(result, out_dir, flight=None):
     ``flight`` figures also ``flight_seeds.csv`` (each seed's error, per estimator)."""
     from mcstudy.studies.montecarlo import summary_dict
 
-    tables = montecarlo_tables(result)
+    tables = _montecarlo_tables(result)
     if flight is not None:
-        tables["flight_seeds"] = flight_seeds_frame(flight)
+        tables["flight_seeds"] = _flight_seeds_table(flight)
     with atomic_directory(out_dir) as tmp:
         (tmp / "summary.json").write_text(json.dumps(summary_dict(result, flight), indent=1)
                                           + "\n")
-        for name, df in tables.items():
-            df.to_csv(tmp / f"{name}.csv", index=False)
+        for name, table in tables.items():
+            _write_csv(tmp / f"{name}.csv", table)
+
+
+def _flight_seeds_table(flight):
+    return _concat([_table(len(f["ecdf"]["error_km"]), {
+        "estimator": name, "rank": np.arange(len(f["ecdf"]["error_km"])),
+        "error_km": f["ecdf"]["error_km"], "ecdf": f["ecdf"]["probability"]})
+        for name, f in flight.items()])
 
 
 def flight_seeds_frame(flight):
@@ -126,10 +181,7 @@ def flight_seeds_frame(flight):
     pandas.DataFrame
         ``estimator, rank, error_km, ecdf``.
     """
-    return pd.concat([pd.DataFrame({
-        "estimator": name, "rank": np.arange(len(f["ecdf"]["error_km"])),
-        "error_km": f["ecdf"]["error_km"], "ecdf": f["ecdf"]["probability"]})
-        for name, f in flight.items()], ignore_index=True)
+    return _frame(_flight_seeds_table(flight))
 
 
 def program_path_frame(program, points=1500):
@@ -141,6 +193,8 @@ def program_path_frame(program, points=1500):
         ``time_s, time_h, segment, tilt_deg, gravity_1, gravity_2, gravity_3`` (the unit
         vector of gravity, pointing down, in platform axes ``y``: ``-L e3``).
     """
+    import pandas as pd
+
     from mcstudy.model.program import model_attitude, segment_index, tilt_rad
     t = np.unique(np.r_[np.linspace(0.0, program.duration_s, points), program.boundaries_s])
     L = model_attitude(program, t)
@@ -154,6 +208,8 @@ def program_path_frame(program, points=1500):
 def segment_frame(program):
     """One row per segment: rate vector (deg/h), start and duration (h), the tilt at its
     end (deg)."""
+    import pandas as pd
+
     from mcstudy.model.program import model_attitude, tilt_rad
     b = program.boundaries_s
     end_tilt = np.round(np.degrees(tilt_rad(model_attitude(program, b[1:]))), 6)
