@@ -261,3 +261,34 @@ def test_holm_threshold_is_inclusive_and_power_statements_exact():
     assert isinstance(arr, np.ndarray) and arr.shape == (3,)
     assert arr[1] == pytest.approx(0.05, rel=1e-9)
     assert isinstance(band_power(100, 23, 1.1), float)
+
+
+def test_special_function_figures_are_scipy_stats_bit_for_bit():
+    """The chi-square, beta and binomial figures computed from scipy.special (so that a
+    Monte Carlo run does not import scipy.stats, issue 17) are scipy.stats' own, to the
+    last bit: quantiles, tails, Clopper-Pearson limits and binomial probabilities."""
+    from mcstudy.estimation import consistency as c
+
+    def same(a, b):
+        return np.asarray(a, dtype=float).tobytes() == np.asarray(b, dtype=float).tobytes()
+
+    rng = np.random.default_rng(3)
+    q = np.r_[rng.uniform(0.0, 1.0, 50), 0.025, 0.975, 0.05, 0.95, 0.5, 1e-12, 1 - 1e-12]
+    for k in (1, 2, 3, 8, 23, 46, 230, 4600, 230000, 7.3, 123.456):
+        assert same(c.chi2_ppf(q, k), stats.chi2.ppf(q, k)), k
+        assert same(c.chi2_ppf(0.975, k), stats.chi2.ppf(0.975, k)), k
+        x = np.r_[rng.uniform(0.0, 3.0 * k, 50), 0.0]
+        assert same(c.chi2_cdf(x, k), stats.chi2.cdf(x, k)), k
+        assert same(c.chi2_sf(x, k), stats.chi2.sf(x, k)), k
+        assert same(c.chi2_cdf(float(x[0]), k), stats.chi2.cdf(float(x[0]), k)), k
+    for n in (1, 2, 7, 40, 200, 1000):
+        k = np.arange(n + 1)
+        for s in sorted({0, 1, n // 3, n // 2, n - 1, n}):
+            ci = stats.binomtest(s, n).proportion_ci(confidence_level=0.95, method="exact")
+            assert c.binomial_interval(s, n) == (float(ci.low), float(ci.high)), (s, n)
+        for p in (0.0, 0.1, 0.5, 0.93, 1.0):
+            assert same(c._binom_pmf(k, n, p), stats.binom.pmf(k, n, p)), (n, p)
+        assert same(c._beta_ppf(0.025, np.maximum(k, 1), n - k + 1),
+                    stats.beta.ppf(0.025, np.maximum(k, 1), n - k + 1)), n
+        assert same(c._beta_ppf(0.975, k + 1, np.maximum(n - k, 1)),
+                    stats.beta.ppf(0.975, k + 1, np.maximum(n - k, 1))), n

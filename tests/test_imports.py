@@ -50,6 +50,61 @@ def test_run_json_imports_no_plotting(tmp_path):
     assert got["heavy"] == [], got["heavy"]
 
 
+#: what ``run``, ``check`` and ``analyze`` never load (issue 17: most of their start-up
+#: was these imports); numba, scipy.special and the engine they do use
+NOT_FOR_RUN = ("scipy.stats", "pandas", "matplotlib", "seaborn", "statsmodels", "allantools",
+               "mcstudy.report", "mcstudy.plotting", "mcstudy.estimation.augmented")
+
+#: run ``mcstudy ARGV`` in process in a fresh interpreter, then print which of
+#: NOT_FOR_RUN it imported
+PROBE_LEAN = """
+import json, sys
+from mcstudy.cli.main import main
+try:
+    code = main(json.loads(sys.argv[1]))
+except SystemExit as e:
+    code = e.code
+names = json.loads(sys.argv[2])
+print(json.dumps({"code": code, "loaded": sorted(
+    {n for m in sys.modules for n in names if m == n or m.startswith(n + ".")})}))
+"""
+
+
+RUN_JSON = ["run", "SCENARIO", "--seeds", "2", "--jobs", "2", "--quiet", "--json", "--out",
+            "mc"]
+
+
+@pytest.mark.parametrize("scenario, argv", [
+    ("tiny", RUN_JSON),
+    ("tiny", ["run", "SCENARIO", "--seeds", "2", "--estimator", "linear", "--estimator",
+              "iterated", "--quiet", "--out", "mc"]),
+    ("tiny", ["check", "SCENARIO", "--seeds", "2", "--chunk-size", "1", "--jobs", "2",
+              "--quiet"]),
+    ("tiny", ["analyze", "SCENARIO", "--json"]),
+    ("paper", RUN_JSON),
+], ids=["run-json", "run-text", "check", "analyze", "paper-run-json"])
+def test_run_check_analyze_load_no_statistics_frames_or_plotting(scenario, argv, tmp_path):
+    """In process, on a tiny scenario (and on the paper's, whose flight section adds the
+    end-to-end figures): none of scipy.stats, pandas, matplotlib, seaborn, statsmodels,
+    allantools, the report or the augmented filter is imported."""
+    if scenario == "tiny":
+        src = CI.read_text().replace("duration_s = 1800", "duration_s = 60").replace(
+            "duration_s = 900", "duration_s = 30")
+        path = tmp_path / "tiny.toml"
+        path.write_text(src)
+    else:
+        path = ROOT / "scenarios" / "paper.toml"
+    args = [str(path) if a == "SCENARIO" else str(tmp_path / a) if a == "mc" else a
+            for a in argv]
+    proc = subprocess.run([sys.executable, "-c", PROBE_LEAN, json.dumps(args),
+                           json.dumps(NOT_FOR_RUN)], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["code"] in (0, 1), got              # check: 1 = some verdict failed
+    assert got["loaded"] == [], got["loaded"]
+
+
 def test_import_mcstudy_loads_no_engine():
     code = ("import sys, mcstudy\n"
             "print(sorted(m for m in sys.modules if m.split('.')[0] in "
