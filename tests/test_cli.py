@@ -220,11 +220,31 @@ def test_bad_command_line(args, word):
 # report
 
 
+#: SMALL for the report tests: the same program and prior, a Monte Carlo of 4 seeds and
+#: no sweep or flight model check (the full report is tests/test_report.py's)
+SMALL_REPORT = SMALL + """
+[montecarlo]
+seeds = 4
+
+[report]
+sweep_tilt_deg = []
+sweep_segments = []
+flight_validate_draws = 0
+"""
+
+
 @pytest.fixture(scope="module")
-def small_report(small, tmp_path_factory):
+def small_for_report(tmp_path_factory):
+    path = tmp_path_factory.mktemp("small-report") / "small.toml"
+    path.write_text(SMALL_REPORT)
+    return path
+
+
+@pytest.fixture(scope="module")
+def small_report(small_for_report, tmp_path_factory):
     parent = tmp_path_factory.mktemp("report")
     out = parent / "out"
-    proc = mcstudy("report", small, "--out", out)
+    proc = mcstudy("report", small_for_report, "--out", out)
     return proc, parent, out
 
 
@@ -252,11 +272,11 @@ def test_report_csv(small_report):
         assert 0 < float(r["ratio"]) <= 1
 
 
-def test_report_markdown(small_report, small):
+def test_report_markdown(small_report, small_for_report):
     _, _, out = small_report
     md = (out / "covariance.md").read_text()
     assert md.startswith("# Covariance analysis: small")
-    assert load_scenario(small).hash in md
+    assert load_scenario(small_for_report).hash in md
     assert "1200 s (1200 steps)" in md
     for label in LAYOUT.labels:
         assert f"| {label} |" in md

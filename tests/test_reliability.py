@@ -163,14 +163,24 @@ def _wait_for_chunks(folder, n, proc, timeout=120):
     return False
 
 
+KILLED_ARGS = [sys.executable, "-m", "mcstudy", "run", str(CI), "--seeds", "40",
+               "--chunk-size", "2", "--quiet", "--json"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """The uninterrupted run the killed ones are compared with (one for both signals)."""
+    tmp = tmp_path_factory.mktemp("uninterrupted")
+    return subprocess.run(KILLED_ARGS + ["--out", str(tmp / "ref")], capture_output=True,
+                          text=True, cwd=tmp)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
-def test_killed_run_resumes_to_identical_results(tmp_path, sig):
+def test_killed_run_resumes_to_identical_results(tmp_path, sig, uninterrupted):
     """A real `mcstudy run` killed partway, then started again with the same arguments,
     recomputes only the missing chunks and ends bit-identical to an uninterrupted run."""
-    args = [sys.executable, "-m", "mcstudy", "run", str(CI), "--seeds", "40", "--chunk-size",
-            "2", "--quiet", "--json"]
-    ref = subprocess.run(args + ["--out", str(tmp_path / "ref")], capture_output=True,
-                         text=True, cwd=tmp_path)
+    args = KILLED_ARGS
+    ref = uninterrupted
     assert ref.returncode == 0, ref.stderr
     out = tmp_path / "run"
     partial = tmp_path / "run.partial"
