@@ -329,7 +329,11 @@ def test_5_observability_montecarlo_summary_not_a_summary(tmp_path, capsys, cont
     assert refused(*cli(["observability", PAPER, "--montecarlo", d], capsys), "summary")
 
 
-def test_5_dask_scheduler_that_does_not_answer_times_out(tmp_path, capsys):
+def test_5_dask_scheduler_that_does_not_answer_times_out(tmp_path, capsys, monkeypatch):
+    from mcstudy.cli import errors
+    # the refusal comes after check_scheduler's timeout: 1 s here instead of its 10 s
+    # (the suite's time; what is shown is that it comes, with its one line)
+    monkeypatch.setattr(errors.check_scheduler, "__defaults__", (1.0,))
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
     srv.listen(5)                         # accepts, never speaks
