@@ -49,3 +49,22 @@ def sensors():
 @pytest.fixture(scope="session")
 def prior(paper):
     return paper.prior
+
+
+def mcstudy_in_process(*args, cwd=ROOT):
+    """``mcstudy ARGS`` run by :func:`mcstudy.cli.main.main` in this process (the same
+    parsing, output and exit status as the console script, without starting an
+    interpreter), as a CompletedProcess: returncode, stdout, stderr."""
+    import contextlib
+    import io
+    import subprocess
+
+    from mcstudy.cli.main import main
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.chdir(cwd), contextlib.redirect_stdout(out), \
+            contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as e:             # argparse: --help, usage errors
+            code = e.code
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())

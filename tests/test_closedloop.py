@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, mcstudy_in_process
 
 from mcstudy.config.scenario import LoopConfig
 from mcstudy.estimation.covariance import normalized_model
@@ -131,7 +131,6 @@ def test_compare_schemes_json_contract(tmp_path):
         assert {"anees", "anees_band", "consistent"} <= set(d["anees"]["iterated"])
     for cmd in (["analyze", "--json"], ["run", "--json", "--seeds", "2", "--out",
                                         str(tmp_path / "o")]):
-        out = subprocess.run([sys.executable, "-m", "mcstudy", cmd[0], str(small)] + cmd[1:],
-                             capture_output=True, text=True, cwd=ROOT)
+        out = mcstudy_in_process(cmd[0], small, *cmd[1:])
         assert out.returncode == 0, out.stderr
         assert json.loads(out.stdout)["scheme"] == "open-loop"

@@ -1,13 +1,11 @@
 """Flight error model: textbook responses, the nonlinear navigation, end to end."""
 
 import json
-import subprocess
-import sys
 from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, mcstudy_in_process
 
 from mcstudy.config.scenario import FlightConfig, Site
 from mcstudy.model.flight import (
@@ -131,9 +129,8 @@ def test_end_to_end_rms_matches_the_covariance_prediction():
 
 
 def test_flight_json_contract(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "mcstudy", "flight",
-                           str(ROOT / "scenarios" / "paper.toml"), "--json", "--validate", "1"],
-                          capture_output=True, text=True, cwd=ROOT)
+    proc = mcstudy_in_process("flight", ROOT / "scenarios" / "paper.toml", "--json",
+                              "--validate", "1")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert doc["scenario"] == "paper" and doc["duration_s"] == 3600.0

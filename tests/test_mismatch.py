@@ -2,11 +2,10 @@
 covariance analysis, and tolerance (issue 15)."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import mcstudy_in_process
 
 from mcstudy.io.scenario import parse_scenario
 from mcstudy.studies.montecarlo import run_chunk
@@ -44,8 +43,7 @@ def scenario(extra="", text=SMALL):
 def _run_cli(tmp_path, text, *args):
     p = tmp_path / "s.toml"
     p.write_text(text)
-    return subprocess.run([sys.executable, "-m", "mcstudy", *args, str(p)],
-                          capture_output=True, text=True, cwd=tmp_path, check=False)
+    return mcstudy_in_process(*args, p, cwd=tmp_path)      # (no interpreter start-up)
 
 
 @pytest.mark.parametrize("truth", ["nonlinear", "linear"])

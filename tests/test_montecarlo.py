@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, mcstudy_in_process
 
 from stats_check import assert_rate, assert_rate_at_most
 
@@ -251,8 +251,7 @@ def test_check_exit_codes(small, tmp_path):
     bad_path = tmp_path / "bad.toml"
     bad_path.write_text(SMALL.replace("grid_every_s = 120",
                                       "grid_every_s = 120\nexpect_consistent = [\"linear\"]"))
-    bad = subprocess.run([sys.executable, "-m", "mcstudy", "check", str(bad_path)],
-                         capture_output=True, text=True, cwd=ROOT)
+    bad = mcstudy_in_process("check", bad_path)      # (the console script: `ok` above)
     assert ok.returncode == 0, ok.stdout + ok.stderr
     assert ok.stdout.startswith("linear: NEES inflation")
     assert "linear: ANEES" in ok.stdout and "check: passed" in ok.stdout
@@ -263,13 +262,11 @@ def test_check_exit_codes(small, tmp_path):
     exp_path = tmp_path / "exp.toml"
     exp_path.write_text(SMALL.replace("grid_every_s = 120",
                                       "grid_every_s = 120\nexpect_consistent = [\"iterated\"]"))
-    base = [sys.executable, "-m", "mcstudy", "check", str(exp_path), "--truth", "linear",
+    base = ["check", str(exp_path), "--truth", "linear",
             "--seeds", "11", "--false-alarm", "0.001", "--json"]
-    none = subprocess.run(base + ["--estimator", "linear"], capture_output=True, text=True,
-                          cwd=ROOT)
+    none = mcstudy_in_process(*base, "--estimator", "linear")
     assert none.returncode == 1 and json.loads(none.stdout)["check"]["expected"] == []
-    got = subprocess.run(base + ["--expect", "linear"], capture_output=True, text=True,
-                         cwd=ROOT)
+    got = mcstudy_in_process(*base, "--expect", "linear")
     assert got.returncode == 0, got.stdout + got.stderr
     doc = json.loads(got.stdout)
     assert list(doc["estimators"]) == ["linear"]          # only the expected one ran

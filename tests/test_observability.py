@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, mcstudy_in_process
 
 from mcstudy.config.scenario import Program, Segment
 from mcstudy.estimation.covariance import normalized_model
@@ -165,8 +165,7 @@ def test_observability_json_contract(tmp_path):
     assert st["n_states"] == 23 and st["rank"] == 5 and len(st["unobservable"]) == 18
     assert len(doc["earth_rate_off"]["exact_null_directions"]) >= 1
     # no Monte Carlo available: mc_ratio is null (run from an empty folder)
-    proc = subprocess.run([sys.executable, "-m", "mcstudy", "observability",
-                           str(ROOT / "scenarios" / "ci-consistency.toml"), "--json"],
-                          capture_output=True, text=True, cwd=tmp_path)
+    proc = mcstudy_in_process("observability", ROOT / "scenarios" / "ci-consistency.toml",
+                              "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["parameters"][0]["mc_ratio"] is None

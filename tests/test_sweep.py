@@ -1,12 +1,10 @@
 """Sweeps: tilt and segment constructions, --set, the on-disk cache, the JSON contract."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, mcstudy_in_process
 
 import mcstudy.studies.sweep as sweep_mod
 from mcstudy.config.scenario import ScenarioError
@@ -94,9 +92,8 @@ def test_smaller_noise_improves_every_ratio():
 
 def test_sweep_json_contract(tmp_path):
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "mcstudy", "sweep", str(PAPER), "--tilt-deg",
-                           "5,45", "--segments", "2,3", "--json", "--out", str(out)],
-                          capture_output=True, text=True, cwd=tmp_path)
+    proc = mcstudy_in_process("sweep", PAPER, "--tilt-deg", "5,45", "--segments", "2,3",
+                              "--json", "--out", out, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert doc["scenario"] == "paper"
