@@ -16,6 +16,7 @@ from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
+from conftest import mcstudy_in_process
 
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.atomic import atomic_directory
@@ -293,8 +294,8 @@ def test_warm_report_reuses_the_cache(cold, tmp_path):
     shutil.copytree(out, warm)
     before = {n: (warm / "data" / f"{n}.json").read_text() for n in (
         "montecarlo", "observability", "flight", "sweep")}
-    proc = mcstudy("report", scenario, "--out", warm)
-    assert proc.returncode == 0, proc.stderr
+    proc = mcstudy_in_process("report", scenario, "--out", warm)   # (the console script:
+    assert proc.returncode == 0, proc.stderr                        # the cold fixture)
     times = {r["step"]: r for r in read_csv(warm / "tables" / "step_times.csv")}
     for step in COMPUTING_STEPS + ["figures"]:
         assert times[step]["source"] == "cache", step
@@ -355,7 +356,7 @@ def test_bad_report_key_is_one_line_exit_2_nothing_written(tmp_path):
     bad = write_scenario(tmp_path, TINY.replace("flight_validate_draws", "flight_validate_drws"),
                          "bad.toml")
     out = tmp_path / "reports" / "out"
-    proc = mcstudy("report", bad, "--out", out)
+    proc = mcstudy_in_process("report", bad, "--out", out, cwd=tmp_path)
     assert proc.returncode == 2 and proc.stdout == ""
     line = proc.stderr
     assert line.count("\n") == 1 and "Traceback" not in line
