@@ -356,25 +356,44 @@ def _old_tree():
     return dest
 
 
+#: runs ``sys.argv[1:]`` as a subreaper (Linux ``PR_SET_CHILD_SUBREAPER``), so worker
+#: processes the command leaves behind (loky's) are reparented to it and waited for:
+#: their CPU time is then in ``RUSAGE_CHILDREN`` too. Prints exit status, wall time of the
+#: command alone, peak RSS (kB, largest single process) and CPU (user + system, s).
+_TIMER = """
+import ctypes, os, resource, subprocess, sys, time
+try:
+    ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)   # PR_SET_CHILD_SUBREAPER
+except (OSError, AttributeError):
+    pass
+t0 = time.perf_counter()
+p = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL)
+wall = time.perf_counter() - t0
+while True:                                 # reap the orphaned workers, if any
+    try:
+        os.wait()
+    except ChildProcessError:
+        break
+u = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(p.returncode, wall, u.ru_maxrss, u.ru_utime + u.ru_stime)
+"""
+
+
 def _timed(cmd, tree, cwd):
-    """Wall time (s), peak RSS (MB) and CPU time (user + system, s) of a command (and its
-    workers) run in a fresh interpreter with ``tree`` first on PYTHONPATH."""
+    """Wall time (s), peak RSS (MB) and CPU time (user + system, s) of a command and all
+    its workers, run in a fresh interpreter with ``tree`` first on PYTHONPATH (the wall
+    time is the command's own, measured beside it; the CPU counts every process it
+    started, also those that outlive it)."""
     import os
     import subprocess
     import sys
-    wrapper = ("import resource, subprocess, sys\n"
-               "p = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL)\n"
-               "u = resource.getrusage(resource.RUSAGE_CHILDREN)\n"
-               "print(p.returncode, u.ru_maxrss, u.ru_utime + u.ru_stime)")
     env = dict(os.environ, PYTHONPATH=str(tree))
-    t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-c", wrapper, sys.executable, *cmd], env=env,
+    out = subprocess.run([sys.executable, "-c", _TIMER, sys.executable, *cmd], env=env,
                          cwd=cwd, capture_output=True, text=True, check=True)
-    wall = time.perf_counter() - t0
-    code, rss, cpu = out.stdout.split()
+    code, wall, rss, cpu = out.stdout.split()
     if code != "0":
         raise RuntimeError(f"{' '.join(cmd)} exited {code}")
-    return wall, int(rss) / 1024.0, float(cpu)
+    return float(wall), int(rss) / 1024.0, float(cpu)
 
 
 def _load():
@@ -401,9 +420,15 @@ def bench_first_result(scenario, suite=False, repeats=2):
                                                          "--estimator", "linear",
                                                          "--estimator", "iterated"], 12.0),
             ("mcstudy --help", ["-m", "mcstudy", "--help"], 0.3),
-            ("python -c 'import mcstudy'", ["-c", "import mcstudy"], 0.3)]
-    if suite:
-        rows.append(("test suite (pytest, as make test)", ["-m", "pytest", "-q", "-x"], 90.0))
+            ("python -c 'import mcstudy'", ["-c", "import mcstudy"], 0.3),
+            ("check ci-consistency (200 seeds)", ["-m", "mcstudy", "check", str(
+                ROOT / "scenarios" / "ci-consistency.toml"), "--jobs", "2", "--quiet"], None),
+            ("analyze --json", ["-m", "mcstudy", "analyze", src, "--json"], None)]
+    if suite:                             # as `make test`: the suite, then the CI gate
+        rows.append(("make test (pytest, then the CI gate)", [
+            "-c", "import subprocess, sys; sys.exit(subprocess.call([sys.executable, '-m', "
+            "'pytest', '-q']) or subprocess.call([sys.executable, '-m', 'mcstudy', 'check', "
+            "'scenarios/ci-consistency.toml', '--jobs', '2']))"], 90.0))
     trees = {"new": ROOT} | ({"old": old} if old is not None else {})
     for tree in trees.values():            # compile or load every kernel once, untimed
         _timed(run + [str(out / "warm"), "--seeds", "4", "--estimator", "linear",
@@ -412,19 +437,20 @@ def bench_first_result(scenario, suite=False, repeats=2):
           f"{repeats}; before = commit {OLD_COMMIT}{'' if old else ' (not available)'}; "
           f"load average {_load():.1f} at the start")
     print(f"  {'what':<36} {'wall before':>11} {'now':>7} {'ratio':>6} {'target':>9}      "
-          f"{'CPU before':>10} {'now':>7}")
+          f"{'CPU before':>10} {'now':>7}   (wall: best of {repeats}; CPU: of that run)")
     figures = {}
     for label, cmd, target in rows:
         got, cpu = {}, {}
         for name, tree in trees.items():
             runs = [_timed(cmd, tree, tree) for _ in range(repeats)]
-            got[name] = min(r[0] for r in runs)
-            cpu[name] = min(r[2] for r in runs)
+            best = min(runs)                 # CPU and wall of the same run
+            got[name], cpu[name] = best[0], best[2]
         before, cpu_before = got.get("old", float("nan")), cpu.get("old", float("nan"))
-        figures[label] = {"wall_s": got, "cpu_s": cpu}
+        figures[label] = {"wall_s": got, "cpu_s": cpu, "target_s": target}
+        verdict = ("-" if target is None else "ok" if got["new"] <= target else "MISSED")
+        goal = "" if target is None else "<= " + format(target, "g")
         print(f"  {label:<36} {before:10.2f}s {got['new']:6.2f}s {before / got['new']:5.1f}x "
-              f"{'<= ' + format(target, 'g'):>6} s {'ok' if got['new'] <= target else 'MISSED':>6}"
-              f" {cpu_before:9.2f}s {cpu['new']:6.2f}s")
+              f"{goal:>6} s {verdict:>6} {cpu_before:9.2f}s {cpu['new']:6.2f}s")
     rss = {}
     for n in (200, 10000):
         rss[n] = _timed(run + [str(out / f"rss{n}"), "--seeds", str(n), "--estimator", "linear"],
@@ -433,7 +459,8 @@ def bench_first_result(scenario, suite=False, repeats=2):
     print(f"  peak RSS, run linear: 200 seeds {rss[200]:.0f} MB, 10,000 seeds {rss[10000]:.0f} "
           f"MB ({ratio - 1:+.1%}; target within 10%)")
     print(f"  load average {_load():.1f} at the end (2 cores; above 2 the wall times are "
-          "inflated by other work; CPU = user + system of the process and its workers)")
+          "inflated by other work; CPU = user + system of the process and every worker "
+          "process it started, reaped as a subreaper)")
     import shutil
     shutil.rmtree(out, ignore_errors=True)
     return {"figures": figures, "rss_mb": rss}
