@@ -9,6 +9,7 @@ command is a new module and one entry in :data:`COMMANDS`.
 
 import argparse
 import os
+import signal
 import sys
 
 from mcstudy import __version__
@@ -63,9 +64,56 @@ def _single_threaded_blas():
     threadpool_limits(limits=1, user_api="blas")
 
 
+#: where a KeyboardInterrupt is not raised but the signal delivered again a moment later:
+#: inside numba's and llvmlite's compiling and cache loading (their ctypes callbacks and
+#: finalizers print an exception and lose it) and inside any import (a C extension's
+#: initialization turns it into an ImportError, and prints it)
+_FRAGILE_FILES = ("<frozen importlib", "/numba/", "/llvmlite/")
+_REDELIVER_S = 0.05
+_PENDING = []                             # the timer of a signal delivered again
+
+
+def _fragile(frame):
+    while frame is not None:
+        name = frame.f_code.co_filename
+        if frame.f_code.co_name == "__del__" or any(
+                name.startswith(f) if f.startswith("<") else f in name for f in _FRAGILE_FILES):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _on_interrupt(signum, frame):
+    """SIGINT: KeyboardInterrupt, unless it came inside an import or the engines' loading
+    (:data:`_FRAGILE_FILES`); then the signal is sent again ``_REDELIVER_S`` later, so
+    that a Ctrl-C while the engines load is the same one line and exit 130 as any other."""
+    if _fragile(frame):
+        import threading
+        timer = threading.Timer(_REDELIVER_S, os.kill, (os.getpid(), signum))
+        timer.daemon = True
+        _PENDING[:] = [timer]
+        timer.start()
+        return
+    raise KeyboardInterrupt
+
+
 def main(argv=None):
     """Run one command; every error is one line and an exit status (see
     :mod:`mcstudy.cli.errors`); ``--debug`` anywhere shows tracebacks instead."""
+    try:
+        previous = signal.signal(signal.SIGINT, _on_interrupt)
+    except ValueError:                    # not the main thread: as it is
+        previous = None
+    try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            for timer in _PENDING:        # the command ended first: nothing to interrupt
+                timer.cancel()
+            signal.signal(signal.SIGINT, previous)
+
+
+def _main(argv):
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = debug_requested(argv)
     try:                                  # a Ctrl-C while the parser or joblib loads
