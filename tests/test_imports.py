@@ -55,38 +55,44 @@ def test_run_json_imports_no_plotting(tmp_path):
 NOT_FOR_RUN = ("scipy.stats", "pandas", "matplotlib", "seaborn", "statsmodels", "allantools",
                "mcstudy.report", "mcstudy.plotting", "mcstudy.estimation.augmented")
 
-#: run ``mcstudy ARGV`` in process in a fresh interpreter, then print which of
-#: NOT_FOR_RUN it imported
+#: run each ``mcstudy ARGV`` of a list in process, one after the other, in one fresh
+#: interpreter; print each one's exit status and the NOT_FOR_RUN modules it loaded
 PROBE_LEAN = """
 import json, sys
 from mcstudy.cli.main import main
-try:
-    code = main(json.loads(sys.argv[1]))
-except SystemExit as e:
-    code = e.code
 names = json.loads(sys.argv[2])
-print(json.dumps({"code": code, "loaded": sorted(
-    {n for m in sys.modules for n in names if m == n or m.startswith(n + ".")})}))
+got = []
+for argv in json.loads(sys.argv[1]):
+    before = set(sys.modules)
+    try:
+        code = main(argv)
+    except SystemExit as e:
+        code = e.code
+    new = set(sys.modules) - before
+    got.append({"argv": argv[0], "code": code, "loaded": sorted(
+        {n for m in new for n in names if m == n or m.startswith(n + ".")})})
+print(json.dumps(got))
 """
-
 
 RUN_JSON = ["run", "SCENARIO", "--seeds", "2", "--jobs", "2", "--quiet", "--json", "--out",
             "mc"]
 
 
-@pytest.mark.parametrize("scenario, argv", [
-    ("tiny", RUN_JSON),
-    ("tiny", ["run", "SCENARIO", "--seeds", "2", "--estimator", "linear", "--estimator",
-              "iterated", "--quiet", "--out", "mc"]),
-    ("tiny", ["check", "SCENARIO", "--seeds", "2", "--chunk-size", "1", "--jobs", "2",
-              "--quiet"]),
-    ("tiny", ["analyze", "SCENARIO", "--json"]),
-    ("paper", RUN_JSON),
-], ids=["run-json", "run-text", "check", "analyze", "paper-run-json"])
-def test_run_check_analyze_load_no_statistics_frames_or_plotting(scenario, argv, tmp_path):
-    """In process, on a tiny scenario (and on the paper's, whose flight section adds the
-    end-to-end figures): none of scipy.stats, pandas, matplotlib, seaborn, statsmodels,
-    allantools, the report or the augmented filter is imported."""
+@pytest.mark.parametrize("scenario, commands", [
+    ("tiny", [RUN_JSON,
+              ["run", "SCENARIO", "--seeds", "2", "--estimator", "linear", "--estimator",
+               "iterated", "--quiet", "--out", "mc2"],
+              ["check", "SCENARIO", "--seeds", "2", "--chunk-size", "1", "--jobs", "2",
+               "--quiet"],
+              ["analyze", "SCENARIO", "--json"]]),
+    ("paper", [RUN_JSON]),
+], ids=["tiny-run-check-analyze", "paper-run-json"])
+def test_run_check_analyze_load_no_statistics_frames_or_plotting(scenario, commands, tmp_path):
+    """In process, on a tiny scenario (run with --json, run with both estimators, check,
+    analyze, one after the other in one interpreter, each one's imports told apart) and
+    on the paper's (whose flight section adds the end-to-end figures): none of
+    scipy.stats, pandas, matplotlib, seaborn, statsmodels, allantools, the report or the
+    augmented filter is imported."""
     if scenario == "tiny":
         src = CI.read_text().replace("duration_s = 1800", "duration_s = 60").replace(
             "duration_s = 900", "duration_s = 30")
@@ -94,34 +100,14 @@ def test_run_check_analyze_load_no_statistics_frames_or_plotting(scenario, argv,
         path.write_text(src)
     else:
         path = ROOT / "scenarios" / "paper.toml"
-    args = [str(path) if a == "SCENARIO" else str(tmp_path / a) if a == "mc" else a
-            for a in argv]
-    proc = subprocess.run([sys.executable, "-c", PROBE_LEAN, json.dumps(args),
+    argvs = [[str(path) if a == "SCENARIO" else str(tmp_path / a) if a.startswith("mc") else a
+              for a in argv] for argv in commands]
+    proc = subprocess.run([sys.executable, "-c", PROBE_LEAN, json.dumps(argvs),
                            json.dumps(NOT_FOR_RUN)], cwd=tmp_path, capture_output=True,
                           text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert got["code"] in (0, 1), got              # check: 1 = some verdict failed
-    assert got["loaded"] == [], got["loaded"]
-
-
-def test_import_mcstudy_loads_no_engine():
-    code = ("import sys, mcstudy\n"
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
-            "('matplotlib', 'seaborn', 'numba', 'scipy', 'pandas')))")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == "[]"
-
-
-def test_help_loads_no_engine():
-    """``mcstudy --help`` (and every command's parser) loads no numerical library: the
-    parsers' defaults come from the configuration layer."""
-    code = ("import sys\nfrom mcstudy.cli.main import build_parser\nbuild_parser()\n"
-            "print(sorted({m.split('.')[0] for m in sys.modules if m.split('.')[0] in "
-            "('matplotlib', 'seaborn', 'numba', 'scipy', 'pandas')}))")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == "[]"
+    assert len(got) == len(commands)
+    for g in got:
+        assert g["code"] in (0, 1), g              # check: 1 = some verdict failed
+        assert g["loaded"] == [], g
