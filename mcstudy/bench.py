@@ -425,10 +425,10 @@ def bench_first_result(scenario, suite=False, repeats=2):
                 ROOT / "scenarios" / "ci-consistency.toml"), "--jobs", "2", "--quiet"], None),
             ("analyze --json", ["-m", "mcstudy", "analyze", src, "--json"], None)]
     if suite:                             # as `make test`: the suite, then the CI gate
-        rows.append(("make test (pytest, then the CI gate)", [
-            "-c", "import subprocess, sys; sys.exit(subprocess.call([sys.executable, '-m', "
-            "'pytest', '-q']) or subprocess.call([sys.executable, '-m', 'mcstudy', 'check', "
-            "'scenarios/ci-consistency.toml', '--jobs', '2']))"], 90.0))
+        make_test = ("import subprocess, sys; sys.exit(subprocess.call([sys.executable, "
+                     "'-m', 'pytest', '-q']) or subprocess.call([sys.executable, '-m', "
+                     "'mcstudy', 'check', 'scenarios/ci-consistency.toml', '--jobs', '2']))")
+        rows.append(("make test (pytest, then the CI gate)", ["-c", make_test], 90.0))
     trees = {"new": ROOT} | ({"old": old} if old is not None else {})
     for tree in trees.values():            # compile or load every kernel once, untimed
         _timed(run + [str(out / "warm"), "--seeds", "4", "--estimator", "linear",
@@ -448,9 +448,9 @@ def bench_first_result(scenario, suite=False, repeats=2):
         before, cpu_before = got.get("old", float("nan")), cpu.get("old", float("nan"))
         figures[label] = {"wall_s": got, "cpu_s": cpu, "target_s": target}
         verdict = ("-" if target is None else "ok" if got["new"] <= target else "MISSED")
-        goal = "" if target is None else "<= " + format(target, "g")
+        goal = "" if target is None else "<= " + format(target, "g") + " s"
         print(f"  {label:<36} {before:10.2f}s {got['new']:6.2f}s {before / got['new']:5.1f}x "
-              f"{goal:>6} s {verdict:>6} {cpu_before:9.2f}s {cpu['new']:6.2f}s")
+              f"{goal:>8} {verdict:>6} {cpu_before:9.2f}s {cpu['new']:6.2f}s")
     rss = {}
     for n in (200, 10000):
         rss[n] = _timed(run + [str(out / f"rss{n}"), "--seeds", str(n), "--estimator", "linear"],
