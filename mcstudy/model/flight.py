@@ -34,10 +34,10 @@ step (``expm``), so its error is far below what the validation against the nonli
 navigation simulation (:func:`simulate_navigation`) can resolve.
 """
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from mcstudy.model.errormodel import LAYOUT, N_DYN
 from mcstudy.physics.earth import EARTH_RADIUS_M
@@ -183,6 +183,7 @@ _GAUSS = 0.5 * (1.0 + np.array([-1.0, 1.0]) / np.sqrt(3.0))
 
 _MODELS = {}            # inputs -> FlightModel: the last few models of this process
 _MODELS_KEPT = 4
+_MODELS_LOCK = threading.Lock()
 
 
 def flight_model(cfg, site, azimuth_rad, grid_every_s=60.0):
@@ -201,13 +202,15 @@ def flight_model(cfg, site, azimuth_rad, grid_every_s=60.0):
         model = _flight_model(cfg, site, azimuth_rad, grid_every_s)
         for a in (model.times_s, model.phi0, model.c_pn, model.lat):
             a.setflags(write=False)
-        _MODELS[key] = model
-        while len(_MODELS) > _MODELS_KEPT:
-            _MODELS.pop(next(iter(_MODELS)), None)
+        with _MODELS_LOCK:        # analyses of a sweep may run on threads
+            _MODELS[key] = model
+            while len(_MODELS) > _MODELS_KEPT:
+                _MODELS.pop(next(iter(_MODELS)), None)
     return model
 
 
 def _flight_model(cfg, site, azimuth_rad, grid_every_s):
+    import scipy.linalg
     h = cfg.step_s
     n = int(round(cfg.duration_s / h))
     t = np.arange(n + 1) * h
