@@ -128,7 +128,8 @@ def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | N
     timing = [_timing_row(k, v.meta) for k, v in steps.items()]
     t1 = time.perf_counter()
     n_cached = sum(cache.load_figures(s) is not None for s, _ in figure_specs(steps))
-    figures = render_figures(steps, cache, RunContext(progress=progress))
+    figures = render_figures(steps, cache, RunContext(jobs=study.jobs,
+                                                      progress=progress))
     dt = time.perf_counter() - t1
     all_cached = n_cached == len(figure_specs(steps))
     timing.append({"step": "figures", "source": "cache" if all_cached else "computed",

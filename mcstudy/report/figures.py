@@ -127,23 +127,82 @@ def figure_specs(steps):
     return specs
 
 
+#: specs drawn first on a pool (the costliest: a worker never ends on a long figure)
+COSTLY_FIRST = ("consistency", "sweep", "sigma_over_prior", "nees", "ratio_bars",
+                "group_nees")
+_POOL_STEPS = None  #: the steps a forked drawing worker inherits (set only around a pool)
+
+
+def draw_spec(steps, spec):
+    """One spec's figures as PNG bytes."""
+    func = dict(figure_specs(steps))[spec]
+    return {n: f if isinstance(f, bytes) else png_bytes(f) for n, f in func(steps).items()}
+
+
+def _draw_inherited(spec):
+    return draw_spec(_POOL_STEPS, spec)
+
+
+def _pool_workers(jobs, n_specs):
+    """Drawing processes worth starting (0: draw here): forked ones only, so that a
+    worker inherits the imported libraries and the steps instead of loading them."""
+    import multiprocessing
+    import os
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return 0
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count() or 1
+    n = min(int(jobs), n_specs, cores)
+    return n if n > 1 else 0
+
+
+def _draw_on_pool(steps, todo, workers):
+    """``{spec: PNG bytes dict}`` of the specs ``todo``, drawn by ``workers`` forked
+    processes (each figure is drawn alone, so its PNG is the serial one byte for byte)."""
+    import multiprocessing
+    import warnings
+    from concurrent.futures import ProcessPoolExecutor
+    global _POOL_STEPS
+    order = sorted(todo, key=lambda s: COSTLY_FIRST.index(s) if s in COSTLY_FIRST
+                   else len(COSTLY_FIRST))
+    _POOL_STEPS = steps
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+    try:
+        with warnings.catch_warnings():    # the workers fork here (this process's thread
+            warnings.simplefilter("ignore", DeprecationWarning)      # pools are idle)
+            futures = {s: pool.submit(_draw_inherited, s) for s in order}
+        for spec in todo:
+            yield spec, futures[spec].result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        _POOL_STEPS = None
+
+
 def render_figures(steps, cache, ctx=None):
-    """Every figure as PNG bytes, from the cache where it is there.
+    """Every figure as PNG bytes, from the cache where it is there; the others are drawn
+    on ``ctx.jobs`` forked processes (PNG bytes identical to drawing them here).
 
     Returns
     -------
     dict
         Figure name to PNG bytes, in report order.
     """
-    out = {}
-    specs = figure_specs(steps)
-    with progress_bar(ctx or RunContext(), len(specs), "figure", "figures") as bar:
-        for spec, func in specs:
-            pngs = cache.load_figures(spec)
-            if pngs is None:
-                pngs = {n: f if isinstance(f, bytes) else png_bytes(f)
-                        for n, f in func(steps).items()}
-                cache.save_figures(spec, pngs)
-            out.update(pngs)
+    ctx = ctx or RunContext()
+    specs = [spec for spec, _ in figure_specs(steps)]
+    found = {spec: cache.load_figures(spec) for spec in specs}
+    todo = [spec for spec in specs if found[spec] is None]
+    workers = _pool_workers(ctx.jobs, len(todo))
+    with progress_bar(ctx, len(specs), "figure", "figures") as bar:
+        bar.update(len(specs) - len(todo))
+        drawn = (_draw_on_pool(steps, todo, workers) if workers else
+                 ((spec, draw_spec(steps, spec)) for spec in todo))
+        for spec, pngs in drawn:
+            cache.save_figures(spec, pngs)
+            found[spec] = pngs
             bar.update(1)
+    out = {}
+    for spec in specs:
+        out.update(found[spec])
     return out
