@@ -432,3 +432,23 @@ def test_renders_in_headless_chromium(cold, tmp_path):
     assert list(s.sections) == SECTION_IDS
     for sid, text in s.sections.items():
         assert len(" ".join(text.split())) > 40, sid
+
+
+def test_figures_drawn_on_processes_are_the_serial_pngs(cold, tmp_path):
+    """``--jobs 2`` draws the figures on forked processes: the PNG bytes are those the
+    cold report (``--jobs 1``, drawn in its own process) wrote, and all are there."""
+    import os
+
+    from mcstudy.report import figures
+    from mcstudy.report.cache import ReportCache
+    from mcstudy.studies import pipeline
+    _, scenario, out = cold
+    if len(os.sched_getaffinity(0)) < 2 or figures._pool_workers(2, 2) != 2:
+        pytest.skip("needs 2 cores and the fork start method")
+    st = pipeline.study(load_scenario(scenario), cache_dir=out / ".cache")   # cached steps
+    pngs = figures.render_figures(st.steps, ReportCache(tmp_path / "report", st.cache_key),
+                                  pipeline.RunContext(jobs=2))
+    serial = {p.stem: p.read_bytes() for p in (out / "figures").glob("*.png")}
+    assert set(pngs) == set(serial) and len(pngs) >= 10
+    for name, data in pngs.items():
+        assert data == serial[name], name
