@@ -26,6 +26,7 @@ family-wise false-alarm rate is at most :data:`FALSE_ALARM` (Bonferroni over the
 tests and, inside each, over windows, channels and averaging times).
 """
 
+import threading
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -100,9 +101,43 @@ def _interval(scenario, rate_hz):
     return h / round(m), int(round(m))
 
 
+_KINEMATICS = {}
+_KINEMATICS_LOCK = threading.Lock()
+
+
+def program_kinematics(what, scenario, dt, compute):
+    """``compute()``, cached per ``(what, site, program, dt)``: the program's kinematics
+    are the same for every record of a scenario (and of its ``[truth]`` variants), so
+    each is computed once, not once per record (threads share the cache; callers must
+    not modify the arrays)."""
+    key = (what, scenario.site, scenario.program, float(dt))
+    with _KINEMATICS_LOCK:
+        value = _KINEMATICS.get(key)
+    if value is None:
+        value = compute()
+        with _KINEMATICS_LOCK:
+            if len(_KINEMATICS) >= 16:
+                _KINEMATICS.clear()
+            _KINEMATICS[key] = value
+    return value
+
+
+def program_inputs(scenario, dt):
+    """:func:`mcstudy.sim.truth.truth_inputs` of the scenario's program at step ``dt``,
+    cached (:func:`program_kinematics`)."""
+    return program_kinematics("truth_inputs", scenario, dt,
+                              lambda: truth_inputs(scenario.site, scenario.program, dt))
+
+
 def commanded_force(scenario, dt, kind):
     """What the program makes each row read without errors, shape (M, 2), m/s^2: ``f_y``
-    at the sample times (samples) or its mean over each interval (increments)."""
+    at the sample times (samples) or its mean over each interval (increments); cached
+    (:func:`program_kinematics`)."""
+    return program_kinematics(("commanded_force", kind), scenario, dt,
+                              lambda: _commanded_force(scenario, dt, kind))
+
+
+def _commanded_force(scenario, dt, kind):
     t = step_times(scenario.program, dt)
     if kind == "samples":
         return commanded(scenario.program, scenario.site, t[1:])[2][:, :2]
@@ -148,7 +183,7 @@ def simulate_record(scenario, seed, rate_hz=None, increments=False, master_seed=
             gyro_err = np.repeat(gyro_err, m, axis=1)
     else:
         noise = noise[None]
-    inputs = truth_inputs(scenario.site, scenario.program, dt)
+    inputs = program_inputs(scenario, dt)
     rec = simulate_nonlinear(inputs, params[None], noise, record_steps=[0, n * m],
                              accel_err=accel_err, gyro_err=gyro_err)
     z = rec.z[0]
@@ -224,16 +259,9 @@ class Residuals:
     kind: str
 
 
-_INPUTS = {}
-
-
 def _inputs(scenario):
-    """Truth inputs on the filter grid, cached for the last scenario."""
-    key = (scenario.hash, scenario.sensors.step_s)
-    if key not in _INPUTS:
-        _INPUTS.clear()
-        _INPUTS[key] = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
-    return _INPUTS[key]
+    """Truth inputs on the filter grid, cached (:func:`program_inputs`)."""
+    return program_inputs(scenario, scenario.sensors.step_s)
 
 
 def model_deviation(inputs, x0_si):
