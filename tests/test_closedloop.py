@@ -135,3 +135,34 @@ def test_compare_schemes_json_contract(tmp_path):
                              capture_output=True, text=True, cwd=ROOT)
         assert out.returncode == 0, out.stderr
         assert json.loads(out.stdout)["scheme"] == "open-loop"
+
+
+def test_the_kept_prefix_is_the_shorter_run_bit_for_bit(ci):
+    """``keep_prefix``: the first seeds of a longer run are the shorter run, every array
+    equal (the report's closed-loop step reuses the Monte Carlo step's first seeds)."""
+    cfg = replace(ci.montecarlo, seeds=7, chunk_size=3, estimators=("linear", "iterated"),
+                  truth="nonlinear")
+    long_ = run_montecarlo(ci, cfg, jobs=2, keep_prefix=4)
+    short = run_montecarlo(ci, replace(cfg, seeds=4, chunk_size=2))
+    assert long_.prefix.config == replace(cfg, seeds=4) and long_.prefix.prefix is None
+    for name in cfg.estimators:
+        a, b = long_.prefix.estimators[name], short.estimators[name]
+        for f in ("mean_error", "rms_error", "mean_sd", "rms_over_sd", "anees",
+                  "group_anees", "nees_final", "group_nees_final", "nees_grid",
+                  "estimate_final", "iterations", "converged", "finite"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    np.testing.assert_array_equal(long_.prefix.true_final, short.true_final)
+    assert summary_dict(long_.prefix)["estimators"].keys() == {"linear", "iterated"}
+    assert run_montecarlo(ci, cfg, keep_prefix=7).prefix is None      # not shorter
+
+
+def test_compare_schemes_with_a_shared_open_loop_is_the_same(ci):
+    """Given the open loop's run (the first seeds of a longer one), the comparison is the
+    one that runs it itself; a run of other settings is not used."""
+    from mcstudy.studies.schemes import compare_schemes
+    cfg = replace(ci.montecarlo, seeds=9, estimators=("linear", "iterated"), truth="nonlinear")
+    shared = run_montecarlo(ci, cfg, keep_prefix=5).prefix
+    own = compare_schemes(ci, seeds=5, residual_seeds=3)
+    assert compare_schemes(ci, seeds=5, jobs=2, residual_seeds=3, open_loop=shared) == own
+    other = run_montecarlo(ci, replace(cfg, seeds=5, master_seed=cfg.master_seed + 1))
+    assert compare_schemes(ci, seeds=5, residual_seeds=3, open_loop=other) == own

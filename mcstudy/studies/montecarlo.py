@@ -19,7 +19,7 @@ import json
 import os
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -280,6 +280,9 @@ class MonteCarloResult:
     estimators: dict
     wall_time_s: float
     scheme: str = "open-loop"
+    #: the same run's first ``keep_prefix`` seeds (``run_montecarlo(keep_prefix=...)``),
+    #: bit for bit the result of a run of that many seeds; None unless asked for
+    prefix: "MonteCarloResult" = None
 
 
 class MonteCarloIncomplete(RuntimeError):
@@ -354,7 +357,7 @@ def chunks(n_seeds, chunk_size):
 
 
 def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
-                   backend="local", scheduler=None):
+                   backend="local", scheduler=None, keep_prefix=None):
     """Run a Monte Carlo study.
 
     Parameters
@@ -376,6 +379,9 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
         dask backend; results are bit-identical to the local backend.
     scheduler : str
         Address of the Dask scheduler (``tcp://HOST:PORT``) for ``backend="dask"``.
+    keep_prefix : int, optional
+        Also keep the result of the first ``keep_prefix`` seeds (``result.prefix``, the
+        result of a run of ``keep_prefix`` seeds bit for bit: seeds are folded in order).
 
     Returns
     -------
@@ -398,6 +404,7 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
     done = {i for i, idx in enumerate(work) if folder and _chunk_file(folder, idx).is_file()}
     todo = [idx for i, idx in enumerate(work) if i not in done]
     failures = []
+    prefix = None
     with _executor(backend, scheduler, jobs, len(todo)) as parallel:
         computed = (parallel(_guarded_chunk, ((scenario, config, idx) for idx in todo))
                     if parallel else (_guarded_chunk(scenario, config, idx) for idx in todo))
@@ -413,10 +420,20 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
                     for name, acc in accs.items():
                         acc.add(chunk.per_estimator[name], j)
                     true_final.append(chunk.true_final[j].copy())
+                    if len(true_final) == keep_prefix and keep_prefix < config.seeds:
+                        prefix = _result(scenario, replace(config, seeds=keep_prefix), st,
+                                         accs, true_final, time.perf_counter() - t0)
             if progress is not None:
                 progress(len(chunk.indices))
     if failures:
         raise MonteCarloIncomplete(failures, len(work) - len(failures))
+    return replace(_result(scenario, config, st, accs, true_final, time.perf_counter() - t0),
+                   prefix=prefix)
+
+
+def _result(scenario, config, st, accs, true_final, wall_time_s):
+    """The :class:`MonteCarloResult` of the seeds folded into ``accs`` so far."""
+    sd = st.model.prior_sd
     summaries = {}
     for name, a in accs.items():
         n, f = a.n, a.finals
@@ -430,7 +447,7 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
             finite=np.array(f["finite"]))
     times = st.model.disc.times_s[st.steps]
     return MonteCarloResult(scenario.name, scenario.hash, __version__, config, times,
-                            np.array(true_final), summaries, time.perf_counter() - t0,
+                            np.array(true_final), summaries, wall_time_s,
                             scenario.calibration.scheme)
 
 

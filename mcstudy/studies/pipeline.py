@@ -42,6 +42,8 @@ class StepData:
     doc: dict
     frames: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
+    #: in-memory results later steps of this run may reuse (never cached)
+    shared: dict = field(default_factory=dict, repr=False)
 
 
 @dataclass(frozen=True)
@@ -82,16 +84,24 @@ def step_covariance(scenario, settings, ctx, steps):
 
 def step_montecarlo(scenario, settings, ctx, steps):
     """Monte Carlo with the scenario's ``[montecarlo]`` settings and the end-to-end flight."""
-    from mcstudy.studies.api import run_montecarlo
+    from mcstudy.studies.api import montecarlo_config
+    from mcstudy.studies.flight import scenario_end_to_end
+    from mcstudy.studies.montecarlo import run_montecarlo
+    from mcstudy.studies.results import MonteCarloStudy
     cfg = scenario.montecarlo
     with progress_bar(ctx, cfg.seeds, "seed", f"Monte Carlo {scenario.name}") as bar:
-        mc = run_montecarlo(scenario, jobs=ctx.jobs, progress=bar.update, flight=True)
+        # (api.run_montecarlo's run, keeping the closed-loop step's first seeds)
+        result = run_montecarlo(scenario, montecarlo_config(scenario), jobs=ctx.jobs,
+                                progress=bar.update, keep_prefix=CLOSED_LOOP_SEEDS)
+    mc = MonteCarloStudy(scenario, result, scenario_end_to_end(scenario, result))
     tables = montecarlo_tables(mc.result)
     frames = {k: tables[k] for k in ("parameters", "timegrid", "nees", "seeds")}
     frames["flight_seeds"] = flight_seeds_frame(mc.flight)
     doc = mc.to_dict()
     doc["estimators_run"] = list(cfg.estimators)
-    return StepData(doc, frames)
+    seeds = min(cfg.seeds, CLOSED_LOOP_SEEDS)
+    return StepData(doc, frames, shared={"open_loop": result.prefix or result,
+                                         "open_loop_seeds": seeds})
 
 
 def step_observability(scenario, settings, ctx, steps):
@@ -160,9 +170,12 @@ def step_sweep(scenario, settings, ctx, steps, grid):
 
 def step_closed_loop(scenario, settings, ctx, steps):
     """Open loop against closed loop on the scenario's program (``compare_schemes``)."""
-    from mcstudy.studies.api import compare_schemes
+    from mcstudy.studies.results import SchemesStudy
+    from mcstudy.studies.schemes import compare_schemes
     seeds = min(scenario.montecarlo.seeds, CLOSED_LOOP_SEEDS)
-    cs = compare_schemes(scenario, seeds=seeds, jobs=ctx.jobs)
+    mc = steps["montecarlo"].shared      # its run's first seeds, when computed in this run
+    cs = SchemesStudy(scenario, compare_schemes(scenario, seeds=seeds, jobs=ctx.jobs,
+                                                open_loop=mc.get("open_loop")))
     ratios = cs.to_frame()[["label", "open_loop_ratio", "closed_loop_ratio",
                             "relative_difference"]]
     return StepData(cs.to_dict(), {"ratios": ratios})

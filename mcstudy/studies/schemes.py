@@ -68,8 +68,29 @@ def _anees(doc):
             for n, e in doc["estimators"].items()}
 
 
-def compare_schemes(scenario, seeds=100, jobs=1, residual_seeds=20):
+def _reusable(result, scenario, config):
+    """Whether ``result`` is the run of ``config`` on ``scenario`` (the chunk size aside:
+    results do not depend on it)."""
+    return (result is not None and result.scenario_hash == scenario.hash
+            and result.scheme == scenario.calibration.scheme
+            and replace(result.config, chunk_size=config.chunk_size) == config)
+
+
+def _chunk_size(seeds, jobs, default):
+    """Chunks of equal size, one per worker (none idle at the end), within the default."""
+    if jobs <= 1:
+        return default
+    return max(1, min(default * 4, -(-seeds // int(jobs))))
+
+
+def compare_schemes(scenario, seeds=100, jobs=1, residual_seeds=20, open_loop=None):
     """Run both schemes on the same program, noise and seeds.
+
+    ``open_loop``, a :class:`mcstudy.studies.montecarlo.MonteCarloResult` of the same
+    scenario, settings and seeds (e.g. the first seeds of the report's Monte Carlo step,
+    ``run_montecarlo(keep_prefix=seeds)``), is used instead of rerunning the open loop on
+    the paper's priors; anything else is ignored. Results do not depend on it, nor on
+    ``jobs``.
 
     Returns
     -------
@@ -92,7 +113,9 @@ def compare_schemes(scenario, seeds=100, jobs=1, residual_seeds=20):
         sc = with_scheme(scenario, scheme)
         cfg = replace(sc.montecarlo, seeds=seeds, estimators=("linear", "iterated"),
                       truth="nonlinear")
-        r = run_montecarlo(sc, cfg, jobs=jobs)
+        shared = open_loop if scheme == "open-loop" and _reusable(open_loop, sc, cfg) else None
+        cfg = replace(cfg, chunk_size=_chunk_size(seeds, jobs, cfg.chunk_size))
+        r = shared or run_montecarlo(sc, cfg, jobs=jobs)
         doc = summary_dict(r)
         small = with_small_tilts(sc)
         doc_small = summary_dict(run_montecarlo(small, cfg, jobs=jobs))
