@@ -396,7 +396,6 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
     """
     t0 = time.perf_counter()
     st = _setup(scenario, config)
-    sd = st.model.prior_sd
     accs = {name: _Accumulator((len(st.steps), LAYOUT.n)) for name in config.estimators}
     true_final = []
     work = chunks(config.seeds, config.chunk_size)
