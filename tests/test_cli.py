@@ -3,15 +3,14 @@
 exit codes, without starting an interpreter); a few run the real console script as a
 subprocess."""
 
-import contextlib
 import csv
-import io
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import mcstudy_in_process
 
 from mcstudy.io.scenario import load_scenario
 from mcstudy.model.errormodel import LAYOUT
@@ -55,16 +54,8 @@ def mcstudy_process(*args, cwd=ROOT):
 
 def mcstudy(*args, cwd=ROOT):
     """``mcstudy ARGS`` in this process, as a CompletedProcess (exit status, stdout,
-    stderr)."""
-    from mcstudy.cli.main import main
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.chdir(cwd), contextlib.redirect_stdout(out), \
-            contextlib.redirect_stderr(err):
-        try:
-            code = main([str(a) for a in args])
-        except SystemExit as e:             # argparse: --help, usage errors
-            code = e.code
-    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+    stderr): :func:`conftest.mcstudy_in_process`."""
+    return mcstudy_in_process(*args, cwd=cwd)
 
 
 def assert_input_error(proc, *words):
