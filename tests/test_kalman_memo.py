@@ -120,6 +120,7 @@ def test_integer_prior_is_read_as_float():
 def test_writing_into_a_result_does_not_change_later_results():
     args = _problem(7)
     want = _fresh(*args, grid_steps=[1, 5])
+    kalman._PASSES.clear()
     for _ in range(2):                                    # the computing call, then a hit
         got = covariance_pass(*args, grid_steps=[1, 5])
         for name in ("p_final", "variances", "gains", "p_grid"):
