@@ -32,16 +32,20 @@ def _fresh(*args, **kw):
     return covariance_pass(*args, **kw)
 
 
-def _same(a, b):
-    """Bit-for-bit equality of two CovariancePass results (values, shapes, dtypes)."""
+def _differing(a, b):
+    """The fields in which two CovariancePass results differ (values, shapes, dtypes):
+    empty when they are equal bit for bit."""
+    out = []
     for f in dataclasses.fields(a):
         x, y = getattr(a, f.name), getattr(b, f.name)
         if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
-            assert isinstance(x, np.ndarray) and isinstance(y, np.ndarray), f.name
-            assert x.dtype == y.dtype and x.shape == y.shape, f.name
-            assert np.array_equal(x, y), f.name
+            same = (isinstance(x, np.ndarray) and isinstance(y, np.ndarray)
+                    and x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y))
         else:
-            assert type(x) is type(y) and x == y, f.name
+            same = type(x) is type(y) and x == y
+        if not same:
+            out.append(f.name)
+    return out
 
 
 @pytest.fixture(autouse=True)
@@ -57,7 +61,8 @@ def test_a_memo_hit_equals_a_fresh_pass_bit_for_bit():
     assert fresh.variances.shape == (7, 4) and fresh.gains.shape == (6, 4, 2)
     assert fresh.p_grid.shape == (3, 4, 4) and fresh.max_asymmetry > 0.0
     for steps in ([2, 4, 6], [4], [6, 2], []):
-        _same(covariance_pass(*args, grid_steps=steps), _fresh(*args, grid_steps=steps))
+        got = covariance_pass(*args, grid_steps=steps)
+        assert _differing(got, _fresh(*args, grid_steps=steps)) == []
         covariance_pass(*args, grid_steps=[2, 4, 6])      # back in the memo for the next
 
 
@@ -90,7 +95,7 @@ def test_any_changed_input_gives_the_fresh_result(which):
     changed.flat[-1] *= 1.5                              # one component, same shape
     args[i] = changed
     got = covariance_pass(*args, grid_steps=[3])
-    _same(got, _fresh(*args, grid_steps=[3]))
+    assert _differing(got, _fresh(*args, grid_steps=[3])) == []
     # and the original inputs still give their own result afterwards
     assert not np.array_equal(got.p_final, _fresh(*_problem(4), grid_steps=[3]).p_final)
 
@@ -105,16 +110,16 @@ def test_inputs_with_the_same_bytes_but_other_shapes_do_not_collide():
     b = (flat[:3].reshape(1, 1, 3), flat[3:15].reshape(1, 4, 3), flat[15:], p0)
     fa, fb = _fresh(*a), _fresh(*b)
     kalman._PASSES.clear()
-    _same(covariance_pass(*a), fa)
-    _same(covariance_pass(*b), fb)
+    assert _differing(covariance_pass(*a), fa) == []
+    assert _differing(covariance_pass(*b), fb) == []
 
 
 def test_integer_prior_is_read_as_float():
     phi_dyn, h, r, p0 = _problem(6)
     p0_int = np.diag([4, 9, 1, 16])
     got = _fresh(phi_dyn, h, r, p0_int)
-    _same(got, _fresh(phi_dyn, h, r, p0_int.astype(float)))
-    _same(covariance_pass(phi_dyn, h, r, p0_int), got)
+    assert _differing(got, _fresh(phi_dyn, h, r, p0_int.astype(float))) == []
+    assert _differing(covariance_pass(phi_dyn, h, r, p0_int), got) == []
 
 
 def test_writing_into_a_result_does_not_change_later_results():
@@ -125,7 +130,7 @@ def test_writing_into_a_result_does_not_change_later_results():
         got = covariance_pass(*args, grid_steps=[1, 5])
         for name in ("p_final", "variances", "gains", "p_grid"):
             getattr(got, name)[...] = -1.0
-    _same(covariance_pass(*args, grid_steps=[1, 5]), want)
+    assert _differing(covariance_pass(*args, grid_steps=[1, 5]), want) == []
 
 
 def test_a_hit_reports_the_min_eigenvalue_of_its_own_grid():
@@ -142,7 +147,7 @@ def test_a_hit_reports_the_min_eigenvalue_of_its_own_grid():
     end_only = _fresh(phi_dyn, h, r, p0)
     assert with_first.min_eigenvalue < 0.5 * end_only.min_eigenvalue
     covariance_pass(phi_dyn, h, r, p0, grid_steps=[1])
-    _same(covariance_pass(phi_dyn, h, r, p0), end_only)
+    assert _differing(covariance_pass(phi_dyn, h, r, p0), end_only) == []
 
 
 def _tol(n, top, k):
