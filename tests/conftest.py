@@ -21,6 +21,31 @@ from mcstudy.io.scenario import load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: a 12-minute program (x, z, y at 900 deg/h) at 50 deg latitude, the TOML text the
+#: small scenarios of the tests share (see :func:`small_scenario_text`)
+SHORT_PROGRAM_TOML = """\
+[site]
+latitude_deg = 50.0
+[[program]]
+axis = "x"
+rate_deg_per_h = 900.0
+duration_s = 180
+[[program]]
+axis = "z"
+rate_deg_per_h = 900.0
+duration_s = 360
+[[program]]
+axis = "y"
+rate_deg_per_h = 900.0
+duration_s = 180
+"""
+
+
+def small_scenario_text(name, rest, head=""):
+    """A small scenario's TOML text: ``name`` (and top-level ``head`` lines), the short
+    program, then ``rest`` (its ``[montecarlo]`` and other sections)."""
+    return f"\nschema_version = 1\nname = \"{name}\"\n{head}" + SHORT_PROGRAM_TOML + rest
+
 
 @pytest.fixture(scope="session")
 def paper():

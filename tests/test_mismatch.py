@@ -5,34 +5,18 @@ import json
 
 import numpy as np
 import pytest
-from conftest import mcstudy_in_process
+from conftest import mcstudy_in_process, small_scenario_text
 
 from mcstudy.io.scenario import parse_scenario
 from mcstudy.studies.montecarlo import run_chunk
 
-SMALL = """
-schema_version = 1
-name = "small-mismatch"
-[site]
-latitude_deg = 50.0
-[[program]]
-axis = "x"
-rate_deg_per_h = 900.0
-duration_s = 180
-[[program]]
-axis = "z"
-rate_deg_per_h = 900.0
-duration_s = 360
-[[program]]
-axis = "y"
-rate_deg_per_h = 900.0
-duration_s = 180
+SMALL = small_scenario_text("small-mismatch", """\
 [montecarlo]
 seeds = 8
 master_seed = 5
 grid_every_s = 120
 chunk_size = 4
-"""
+""")
 
 
 def scenario(extra="", text=SMALL):
@@ -359,9 +343,14 @@ def test_process_streams_are_their_own():
         np.testing.assert_allclose(a, a_ref, rtol=1e-12, atol=1e-20)
         if r is not None:
             np.testing.assert_allclose(r, r_ref, rtol=1e-12, atol=1e-20)
-    # the Gauss-Markov bias starts from its stationary distribution, sd 3 mGal
+    # the Gauss-Markov bias starts from its stationary distribution, sd 3 mGal: the
+    # initial states of 400 seeds (both accelerometers, independent, mean zero) give
+    # sum(s^2) / sd^2 ~ chi-square(n); two-sided 99.9% interval, false-alarm rate 1e-3
+    from scipy import stats
     big = draw_states(m1, 7, range(400))[:, 0]
-    assert np.std(big) == pytest.approx(3e-5, rel=0.15)
+    q = float(np.sum(big ** 2)) / 3e-5 ** 2
+    lo, hi = stats.chi2.ppf([5e-4, 1 - 5e-4], big.size)
+    assert big.size == 800 and lo <= q <= hi, (q, lo, hi)
 
 
 def _reference_errors(model, master_seed, indices):
@@ -460,7 +449,12 @@ def test_compiled_normals_cover_numpys_rare_branches():
 def test_check_fails_when_the_truth_noise_differs_by_ten_percent(tmp_path, factor):
     """scenarios/ci-consistency.toml with the truth's noise 10% above or below the
     filter's: `mcstudy check` exits 1 (measured: iterated ANEES 27.43 and 20.94 against
-    the band [21.32, 24.75] of 60 seeds; 24.02 with the noise matched)."""
+    the band [21.32, 24.75] of 60 seeds; 24.02 with the noise matched). A power claim:
+    the test fails only when the gate misses. A 10% noise error scales the NEES by about
+    1.21 or 0.81, far beyond the gate's stated 96.2% / 98.7% power at 1.1 / 0.9; measured
+    over independent master seeds (`python tests/measure_verdicts.py 100 --physics
+    10,11,9`): 100/100 failures at 11 and at 9, exact 95% interval of the miss rate
+    0-3.6%, and the gate's time-averaged statistic puts the miss rate far below 1e-3."""
     from conftest import ROOT
     text = (ROOT / "scenarios" / "ci-consistency.toml").read_text()
     text += f"\n[truth]\naccel_noise_mgal_per_rthz = {10.0 * factor}\n"

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import ROOT, mcstudy_in_process
+from conftest import ROOT, mcstudy_in_process, small_scenario_text
 
 from stats_check import assert_rate, assert_rate_at_most
 
@@ -23,28 +23,12 @@ from mcstudy.studies.montecarlo import (
     summary_dict,
 )
 
-SMALL = """
-schema_version = 1
-name = "small"
-[site]
-latitude_deg = 50.0
-[[program]]
-axis = "x"
-rate_deg_per_h = 900.0
-duration_s = 180
-[[program]]
-axis = "z"
-rate_deg_per_h = 900.0
-duration_s = 360
-[[program]]
-axis = "y"
-rate_deg_per_h = 900.0
-duration_s = 180
+SMALL = small_scenario_text("small", """\
 [montecarlo]
 seeds = 11
 master_seed = 5
 grid_every_s = 120
-"""
+""")
 
 
 @pytest.fixture(scope="module")

@@ -12,33 +12,14 @@ import json
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT, small_scenario_text
 
 from mcstudy.io.scenario import load_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
-
-SMALL = """\
-schema_version = 1
-name = "small-detection"
-description = "a short program for the detection section"
-[site]
-latitude_deg = 50.0
-[[program]]
-axis = "x"
-rate_deg_per_h = 900.0
-duration_s = 180
-[[program]]
-axis = "z"
-rate_deg_per_h = 900.0
-duration_s = 360
-[[program]]
-axis = "y"
-rate_deg_per_h = 900.0
-duration_s = 180
+SMALL = small_scenario_text("small-detection", """\
 [montecarlo]
 seeds = 8
 master_seed = 5
@@ -50,7 +31,7 @@ sweep_tilt_deg = []
 sweep_segments = []
 flight_validate_draws = 0
 detection_records = 3
-"""
+""", head='description = "a short program for the detection section"\n')
 
 SENTENCE = re.compile(r"an? (\w+) large enough to cost half the flight payoff \(([^ ]+) .*?\) "
                       r"is detected in (\d+)% of records \(95% interval (\d+)-(\d+)%\)")
@@ -200,7 +181,9 @@ def test_bad_report_value_is_one_line_exit_2_nothing_written(tmp_path, line):
 def test_robustness_limits_only():
     """``robustness_detail = "limits"``: the ignoring filter's limits exactly as
     ``tolerance`` gives them, no considered / estimated limits, curves or optimism, and
-    the section says what it left out and what its confirmation can tell."""
+    the section says what it left out and what its confirmation can tell. Exact: the
+    2-seed confirmation is read back, not judged (no statistical claim, no false-alarm
+    rate)."""
     from mcstudy.report.html import HtmlPage
     from mcstudy.report.robustness import robustness_section
     from mcstudy.studies.pipeline import StepData
@@ -296,6 +279,8 @@ def test_the_consistency_section_leads_with_the_effect_size(report, page):
 
 
 def test_run_text_leads_with_the_effect_size(tmp_path):
+    """Exact: the text is compared with the same run's own document (6 seeds; no
+    statistical claim, so no false-alarm rate)."""
     sc = tmp_path / "s.toml"
     sc.write_text(SMALL.split("[report]")[0])
     proc = mcstudy("run", sc, "--seeds", "6", "--estimator", "iterated", "--out",
