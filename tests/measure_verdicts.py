@@ -8,6 +8,13 @@ Usage: ``python tests/measure_verdicts.py [BATCHES] [--jobs 2]`` (prints one JSO
 ``--physics NOISE,...`` instead measures the gate on the real case (the ``iterated``
 estimator against the nonlinear truth) with the truth's accelerometer noise at each
 level (mGal/sqrt(Hz); the filter's is 10): the fraction of batches the gate fails.
+
+Not a test: pytest does not collect this file (it is no ``test_*.py``) and it asserts
+nothing; the suite's statistical tests state their own false-alarm rates. It is the
+measurement behind the figures quoted in docs/theory/verdicts.md and the closing notes:
+every count it prints is over independent batches (master seeds 1.., 5001.., 9001..),
+printed with its exact 95% Clopper-Pearson interval (``*_ci``), so a figure is read as a
+rate with its own sampling error, not as a pass or a fail.
 """
 
 import argparse
@@ -19,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mcstudy.estimation.consistency import anees_band, joint_verdict
+from mcstudy.estimation.consistency import anees_band, binomial_interval, joint_verdict
 from mcstudy.estimation.gate import gate
 from mcstudy.io.scenario import load_scenario
 from mcstudy.model.errormodel import LAYOUT
@@ -53,7 +60,8 @@ def main(argv=None):
         old += not all(inside)
         overall += not inside[0]
     out["joint"] = {"seeds": a.joint_seeds, "holm_5pct_rejections": joint,
-                    "old_all_bands_rejections": old, "overall_band_rejections": overall}
+                    "old_all_bands_rejections": old, "overall_band_rejections": overall,
+                    "holm_5pct_rejections_ci": _ci(joint, a.batches)}
     # the gate at the CI scenario's seeds
     factors = (1.0, 1.05, 1.10, 1.15, 0.90)
     rej = {c: 0 for c in factors}
@@ -69,10 +77,16 @@ def main(argv=None):
             rej[c] += not g.passed
             stated = g.power
     out["gate"] = {"seeds": ci.montecarlo.seeds, "rejections": {f"{c:g}": rej[c] for c in factors},
+                   "rejections_ci": {f"{c:g}": _ci(rej[c], a.batches) for c in factors},
                    "stated_power": stated}
     out["wall_time_s"] = time.perf_counter() - t0
     print(json.dumps(out))
     return 0
+
+
+def _ci(count, batches):
+    """Exact 95% interval of a rate observed ``count`` times in ``batches``."""
+    return [float(x) for x in binomial_interval(count, batches)]
 
 
 def physics(a, ci):
@@ -96,7 +110,9 @@ def physics(a, ci):
             fails += not g.passed
             infl.append(g.inflation)
         out["fails"][level] = fails
+        out.setdefault("fails_ci", {})[level] = _ci(fails, a.batches)
         out["inflation"][level] = float(np.mean(infl))
+        out.setdefault("inflation_sd", {})[level] = float(np.std(infl, ddof=1))
     out["wall_time_s"] = time.perf_counter() - t0
     print(json.dumps(out))
     return 0

@@ -450,11 +450,12 @@ def test_check_fails_when_the_truth_noise_differs_by_ten_percent(tmp_path, facto
     """scenarios/ci-consistency.toml with the truth's noise 10% above or below the
     filter's: `mcstudy check` exits 1 (measured: iterated ANEES 27.43 and 20.94 against
     the band [21.32, 24.75] of 60 seeds; 24.02 with the noise matched). A power claim:
-    the test fails only when the gate misses. A 10% noise error scales the NEES by about
-    1.21 or 0.81, far beyond the gate's stated 96.2% / 98.7% power at 1.1 / 0.9; measured
-    over independent master seeds (`python tests/measure_verdicts.py 100 --physics
-    10,11,9`): 100/100 failures at 11 and at 9, exact 95% interval of the miss rate
-    0-3.6%, and the gate's time-averaged statistic puts the miss rate far below 1e-3."""
+    the test fails only when the gate misses. Measured over 100 independent master seeds
+    (`python tests/measure_verdicts.py 100 --physics 11,9`): 100/100 gate failures at
+    each level (exact 95% interval of the miss rate 0-3.6%); the gate's overall
+    statistic (time-averaged NEES / 23) is 1.143 +- 0.022 at +10% and 0.875 +- 0.017
+    at -10% (mean +- sd over the batches) against its limits 1.0595 and 0.9425, i.e.
+    3.8 and 3.9 sd away: a miss rate of about 1e-4 (normal approximation), below 1e-3."""
     from conftest import ROOT
     text = (ROOT / "scenarios" / "ci-consistency.toml").read_text()
     text += f"\n[truth]\naccel_noise_mgal_per_rthz = {10.0 * factor}\n"
