@@ -192,7 +192,7 @@ def test_batched_iterations_are_the_per_seed_iterations(setup, max_iter):
     p[0] *= 20.0                            # one seed far from the prior: more iterations
     z = simulate_nonlinear(ti, p, noise, record_steps=steps).z
     for u in (None, np.random.default_rng(5).standard_normal(noise.shape[:2] + (3,)) * 1e-6):
-        a = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u)
+        a = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u, per_seed=False)
         b = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u, per_seed=True)
         for f in ("x", "cov", "iterations", "converged"):
             np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)

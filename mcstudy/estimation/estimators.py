@@ -405,8 +405,13 @@ def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record
                     sens[s, q, i, j] = sens_rec[q, i, j] / sd[i]
 
 
+#: batches of at most this many seeds run the per-seed Gauss-Newton kernel (the same bits;
+#: a batch of one runs 8 x faster there)
+PER_SEED_UP_TO = 4
+
+
 def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=None,
-                 per_seed=False):
+                 per_seed=None):
     """Gauss-Newton smoother estimates for a batch of measurement records.
 
     Parameters
@@ -427,9 +432,11 @@ def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=
         sigmas.
     u : ndarray, shape (S, N, 3), optional
         Closed-loop rate corrections (known inputs, from the measurements), rad/s.
-    per_seed : bool
+    per_seed : bool, optional
         Iterate one seed after another (the engine before the seed-batched passes of
-        :mod:`mcstudy.estimation.gauss_newton`; the same bits).
+        :mod:`mcstudy.estimation.gauss_newton`; the same bits). By default the batched
+        passes run for batches of more than :data:`PER_SEED_UP_TO` seeds, the per-seed
+        kernel below (one record: 8 x faster than a batch of one).
 
     Returns
     -------
@@ -446,6 +453,8 @@ def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=
     sens = np.empty((S, G, 3, 18))
     iters = np.empty(S, dtype=np.int64)
     conv = np.empty(S, dtype=np.bool_)
+    if per_seed is None:
+        per_seed = z.shape[0] <= PER_SEED_UP_TO
     kernel = _gn_kernel if per_seed else gn_batch_kernel
     kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
            inputs.step_s, np.asarray(prior_sd, dtype=float),
