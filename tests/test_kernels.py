@@ -294,3 +294,24 @@ def test_flight_model_is_shared_by_assumption_variants():
     c = mf.flight_model(cfg, sc.site, 0.4)
     assert c is not a
     np.testing.assert_array_equal(mf._flight_model(cfg, sc.site, 0.3, 60.0).phi0, a.phi0)
+
+
+def test_grid_covariance_by_blocks_is_the_full_product():
+    """The iterated estimator's grid covariance computed by blocks equals the full
+    ``T P0 T^T`` of the engine before, bit for bit, over shapes and scales (covariance
+    entries over 12 decades, sensitivities over 8)."""
+    from mcstudy.estimation.estimators import grid_covariance
+
+    def full(sens, cov0):
+        S, G, n = sens.shape[0], sens.shape[1], cov0.shape[-1]
+        T = np.broadcast_to(np.eye(n), (S, G, n, n)).copy()
+        T[:, :, :3, :] = 0.0
+        T[:, :, :3, :18] = sens
+        return T @ cov0[:, None] @ np.swapaxes(T, -1, -2)
+
+    rng = np.random.default_rng(31)
+    for S, G in ((1, 1), (3, 7), (20, 181)):
+        a = rng.standard_normal((S, 23, 23)) * np.logspace(-6, 0, 23)
+        cov0 = a @ np.swapaxes(a, -1, -2)
+        sens = rng.standard_normal((S, G, 3, 18)) * 10.0 ** rng.integers(-4, 4, (S, G, 3, 18))
+        np.testing.assert_array_equal(grid_covariance(sens, cov0), full(sens, cov0))

@@ -406,8 +406,8 @@ def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record
 
 
 #: batches of at most this many seeds run the per-seed Gauss-Newton kernel (the same bits;
-#: a batch of one runs 8 x faster there)
-PER_SEED_UP_TO = 4
+#: measured: one seed 8 x, ten seeds 1.3 x faster there; twenty seeds 1.3 x slower)
+PER_SEED_UP_TO = 12
 
 
 def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=None,
@@ -436,7 +436,7 @@ def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=
         Iterate one seed after another (the engine before the seed-batched passes of
         :mod:`mcstudy.estimation.gauss_newton`; the same bits). By default the batched
         passes run for batches of more than :data:`PER_SEED_UP_TO` seeds, the per-seed
-        kernel below (one record: 8 x faster than a batch of one).
+        kernel below (faster there).
 
     Returns
     -------
@@ -461,9 +461,25 @@ def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=
            np.asarray(noise_var, dtype=float), np.ascontiguousarray(z), mask,
            int(max_iter), float(tol), est, cov0, sens, iters, conv,
            np.zeros((1, 1, 3)) if u is None else np.ascontiguousarray(u), u is not None)
-    # covariance at the grid: T_k P0 T_k^T with T_k = [[sens_k, 0], [0, I]]
-    T = np.broadcast_to(np.eye(n), (S, G, n, n)).copy()
-    T[:, :, :N_DYN, :] = 0.0
-    T[:, :, :N_DYN, :18] = sens
-    cov = T @ cov0[:, None] @ np.swapaxes(T, -1, -2)
-    return Estimates("iterated", steps, est, cov, iters, conv)
+    return Estimates("iterated", steps, est, grid_covariance(sens, cov0), iters, conv)
+
+
+def grid_covariance(sens, cov0):
+    """Covariance at the grid, ``T_k P0 T_k^T`` with ``T_k = [[sens_k, 0], [0, I]]``,
+    shape (S, G, 23, 23), from the sensitivities ``sens`` (S, G, 3, 18) and the initial
+    covariances ``cov0`` (S, 23, 23).
+
+    Computed by blocks: ``T_k``'s identity rows copy ``P0``'s entries and only the three
+    misalignment rows are products. These are the entries of the full product
+    ``T @ P0 @ T^T`` bit for bit when ``P0`` is finite (the full product's extra terms are
+    exact zeros; tests/test_kernels.py), at a quarter of its cost.
+    """
+    S, G = sens.shape[:2]
+    n = cov0.shape[-1]
+    cov = np.empty((S, G, n, n))
+    cov[:, :, N_DYN:, N_DYN:] = cov0[:, None, N_DYN:, N_DYN:]
+    top = sens @ cov0[:, None, :18, :]                   # (T_k P0)[:3], (S, G, 3, 23)
+    cov[:, :, :N_DYN, N_DYN:] = top[..., N_DYN:]
+    cov[:, :, N_DYN:, :N_DYN] = np.swapaxes(top[..., N_DYN:], -1, -2)
+    cov[:, :, :N_DYN, :N_DYN] = top[..., :18] @ np.swapaxes(sens, -1, -2)
+    return cov

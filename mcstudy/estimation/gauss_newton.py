@@ -9,6 +9,11 @@ or reaches the iteration limit, exactly when it does alone. Every seed sees the
 operations of the per-seed pass in the same order (no fast-math; the skip of a zero
 Jacobian entry is a per-seed select), so the results are the per-seed kernel's bit for
 bit (tests/test_kernels.py).
+
+The first pass of an open-loop batch linearizes every seed about the prior mean with the
+same inputs, so its attitude, Jacobian rows and ``J^T R^-1 J`` are the same numbers for
+every seed: one lane computes them and keeps the rows, and each seed only forms its own
+residuals and gradient (:func:`shared_gradients`), a few per cent of a pass.
 """
 
 import numba
@@ -125,13 +130,15 @@ def normal_equations(jb, rb, kb, rinv, Y, g):
 
 @numba.njit(cache=True, nogil=True)
 def gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act, x_si,
-                  record, Y, g, beta_rec, sens_rec, u, closed):
+                  record, Y, g, beta_rec, sens_rec, u, closed, rows, pred, keep):
     """One relinearization pass for the seeds ``act`` (indices into ``z``, ``u`` and the
     records) about their rows of ``x_si`` (A, 23), SI: ``_gn_pass`` for each of them.
 
     Fills ``Y`` (23, 23, L) (lower triangle) and ``g`` (23, L), ``L >= A`` lanes (the
     lanes past ``A`` stay zero), and ``beta_rec[s]``, ``sens_rec[s]`` of each seed ``s``
-    in ``act`` at the recorded steps.
+    in ``act`` at the recorded steps. With ``keep``, the Jacobian rows and the predicted
+    measurements of the first seed of ``act`` at every step go to ``rows`` (steps, 2, 23)
+    and ``pred`` (steps, 2) (see :func:`shared_gradients`).
     """
     n_steps = w_nodes.shape[0]
     n = sd.shape[0]
@@ -254,8 +261,12 @@ def gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act
         for a in range(A):
             s = act[a]
             d1, d2, df1, df2, al = xt[18, a], xt[19, a], xt[20, a], xt[21, a], xt[22, a]
-            rb[kb, 0, a] = z[s, k, 0] - ((((1.0 + d1) * fz[0, a] + df1)) - fy0)
-            rb[kb, 1, a] = z[s, k, 1] - ((((1.0 + d2) * fz[1, a] + al * fz[0, a]) + df2) - fy1)
+            p0 = (((1.0 + d1) * fz[0, a] + df1)) - fy0
+            p1 = (((1.0 + d2) * fz[1, a] + al * fz[0, a]) + df2) - fy1
+            rb[kb, 0, a] = z[s, k, 0] - p0
+            rb[kb, 1, a] = z[s, k, 1] - p1
+            if keep and a == 0:
+                pred[k, 0], pred[k, 1] = p0, p1
             a00, a01, a02 = 0.0, -fz[2, a] * (1.0 + d1), fz[1, a] * (1.0 + d1)
             a10 = fz[2, a] * (1.0 + d2)
             a11 = -al * fz[2, a]
@@ -267,6 +278,10 @@ def gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act
             jb[18, kb, 0, a], jb[20, kb, 0, a] = fz[0, a] * sd[18], sd[20]
             jb[19, kb, 1, a], jb[21, kb, 1, a] = fz[1, a] * sd[19], sd[21]
             jb[22, kb, 1, a] = fz[0, a] * sd[22]
+            if keep and a == 0:
+                for c in range(2):
+                    for j in range(n):
+                        rows[k, c, j] = jb[j, kb, c, a]
         kb += 1
         if kb == BLOCK or k == n_steps - 1:
             normal_equations(jb, rb, kb, rinv, Y, g)
@@ -287,6 +302,29 @@ def gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act
 
 
 @numba.njit(cache=True, nogil=True)
+def shared_gradients(rows, pred, z, act, rinv, g):
+    """``J^T R^-1 r`` of the seeds ``act`` (into ``g`` (23, A)) when they share the
+    Jacobian rows ``rows`` (steps, 2, 23) and the predicted measurements ``pred`` (steps,
+    2) of a pass about the same state: each residual is ``z - pred`` as the pass forms it
+    and each sum adds step by step and measurement by measurement, a zero Jacobian entry
+    skipped, as the per-seed pass does (so each seed gets its own pass's bits)."""
+    n_steps = rows.shape[0]
+    n = rows.shape[2]
+    for a in range(act.shape[0]):
+        s = act[a]
+        for i in range(n):
+            g[i, a] = 0.0
+        for k in range(n_steps):
+            for c in range(2):
+                rk = z[s, k, c] - pred[k, c]
+                rc = rinv[c]
+                for i in range(n):
+                    v = rows[k, c, i] * rc
+                    if v != 0.0:
+                        g[i, a] += v * rk
+
+
+@numba.njit(cache=True, nogil=True)
 def gn_batch_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record,
                     max_iter, tol, est, cov0, sens, iters, conv, u, closed):
     """``_gn_kernel`` (same arguments, same numbers) with the passes batched over the
@@ -302,6 +340,12 @@ def gn_batch_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, r
     Ys = np.empty((n, n))
     gs = np.empty(n)
     active = np.ones(S, dtype=np.bool_)
+    first = True
+    rows = np.empty((w_nodes.shape[0], 2, n))
+    pred = np.empty((w_nodes.shape[0], 2))
+    rinv = np.empty(2)
+    rinv[0], rinv[1] = 1.0 / r[0], 1.0 / r[1]
+    ga = np.empty((n, 1))
     for s in range(S):
         conv[s] = False
         iters[s] = 0
@@ -324,19 +368,39 @@ def gn_batch_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, r
                 for i in range(n):
                     x_si[a, i] = xn[s, i] * sd[i]
                 a += 1
-        # the sums run over at least 24 lanes (zero past A): the vector loops need them
-        lanes = max(24, (A + 7) // 8 * 8)
-        Y = np.empty((n, n, lanes))
-        g = np.empty((n, lanes))
-        gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act, x_si,
-                      record, Y, g, beta_rec, sens_rec, u, closed)
+        shared = first and not closed and A > 1
+        first = False
+        if shared:
+            # first pass: every seed about the prior mean with the same inputs, so the
+            # attitude, the Jacobian and J^T R^-1 J are the same for all (each lane of a
+            # batch would compute the same bits): one lane computes them, and each seed
+            # adds its own residuals into its gradient
+            one = act[:1]
+            Y = np.empty((n, n, 24))
+            g = np.empty((n, 24))
+            gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, one,
+                          x_si[:1], record, Y, g, beta_rec, sens_rec, u, closed, rows, pred,
+                          True)
+            ga = np.empty((n, A))
+            shared_gradients(rows, pred, z, act, rinv, ga)
+            for a in range(1, A):
+                beta_rec[act[a]] = beta_rec[act[0]]
+                sens_rec[act[a]] = sens_rec[act[0]]
+        else:
+            lanes = (A + 3) // 4 * 4     # the sums' lanes past A stay zero
+            Y = np.empty((n, n, lanes))
+            g = np.empty((n, lanes))
+            gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act,
+                          x_si, record, Y, g, beta_rec, sens_rec, u, closed, rows[:1],
+                          pred[:1], False)
         for a in range(A):
             s = act[a]
+            ya = 0 if shared else a
             for i in range(n):
-                gs[i] = g[i, a]
+                gs[i] = ga[i, a] if shared else g[i, a]
                 for j in range(i + 1):
-                    Ys[i, j] = Y[i, j, a]
-                    Ys[j, i] = Y[i, j, a]
+                    Ys[i, j] = Y[i, j, ya]
+                    Ys[j, i] = Y[i, j, ya]
             xs = xn[s]
             Am = eye + Ys
             L = np.linalg.cholesky(Am)
