@@ -172,3 +172,38 @@ def test_flight_verdict_rates_are_stated_and_exact():
     hi_miss = sum(not (cis[k][0] <= 0.8 <= cis[k][1]) for k in draws)
     assert_rate(min(lo_miss, hi_miss), 4000, r["power"]["shift_0.1"], fa=2e-3,
                 what="reliability power")
+
+
+def test_cumulative_simpson_is_scipys_bit_for_bit():
+    """The latitude quadrature without scipy.integrate gives scipy's numbers exactly, on
+    uneven and even grids of both parities (and short inputs go to scipy)."""
+    from scipy.integrate import cumulative_simpson as scipy_cumulative_simpson
+
+    from mcstudy.model.flight import cumulative_simpson
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 4, 5, 10, 7201, 7202):
+        y = rng.standard_normal(n)
+        for x in (np.cumsum(rng.random(n)) + 0.1, np.linspace(0.0, 3600.0, n)):
+            np.testing.assert_array_equal(cumulative_simpson(y, x),
+                                          scipy_cumulative_simpson(y, x=x, initial=0.0))
+    with pytest.raises(ValueError):
+        cumulative_simpson(np.ones(4), np.array([0.0, 1.0, 1.0, 2.0]))
+
+
+def test_prefetched_flight_model_is_the_inline_one():
+    """A flight model prefetched on a background thread (as ``run`` does beside the
+    seeds) is the one flight_model then returns, with the in-line computation's numbers;
+    a prefetch that fails leaves the error to the caller's own computation."""
+    from mcstudy.io.scenario import load_scenario
+    from mcstudy.model import flight as mf
+    sc = load_scenario(ROOT / "scenarios" / "ci-consistency.toml")
+    cfg = replace(FlightConfig(), duration_h=0.04)
+    mf.prefetch_flight_model(cfg, sc.site, 0.7)
+    got = mf.flight_model(cfg, sc.site, 0.7)
+    assert not mf._PENDING
+    np.testing.assert_array_equal(got.phi0, mf._flight_model(cfg, sc.site, 0.7, 60.0).phi0)
+    assert mf.flight_model(cfg, sc.site, 0.7) is got
+    bad = replace(cfg, step_s=float("nan"))
+    mf.prefetch_flight_model(bad, sc.site, 0.7)
+    with pytest.raises(ValueError):
+        mf.flight_model(bad, sc.site, 0.7)

@@ -8,6 +8,8 @@ Navigation", sec. 5.4). The same holds per parameter group with the group's marg
 covariance, and per parameter for the normalized error ``e_i / sigma_i``.
 """
 
+import math
+
 import numpy as np
 
 LEVEL = 0.95  #: two-sided probability of the bands and intervals
@@ -93,14 +95,60 @@ def rms_ratio_interval(rms_ratio, n_seeds, level=LEVEL):
     return r * np.sqrt(n_seeds / lo), r * np.sqrt(n_seeds / hi)
 
 
+def _brentq(f, xa, xb, xtol=2e-12, rtol=4 * np.finfo(float).eps, maxiter=100):
+    """``scipy.optimize.brentq(f, xa, xb)`` with its defaults: a line-by-line port of
+    scipy's ``brentq.c`` (Charles Harris; BSD-3-Clause), the same floating-point
+    operations in the same order, so the same root to the bit
+    (tests/test_verdict_edges.py), without importing scipy.optimize (0.1 s of every
+    ``mcstudy run``). Raises RuntimeError where scipy does (no sign change, no
+    convergence)."""
+    xpre, xcur = float(xa), float(xb)
+    xblk = fblk = spre = scur = 0.0
+    fpre, fcur = float(f(xpre)), float(f(xcur))
+    if fpre == 0:
+        return xpre
+    if fcur == 0:
+        return xcur
+    if math.copysign(1.0, fpre) == math.copysign(1.0, fcur):
+        raise ValueError("f(a) and f(b) must have different signs")
+    for _ in range(maxiter):
+        if fpre != 0 and fcur != 0 and math.copysign(1.0, fpre) != math.copysign(1.0, fcur):
+            xblk, fblk = xpre, fpre
+            spre = scur = xcur - xpre
+        if abs(fblk) < abs(fcur):
+            xpre, xcur, xblk = xcur, xblk, xcur
+            fpre, fcur, fblk = fcur, fblk, fcur
+        delta = (xtol + rtol * abs(xcur)) / 2
+        sbis = (xblk - xcur) / 2
+        if fcur == 0 or abs(sbis) < delta:
+            return xcur
+        if abs(spre) > delta and abs(fcur) < abs(fpre):
+            if xpre == xblk:                                    # interpolate
+                stry = -fcur * (xcur - xpre) / (fcur - fpre)
+            else:                                               # extrapolate
+                dpre = (fpre - fcur) / (xpre - xcur)
+                dblk = (fblk - fcur) / (xblk - xcur)
+                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre))
+            if 2 * abs(stry) < min(abs(spre), 3 * abs(sbis) - delta):
+                spre, scur = scur, stry                         # good short step
+            else:
+                spre = scur = sbis                              # bisect
+        else:
+            spre = scur = sbis                                  # bisect
+        xpre, fpre = xcur, fcur
+        xcur += scur if abs(scur) > delta else (delta if sbis > 0 else -delta)
+        fcur = float(f(xcur))
+    raise RuntimeError(f"brentq: no convergence in {maxiter} iterations")
+
+
 def binomial_interval(successes, n, level=LEVEL):
     """Clopper-Pearson interval of a proportion (exact, conservative: it misses the true
     proportion with probability at most ``1 - level``, its false-alarm rate)."""
     # scipy.stats.binomtest(k, n).proportion_ci(level, method="exact"), step by step
     # (its _binom_exact_conf_int: Brent roots of the binomial tails, the same bits)
-    # without importing scipy.stats
-    from scipy.optimize import brentq
+    # without importing scipy.stats or scipy.optimize (brentq: :func:`_brentq`)
     from scipy.special._ufuncs import _binom_cdf, _binom_sf
+    brentq = _brentq
     k, n = int(successes), int(n)
     alpha = (1 - level) / 2
     low = 0.0 if k == 0 else brentq(

@@ -87,15 +87,51 @@ class Trajectory:
     omega_in: np.ndarray
 
 
+def cumulative_simpson(y, x):
+    """``scipy.integrate.cumulative_simpson(y, x=x, initial=0.0)`` for 1-D ``y`` and
+    strictly increasing ``x`` of the same length, the same operations in the same order
+    (so the same bits; scipy 1.17's ``_cumulatively_sum_simpson_integrals`` with its
+    unequal-interval formula, BSD-3-Clause), without importing ``scipy.integrate``
+    (0.17 s, most of what a 10-seed ``mcstudy run`` spends on the flight otherwise).
+    Fewer than three points go to scipy."""
+    y, x = np.asarray(y, dtype=float), np.asarray(x, dtype=float)
+    if y.shape[-1] < 3 or y.ndim != 1 or x.shape != y.shape:
+        from scipy.integrate import cumulative_simpson as scipy_cumulative_simpson
+        return scipy_cumulative_simpson(y, x=x, initial=0.0)
+    dx = np.diff(x)
+    if np.any(dx <= 0):
+        raise ValueError("Input x must be strictly increasing.")
+
+    def halves(y, dx):                  # Simpson integrals over the h1 intervals
+        x21, x32 = dx[:-1], dx[1:]
+        f1, f2, f3 = y[:-2], y[1:-1], y[2:]
+        x31 = x21 + x32
+        x21_x31 = x21 / x31
+        x21_x32 = x21 / x32
+        x21x21_x31x32 = x21_x31 * x21_x32
+        coeff1 = 3 - x21_x31
+        coeff2 = 3 + x21x21_x31x32 + x21_x31
+        coeff3 = -x21x21_x31x32
+        return x21 / 6 * (coeff1 * f1 + coeff2 * f2 + coeff3 * f3)
+
+    h1 = halves(y, dx)
+    h2 = np.flip(halves(np.flip(y), np.flip(dx)))
+    sub = np.empty(len(h1) + 1)
+    sub[:-1:2] = h1[::2]
+    sub[1::2] = h2[::2]
+    sub[-1] = h2[-1]
+    res = np.cumsum(sub)
+    res += 0.0
+    return np.concatenate(([0.0], res))
+
+
 def trajectory(cfg, site, t):
     """True latitude, velocity and specific force at times ``t`` (the latitude by
     integrating ``dlat/dt = V_N / R`` in closed form-accurate quadrature)."""
     t = np.asarray(t, dtype=float)
     fine = np.linspace(0.0, t.max() if t.size else 0.0, max(2, int(t.max() / 0.5) + 1))
     v_f, _ = snake(cfg, fine)
-    from scipy.integrate import cumulative_simpson
-    lat_f = site.latitude_rad + cumulative_simpson(v_f[:, 1] / EARTH_RADIUS_M, x=fine,
-                                                   initial=0.0)
+    lat_f = site.latitude_rad + cumulative_simpson(v_f[:, 1] / EARTH_RADIUS_M, fine)
     lat = np.interp(t, fine, lat_f)
     v, dv = snake(cfg, t)
     omega_in, big = _frame_rates(lat, v[:, 0], v[:, 1], site.earth_rate_rad_per_s)
@@ -184,6 +220,13 @@ _GAUSS = 0.5 * (1.0 + np.array([-1.0, 1.0]) / np.sqrt(3.0))
 _MODELS = {}            # inputs -> FlightModel: the last few models of this process
 _MODELS_KEPT = 4
 _MODELS_LOCK = threading.Lock()
+_PENDING = {}           # inputs -> the thread computing them (prefetch_flight_model)
+
+
+def _model_key(cfg, site, azimuth_rad, grid_every_s):
+    return (cfg.speed_m_per_s, cfg.heading_mean_rad, cfg.heading_amplitude_rad,
+            cfg.heading_period_s, cfg.duration_s, cfg.step_s, site, float(azimuth_rad),
+            float(grid_every_s))
 
 
 def flight_model(cfg, site, azimuth_rad, grid_every_s=60.0):
@@ -192,13 +235,17 @@ def flight_model(cfg, site, azimuth_rad, grid_every_s=60.0):
     The model depends on the trajectory, the site, the platform azimuth and the grid
     only (not on the attitude assumptions), so the last few models of this process are
     remembered by those inputs and shared (their arrays are read-only): the variants of a
-    flight analysis, which differ in the assumptions only, compute one.
+    flight analysis, which differ in the assumptions only, compute one. A model that
+    :func:`prefetch_flight_model` is computing is waited for, not computed twice.
     """
-    key = (cfg.speed_m_per_s, cfg.heading_mean_rad, cfg.heading_amplitude_rad,
-           cfg.heading_period_s, cfg.duration_s, cfg.step_s, site, float(azimuth_rad),
-           float(grid_every_s))
-    model = _MODELS.get(key)
-    if model is None:
+    key = _model_key(cfg, site, azimuth_rad, grid_every_s)
+    with _MODELS_LOCK:
+        model, pending = _MODELS.get(key), _PENDING.get(key)
+    if model is None and pending is not None and pending is not threading.current_thread():
+        pending.join()
+        with _MODELS_LOCK:
+            model = _MODELS.get(key)
+    if model is None:               # (also when the prefetch failed: its error is raised here)
         model = _flight_model(cfg, site, azimuth_rad, grid_every_s)
         for a in (model.times_s, model.phi0, model.c_pn, model.lat):
             a.setflags(write=False)
@@ -207,6 +254,31 @@ def flight_model(cfg, site, azimuth_rad, grid_every_s=60.0):
             while len(_MODELS) > _MODELS_KEPT:
                 _MODELS.pop(next(iter(_MODELS)), None)
     return model
+
+
+def prefetch_flight_model(cfg, site, azimuth_rad, grid_every_s=60.0):
+    """Start computing :func:`flight_model` on a background thread, so that a caller who
+    needs it later (``mcstudy run``'s end-to-end flight figures, after the Monte Carlo)
+    finds it ready: its work is numpy's and BLAS's, which release the GIL, so it runs
+    beside the compiled kernels' loading and the seeds' work. The same numbers as
+    computed in line. Does nothing when the model is known or under way."""
+    key = _model_key(cfg, site, azimuth_rad, grid_every_s)
+
+    def compute():
+        try:
+            flight_model(cfg, site, azimuth_rad, grid_every_s)
+        except Exception:          # noqa: BLE001  (the caller computes it again and raises)
+            pass
+        finally:
+            with _MODELS_LOCK:
+                _PENDING.pop(key, None)
+
+    with _MODELS_LOCK:
+        if key in _MODELS or key in _PENDING:
+            return
+        thread = threading.Thread(target=compute, name="mcstudy-flight-model", daemon=True)
+        _PENDING[key] = thread
+    thread.start()
 
 
 def _flight_model(cfg, site, azimuth_rad, grid_every_s):

@@ -214,11 +214,14 @@ def run_montecarlo(scenario: ScenarioLike, *, seeds: int | None = None, jobs: in
                             expect_consistent=expect_consistent)
     if backend == "dask" and not scheduler:
         raise ValueError("backend='dask' needs a scheduler address tcp://HOST:PORT")
+    with_flight = bool(sc.flight) if flight is None else flight
+    if with_flight:                     # its flight model computes beside the seeds
+        from mcstudy.studies.flight import prefetch_scenario_flight
+        prefetch_scenario_flight(sc)
     result = _with_progress(
         progress, cfg.seeds, "seed", f"{sc.name} ({cfg.truth} truth)",
         lambda cb: _run(sc, cfg, jobs=jobs, progress=cb, checkpoint=checkpoint,
                         backend=backend, scheduler=scheduler))
-    with_flight = bool(sc.flight) if flight is None else flight
     return MonteCarloStudy(sc, result, scenario_end_to_end(sc, result) if with_flight else None)
 
 

@@ -27,6 +27,7 @@ from mcstudy.model.flight import (
     gyrocompass_map,
     initial_covariance,
     position_rows,
+    prefetch_flight_model,
 )
 from mcstudy.model.program import tilt_rad
 from mcstudy.physics.earth import EARTH_RADIUS_M
@@ -268,6 +269,20 @@ def scenario_flight(scenario, cfg=None, grid_every_s=60.0, covariance=None):
         p_cal = analyze_mismatch(scenario, covariance=covariance).p_true
     return flight_analysis(cfg, scenario.site, scenario.prior.sd_si, p_cal, L_end,
                            grid_every_s), L_end
+
+
+def prefetch_scenario_flight(scenario, cfg=None, grid_every_s=60.0):
+    """Start computing the flight model :func:`scenario_flight` will need, on a
+    background thread (:func:`mcstudy.model.flight.prefetch_flight_model`); nothing when
+    the scenario's flight cannot be analyzed (the analysis itself says why)."""
+    from mcstudy.model.program import model_attitude
+    cfg = cfg or scenario.flight or FlightConfig()
+    try:
+        L_end = model_attitude(scenario.program, [scenario.program.duration_s])[0]
+        az = azimuth_of(L_end) if cfg.platform_azimuth == "as-calibrated" else 0.0
+    except Exception:                      # noqa: BLE001
+        return
+    prefetch_flight_model(cfg, scenario.site, az, grid_every_s)
 
 
 def scenario_end_to_end(scenario, mc_result):
