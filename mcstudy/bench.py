@@ -375,6 +375,11 @@ def bench_kernels(scenario, seeds=20, repeats=3):
     z = simulate_nonlinear(ti, params, noise, record_steps=steps).z
     it = run_iterated(ti, m.prior_sd, m.r, z[:2], steps).iterations      # compile/load
     iters = float(np.mean(run_iterated(ti, m.prior_sd, m.r, z, steps).iterations))
+    # the batched kernel's first pass is one lane's (shared by the seeds of an open-loop
+    # batch) plus each seed's gradient: 23 * 2 * 2 + 2 per seed-step
+
+    def batched_passes(k):
+        return iters - 1.0 + (FLOPS["iterated pass"] / k + 94.0) / FLOPS["iterated pass"]
     kernels = {
         "linear truth": (lambda k: simulate_linear(m.disc, params[:k], noise[:k],
                                                    record_steps=steps), seeds, 1.0),
@@ -383,8 +388,8 @@ def bench_kernels(scenario, seeds=20, repeats=3):
         "nonlinear truth, per seed": (lambda k: simulate_nonlinear(
             ti, params[:k], noise[:k], record_steps=steps, per_seed=True), seeds, 1.0),
         "linear filter": (lambda k: run_linear(lin, z[:k]), seeds, 1.0),
-        "iterated pass": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps), seeds,
-                          iters),
+        "iterated pass": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps,
+                                                 per_seed=False), seeds, batched_passes),
         "iterated, per seed": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps,
                                                       per_seed=True), seeds, iters),
     }
@@ -413,16 +418,19 @@ def bench_kernels(scenario, seeds=20, repeats=3):
             half = k // 2
             with ThreadPoolExecutor(2) as pool:
                 t2 = best_of(lambda: list(pool.map(fn, [half, k - half])), repeats)
-            flops = FLOPS[name] * passes
+            flops = FLOPS[name] * (passes(k) if callable(passes) else passes)
+            flops2 = FLOPS[name] * (passes(half) if callable(passes) else passes)
             r1, r2 = k * n / t1, k * n / t2
             rows[name] = {"seed_steps_per_s": r1, "flops_per_seed_step": flops,
                           "gflops": r1 * flops / 1e9, "threads2_seed_steps_per_s": r2}
             print(f"  {name:<26} {r1:13.3g} {flops:15.0f} {r1 * flops / 1e9:8.2f} "
                   f"{r1 * flops / 1e9 / peak['one core']:15.1%}              {r2:12.3g} "
-                  f"{r2 * flops / 1e9:8.2f} {r2 * flops / 1e9 / peak['all cores']:8.1%}")
-    print(f"  (iterated: {iters:.1f} passes per seed on average, counted in its flops; the "
-          "2-thread column splits the chunk in two, as the thread pool does; the per-seed "
-          "rows are the kernels before the seed-batched ones, the same bits)")
+                  f"{r2 * flops2 / 1e9:8.2f} {r2 * flops2 / 1e9 / peak['all cores']:8.1%}")
+    print(f"  (iterated: {iters:.1f} passes per seed on average, counted in its flops, the "
+          "batched kernel's first pass as one lane's plus each seed's gradient; the "
+          "2-thread column splits the chunk in two, as the thread pool does, and the "
+          "batched kernel runs each half; the per-seed rows are the kernels before the "
+          "seed-batched ones, the same bits)")
     rows["nees"] = bench_nees(run_linear(lin, z), params, m, steps, repeats)
     return {"peak_gflops": peak, "kernels": rows}
 

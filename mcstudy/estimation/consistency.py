@@ -95,7 +95,10 @@ def rms_ratio_interval(rms_ratio, n_seeds, level=LEVEL):
     return r * np.sqrt(n_seeds / lo), r * np.sqrt(n_seeds / hi)
 
 
-def _brentq(f, xa, xb, xtol=2e-12, rtol=4 * np.finfo(float).eps, maxiter=100):
+_BRENTQ_RTOL = 4 * np.finfo(float).eps     #: scipy.optimize.brentq's default rtol
+
+
+def _brentq(f, xa, xb, xtol=2e-12, rtol=_BRENTQ_RTOL, maxiter=100):
     """``scipy.optimize.brentq(f, xa, xb)`` with its defaults: a line-by-line port of
     scipy's ``brentq.c`` (Charles Harris; BSD-3-Clause), the same floating-point
     operations in the same order, so the same root to the bit

@@ -261,7 +261,7 @@ def gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act
         for a in range(A):
             s = act[a]
             d1, d2, df1, df2, al = xt[18, a], xt[19, a], xt[20, a], xt[21, a], xt[22, a]
-            p0 = (((1.0 + d1) * fz[0, a] + df1)) - fy0
+            p0 = ((1.0 + d1) * fz[0, a] + df1) - fy0
             p1 = (((1.0 + d2) * fz[1, a] + al * fz[0, a]) + df2) - fy1
             rb[kb, 0, a] = z[s, k, 0] - p0
             rb[kb, 1, a] = z[s, k, 1] - p1

@@ -267,7 +267,7 @@ def prefetch_flight_model(cfg, site, azimuth_rad, grid_every_s=60.0):
     def compute():
         try:
             flight_model(cfg, site, azimuth_rad, grid_every_s)
-        except Exception:          # noqa: BLE001  (the caller computes it again and raises)
+        except Exception:  # noqa: BLE001, S110  (the caller computes it again and raises)
             pass
         finally:
             with _MODELS_LOCK:
