@@ -508,6 +508,8 @@ def _timed(cmd, tree, cwd):
     import subprocess
     import sys
     env = dict(os.environ, PYTHONPATH=str(tree))
+    # a user's Python keeps the modules' bytecode (the untimed warm-up run writes it)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     out = subprocess.run([sys.executable, "-c", _TIMER, sys.executable, *cmd], env=env,
                          cwd=cwd, capture_output=True, text=True, check=True)
     code, wall, rss, cpu = out.stdout.split()

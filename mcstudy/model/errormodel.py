@@ -18,6 +18,7 @@ hundreds of deg/h and 1 s steps is below 1e-20 relative (the integrand's sixth d
 scales with the sixth power of the rate).
 """
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -213,6 +214,10 @@ def step_times(program, step_s):  # pragma: no mutate block (time grid, not the 
 def discretize(site, program, step_s):  # pragma: no mutate block (checked against solve_ivp)
     """Exact one-step transitions and measurement matrices over the program (SI).
 
+    The last few discretizations of this process are remembered by their inputs and
+    shared (their arrays are read-only): a command's Monte Carlo setup and its covariance
+    analysis of the same scenario discretize once.
+
     Parameters
     ----------
     site : mcstudy.earth.Site
@@ -224,6 +229,18 @@ def discretize(site, program, step_s):  # pragma: no mutate block (checked again
     -------
     Discretization
     """
+    return _discretize_kept(site, program, float(step_s))
+
+
+@functools.lru_cache(maxsize=4)
+def _discretize_kept(site, program, step_s):
+    disc = _discretize(site, program, step_s)
+    for a in (disc.times_s, disc.phi_dyn, disc.h, disc.f_y, disc.b_u):
+        a.setflags(write=False)
+    return disc
+
+
+def _discretize(site, program, step_s):  # pragma: no mutate block (as discretize)
     t = step_times(program, step_s)
     n = len(t) - 1
     L, _, f_y = commanded(program, site, t)
