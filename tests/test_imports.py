@@ -53,7 +53,8 @@ def test_run_json_imports_no_plotting(tmp_path):
 #: what ``run``, ``check`` and ``analyze`` never load (issue 17: most of their start-up
 #: was these imports); numba, scipy.special and the engine they do use
 NOT_FOR_RUN = ("scipy.stats", "pandas", "matplotlib", "seaborn", "statsmodels", "allantools",
-               "mcstudy.report", "mcstudy.plotting", "mcstudy.estimation.augmented")
+               "mcstudy.report", "mcstudy.plotting", "mcstudy.estimation.augmented",
+               "scipy.optimize", "scipy.integrate", "joblib")
 
 #: run each ``mcstudy ARGV`` of a list in process, one after the other, in one fresh
 #: interpreter; print each one's exit status and the NOT_FOR_RUN modules it loaded
@@ -91,8 +92,8 @@ def test_run_check_analyze_load_no_statistics_frames_or_plotting(scenario, comma
     """In process, on a tiny scenario (run with --json, run with both estimators, check,
     analyze, one after the other in one interpreter, each one's imports told apart) and
     on the paper's (whose flight section adds the end-to-end figures): none of
-    scipy.stats, pandas, matplotlib, seaborn, statsmodels, allantools, the report or the
-    augmented filter is imported."""
+    scipy.stats, pandas, matplotlib, seaborn, statsmodels, allantools, the report, the
+    augmented filter, scipy.optimize, scipy.integrate or joblib is imported."""
     if scenario == "tiny":
         src = CI.read_text().replace("duration_s = 1800", "duration_s = 60").replace(
             "duration_s = 900", "duration_s = 30")

@@ -119,15 +119,28 @@ def _main(argv):
     try:                                  # a Ctrl-C while the parser or joblib loads
         args = build_parser().parse_args(argv)
         _single_threaded_blas()
-        from joblib import parallel_config
+        if not _threads_only(args):
+            from joblib import parallel_config
 
-        from mcstudy.config.limits import die_with_parent
+            from mcstudy.config.limits import die_with_parent
     except KeyboardInterrupt:
         print("mcstudy: interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED
+    if _threads_only(args):                 # no joblib worker process to configure
+        return guarded(args.func, args, debug)
     with parallel_config(backend="loky", initializer=die_with_parent,    # no orphan workers
                          initargs=(os.getpid(),)):
         return guarded(args.func, args, debug)
+
+
+#: commands that start no joblib worker process (the Monte Carlo of ``run`` and ``check``
+#: runs on threads of this process with the local backend): they skip importing joblib
+_THREADS_ONLY = ("run", "check", "analyze")
+
+
+def _threads_only(args):
+    return (getattr(args, "command", None) in _THREADS_ONLY
+            and getattr(args, "backend", "local") == "local")
 
 
 if __name__ == "__main__":

@@ -496,7 +496,8 @@ class _executor:
         self.blas = None
 
     def __enter__(self):
-        from joblib import Parallel, delayed, parallel_config
+        if self.backend in ("dask", "loky"):
+            from joblib import Parallel, delayed, parallel_config
         if self.backend == "dask":
             from distributed import Client
             self.client = Client(self.scheduler)
