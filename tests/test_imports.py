@@ -112,3 +112,31 @@ def test_run_check_analyze_load_no_statistics_frames_or_plotting(scenario, comma
     for g in got:
         assert g["code"] in (0, 1), g              # check: 1 = some verdict failed
         assert g["loaded"] == [], g
+
+
+def test_cli_defers_numpy_modules_no_command_uses(tmp_path):
+    """The command line makes numpy.f2py and numpy.testing lazy before scipy loads
+    (scipy's array-API layer touches every numpy attribute): after ``run`` they are still
+    unloaded, and the first use of an attribute loads the real module."""
+    probe = """
+import sys
+from mcstudy.cli.main import main
+main(sys.argv[1:])
+lazy = {n: type(sys.modules[n]).__name__ for n in ("numpy.f2py", "numpy.testing")}
+import numpy
+from numpy.testing import assert_array_equal
+assert_array_equal(numpy.arange(3), [0, 1, 2])
+print(lazy, 'scipy.linalg' in sys.modules, callable(numpy.f2py.run_main),
+      type(sys.modules["numpy.testing"]).__name__)
+"""
+    src = CI.read_text().replace("duration_s = 1800", "duration_s = 60").replace(
+        "duration_s = 900", "duration_s = 30")
+    path = tmp_path / "tiny.toml"
+    path.write_text(src)
+    proc = subprocess.run([sys.executable, "-c", probe, "run", str(path), "--seeds", "2",
+                           "--quiet", "--json", "--out", str(tmp_path / "mc")],
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    last = proc.stdout.strip().splitlines()[-1]
+    assert last == ("{'numpy.f2py': '_LazyModule', 'numpy.testing': '_LazyModule'} True True "
+                    "module"), last

@@ -51,6 +51,33 @@ def build_parser():
     return parser
 
 
+#: numpy submodules no command uses, which scipy's array-API layer would import at its
+#: own import (it touches every numpy attribute): numpy.f2py (the Fortran wrapper
+#: generator, with its regular expressions) and numpy.testing (with importlib.metadata
+#: and json), 0.1-0.2 s of every command that imports scipy
+_DEFERRED_NUMPY = ("numpy.f2py", "numpy.testing")
+
+
+def _defer_unused_numpy_modules():
+    """Make :data:`_DEFERRED_NUMPY` lazy modules (``importlib.util.LazyLoader``): the
+    first use of one of their attributes loads them as usual; touching the name loads
+    nothing. Only in the command-line process, before scipy is imported."""
+    import importlib.util
+
+    import numpy
+    for name in _DEFERRED_NUMPY:
+        if name in sys.modules:
+            continue
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.loader is None:
+            continue
+        spec.loader = importlib.util.LazyLoader(spec.loader)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        setattr(numpy, name.rsplit(".", 1)[1], module)
+
+
 def _single_threaded_blas():
     """--jobs is the parallelism: unless OPENBLAS_NUM_THREADS says otherwise, BLAS runs
     on one thread (its threads on the small matrices here only contend, ten times slower
@@ -119,6 +146,8 @@ def _main(argv):
     try:                                  # a Ctrl-C while the parser or joblib loads
         args = build_parser().parse_args(argv)
         _single_threaded_blas()
+        if "scipy" not in sys.modules:
+            _defer_unused_numpy_modules()
         if not _threads_only(args):
             from joblib import parallel_config
 
