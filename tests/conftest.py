@@ -93,3 +93,21 @@ def mcstudy_in_process(*args, cwd=ROOT):
         except SystemExit as e:             # argparse: --help, usage errors
             code = e.code
     return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+
+
+def pytest_collection_modifyitems(config, items):
+    """Keep each module with a module-, class- or package-scoped fixture of its own on one
+    xdist worker (``--dist loadgroup``: an ``xdist_group`` mark named after the module),
+    so that such a fixture is computed once; every other test is scheduled on its own,
+    which lets the two workers finish together."""
+    shared = set()
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        for defs in (info.name2fixturedefs.values() if info else ()):
+            for d in defs:
+                if d.scope in ("module", "class", "package") and \
+                        Path(str(d.baseid).split("::")[0]).name.startswith("test_"):
+                    shared.add(item.module.__name__)
+    for item in items:
+        if getattr(item, "module", None) is not None and item.module.__name__ in shared:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))

@@ -2,8 +2,6 @@
 comparison of the schemes."""
 
 import json
-import subprocess
-import sys
 from dataclasses import replace
 
 import numpy as np
@@ -120,8 +118,7 @@ def test_closed_loop_halves_the_linearization_residual(paper):
 def test_compare_schemes_json_contract(tmp_path):
     small = tmp_path / "s.toml"
     small.write_text((ROOT / "scenarios" / "ci-consistency.toml").read_text())
-    proc = subprocess.run([sys.executable, "-m", "mcstudy", "compare-schemes", str(small),
-                           "--seeds", "6", "--json"], capture_output=True, text=True, cwd=ROOT)
+    proc = mcstudy_in_process("compare-schemes", small, "--seeds", "6", "--json")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert set(doc["schemes"]) == {"open-loop", "closed-loop"}

@@ -143,9 +143,7 @@ def test_golden_values_of_three_seeds(ci):
 
 def test_run_json_contract(small, tmp_path):
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "mcstudy", "run", small.source, "--seeds",
-                           "4", "--json", "--out", str(out)], capture_output=True, text=True,
-                          cwd=ROOT)
+    proc = mcstudy_in_process("run", small.source, "--seeds", "4", "--json", "--out", out)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert set(doc) >= {"scenario", "seeds", "master_seed", "truth", "estimators",

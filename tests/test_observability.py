@@ -1,8 +1,6 @@
 """Observability views: known null spaces, the stationary baseline, budgets, verdicts."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -147,10 +145,8 @@ def test_sparse_basis_has_pivots():
 
 
 def test_observability_json_contract(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "mcstudy", "observability",
-                           str(ROOT / "scenarios" / "ci-consistency.toml"), "--json",
-                           "--seeds", "12", "--jobs", "1"],
-                          capture_output=True, text=True, cwd=tmp_path)
+    proc = mcstudy_in_process("observability", ROOT / "scenarios" / "ci-consistency.toml",
+                              "--json", "--seeds", "12", "--jobs", "1", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert doc["scenario"] == "ci-consistency"

@@ -10,12 +10,10 @@ claim is tested: the rates are read back, not judged).
 import csv
 import json
 import re
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT, small_scenario_text
+from conftest import mcstudy_in_process, small_scenario_text
 
 from mcstudy.io.scenario import load_scenario
 
@@ -35,11 +33,6 @@ detection_records = 3
 
 SENTENCE = re.compile(r"an? (\w+) large enough to cost half the flight payoff \(([^ ]+) .*?\) "
                       r"is detected in (\d+)% of records \(95% interval (\d+)-(\d+)%\)")
-
-
-def mcstudy(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "mcstudy", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=600)
 
 
 def rows(path):
@@ -171,7 +164,7 @@ def test_bad_report_values_name_the_file_section_and_key(tmp_path, line, what):
 def test_bad_report_value_is_one_line_exit_2_nothing_written(tmp_path, line):
     path = tmp_path / "bad.toml"
     path.write_text(SMALL.replace("detection_records = 3", line))
-    proc = mcstudy("report", path, "--out", tmp_path / "out")
+    proc = mcstudy_in_process("report", path, "--out", tmp_path / "out")
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert str(path) in proc.stderr and f"[report] {line.split(' =')[0]}:" in proc.stderr
@@ -283,7 +276,7 @@ def test_run_text_leads_with_the_effect_size(tmp_path):
     statistical claim, so no false-alarm rate)."""
     sc = tmp_path / "s.toml"
     sc.write_text(SMALL.split("[report]")[0])
-    proc = mcstudy("run", sc, "--seeds", "6", "--estimator", "iterated", "--out",
+    proc = mcstudy_in_process("run", sc, "--seeds", "6", "--estimator", "iterated", "--out",
                    tmp_path / "mc", "--quiet")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((tmp_path / "mc" / "summary.json").read_text())
