@@ -47,6 +47,64 @@ def small_scenario_text(name, rest, head=""):
     return f"\nschema_version = 1\nname = \"{name}\"\n{head}" + SHORT_PROGRAM_TOML + rest
 
 
+#: the tiny scenario of the report tests (tests/test_report.py, tests/test_cli.py): three
+#: 200 s segments at 900 deg/h, 8 seeds, a quarter-hour flight, a 2 x 2 sweep
+TINY = """\
+schema_version = 1
+name = "tiny"
+description = "three fast segments for report tests"
+
+[site]
+latitude_deg = 50.0
+
+[sensors]
+step_s = 1.0
+
+[[program]]
+axis = "x"
+rate_deg_per_h = 900.0
+duration_s = 200.0
+
+[[program]]
+axis = "z"
+rate_deg_per_h = 900.0
+duration_s = 200.0
+
+[[program]]
+axis = "y"
+rate_deg_per_h = 900.0
+duration_s = 200.0
+
+[montecarlo]
+seeds = 8
+
+[flight]
+duration_h = 0.25
+
+[report]
+sweep_tilt_deg = [10.0, 45.0]
+sweep_segments = [1, 3]
+flight_validate_draws = 1
+"""
+
+
+@pytest.fixture(scope="session")
+def tiny_report(tmp_path_factory):
+    """One cold report of :data:`TINY` through the console script (``python -m mcstudy
+    report``, a subprocess), shared by the report tests of tests/test_report.py and
+    tests/test_cli.py (one xdist group: :func:`pytest_collection_modifyitems`): (process,
+    scenario file, output folder). The tests read it; none writes into it."""
+    import subprocess
+    import sys
+    parent = tmp_path_factory.mktemp("report")
+    scenario = parent / "tiny.toml"
+    scenario.write_text(TINY)
+    out = parent / "out"
+    proc = subprocess.run([sys.executable, "-m", "mcstudy", "report", str(scenario), "--out",
+                           str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    return proc, scenario, out
+
+
 @pytest.fixture(scope="session")
 def paper():
     """The paper scenario as loaded from scenarios/paper.toml."""
@@ -95,19 +153,29 @@ def mcstudy_in_process(*args, cwd=ROOT):
     return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
+#: session fixtures too costly to compute on both workers: the modules using one run on
+#: one worker
+SHARED_FIXTURES = {"tiny_report"}
+
+
 def pytest_collection_modifyitems(config, items):
     """Keep each module with a module-, class- or package-scoped fixture of its own on one
     xdist worker (``--dist loadgroup``: an ``xdist_group`` mark named after the module),
-    so that such a fixture is computed once; every other test is scheduled on its own,
-    which lets the two workers finish together."""
-    shared = set()
+    so that such a fixture is computed once, and the modules that use one of
+    :data:`SHARED_FIXTURES` together on one worker (a group named after the fixture);
+    every other test is scheduled on its own, which lets the two workers finish
+    together."""
+    group = {}                      # module name -> its group's name
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
-        for defs in (info.name2fixturedefs.values() if info else ()):
+        for name, defs in (info.name2fixturedefs.items() if info else ()):
             for d in defs:
-                if d.scope in ("module", "class", "package") and \
+                if name in SHARED_FIXTURES:
+                    group[item.module.__name__] = name
+                elif d.scope in ("module", "class", "package") and \
                         Path(str(d.baseid).split("::")[0]).name.startswith("test_"):
-                    shared.add(item.module.__name__)
+                    group.setdefault(item.module.__name__, item.module.__name__)
     for item in items:
-        if getattr(item, "module", None) is not None and item.module.__name__ in shared:
-            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+        name = group.get(getattr(getattr(item, "module", None), "__name__", None))
+        if name is not None:
+            item.add_marker(pytest.mark.xdist_group(name))

@@ -211,70 +211,51 @@ def test_bad_command_line(args, word):
 # report
 
 
-#: SMALL for the report tests: the same program and prior, a Monte Carlo of 4 seeds and
-#: no sweep or flight model check (the full report is tests/test_report.py's)
-SMALL_REPORT = SMALL + """
-[montecarlo]
-seeds = 4
-
-[report]
-sweep_tilt_deg = []
-sweep_segments = []
-flight_validate_draws = 0
-"""
-
-
 @pytest.fixture(scope="module")
-def small_for_report(tmp_path_factory):
-    path = tmp_path_factory.mktemp("small-report") / "small.toml"
-    path.write_text(SMALL_REPORT)
-    return path
-
-
-@pytest.fixture(scope="module")
-def small_report(small_for_report, tmp_path_factory):
-    parent = tmp_path_factory.mktemp("report")
-    out = parent / "out"
-    proc = mcstudy("report", small_for_report, "--out", out)
-    return proc, parent, out
+def small_report(tiny_report):
+    """The cold report of the report tests' tiny scenario (:func:`conftest.tiny_report`,
+    the console script; the full report is tests/test_report.py's): (process, its
+    folder, output folder, scenario file)."""
+    proc, scenario, out = tiny_report
+    return proc, out.parent, out, scenario
 
 
 def test_report_writes_its_files(small_report):
-    proc, parent, out = small_report
+    proc, parent, out, _ = small_report
     assert proc.returncode == 0, proc.stderr
     assert str(out) in proc.stdout
     assert {"covariance.csv", "covariance.md", "sigma_over_prior.png", "index.html"} <= {
         p.name for p in out.iterdir()}          # the full report: tests/test_report.py
     # assembled beside the destination and moved into place: no temporary folder left
-    assert [p.name for p in parent.iterdir()] == ["out"]
+    assert sorted(p.name for p in parent.iterdir()) == ["out", "tiny.toml"]
 
 
 def test_report_csv(small_report):
-    _, _, out = small_report
+    _, _, out, _ = small_report
     with open(out / "covariance.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["label", "group", "unit", "prior_sd", "posterior_sd", "ratio"]
     assert [r["label"] for r in rows] == list(LAYOUT.labels)
     assert [r["unit"] for r in rows] == list(LAYOUT.units)
-    for r, prior in zip(rows, PAPER_PRIOR):  # SMALL has the paper's default prior
+    for r, prior in zip(rows, PAPER_PRIOR):  # TINY has the paper's default prior
         assert float(r["prior_sd"]) == pytest.approx(prior, rel=1e-12)
         assert float(r["ratio"]) == pytest.approx(
             float(r["posterior_sd"]) / float(r["prior_sd"]), rel=1e-9)
         assert 0 < float(r["ratio"]) <= 1
 
 
-def test_report_markdown(small_report, small_for_report):
-    _, _, out = small_report
+def test_report_markdown(small_report):
+    _, _, out, scenario = small_report
     md = (out / "covariance.md").read_text()
-    assert md.startswith("# Covariance analysis: small")
-    assert load_scenario(small_for_report).hash in md
-    assert "1200 s (1200 steps)" in md
+    assert md.startswith("# Covariance analysis: tiny")
+    assert load_scenario(scenario).hash in md
+    assert "600 s (600 steps)" in md
     for label in LAYOUT.labels:
         assert f"| {label} |" in md
 
 
 def test_report_figure_is_a_png(small_report):
-    _, _, out = small_report
+    _, _, out, _ = small_report
     data = (out / "sigma_over_prior.png").read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
 

@@ -11,12 +11,11 @@ import json
 import re
 import shutil
 import subprocess
-import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
-from conftest import mcstudy_in_process
+from conftest import TINY, mcstudy_in_process
 
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.atomic import atomic_directory
@@ -28,54 +27,9 @@ from mcstudy.report.claims import labels_text
 from mcstudy.report.html import CLOSED_LOOP_NOTE, closed_loop_section
 from mcstudy.studies import settings
 
-ROOT = Path(__file__).resolve().parents[1]
-
-TINY = """\
-schema_version = 1
-name = "tiny"
-description = "three fast segments for report tests"
-
-[site]
-latitude_deg = 50.0
-
-[sensors]
-step_s = 1.0
-
-[[program]]
-axis = "x"
-rate_deg_per_h = 900.0
-duration_s = 200.0
-
-[[program]]
-axis = "z"
-rate_deg_per_h = 900.0
-duration_s = 200.0
-
-[[program]]
-axis = "y"
-rate_deg_per_h = 900.0
-duration_s = 200.0
-
-[montecarlo]
-seeds = 8
-
-[flight]
-duration_h = 0.25
-
-[report]
-sweep_tilt_deg = [10.0, 45.0]
-sweep_segments = [1, 3]
-flight_validate_draws = 1
-"""
-
 SECTION_IDS = ["summary", "claims", "observability", "consistency", "flight", "sensitivity",
                "closed-loop", "provenance"]
 COMPUTING_STEPS = ["covariance", "montecarlo", "observability", "flight", "sweep", "closedloop"]
-
-
-def mcstudy(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "mcstudy", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=600)
 
 
 def write_scenario(folder, text=TINY, name="tiny.toml"):
@@ -85,12 +39,11 @@ def write_scenario(folder, text=TINY, name="tiny.toml"):
 
 
 @pytest.fixture(scope="module")
-def cold(tmp_path_factory):
-    """One cold report of the tiny scenario: (process, scenario file, output folder)."""
-    parent = tmp_path_factory.mktemp("report")
-    scenario = write_scenario(parent)
-    out = parent / "out"
-    proc = mcstudy("report", scenario, "--out", out)
+def cold(tiny_report):
+    """One cold report of the tiny scenario through the console script (shared with
+    tests/test_cli.py: :func:`conftest.tiny_report`): (process, scenario file, output
+    folder)."""
+    proc, scenario, out = tiny_report
     assert proc.returncode == 0, proc.stderr
     return proc, scenario, out
 
