@@ -10,7 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, mcstudy_in_process
 
 import mcstudy.studies.montecarlo as mc
 from mcstudy.cli.main import main
@@ -169,10 +169,10 @@ KILLED_ARGS = [sys.executable, "-m", "mcstudy", "run", str(CI), "--seeds", "40",
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
-    """The uninterrupted run the killed ones are compared with (one for both signals)."""
+    """The uninterrupted run the killed ones are compared with (one for both signals; in
+    this process: the killed and resumed runs are the console script's)."""
     tmp = tmp_path_factory.mktemp("uninterrupted")
-    return subprocess.run(KILLED_ARGS + ["--out", str(tmp / "ref")], capture_output=True,
-                          text=True, cwd=tmp)
+    return mcstudy_in_process(*KILLED_ARGS[3:], "--out", tmp / "ref", cwd=tmp)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
