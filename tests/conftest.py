@@ -156,6 +156,10 @@ def mcstudy_in_process(*args, cwd=ROOT):
 #: session fixtures too costly to compute on both workers: the modules using one run on
 #: one worker
 SHARED_FIXTURES = {"tiny_report"}
+#: modules of many quick tests, scheduled last and in this order (only the order
+#: changes): the workers' last work units are short, so that they finish together
+QUICK_LAST = ("test_scenario", "test_consistency", "test_errormodel", "test_program",
+              "test_rng", "test_verdict_edges", "test_kalman_memo")
 
 
 def pytest_collection_modifyitems(config, items):
@@ -164,7 +168,7 @@ def pytest_collection_modifyitems(config, items):
     so that such a fixture is computed once, and the modules that use one of
     :data:`SHARED_FIXTURES` together on one worker (a group named after the fixture);
     every other test is scheduled on its own, which lets the two workers finish
-    together."""
+    together (the modules of :data:`QUICK_LAST` at the end)."""
     group = {}                      # module name -> its group's name
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
@@ -179,3 +183,8 @@ def pytest_collection_modifyitems(config, items):
         name = group.get(getattr(getattr(item, "module", None), "__name__", None))
         if name is not None:
             item.add_marker(pytest.mark.xdist_group(name))
+
+    def last(item):
+        name = getattr(getattr(item, "module", None), "__name__", None)
+        return QUICK_LAST.index(name) + 1 if name in QUICK_LAST else 0
+    items.sort(key=last)                               # (stable: otherwise as collected)
