@@ -16,9 +16,9 @@ from pathlib import Path
 import pandas as pd
 
 from mcstudy.io.atomic import atomic_directory
-from mcstudy.report.cache import ReportCache
+from mcstudy.report.cache import ReportCache, cache_key
 from mcstudy.report.claims import claims_frame
-from mcstudy.report.figures import figure_specs, render_figures
+from mcstudy.report.figures import EarlyFigures, figure_specs, render_figures
 from mcstudy.report.files import write_legacy_files
 from mcstudy.report.html import (
     SECTIONS,
@@ -92,7 +92,8 @@ def write_outputs(folder, scenario, steps, page, figures, html_text, extra):
 
 
 def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | None = None,
-                 progress: bool = False, t0: float | None = None) -> ReportResult:
+                 progress: bool = False, t0: float | None = None,
+                 early=None) -> ReportResult:
     """Render a study as the report in ``out_dir``.
 
     Parameters
@@ -109,6 +110,8 @@ def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | N
         A progress bar on stderr for the figures.
     t0 : float, optional
         ``time.perf_counter()`` at the start of the whole run (the reported wall time).
+    early : mcstudy.report.figures.EarlyFigures, optional
+        The figures it drew while the study ran (passed as the study's ``on_step``).
 
     Returns
     -------
@@ -128,8 +131,8 @@ def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | N
     timing = [_timing_row(k, v.meta) for k, v in steps.items()]
     t1 = time.perf_counter()
     n_cached = sum(cache.load_figures(s) is not None for s, _ in figure_specs(steps))
-    figures = render_figures(steps, cache, RunContext(jobs=study.jobs,
-                                                      progress=progress))
+    figures = render_figures(steps, cache, RunContext(jobs=study.jobs, progress=progress),
+                             early)
     dt = time.perf_counter() - t1
     all_cached = n_cached == len(figure_specs(steps))
     timing.append({"step": "figures", "source": "cache" if all_cached else "computed",
@@ -201,6 +204,9 @@ def build_report_for_scenario(scenario, out: str | Path, settings: ReportSetting
     """
     t0 = time.perf_counter()
     cache_dir = Path(out) / ".cache"
-    st = pipeline.study(scenario, settings=settings, jobs=jobs, progress=progress,
-                        cache_dir=cache_dir)
-    return build_report(st, out, cache_dir=cache_dir, progress=progress, t0=t0)
+    # the figures of each finished step are drawn while the later steps compute
+    with EarlyFigures(ReportCache(cache_dir / "report", cache_key(scenario)), jobs) as early:
+        st = pipeline.study(scenario, settings=settings, jobs=jobs, progress=progress,
+                            cache_dir=cache_dir, on_step=early)
+        return build_report(st, out, cache_dir=cache_dir, progress=progress, t0=t0,
+                            early=early)

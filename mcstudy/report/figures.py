@@ -2,6 +2,9 @@
 :mod:`mcstudy.plotting`; :func:`render_figures` turns them into PNG bytes, from the cache
 where they are there."""
 
+from functools import partial
+from itertools import chain
+
 from mcstudy import units
 from mcstudy.plotting.calibration import (
     correlation_figure,
@@ -52,14 +55,15 @@ def fig_correlation(steps):
     return {"correlation": correlation_figure(steps["observability"].doc["correlation"])}
 
 
-def fig_consistency(steps):
+def fig_consistency(steps, estimators=None):
+    """The consistency figure of each of ``estimators`` (default: every estimator run)."""
     mc = steps["montecarlo"]
     table = steps["covariance"].frames["parameters"]
     prior = dict(zip(table["label"], table["prior_sd"]))
     seeds = mc.doc["seeds"]
     return {f"consistency_{est}": consistency_figure(
         consistency_frame(mc.frames["timegrid"], prior, seeds, est), seeds, boundaries_h(steps),
-        est) for est in mc.doc["estimators"]}
+        est) for est in (estimators or mc.doc["estimators"])}
 
 
 def fig_nees(steps):
@@ -110,26 +114,45 @@ def fig_detection(steps):
     return {"detection": detection_figure(steps["detection"].frames["detection"])}
 
 
+#: the steps each spec draws from (a spec is drawn once they have all finished)
+SPEC_STEPS = {"program": ("covariance",), "ratio_bars": ("covariance", "observability"),
+              "sigma_over_prior": ("covariance",), "correlation": ("observability",),
+              "consistency": ("covariance", "montecarlo"), "nees": ("covariance", "montecarlo"),
+              "group_nees": ("montecarlo",), "flight_rms": ("flight", "montecarlo"),
+              "flight_budget": ("flight",), "end_to_end": ("montecarlo",),
+              "sweep": ("sweep", "flight"), "robustness": ("robustness",),
+              "detection": ("detection",)}
+
+
 def figure_specs(steps):
-    """The report's figure specs ``(name, function)``; each function maps the steps to
-    ``{figure name: matplotlib Figure or PNG bytes}``."""
+    """The report's figure specs ``(name, function)`` that the finished ``steps`` can
+    draw (all of them once every step ran), in report order; each function maps the
+    steps to ``{figure name: matplotlib Figure or PNG bytes}``. Each estimator's
+    consistency figure is a spec of its own (``consistency_<estimator>``)."""
     specs = [("program", fig_program), ("ratio_bars", fig_ratio_bars),
-             ("sigma_over_prior", fig_ratio_history), ("correlation", fig_correlation),
-             ("consistency", fig_consistency), ("nees", fig_nees),
-             ("group_nees", fig_group_nees), ("flight_rms", fig_flight_rms),
-             ("flight_budget", fig_flight_budget), ("end_to_end", fig_end_to_end)]
-    if "sweep" in steps:
-        specs.append(("sweep", fig_sweep))
-    if "robustness" in steps:
-        specs.append(("robustness", fig_robustness))
-    if "detection" in steps:
-        specs.append(("detection", fig_detection))
-    return specs
+             ("sigma_over_prior", fig_ratio_history), ("correlation", fig_correlation)]
+    if "montecarlo" in steps:
+        specs += [(f"consistency_{est}", partial(fig_consistency, estimators=(est,)))
+                  for est in steps["montecarlo"].doc["estimators"]]
+    specs += [("nees", fig_nees), ("group_nees", fig_group_nees),
+              ("flight_rms", fig_flight_rms), ("flight_budget", fig_flight_budget),
+              ("end_to_end", fig_end_to_end), ("sweep", fig_sweep),
+              ("robustness", fig_robustness), ("detection", fig_detection)]
+    return [(name, func) for name, func in specs
+            if all(s in steps for s in SPEC_STEPS[_base(name)])]
+
+
+def _base(spec):
+    """The :data:`SPEC_STEPS` entry of a spec (``consistency_linear``: ``consistency``)."""
+    return "consistency" if spec.startswith("consistency_") else spec
 
 
 #: specs drawn first on a pool (the costliest: a worker never ends on a long figure)
 COSTLY_FIRST = ("consistency", "sweep", "sigma_over_prior", "nees", "ratio_bars",
                 "group_nees")
+#: niceness of the processes that draw figures while the study still computes: they
+#: take the cores the study leaves idle and yield them to it otherwise
+EARLY_NICENESS = 10
 _POOL_STEPS = None  #: the steps a forked drawing worker inherits (set only around a pool)
 
 
@@ -158,31 +181,99 @@ def _pool_workers(jobs, n_specs):
     return n if n > 1 else 0
 
 
-def _draw_on_pool(steps, todo, workers):
-    """``{spec: PNG bytes dict}`` of the specs ``todo``, drawn by ``workers`` forked
-    processes (each figure is drawn alone, so its PNG is the serial one byte for byte)."""
+def _cost_order(specs):
+    """``specs`` with the costliest first (:data:`COSTLY_FIRST`)."""
+    return sorted(specs, key=lambda s: COSTLY_FIRST.index(_base(s)) if _base(s) in COSTLY_FIRST
+                  else len(COSTLY_FIRST))
+
+
+def _start_pool(steps, todo, workers, niceness=0):
+    """A pool of ``workers`` processes forked now (they inherit ``steps``) and the future
+    of each spec of ``todo`` on it, the costliest submitted first."""
     import multiprocessing
+    import os
     import warnings
     from concurrent.futures import ProcessPoolExecutor
     global _POOL_STEPS
-    order = sorted(todo, key=lambda s: COSTLY_FIRST.index(s) if s in COSTLY_FIRST
-                   else len(COSTLY_FIRST))
     _POOL_STEPS = steps
-    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
+                               initializer=os.nice if niceness else None,
+                               initargs=(niceness,) if niceness else ())
     try:
         with warnings.catch_warnings():    # the workers fork here (this process's thread
             warnings.simplefilter("ignore", DeprecationWarning)      # pools are idle)
-            futures = {s: pool.submit(_draw_inherited, s) for s in order}
+            futures = {s: pool.submit(_draw_inherited, s) for s in _cost_order(todo)}
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    finally:
+        _POOL_STEPS = None
+    return pool, futures
+
+
+def _draw_on_pool(steps, todo, workers):
+    """``{spec: PNG bytes dict}`` of the specs ``todo``, drawn by ``workers`` forked
+    processes (each figure is drawn alone, so its PNG is the serial one byte for byte)."""
+    pool, futures = _start_pool(steps, todo, workers)
+    try:
         for spec in todo:
             yield spec, futures[spec].result()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-        _POOL_STEPS = None
 
 
-def render_figures(steps, cache, ctx=None):
-    """Every figure as PNG bytes, from the cache where it is there; the others are drawn
-    on ``ctx.jobs`` forked processes (PNG bytes identical to drawing them here).
+class EarlyFigures:
+    """Draws the figures of a study's finished steps while its later steps compute.
+
+    Passed as ``on_step`` to :func:`mcstudy.studies.pipeline.study`: after each step, the
+    specs that the finished steps can draw and the cache does not hold are handed to
+    processes forked at that moment (they inherit the steps so far, as the pool of
+    :func:`render_figures` inherits all of them) at niceness :data:`EARLY_NICENESS`, so
+    they fill the cores the study leaves idle; :func:`render_figures` collects them.
+    Each figure is still drawn alone on a fresh process: its PNG bytes are those drawn
+    at the end, or serially. Nothing is started where the figures would be drawn
+    serially (``jobs`` 1, one core, no fork). Use as a context manager (the processes
+    are shut down on leaving).
+
+    Parameters
+    ----------
+    cache : mcstudy.report.cache.ReportCache
+    jobs : int
+        Most processes one step's figures are drawn on.
+    """
+
+    def __init__(self, cache, jobs):
+        self.cache, self.jobs = cache, int(jobs)
+        self.futures, self.pools, self.seen = {}, [], set()
+
+    def __call__(self, steps):
+        new = [s for s, _ in figure_specs(steps) if s not in self.seen]
+        self.seen.update(new)
+        todo = [s for s in new if self.cache.load_figures(s) is None]
+        workers = _pool_workers(self.jobs, len(todo))
+        if not todo or not _pool_workers(self.jobs, 2):
+            return
+        pool, futures = _start_pool(dict(steps), todo, max(workers, 1), EARLY_NICENESS)
+        self.pools.append(pool)
+        self.futures.update(futures)
+
+    def close(self):
+        """Shut the processes down (the figures not yet drawn are dropped)."""
+        for pool in self.pools:
+            pool.shutdown(wait=True, cancel_futures=True)
+        self.pools, self.futures = [], {}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def render_figures(steps, cache, ctx=None, early=None):
+    """Every figure as PNG bytes, from the cache where it is there, from ``early`` (an
+    :class:`EarlyFigures` that ran beside the study) where it drew it; the others are
+    drawn on ``ctx.jobs`` forked processes (PNG bytes identical to drawing them here).
 
     Returns
     -------
@@ -191,14 +282,16 @@ def render_figures(steps, cache, ctx=None):
     """
     ctx = ctx or RunContext()
     specs = [spec for spec, _ in figure_specs(steps)]
-    found = {spec: cache.load_figures(spec) for spec in specs}
-    todo = [spec for spec in specs if found[spec] is None]
+    pending = dict(early.futures) if early is not None else {}
+    found = {spec: None if spec in pending else cache.load_figures(spec) for spec in specs}
+    todo = [spec for spec in specs if found[spec] is None and spec not in pending]
     workers = _pool_workers(ctx.jobs, len(todo))
     with progress_bar(ctx, len(specs), "figure", "figures") as bar:
-        bar.update(len(specs) - len(todo))
+        bar.update(len(specs) - len(todo) - len(pending))
         drawn = (_draw_on_pool(steps, todo, workers) if workers else
                  ((spec, draw_spec(steps, spec)) for spec in todo))
-        for spec, pngs in drawn:
+        late = ((spec, pending[spec].result()) for spec in specs if spec in pending)
+        for spec, pngs in chain(drawn, late):
             cache.save_figures(spec, pngs)
             found[spec] = pngs
             bar.update(1)

@@ -233,9 +233,10 @@ def run_step(name, func, cache, *args):
     return data
 
 
-def run_steps(scenario, settings, cache, ctx, grid, sweep_cached=False):
+def run_steps(scenario, settings, cache, ctx, grid, sweep_cached=False, on_step=None):
     """Every computing step, in dependency order (the sweep when there is a ``grid`` to
-    evaluate or a cached result).
+    evaluate or a cached result); ``on_step(steps)``, when given, is called after each
+    step with the steps finished so far (e.g. to draw their figures meanwhile).
 
     Returns
     -------
@@ -243,22 +244,24 @@ def run_steps(scenario, settings, cache, ctx, grid, sweep_cached=False):
         Step name to :class:`StepData`.
     """
     steps = {}
+
+    def run(name, func, *extra):
+        steps[name] = run_step(name, func, cache, scenario, settings, ctx, steps, *extra)
+        if on_step is not None:
+            on_step(steps)
+
     for name, func in (("covariance", step_covariance), ("montecarlo", step_montecarlo),
                        ("observability", step_observability), ("flight", step_flight)):
-        steps[name] = run_step(name, func, cache, scenario, settings, ctx, steps)
+        run(name, func)
     if grid is not None or sweep_cached:
-        steps["sweep"] = run_step("sweep", step_sweep, cache, scenario, settings, ctx, steps,
-                                  grid)
-    steps["closedloop"] = run_step("closedloop", step_closed_loop, cache, scenario, settings,
-                                   ctx, steps)
+        run("sweep", step_sweep, grid)
+    run("closedloop", step_closed_loop)
     from mcstudy.studies.settings import robustness_seeds
     if robustness_seeds(scenario) is not None:
-        steps["robustness"] = run_step("robustness", step_robustness, cache, scenario,
-                                       settings, ctx, steps)
+        run("robustness", step_robustness)
     from mcstudy.studies.settings import detection_records
     if detection_records(scenario) is not None:
-        steps["detection"] = run_step("detection", step_detection, cache, scenario,
-                                      settings, ctx, steps)
+        run("detection", step_detection)
     return steps
 
 
@@ -323,7 +326,8 @@ class Study:
 
 
 def study(scenario, *, settings: ReportSettings | None = None, jobs: int = 1,
-          progress: bool = False, cache_dir: str | Path | None = None) -> Study:
+          progress: bool = False, cache_dir: str | Path | None = None,
+          on_step=None) -> Study:
     """Run every study of a scenario end to end (what ``mcstudy report`` renders).
 
     Parameters
@@ -339,6 +343,9 @@ def study(scenario, *, settings: ReportSettings | None = None, jobs: int = 1,
     cache_dir : path, optional
         Where step results (``report/<key>/``) and sweep points (``sweep/``) are cached;
         a step found there is loaded, not computed. None: nothing is cached.
+    on_step : callable, optional
+        Called after each step with the dict of the steps finished so far (the report
+        draws their figures while the later steps compute); it must not change them.
 
     Returns
     -------
@@ -367,5 +374,5 @@ def study(scenario, *, settings: ReportSettings | None = None, jobs: int = 1,
     sweep_cached = cache.load("sweep") is not None
     grid, sweep_note = (None, None) if sweep_cached else plan_sweep(scenario, settings)
     ctx = RunContext(jobs, progress, sweep_cache)
-    steps = run_steps(scenario, settings, cache, ctx, grid, sweep_cached)
+    steps = run_steps(scenario, settings, cache, ctx, grid, sweep_cached, on_step)
     return Study(scenario, settings, sweep_note=sweep_note, jobs=jobs, cache_key=key, **steps)
