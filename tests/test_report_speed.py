@@ -1,0 +1,82 @@
+"""The cold report's speed-ups (issue 17) change no byte of it.
+
+``mcstudy report --jobs 2`` draws the figures of each finished step on forked, niced
+processes while the later steps compute (:class:`mcstudy.report.figures.EarlyFigures`,
+the study's ``on_step``). These tests make no statistical claim: they compare bytes.
+"""
+
+import os
+from pathlib import Path
+
+import pytest
+
+from mcstudy.io.scenario import load_scenario
+from mcstudy.report import figures
+from mcstudy.report.build import build_report_for_scenario
+from mcstudy.studies import pipeline
+
+GOLDEN_TOML = Path(__file__).resolve().parent / "data" / "golden.toml"
+
+
+def _forks_two():
+    return len(os.sched_getaffinity(0)) >= 2 and figures._pool_workers(2, 2) == 2
+
+
+@pytest.fixture(scope="module")
+def early_report(tmp_path_factory):
+    """The golden scenario's report with ``jobs=2`` (figures drawn beside the study)."""
+    out = tmp_path_factory.mktemp("early") / "out"
+    build_report_for_scenario(load_scenario(GOLDEN_TOML), out, jobs=2)
+    return out
+
+
+def test_early_report_is_the_serial_report(early_report, tmp_path, monkeypatch):
+    """Every CSV, JSON, figure and the page of the ``jobs=2`` report are those of the
+    ``jobs=1`` report (drawn serially at the end), byte for byte once tests/test_golden.py
+    masks timing, dates, versions and paths (and the provenance's worker count); all
+    figures are there, in report order."""
+    import test_golden
+    from test_golden import snapshot
+    monkeypatch.setattr(test_golden, "MASKED_ITEMS", test_golden.MASKED_ITEMS | {
+        "worker processes"})
+    if not _forks_two():
+        pytest.skip("needs 2 cores and the fork start method")
+    serial = tmp_path / "serial"
+    build_report_for_scenario(load_scenario(GOLDEN_TOML), serial, jobs=1)
+    a, b = snapshot(early_report, {}), snapshot(serial, {})
+    assert sorted(a) == sorted(b)
+    for rel in b:
+        assert a[rel] == b[rel], rel
+    assert len(list((early_report / "figures").glob("*.png"))) >= 10
+
+
+def test_on_step_sees_each_step_once_in_order(early_report):
+    """``study(on_step=...)`` is called after every step with the steps so far."""
+    seen = []
+    st = pipeline.study(load_scenario(GOLDEN_TOML), cache_dir=early_report / ".cache",
+                        on_step=lambda steps: seen.append(list(steps)))
+    order = list(st.steps)
+    assert seen == [order[:i + 1] for i in range(len(order))]
+
+
+def test_specs_wait_for_their_steps(early_report):
+    """A spec is offered only once the steps it reads have finished; with all steps,
+    every spec (one consistency spec per estimator)."""
+    st = pipeline.study(load_scenario(GOLDEN_TOML), cache_dir=early_report / ".cache")
+    steps = st.steps
+    assert [s for s, _ in figures.figure_specs({"covariance": steps["covariance"]})] == [
+        "program", "sigma_over_prior"]
+    full = [s for s, _ in figures.figure_specs(steps)]
+    assert [s for s in full if s.startswith("consistency_")] == [
+        f"consistency_{e}" for e in steps["montecarlo"].doc["estimators"]]
+    for spec in full:
+        assert set(figures.SPEC_STEPS[figures._base(spec)]) <= set(steps), spec
+
+
+def test_early_figures_start_nothing_with_one_job(early_report, tmp_path):
+    """``jobs=1`` draws serially at the end, as before: no process is started."""
+    from mcstudy.report.cache import ReportCache
+    st = pipeline.study(load_scenario(GOLDEN_TOML), cache_dir=early_report / ".cache")
+    with figures.EarlyFigures(ReportCache(tmp_path / "report", st.cache_key), 1) as early:
+        early(st.steps)
+        assert early.pools == [] and early.futures == {}
