@@ -80,3 +80,46 @@ def test_early_figures_start_nothing_with_one_job(early_report, tmp_path):
     with figures.EarlyFigures(ReportCache(tmp_path / "report", st.cache_key), 1) as early:
         early(st.steps)
         assert early.pools == [] and early.futures == {}
+
+
+def _seedwise_error(grid, p_grid, p_final, n_steps):
+    """The error the seed-by-seed health checks raise (None when all pass)."""
+    from mcstudy.estimation.kalman import NumericalHealthError, _min_eigenvalue
+    try:
+        for s in range(p_final.shape[0]):
+            _min_eigenvalue(grid, p_grid[s], p_final[s], n_steps)
+    except NumericalHealthError as e:
+        return str(e)
+    return None
+
+
+def test_batched_health_check_raises_as_the_seedwise_checks():
+    """The closed-loop filter's batched check passes and fails exactly where each seed's
+    own :func:`mcstudy.estimation.kalman._min_eigenvalue` does, with its message."""
+    import numpy as np
+
+    from mcstudy.estimation.kalman import NumericalHealthError
+    from mcstudy.estimation.loopfilter import _health_check
+    rng = np.random.default_rng(7)
+    S, G, n, n_steps = 5, 4, 6, 100
+    a = rng.standard_normal((S, G + 1, n, n))
+    mats = a @ np.swapaxes(a, -1, -2) + 1e-3 * np.eye(n)
+    grid = np.array([10, 20, 40, 80])
+    cases = {"healthy": mats.copy()}
+    cases["non-finite"] = mats.copy()
+    cases["non-finite"][3, 2, 1, 4] = np.nan
+    cases["indefinite"] = mats.copy()
+    cases["indefinite"][1, G] -= 50.0 * np.eye(n)
+    cases["two seeds"] = mats.copy()
+    cases["two seeds"][4, 0, 0, 0] = np.inf
+    cases["two seeds"][2, 3] = -np.eye(n)
+    for name, m in cases.items():
+        p_grid, p_final = m[:, :G], m[:, G]
+        want = _seedwise_error(grid, p_grid, p_final, n_steps)
+        assert (want is None) == (name == "healthy"), name
+        if want is None:
+            _health_check(grid, p_grid, p_final, n_steps)
+        else:
+            with pytest.raises(NumericalHealthError) as err:
+                _health_check(grid, p_grid, p_final, n_steps)
+            assert str(err.value) == want, name

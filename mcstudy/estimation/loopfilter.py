@@ -21,7 +21,7 @@ from mcstudy.model.errormodel import LAYOUT, N_DYN
 
 @numba.njit(cache=True, nogil=True)
 def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_grid, p_final,
-                          est):
+                          est, fcols, hcols):
     n_steps, p_dyn, n = phi_dyn.shape
     m = h.shape[1]
     S = u.shape[0]
@@ -70,7 +70,7 @@ def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_gri
             for j in range(n):
                 for s in range(S):
                     acc[s] = 0.0
-                for c in range(n):
+                for c in fcols:
                     for s in range(S):
                         acc[s] += F[a, c, s] * P[c, j, s]
                 for s in range(S):
@@ -79,7 +79,7 @@ def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_gri
             for b in range(p_dyn):
                 for s in range(S):
                     acc[s] = 0.0
-                for c in range(n):
+                for c in fcols:
                     for s in range(S):
                         acc[s] += top[a, c, s] * F[b, c, s]
                 for s in range(S):
@@ -100,7 +100,7 @@ def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_gri
             for c in range(m):
                 for s in range(S):
                     acc[s] = 0.0
-                for j in range(n):
+                for j in hcols:
                     hc = h[k, c, j]
                     for s in range(S):
                         acc[s] += P[i, j, s] * hc
@@ -110,7 +110,7 @@ def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_gri
             for d in range(m):
                 for s in range(S):
                     acc[s] = 0.0
-                for j in range(n):
+                for j in hcols:
                     hc = h[k, c, j]
                     for s in range(S):
                         acc[s] += hc * pht[j, d, s]
@@ -142,7 +142,7 @@ def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_gri
             for c in range(m):
                 for s in range(S):
                     acc[s] = 0.0
-                for j in range(n):
+                for j in hcols:
                     hc = h[k, c, j]
                     for s in range(S):
                         acc[s] += M[i, j, s] * hc
@@ -173,7 +173,7 @@ def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_gri
         for a in range(p_dyn):
             for s in range(S):
                 xb[a, s] = 0.0
-            for j in range(n):
+            for j in fcols:
                 for s in range(S):
                     xb[a, s] += F[a, j, s] * x[j, s]
         for a in range(p_dyn):
@@ -185,7 +185,7 @@ def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_gri
         for c in range(m):
             for s in range(S):
                 acc[s] = 0.0
-            for j in range(n):
+            for j in hcols:
                 hc = h[k, c, j]
                 for s in range(S):
                     acc[s] += hc * x[j, s]
@@ -208,6 +208,38 @@ def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_gri
         for i in range(n):
             for j in range(n):
                 p_final[s, i, j] = P[i, j, s]
+
+
+def _nonzero_columns(m):
+    """The columns of the seeds' transition rows (``phi_dyn`` and the Gamma columns the
+    input adds to) and of ``h`` that are not zero at every step: the kernel's sums skip
+    the others, whose terms are ``+-0`` (its sums start at ``+0.0``, which adding
+    ``+-0`` leaves unchanged, so the finite results are those of the full sums bit for
+    bit; a non-finite covariance fails the same health check)."""
+    fcols = np.any(m.phi_dyn != 0, axis=(0, 1))
+    fcols[3:3 + 9] = True                 # Gamma_ij multiplies u_j in column 3 + 3 i + j
+    hcols = np.any(m.h != 0, axis=(0, 1))
+    return np.flatnonzero(fcols).astype(np.int64), np.flatnonzero(hcols).astype(np.int64)
+
+
+def _health_check(grid, p_grid, p_final, n_steps):
+    """:func:`mcstudy.estimation.kalman._min_eigenvalue` of each seed's covariances
+    (``p_grid`` (S, G, n, n) at the steps ``grid``, ``p_final`` (S, n, n) after step
+    ``n_steps``) in one batched eigenvalue call: the same test of each matrix (the same
+    LAPACK routine, the same tolerance) and the same error, raised for the first seed
+    and step that fails, as the seed-by-seed checks raise it."""
+    S, n = p_final.shape[0], p_final.shape[-1]
+    mats = np.concatenate([p_grid, p_final[:, None]], axis=1)
+    ks = np.concatenate([np.asarray(grid), [n_steps]])
+    finite = np.isfinite(mats).all(axis=(2, 3))
+    eig = np.linalg.eigvalsh(np.where(finite[..., None, None], mats, np.eye(n)))
+    tol = n * np.finfo(float).eps * np.maximum(1.0, np.abs(eig[..., -1])) * np.sqrt(
+        np.maximum(ks, 1))
+    fails = ~finite | (eig[..., 0] <= -tol)
+    if fails.any():
+        s = int(np.argmax(fails.any(axis=1)))        # the first failing seed: its own
+        _min_eigenvalue(grid, p_grid[s], p_final[s], n_steps)   # check raises the error
+        raise AssertionError("the batched health check disagrees with _check")
 
 
 def run_linear_closed(prepared, z, u):
@@ -238,9 +270,9 @@ def run_linear_closed(prepared, z, u):
     _closed_filter_kernel(np.ascontiguousarray(m.phi_dyn), np.ascontiguousarray(b_u),
                           np.asarray(sd, dtype=float), np.ascontiguousarray(m.h),
                           np.asarray(m.r, dtype=float), u, inp, np.ascontiguousarray(z),
-                          keep, mask, p_grid, p_final, est)
+                          keep, mask, p_grid, p_final, est, *_nonzero_columns(m))
+    _health_check(grid, p_grid, p_final, n_steps)               # the pass's health check
     cov = np.empty((S, len(steps), n, n))
     for s in range(S):
-        _min_eigenvalue(grid, p_grid[s], p_final[s], n_steps)   # the pass's health check
         cov[s] = np.concatenate([np.eye(n)[None]] * int(steps[0] == 0) + [p_grid[s]])
     return Estimates("linear", steps, est, cov, np.ones(S, dtype=int), np.ones(S, dtype=bool))
