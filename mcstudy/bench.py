@@ -136,23 +136,37 @@ def bench_sweep(scenario, jobs=2):
 
 def bench_report(scenario, jobs=2):
     """Wall time of a cold ``mcstudy report`` (empty cache, fresh output folder) and of the
-    warm rerun that follows, each in a fresh interpreter as ``make report`` runs it."""
+    warm rerun that follows, each in a fresh interpreter as ``make report`` runs it; the
+    cold run's CPU time, its step times and the load average (other work on the machine
+    shows in the wall time)."""
+    import os
+    import resource
     import subprocess
     import sys
     import tempfile
     print(f"report, {scenario.name}, {scenario.montecarlo.seeds} seeds, {jobs} workers:")
-    walls = {}
+    walls, cpu, lines = {}, {}, {}
+    load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="mcstudy-bench-report-") as tmp:
         out = Path(tmp) / scenario.name
         for kind in ("cold", "warm"):
+            c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "mcstudy", "report", str(scenario.source),
-                            "--out", str(out), "--jobs", str(jobs), "--quiet"], check=True,
-                           cwd=ROOT, capture_output=True, text=True)
+            proc = subprocess.run([sys.executable, "-m", "mcstudy", "report",
+                                   str(scenario.source), "--out", str(out), "--jobs", str(jobs),
+                                   "--quiet"], check=True, cwd=ROOT, capture_output=True,
+                                  text=True)
             walls[kind] = time.perf_counter() - t0
-    print(f"  cold report (nothing cached)         {walls['cold']:8.1f} s   (target < 300 s)")
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu[kind] = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+            lines[kind] = proc.stdout.splitlines()[1:]
+    print(f"  cold report (nothing cached)         {walls['cold']:8.1f} s   (target <= 40 s, "
+          f"issue 17; {cpu['cold']:.1f} s CPU, load {load0:.1f} before, "
+          f"{os.getloadavg()[0]:.1f} after)")
+    for line in lines["cold"]:
+        print(f"    {line.strip()}")
     print(f"  warm report (all cached)             {walls['warm']:8.1f} s")
-    return {"cold_s": walls["cold"], "warm_s": walls["warm"]}
+    return {"cold_s": walls["cold"], "warm_s": walls["warm"], "cold_cpu_s": cpu["cold"]}
 
 
 def bench_records(scenario, rate_hz=10.0, repeats=2):
