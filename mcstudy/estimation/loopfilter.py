@@ -228,7 +228,7 @@ def _health_check(grid, p_grid, p_final, n_steps):
     ``n_steps``) in one batched eigenvalue call: the same test of each matrix (the same
     LAPACK routine, the same tolerance) and the same error, raised for the first seed
     and step that fails, as the seed-by-seed checks raise it."""
-    S, n = p_final.shape[0], p_final.shape[-1]
+    n = p_final.shape[-1]
     mats = np.concatenate([p_grid, p_final[:, None]], axis=1)
     ks = np.concatenate([np.asarray(grid), [n_steps]])
     finite = np.isfinite(mats).all(axis=(2, 3))
