@@ -138,3 +138,22 @@ def test_tolerance_confirming_runs_on_threads_are_the_serial_runs():
     two = tolerance(sc, src, confirm_seeds=3, roles=(), jobs=2).to_dict()
     assert sum(s["confirmed_by_montecarlo"] is not None for s in one["sources"]) >= 2
     assert two == one
+
+
+def test_robustness_limits_step_is_read_back_from_the_cache(tmp_path):
+    """``robustness_detail = "limits"`` leaves three frames empty; the step cache reads
+    them back (a warm report does not recompute the step), with the columns ``"full"``
+    fills."""
+    from test_report_detection import SMALL, load_scenario_text
+
+    from mcstudy.studies.cache import StepCache
+    from mcstudy.studies.robustness import EMPTY_COLUMNS, robustness_study
+    sc = load_scenario_text(SMALL)
+    doc, frames = robustness_study(sc, confirm_seeds=0, sources=[
+        "accel_bias_instability_mgal"], detail="limits")
+    cache = StepCache(tmp_path / "report", "key")
+    cache.save("robustness", doc, frames, {"wall_time_s": 1.0})
+    loaded = cache.load("robustness")
+    assert loaded is not None and loaded[0] == doc
+    for name, cols in EMPTY_COLUMNS.items():
+        assert list(loaded[1][name].columns) == cols and len(loaded[1][name]) == 0

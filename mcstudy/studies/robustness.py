@@ -161,8 +161,18 @@ def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None, detail=
     table = pd.DataFrame(rows)
     doc["least_tolerated"], doc["sentences"] = _least_tolerated(scenario, table, doc)
     doc["detail"] = detail
+    if detail == "limits":               # empty, with their columns: a header-only CSV
+        return doc, {"tolerance": table, **{       # the step cache reads back (a bare
+            name: pd.DataFrame(columns=cols) for name, cols in EMPTY_COLUMNS.items()}}
     return doc, {"tolerance": table, "optimism": pd.DataFrame(opt),
                  "payoff_curves": pd.DataFrame(curves), "roles": pd.DataFrame(roles)}
+
+
+#: the columns of the frames ``detail="limits"`` leaves empty (as ``"full"`` fills them)
+EMPTY_COLUMNS = {"optimism": ["source", "level", "label", "optimism"],
+                 "payoff_curves": ["source", "unit", "filter", "level", "flight_rms_km"],
+                 "roles": ["source", "level", "unit", "filter", "expected_anees",
+                           "max_optimism", "flight_rms_km"]}
 
 
 def _least_tolerated(scenario, table, doc):
