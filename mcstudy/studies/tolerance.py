@@ -196,7 +196,7 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
     dec = ignore_decomposition(clean, procs, truth=base_truth, covariance=cov)
     noise0 = scenario.sensors.accel_noise_m_per_s2_per_rthz / SOURCES[
         "accel_noise_mgal_per_rthz"][1]
-    out, confirms = [], []
+    out = []
     for key in sources:
         is_noise = key == "accel_noise_mgal_per_rthz"
         start = noise0 if is_noise else START[key]
@@ -218,9 +218,8 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
         cons = {name: ({"level": limit, "expected_anees_at_limit": (
             anees(limit) if limit is not None else None)} if name == estimator else None)
             for name in mc.estimators}
-        if limit is not None:             # run below, all sources' runs at once
-            confirms.append((len(out), (scenario, key, limit, estimator, confirm_seeds,
-                                        pf_inv, p_true, s2)))
+        confirm = _confirm(scenario, key, limit, estimator, confirm_seeds, pf_inv,
+                           p_true, s2, jobs) if limit is not None else None
         if is_noise:
             considered = estimated = None
         else:
@@ -229,23 +228,9 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
             estimated = (_role_limits(clean, key, "estimate", flight, rms0, payoff_factor,
                                       start, model) if "estimated" in roles else None)
         out.append(SourceTolerance(key, SOURCES[key][2], cons, payoff, considered,
-                                   estimated, None, lower))
-    for i, confirm in zip([i for i, _ in confirms], _confirm_all(
-            [args for _, args in confirms], jobs)):
-        out[i] = replace(out[i], confirmed_by_montecarlo=confirm)
+                                   estimated, confirm, lower))
     return ToleranceResult(scenario.name, band, mc.seeds, float(payoff_factor),
                            rms0 / 1000.0, estimator, tuple(out))
-
-
-def _confirm_all(tasks, jobs):
-    """:func:`_confirm` of each task's arguments: the runs on ``jobs`` threads, one run a
-    thread (a run of a few seeds is one chunk, one thread; the compiled kernels release
-    the GIL), each with one worker; the results do not depend on ``jobs``."""
-    if int(jobs) <= 1 or len(tasks) <= 1:
-        return [_confirm(*args, jobs) for args in tasks]
-    from concurrent.futures import ThreadPoolExecutor
-    with ThreadPoolExecutor(min(int(jobs), len(tasks))) as pool:
-        return list(pool.map(lambda args: _confirm(*args, 1), tasks))
 
 
 def _confirm(scenario, key, level, estimator, seeds, pf_inv, p_true, s2, jobs):
