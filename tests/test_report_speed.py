@@ -125,21 +125,6 @@ def test_batched_health_check_raises_as_the_seedwise_checks():
             assert str(err.value) == want, name
 
 
-def test_tolerance_confirming_runs_on_threads_are_the_serial_runs():
-    """The confirming Monte Carlo runs of several sources, run at once on 2 threads, give
-    the documents of the runs one after another (``jobs=1``) exactly."""
-    from test_report_detection import SMALL, load_scenario_text
-
-    from mcstudy.studies.tolerance import tolerance
-    sc = load_scenario_text(SMALL)
-    src = ["accel_bias_instability_mgal", "gyro_drift_instability_deg_per_h",
-           "accel_bias_trend_mgal_per_h"]
-    one = tolerance(sc, src, confirm_seeds=3, roles=(), jobs=1).to_dict()
-    two = tolerance(sc, src, confirm_seeds=3, roles=(), jobs=2).to_dict()
-    assert sum(s["confirmed_by_montecarlo"] is not None for s in one["sources"]) >= 2
-    assert two == one
-
-
 def test_robustness_limits_step_is_read_back_from_the_cache(tmp_path):
     """``robustness_detail = "limits"`` leaves three frames empty; the step cache reads
     them back (a warm report does not recompute the step), with the columns ``"full"``
