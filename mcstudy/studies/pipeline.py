@@ -9,7 +9,6 @@ and returns one :class:`Study`; :func:`mcstudy.report.build_report` renders it.
 
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
@@ -251,22 +250,11 @@ def run_steps(scenario, settings, cache, ctx, grid, sweep_cached=False, on_step=
         if on_step is not None:
             on_step(steps)
 
-    for name, func in (("covariance", step_covariance), ("montecarlo", step_montecarlo)):
+    for name, func in (("covariance", step_covariance), ("montecarlo", step_montecarlo),
+                       ("observability", step_observability), ("flight", step_flight)):
         run(name, func)
-    sweep = grid is not None or sweep_cached
-    with ThreadPoolExecutor(1) as pool:
-        # the sweep's points run on worker processes (jobs > 1): it runs beside the
-        # observability and flight steps, which take one core
-        beside = (pool.submit(run_step, "sweep", step_sweep, cache, scenario, settings, ctx,
-                              {}, grid) if sweep and ctx.jobs > 1 else None)
-        for name, func in (("observability", step_observability), ("flight", step_flight)):
-            run(name, func)
-        if beside is not None:
-            steps["sweep"] = beside.result()
-            if on_step is not None:
-                on_step(steps)
-        elif sweep:
-            run("sweep", step_sweep, grid)
+    if grid is not None or sweep_cached:
+        run("sweep", step_sweep, grid)
     run("closedloop", step_closed_loop)
     from mcstudy.studies.settings import robustness_seeds
     if robustness_seeds(scenario) is not None:
