@@ -11,7 +11,6 @@ what ``Gamma u`` adds. What the loop does change is the trajectory: it holds the
 near the program, which shrinks the terms the linear filter neglects.
 """
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -84,38 +83,6 @@ def _chunk_size(seeds, jobs, default):
     return max(1, min(default * 4, -(-seeds // int(jobs))))
 
 
-def _schemes(scenario, seeds, jobs, open_loop, prior, residuals):
-    """``compare_schemes``'s ``schemes``: each scheme's Monte Carlo runs, and the
-    linearization residuals taken from the iterator ``residuals`` (mGal; open loop,
-    its small tilts, closed loop, its small tilts)."""
-    out = {}
-    for scheme in ("open-loop", "closed-loop"):
-        sc = with_scheme(scenario, scheme)
-        cfg = replace(sc.montecarlo, seeds=seeds, estimators=("linear", "iterated"),
-                      truth="nonlinear")
-        shared = open_loop if scheme == "open-loop" and _reusable(open_loop, sc, cfg) else None
-        cfg = replace(cfg, chunk_size=_chunk_size(seeds, jobs, cfg.chunk_size))
-        r = shared or run_montecarlo(sc, cfg, jobs=jobs)
-        doc = summary_dict(r)
-        small = with_small_tilts(sc)
-        doc_small = summary_dict(run_montecarlo(small, cfg, jobs=jobs))
-        lin = r.estimators["linear"].mean_sd[-1] / prior
-        it = r.estimators["iterated"].mean_sd[-1] / prior
-        out[scheme] = {
-            "ratios": {lbl: float(v) for lbl, v in zip(LAYOUT.labels, lin)},
-            "ratios_iterated": {lbl: float(v) for lbl, v in zip(LAYOUT.labels, it)},
-            "anees": _anees(doc),
-            "small_tilts": {"anees": _anees(doc_small)},
-        }
-    for scheme in ("open-loop", "closed-loop"):         # the residuals, in the keys' order
-        d = out[scheme]
-        out[scheme] = {"ratios": d["ratios"], "ratios_iterated": d["ratios_iterated"],
-                       "residual_rms_mgal": next(residuals), "anees": d["anees"],
-                       "small_tilts": {"residual_rms_mgal": next(residuals),
-                                       "anees": d["small_tilts"]["anees"]}}
-    return out
-
-
 def compare_schemes(scenario, seeds=100, jobs=1, residual_seeds=20, open_loop=None):
     """Run both schemes on the same program, noise and seeds.
 
@@ -142,14 +109,27 @@ def compare_schemes(scenario, seeds=100, jobs=1, residual_seeds=20, open_loop=No
                         scenario.site).tolist()},
            "small_tilt_rad": SMALL_TILT_RAD}
     prior = scenario.prior.sd_si
-    # the linearization residuals (a Python loop over the steps) run on a thread beside
-    # the Monte Carlo runs (compiled kernels that release the GIL) when jobs > 1
-    cases = [with_scheme(scenario, s) for s in ("open-loop", "closed-loop")]
-    cases = [c for sc in cases for c in (sc, with_small_tilts(sc))]
-    with ThreadPoolExecutor(1) as pool:
-        res = (pool.map if jobs > 1 else map)(
-            lambda c: linearization_residual(c, residual_seeds) / units.MGAL, cases)
-        out["schemes"] = _schemes(scenario, seeds, jobs, open_loop, prior, iter(res))
+    for scheme in ("open-loop", "closed-loop"):
+        sc = with_scheme(scenario, scheme)
+        cfg = replace(sc.montecarlo, seeds=seeds, estimators=("linear", "iterated"),
+                      truth="nonlinear")
+        shared = open_loop if scheme == "open-loop" and _reusable(open_loop, sc, cfg) else None
+        cfg = replace(cfg, chunk_size=_chunk_size(seeds, jobs, cfg.chunk_size))
+        r = shared or run_montecarlo(sc, cfg, jobs=jobs)
+        doc = summary_dict(r)
+        small = with_small_tilts(sc)
+        doc_small = summary_dict(run_montecarlo(small, cfg, jobs=jobs))
+        lin = r.estimators["linear"].mean_sd[-1] / prior
+        it = r.estimators["iterated"].mean_sd[-1] / prior
+        out["schemes"][scheme] = {
+            "ratios": {lbl: float(v) for lbl, v in zip(LAYOUT.labels, lin)},
+            "ratios_iterated": {lbl: float(v) for lbl, v in zip(LAYOUT.labels, it)},
+            "residual_rms_mgal": linearization_residual(sc, residual_seeds) / units.MGAL,
+            "anees": _anees(doc),
+            "small_tilts": {"residual_rms_mgal":
+                            linearization_residual(small, residual_seeds) / units.MGAL,
+                            "anees": _anees(doc_small)},
+        }
     o, c = out["schemes"]["open-loop"]["ratios"], out["schemes"]["closed-loop"]["ratios"]
     rel = np.array([c[k] / o[k] - 1.0 for k in o])
     out["information"] = {"max_relative_difference": float(np.max(np.abs(rel))),
