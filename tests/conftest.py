@@ -106,6 +106,16 @@ def tiny_report(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def golden_serial_report(tmp_path_factory):
+    """The report of tests/data/golden.toml built with ``jobs=1`` (figures drawn
+    serially at the end) by tests/test_golden.py's ``run_report``: (output folder, the
+    study's frames). Shared by test_golden (against the stored copies) and
+    test_report_speed (the ``jobs=2`` report against it), one xdist group."""
+    import test_golden
+    return test_golden.run_report(tmp_path_factory.mktemp("golden") / "out")
+
+
+@pytest.fixture(scope="session")
 def paper():
     """The paper scenario as loaded from scenarios/paper.toml."""
     return load_scenario(ROOT / "scenarios" / "paper.toml")
@@ -155,7 +165,7 @@ def mcstudy_in_process(*args, cwd=ROOT):
 
 #: session fixtures too costly to compute on both workers: the modules using one run on
 #: one worker
-SHARED_FIXTURES = {"tiny_report"}
+SHARED_FIXTURES = {"tiny_report", "golden_serial_report"}
 #: modules of many quick tests, scheduled last and in this order (only the order
 #: changes): the workers' last work units are short, so that they finish together
 QUICK_LAST = ("test_scenario", "test_consistency", "test_errormodel", "test_program",

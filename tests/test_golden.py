@@ -178,8 +178,8 @@ def _stored():
 
 
 @pytest.fixture(scope="module")
-def fresh(tmp_path_factory):
-    out, frames = run_report(tmp_path_factory.mktemp("golden") / "out")
+def fresh(golden_serial_report):
+    out, frames = golden_serial_report       # run_report's, shared with test_report_speed
     return snapshot(out, frames)
 
 

@@ -30,7 +30,7 @@ def early_report(tmp_path_factory):
     return out
 
 
-def test_early_report_is_the_serial_report(early_report, tmp_path, monkeypatch):
+def test_early_report_is_the_serial_report(early_report, golden_serial_report, monkeypatch):
     """Every CSV, JSON, figure and the page of the ``jobs=2`` report are those of the
     ``jobs=1`` report (drawn serially at the end), byte for byte once tests/test_golden.py
     masks timing, dates, versions and paths (and the provenance's worker count); all
@@ -41,8 +41,7 @@ def test_early_report_is_the_serial_report(early_report, tmp_path, monkeypatch):
         "worker processes"})
     if not _forks_two():
         pytest.skip("needs 2 cores and the fork start method")
-    serial = tmp_path / "serial"
-    build_report_for_scenario(load_scenario(GOLDEN_TOML), serial, jobs=1)
+    serial = golden_serial_report[0]     # jobs=1, the report test_golden checks
     a, b = snapshot(early_report, {}), snapshot(serial, {})
     assert sorted(a) == sorted(b)
     for rel in b:
