@@ -288,3 +288,21 @@ def test_paper_scenario_iterated_is_consistent_at_the_covariance_sigmas(paper):
     assert g.passed, g.to_dict()
     ca = analyze(paper.site, paper.sensors, paper.prior, paper.program)
     np.testing.assert_allclose(s.mean_sd[-1], ca.posterior_sd, rtol=0.01)
+
+
+def test_run_csv_writer_is_pandas_to_csv_in_blocks(tmp_path):
+    """``run``'s CSV writer (no pandas) writes pandas' ``to_csv(index=False)`` bytes, also
+    for tables longer than its block of rows (its memory stays flat in the rows), NaN as
+    an empty field, strings, integers and booleans."""
+    import pandas as pd
+
+    from mcstudy.studies import tables
+    rng = np.random.default_rng(41)
+    for n in (0, 1, tables._CSV_ROWS - 1, tables._CSV_ROWS, 3 * tables._CSV_ROWS + 7):
+        x = rng.standard_normal(n) * 10.0 ** rng.integers(-12, 12, n)
+        x[::5] = np.nan
+        table = {"estimator": np.array(["linear"] * n), "seed": np.arange(n), "x": x,
+                 "ok": x > 0, "y": rng.random(n).astype(np.float32)}
+        tables._write_csv(tmp_path / "a.csv", table)
+        pd.DataFrame(table).to_csv(tmp_path / "b.csv", index=False)
+        assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes(), n

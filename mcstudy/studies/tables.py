@@ -36,16 +36,22 @@ def _write_csv(path, table):
     value's ``str``, NaN as an empty field, through the csv module), without pandas."""
     import csv
     import os
-    cols = []
-    for v in table.values():
-        text = v.astype(str)
-        if v.dtype.kind == "f":
-            text[np.isnan(v)] = ""
-        cols.append(text.tolist())
+    n = len(next(iter(table.values()))) if table else 0
     with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f, lineterminator=os.linesep)
         w.writerow(list(table))
-        w.writerows(zip(*cols))
+        for lo in range(0, n, _CSV_ROWS):       # in blocks: memory flat in the rows
+            cols = []
+            for v in table.values():
+                v = v[lo:lo + _CSV_ROWS]
+                text = v.astype(str)
+                if v.dtype.kind == "f":
+                    text[np.isnan(v)] = ""
+                cols.append(text.tolist())
+            w.writerows(zip(*cols))
+
+
+_CSV_ROWS = 512     #: rows converted to text at a time by :func:`_write_csv`
 
 
 def _parameter_table(doc):
