@@ -71,6 +71,12 @@ def test_brentq_port_is_scipys_to_the_bit():
                               - a, 0.0, 1.0))
                 cases.append((lambda p, k=k, n=n, a=a: np.clip(_binom_cdf(k, n, p), 0, 1)
                               - a, 0.0, 1.0))
+    cases += [(lambda x: 1.0 - 2.0 * x, 0.0, 1.0),      # an end value of exactly 1
+              (lambda x: 2.0 * x - 1.0, 0.0, 1.0),      # and -1
+              (lambda x: x - 0.25, 0.25, 1.0),          # a root at an end
+              (lambda x: 0.75 - x, 0.0, 0.75),
+              (lambda x: (x - 0.5) ** 3, 0.0, 1.0),     # a flat root
+              (lambda x: np.tanh(40.0 * (x - 0.3)), 0.0, 1.0)]   # a steep one
     for c in np.random.default_rng(0).standard_normal((300, 4)):
         cases.append((lambda x, c=c: c[0] + c[1] * x + c[2] * x ** 3 + np.sin(5 * c[3] * x),
                       -3.0, 3.0))
@@ -80,8 +86,9 @@ def test_brentq_port_is_scipys_to_the_bit():
         for solver in (_brentq, brentq):
             try:
                 got.append(solver(f, lo, hi))
-            except ValueError:              # no sign change, or f is NaN at an end
+            except ValueError as e:          # no sign change, or f is NaN at an end
                 got.append("refused")
+                assert solver is brentq or "different signs" in str(e)
         assert got[0] == got[1]
         roots += got[0] != "refused"
         refused += got[0] == "refused"
