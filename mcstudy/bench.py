@@ -405,7 +405,8 @@ def bench_kernels(scenario, seeds=20, repeats=3):
         "iterated pass": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps,
                                                  per_seed=False), seeds, batched_passes),
         "iterated, per seed": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps,
-                                                      per_seed=True), seeds, iters),
+                                                      per_seed=True, share_first=False),
+                               seeds, iters),
     }
     del it
     from mcstudy.estimation.loopfilter import run_linear_closed

@@ -183,9 +183,10 @@ def test_batched_truth_is_the_per_seed_truth(setup, scheme):
 
 @pytest.mark.parametrize("max_iter", [1, 3, 8])
 def test_batched_iterations_are_the_per_seed_iterations(setup, max_iter):
-    """The Gauss-Newton passes batched over the seeds still iterating give the per-seed
-    kernel's estimates, covariances and iteration counts bit for bit; seeds stop when
-    they converge (different counts in one batch), with and without a closed loop."""
+    """The Gauss-Newton passes batched over the seeds still iterating, and the per-seed
+    kernel whose seeds share their first pass, give the per-seed kernel's estimates,
+    covariances and iteration counts with every pass in full, bit for bit; seeds stop
+    when they converge (different counts in one batch), with and without a closed loop."""
     from mcstudy.estimation.estimators import run_iterated
     sc, m, steps, params, noise, ti = setup
     p = params.copy()
@@ -193,9 +194,12 @@ def test_batched_iterations_are_the_per_seed_iterations(setup, max_iter):
     z = simulate_nonlinear(ti, p, noise, record_steps=steps).z
     for u in (None, np.random.default_rng(5).standard_normal(noise.shape[:2] + (3,)) * 1e-6):
         a = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u, per_seed=False)
-        b = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u, per_seed=True)
+        b = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u, per_seed=True,
+                         share_first=False)      # every pass in full: the engine before
+        c = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u, per_seed=True)
         for f in ("x", "cov", "iterations", "converged"):
             np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+            np.testing.assert_array_equal(getattr(c, f), getattr(b, f), err_msg=f)
     if max_iter == 8:
         assert len(set(a.iterations.tolist())) > 1      # the masks were exercised
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from mcstudy.estimation.gauss_newton import shared_gradients
 from mcstudy.estimation.kalman import covariance_pass
 from mcstudy.model.errormodel import LAYOUT, N_DYN
 from mcstudy.sim.truth import (
@@ -211,12 +212,14 @@ def run_linear(prepared, z, u=None):
 
 @numba.njit(cache=True, nogil=True)
 def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, record,
-             Y, g, beta_rec, sens_rec, u_s, closed):
+             Y, g, beta_rec, sens_rec, u_s, closed, rows, pred, keep):
     """One relinearization pass for one seed: normal equations about ``x_si``.
 
     Fills ``Y`` (23 x 23) and ``g`` (23) with ``J^T R^-1 J`` and ``J^T R^-1 (z - h(x))``
     in normalized coordinates, and at recorded steps the model's beta and its
-    sensitivity to the normalized initial state.
+    sensitivity to the normalized initial state. With ``keep``, the Jacobian rows and
+    the predicted measurements of every step go to ``rows`` (steps, 2, 23) and ``pred``
+    (steps, 2) (:func:`mcstudy.estimation.gauss_newton.shared_gradients`).
     """
     n_steps = w_nodes.shape[0]
     n = sd.shape[0]
@@ -309,8 +312,10 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
         gk = g_steps[k + 1]
         for i in range(3):
             fz[i] = ci[i, 0] * gk[0] + ci[i, 1] * gk[1] + ci[i, 2] * gk[2]
-        res0 = z_s[k, 0] - ((((1.0 + d1) * fz[0] + df1)) - f_y[k + 1, 0])
-        res1 = z_s[k, 1] - ((((1.0 + d2) * fz[1] + al * fz[0]) + df2) - f_y[k + 1, 1])
+        p0 = ((1.0 + d1) * fz[0] + df1) - f_y[k + 1, 0]
+        p1 = (((1.0 + d2) * fz[1] + al * fz[0]) + df2) - f_y[k + 1, 1]
+        res0 = z_s[k, 0] - p0
+        res1 = z_s[k, 1] - p1
         # d f_z / d eps = [f_z x]
         a[0, 0], a[0, 1], a[0, 2] = 0.0, -fz[2] * (1.0 + d1), fz[1] * (1.0 + d1)
         a[1, 0] = fz[2] * (1.0 + d2)
@@ -321,6 +326,11 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
                 jac[c, j] = a[c, 0] * sig[0, j] + a[c, 1] * sig[1, j] + a[c, 2] * sig[2, j]
         jac[0, 18], jac[0, 20] = fz[0] * sd[18], sd[20]
         jac[1, 19], jac[1, 21], jac[1, 22] = fz[1] * sd[19], sd[21], fz[0] * sd[22]
+        if keep:
+            pred[k, 0], pred[k, 1] = p0, p1
+            for c in range(2):
+                for j in range(n):
+                    rows[k, c, j] = jac[c, j]
         for c in range(2):
             rinv = 1.0 / r[c]
             res = res0 if c == 0 else res1
@@ -349,7 +359,7 @@ def _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z_s, x_si, 
 
 @numba.njit(cache=True, nogil=True)
 def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record,
-               max_iter, tol, est, cov0, sens, iters, conv, u, closed):
+               max_iter, tol, est, cov0, sens, iters, conv, u, closed, share_first):
     n = sd.shape[0]
     S = z.shape[0]
     G = est.shape[1]
@@ -360,6 +370,16 @@ def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record
     xn = np.zeros(n)
     x_si = np.empty(n)
     eye = np.eye(n)
+    # open loop, several seeds: every first pass is about the prior mean with the same
+    # inputs, so the first seed's attitude, Jacobian rows and J^T R^-1 J serve all, and
+    # each other seed forms only its residuals and gradient (its own pass's bits)
+    share = share_first and not closed and S > 1
+    m = w_nodes.shape[0] if share else 1
+    rows, pred = np.empty((m, 2, n)), np.empty((m, 2))
+    Y1, beta1, sens1 = np.empty((n, n)), np.empty((G, 3)), np.empty((G, 3, 18))
+    rinv = np.empty(2)
+    rinv[0], rinv[1] = 1.0 / r[0], 1.0 / r[1]
+    one, g1 = np.zeros(1, dtype=np.int64), np.empty((n, 1))
     for s in range(S):
         xn[:] = 0.0
         conv[s] = False
@@ -369,8 +389,23 @@ def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record
         while it < max_iter:
             for i in range(n):
                 x_si[i] = xn[i] * sd[i]
-            _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z[s], x_si,
-                     record, Y, g, beta_rec, sens_rec, u[s if closed else 0], closed)
+            if share and it == 0 and s > 0:
+                Y[:, :] = Y1
+                beta_rec[:, :] = beta1
+                sens_rec[:, :, :] = sens1
+                one[0] = s
+                shared_gradients(rows, pred, z, one, rinv, g1)
+                for i in range(n):
+                    g[i] = g1[i, 0]
+            else:
+                keep = share and it == 0
+                _gn_pass(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z[s], x_si,
+                         record, Y, g, beta_rec, sens_rec, u[s if closed else 0], closed,
+                         rows, pred, keep)
+                if keep:
+                    Y1[:, :] = Y
+                    beta1[:, :] = beta_rec
+                    sens1[:, :, :] = sens_rec
             A = eye + Y
             L = np.linalg.cholesky(A)
             rhs = g - xn
@@ -411,7 +446,7 @@ PER_SEED_UP_TO = 12
 
 
 def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=None,
-                 per_seed=None):
+                 per_seed=None, share_first=True):
     """Gauss-Newton smoother estimates for a batch of measurement records.
 
     Parameters
@@ -437,6 +472,10 @@ def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=
         :mod:`mcstudy.estimation.gauss_newton`; the same bits). By default the batched
         passes run for batches of more than :data:`PER_SEED_UP_TO` seeds, the per-seed
         kernel below (faster there).
+    share_first : bool
+        The per-seed kernel computes the first pass of an open-loop batch once (every
+        seed starts at the prior mean) and each seed only its gradient; the same bits.
+        False: every pass in full (the engine before; for the tests).
 
     Returns
     -------
@@ -455,12 +494,15 @@ def run_iterated(inputs, prior_sd, noise_var, z, steps, max_iter=8, tol=1e-4, u=
     conv = np.empty(S, dtype=np.bool_)
     if per_seed is None:
         per_seed = z.shape[0] <= PER_SEED_UP_TO
-    kernel = _gn_kernel if per_seed else gn_batch_kernel
-    kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
-           inputs.step_s, np.asarray(prior_sd, dtype=float),
-           np.asarray(noise_var, dtype=float), np.ascontiguousarray(z), mask,
-           int(max_iter), float(tol), est, cov0, sens, iters, conv,
-           np.zeros((1, 1, 3)) if u is None else np.ascontiguousarray(u), u is not None)
+    args = (inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
+            inputs.step_s, np.asarray(prior_sd, dtype=float),
+            np.asarray(noise_var, dtype=float), np.ascontiguousarray(z), mask,
+            int(max_iter), float(tol), est, cov0, sens, iters, conv,
+            np.zeros((1, 1, 3)) if u is None else np.ascontiguousarray(u), u is not None)
+    if per_seed:
+        _gn_kernel(*args, bool(share_first))
+    else:
+        gn_batch_kernel(*args)
     return Estimates("iterated", steps, est, grid_covariance(sens, cov0), iters, conv)
 
 
