@@ -134,7 +134,11 @@ def test_linear_truth_rms_matches_true_sd(key):
     parameter at the end matches ``true_sd`` (n rms^2 / true_sd^2 is chi-square with n
     degrees of freedom, exactly, for the linear truth). False-alarm rate: 1e-3 per
     source, Bonferroni over the 23 parameters (two-sided 1e-3/23 each). Power: the
-    filter's own ``posterior_sd`` fails the same test for some parameter."""
+    filter's own ``posterior_sd`` fails the same test for some parameter; for the most
+    optimistic parameter (optimism o) the statistic is o^2 chi-square(n), so the miss
+    probability is at most ``chi2.cdf(hi / o^2, n)``, exact from the covariance analysis;
+    the run's n (300, or more where o is small: 600 for the bias trend, o = 1.27, whose
+    bound at 300 seeds is 2%) keeps that bound at most 1e-3."""
     from dataclasses import replace
 
     from scipy import stats
@@ -143,13 +147,17 @@ def test_linear_truth_rms_matches_true_sd(key):
     from mcstudy.studies.montecarlo import run_montecarlo
     sc = scenario(f"\n[truth]\n{key} = {LEVELS[key]}\n")
     res = analyze_mismatch(sc)
-    n = 300
+    alpha = 1e-3 / 23
+
+    def band(n):
+        return stats.chi2.ppf([alpha / 2, 1 - alpha / 2], n)
+    n = next(n for n in (300, 600, 1200)
+             if stats.chi2.cdf(band(n)[1] / res.optimism.max() ** 2, n) <= 1e-3)
     cfg = replace(sc.montecarlo, seeds=n, truth="linear", estimators=("linear",),
                   chunk_size=100)
     mc = run_montecarlo(sc, cfg).estimators["linear"]
     t = n * mc.rms_error[-1] ** 2
-    alpha = 1e-3 / 23
-    lo, hi = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], n)
+    lo, hi = band(n)
     stat = t / res.true_sd ** 2
     assert np.all((lo < stat) & (stat < hi)), (stat.min(), stat.max(), lo, hi)
     stat_claim = t / res.posterior_sd ** 2
@@ -210,7 +218,9 @@ def test_estimating_a_gauss_markov_bias_restores_iterated_consistency():
     """Nonlinear truth with a Gauss-Markov accelerometer bias (10 mGal, 600 s): the
     iterated estimator that ignores it is inconsistent, the one that estimates it is
     consistent. Band: two-sided 99.9% for the ANEES of 100 seeds x 23 (false alarm 1e-3
-    for the consistent case; the inconsistent one lies orders of magnitude outside)."""
+    for the consistent case). The inconsistent one is an effect-size claim, not a seed's
+    luck: measured ANEES 1447 against the asserted 3 x 25.3, with every one of the 100
+    seeds' NEES above 76 (median 1078), so a miss needs the mean of 100 to fall 19-fold."""
     from dataclasses import replace
 
     from mcstudy.estimation.consistency import anees_band
