@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from mcstudy.estimation.gauss_newton import shared_gradients
+from mcstudy.estimation.gauss_newton import gn_step, shared_gradients
 from mcstudy.estimation.kalman import covariance_pass
 from mcstudy.model.errormodel import LAYOUT, N_DYN
 from mcstudy.sim.truth import (
@@ -406,21 +406,10 @@ def _gn_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record
                     Y1[:, :] = Y
                     beta1[:, :] = beta_rec
                     sens1[:, :, :] = sens_rec
-            A = eye + Y
-            L = np.linalg.cholesky(A)
-            rhs = g - xn
-            y = np.linalg.solve(L, rhs)
-            delta = np.linalg.solve(L.T, y)
-            linv = np.linalg.solve(L, eye)
-            p0 = linv.T @ linv
+            delta, p0, worst = gn_step(Y, g, xn, eye)
             for i in range(n):
                 xn[i] += delta[i]
             it += 1
-            worst = 0.0
-            for i in range(n):
-                v = abs(delta[i]) / np.sqrt(p0[i, i])
-                if v > worst:
-                    worst = v
             if worst < tol:
                 conv[s] = True
                 break

@@ -4,8 +4,8 @@
 :func:`mcstudy.estimation.estimators._gn_pass` for every seed still iterating at once,
 seeds in the innermost axis of every per-seed array (``sig[i, j, s]``, ``Y[i, j, s]``), so
 the inner loops run over seeds and vectorize; between passes each seed solves its own
-normal equations with the code of ``_gn_kernel`` and leaves the batch when it converges
-or reaches the iteration limit, exactly when it does alone. Every seed sees the
+normal equations with ``_gn_kernel``'s step (:func:`gn_step`) and leaves the batch when
+it converges or reaches the iteration limit, exactly when it does alone. Every seed sees the
 operations of the per-seed pass in the same order (no fast-math; the skip of a zero
 Jacobian entry is a per-seed select), so the results are the per-seed kernel's bit for
 bit (tests/test_kernels.py).
@@ -325,6 +325,25 @@ def shared_gradients(rows, pred, z, act, rinv, g):
 
 
 @numba.njit(cache=True, nogil=True)
+def gn_step(Y, g, x, eye):
+    """One seed's Gauss-Newton step from its normal equations ``Y`` (23, 23, full) and
+    ``g`` about the normalized state ``x``: ``(delta, P0, worst)``, the step, the
+    covariance ``(I + Y)^-1`` (Cholesky) and the step's largest component in posterior
+    sigmas. Shared by the per-seed and the batched kernels (the same bits)."""
+    L = np.linalg.cholesky(eye + Y)
+    y = np.linalg.solve(L, g - x)
+    d = np.linalg.solve(L.T, y)
+    linv = np.linalg.solve(L, eye)
+    p0 = linv.T @ linv
+    worst = 0.0
+    for i in range(d.shape[0]):
+        v = abs(d[i]) / np.sqrt(p0[i, i])
+        if v > worst:
+            worst = v
+    return d, p0, worst
+
+
+@numba.njit(cache=True, nogil=True)
 def gn_batch_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record,
                     max_iter, tol, est, cov0, sens, iters, conv, u, closed):
     """``_gn_kernel`` (same arguments, same numbers) with the passes batched over the
@@ -401,24 +420,12 @@ def gn_batch_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, r
                 for j in range(i + 1):
                     Ys[i, j] = Y[i, j, ya]
                     Ys[j, i] = Y[i, j, ya]
-            xs = xn[s]
-            Am = eye + Ys
-            L = np.linalg.cholesky(Am)
-            rhs = gs - xs
-            y = np.linalg.solve(L, rhs)
-            d = np.linalg.solve(L.T, y)
-            linv = np.linalg.solve(L, eye)
-            p0 = linv.T @ linv
+            d, p0, worst = gn_step(Ys, gs, xn[s], eye)
             for i in range(n):
                 xn[s, i] += d[i]
                 delta[s, i] = d[i]
             iters[s] += 1
             cov0[s] = p0
-            worst = 0.0
-            for i in range(n):
-                v = abs(d[i]) / np.sqrt(p0[i, i])
-                if v > worst:
-                    worst = v
             if worst < tol:
                 conv[s] = True
                 active[s] = False

@@ -20,6 +20,23 @@ from mcstudy.model.errormodel import LAYOUT, N_DYN
 
 
 @numba.njit(cache=True, nogil=True)
+def _times_ht(a, hk, hcols, acc, out):
+    """``out[i, c, s] = sum_j a[i, j, s] hk[c, j]`` over H's nonzero columns ``hcols``,
+    seeds innermost, each sum in column order from +0 (the pass's P H^T and M H^T)."""
+    n, m, S = out.shape
+    for i in range(n):
+        for c in range(m):
+            for s in range(S):
+                acc[s] = 0.0
+            for j in hcols:
+                hc = hk[c, j]
+                for s in range(S):
+                    acc[s] += a[i, j, s] * hc
+            for s in range(S):
+                out[i, c, s] = acc[s]
+
+
+@numba.njit(cache=True, nogil=True)
 def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_grid, p_final,
                           est, fcols, hcols):
     n_steps, p_dyn, n = phi_dyn.shape
@@ -96,16 +113,7 @@ def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_gri
             for b in range(p_dyn):
                 for s in range(S):
                     P[a, b, s] = paa[a, b, s]
-        for i in range(n):
-            for c in range(m):
-                for s in range(S):
-                    acc[s] = 0.0
-                for j in hcols:
-                    hc = h[k, c, j]
-                    for s in range(S):
-                        acc[s] += P[i, j, s] * hc
-                for s in range(S):
-                    pht[i, c, s] = acc[s]
+        _times_ht(P, h[k], hcols, acc, pht)          # P H^T
         for c in range(m):
             for d in range(m):
                 for s in range(S):
@@ -138,16 +146,7 @@ def _closed_filter_kernel(phi_dyn, b_u, sd, h, r, u, inp, z, keep, record, p_gri
                         acc[s] -= K[i, c, s] * pht[j, c, s]
                 for s in range(S):
                     M[i, j, s] = acc[s]
-        for i in range(n):
-            for c in range(m):
-                for s in range(S):
-                    acc[s] = 0.0
-                for j in hcols:
-                    hc = h[k, c, j]
-                    for s in range(S):
-                        acc[s] += M[i, j, s] * hc
-                for s in range(S):
-                    mh[i, c, s] = acc[s]
+        _times_ht(M, h[k], hcols, acc, mh)           # M H^T
         for i in range(n):
             for j in range(i + 1):
                 for s in range(S):
