@@ -115,3 +115,59 @@ def test_multi_panel_figures_draw_into_the_given_figure(sweep_frame):
         fig = Figure()
         assert draw(fig) is fig and fig.axes
         assert png_bytes(fig)[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _log_panels(style):
+    """A figure of log-axis panels that exercise the layout of empty minor labels: a
+    decade and six decades, shared x with hidden inner labels, an inverted axis, a log
+    axis with no major tick in view, axis labels and titles."""
+    import numpy as np
+    from matplotlib.ticker import NullFormatter
+    from mcstudy.plotting.style import finish, new_figure, theme, tidy_log_axis
+    with theme(style):
+        fig = new_figure((7, 5), style=style)
+        axs = fig.subplots(2, 2, sharex="col")
+        t = np.linspace(1.0, 9.0, 50)
+        axs[0, 0].plot(t, 1 + t / 10)
+        axs[0, 1].plot(t, 10.0 ** (t - 3))
+        axs[1, 0].plot(t, 2 + 0.7 * t)             # no major tick in view: minor ticks
+        axs[1, 0].set_yscale("log")                 # alone place the axis label
+        axs[1, 0].set_ylim(2.0, 8.5)
+        axs[1, 1].plot(10.0 ** t, t * 1e-3)
+        axs[0, 0].set_yscale("log")
+        axs[0, 1].set_yscale("log")
+        axs[1, 1].set_xscale("log")
+        axs[1, 1].invert_xaxis()
+        for ax in axs.flat:
+            ax.set_ylabel("y (m)")
+            ax.set_title("panel")
+        axs[1, 0].set_xlabel("time (h)")
+        tidy_log_axis(axs[0, 0])
+        tidy_log_axis(axs[0, 1])
+        tidy_log_axis(axs[1, 1], which="x")
+        axs[1, 0].yaxis.set_minor_formatter(NullFormatter())
+        return finish(fig)
+
+
+@pytest.mark.parametrize("style", ["whitegrid", "ticks"])
+def test_drawing_one_inert_minor_tick_is_drawing_them_all(style):
+    """png_bytes draws one of the minor ticks that draw nothing (style._one_inert_minor_
+    tick): the PNG equals the figure drawn with every minor tick made in its theme, and
+    the figure keeps its own minor locators. ``ticks`` shows its minor ticks (nothing is
+    dropped); ``whitegrid`` hides them (they are dropped)."""
+    import io
+    from mcstudy.plotting import style as st
+    fig = _log_panels(style)
+    axes = [a for ax in fig.axes for a in (ax.xaxis, ax.yaxis)]
+    locators = [(a.get_minor_locator(), a.isDefault_minloc) for a in axes]
+    assert any(st._inert_minor(a) for a in axes) == (style == "whitegrid")
+    fast = png_bytes(fig)
+    assert [(a.get_minor_locator(), a.isDefault_minloc) for a in axes] == locators
+    full = _log_panels(style)
+    with st.theme(style):
+        for ax in full.axes:
+            for a in (ax.xaxis, ax.yaxis):
+                a.get_minor_ticks()
+        buf = io.BytesIO()
+        full.savefig(buf, format="png", dpi=st.DPI, bbox_inches="tight")
+    assert fast == buf.getvalue()

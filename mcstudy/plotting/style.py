@@ -46,12 +46,58 @@ def figure_axes(ax, figsize, style="whitegrid"):
 
 def finish(fig):
     """Create the figure's ticks while its theme is on (so that drawing it later, outside
-    the theme, keeps the style) and return it."""
+    the theme, keeps the style) and return it. Of an axis whose minor ticks draw nothing
+    (:func:`_inert_minor`) only the first minor tick is made: :func:`png_bytes` draws no
+    other."""
     for ax in fig.axes:
         for axis in (ax.xaxis, ax.yaxis):
             axis.get_major_ticks()
-            axis.get_minor_ticks()
+            axis.get_minor_ticks(1)
+            if not _inert_minor(axis):
+                axis.get_minor_ticks()
     return fig
+
+
+def _inert_minor(axis):
+    """Whether the minor ticks of ``axis`` draw nothing: no tick line, no grid line and
+    no label text (a :class:`~matplotlib.ticker.NullFormatter`), as on the log axes of
+    seaborn's white themes, whose tick marks are off."""
+    from matplotlib.ticker import NullFormatter
+    if not isinstance(axis.get_minor_formatter(), NullFormatter) or not axis.minorTicks:
+        return False
+    tick = axis.minorTicks[0]
+    return not any(line.get_visible() for line in (tick.tick1line, tick.tick2line,
+                                                  tick.gridline))
+
+
+@contextmanager
+def _one_inert_minor_tick(fig):
+    """Inside the block, an axis whose minor ticks draw nothing has one of them only.
+
+    Such ticks still take part in the layout: their empty labels are points at the
+    labels' anchor, which matplotlib joins with the tick labels' boxes to place the axis
+    label and the offset text. It uses only the coordinate across the axis there, the
+    same for every minor tick, so one minor tick in view places them where all of them
+    do, and the PNG is the same byte for byte (the golden figures test). Tens of
+    log-axis panels' hundreds of minor ticks were a fifth of a figure's drawing time.
+    """
+    from matplotlib.ticker import FixedLocator
+    saved = []
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            if not _inert_minor(axis):
+                continue
+            lo, hi = sorted(axis.get_view_interval())
+            inside = [v for v in axis.get_minorticklocs() if lo < v < hi]
+            if inside:
+                saved.append((axis, axis.get_minor_locator(), axis.isDefault_minloc))
+                axis.set_minor_locator(FixedLocator([inside[len(inside) // 2]]))
+    try:
+        yield
+    finally:
+        for axis, locator, default in saved:
+            axis.set_minor_locator(locator)
+            axis.isDefault_minloc = default
 
 
 def png_bytes(fig, dpi=DPI):
@@ -59,7 +105,7 @@ def png_bytes(fig, dpi=DPI):
     drawn here keeps the rcParams in force)."""
     buf = io.BytesIO()
     kind = getattr(fig, THEME, None)
-    with theme(*kind) if kind else nullcontext():
+    with theme(*kind) if kind else nullcontext(), _one_inert_minor_tick(fig):
         fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
     return buf.getvalue()
 
