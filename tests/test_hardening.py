@@ -377,8 +377,12 @@ def test_5_truncated_chunk_file_is_recomputed(tmp_path, capsys):
 
 @pytest.mark.parametrize("delay", [0.3, 0.6, 0.9])
 def test_5_ctrl_c_in_the_first_second_exits_130(tmp_path, delay):
+    """Ctrl-C at 0.3, 0.6 and 0.9 s into a run. The run has 5000 seeds, several seconds
+    of work, so that it is still running when the signal comes (2 seeds had finished
+    within 0.9 s since issue 17, and the case then tested nothing)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    p = subprocess.Popen([PY, "-m", "mcstudy", "run", str(short_ci(tmp_path)), "--out",
+    p = subprocess.Popen([PY, "-m", "mcstudy", "run", str(short_ci(tmp_path, seeds=5000)),
+                          "--out",
                           str(tmp_path / "o")], cwd=tmp_path, env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(delay)
