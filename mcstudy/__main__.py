@@ -2,6 +2,6 @@
 
 import sys
 
-from mcstudy.cli.main import main
+from mcstudy.cli.main import console
 
-sys.exit(main())
+sys.exit(console())

@@ -66,8 +66,14 @@ def tree(folder):
 
 
 def short_ci(tmp_path, seeds=2):
-    """The CI scenario (1 h at 180 deg/h) with ``seeds`` seeds and the linear estimator."""
-    text = CI_TEXT.replace("seeds = 60", f"seeds = {seeds}").replace(
+    """The CI scenario (1 h at 180 deg/h) with ``seeds`` seeds and the linear estimator
+    (each edit is checked to have been made: the seeds' once matched nothing, when the
+    CI scenario went from 60 to 200 seeds, and every caller ran 200)."""
+    import re
+    text, edits = re.subn(r"(?m)^seeds = \d+$", f"seeds = {seeds}", CI_TEXT)
+    assert edits == 1 and 'estimators = ["linear", "iterated"]' in text
+    assert 'expect_consistent = ["iterated"]' in text
+    text = text.replace(
         'estimators = ["linear", "iterated"]', 'estimators = ["linear"]').replace(
         'expect_consistent = ["iterated"]', 'truth = "linear"')
     f = tmp_path / "ci.toml"
@@ -378,8 +384,8 @@ def test_5_truncated_chunk_file_is_recomputed(tmp_path, capsys):
 @pytest.mark.parametrize("delay", [0.3, 0.6, 0.9])
 def test_5_ctrl_c_in_the_first_second_exits_130(tmp_path, delay):
     """Ctrl-C at 0.3, 0.6 and 0.9 s into a run. The run has 5000 seeds, several seconds
-    of work, so that it is still running when the signal comes (2 seeds had finished
-    within 0.9 s since issue 17, and the case then tested nothing)."""
+    of work, so that it is still running when the signal comes (its 200 seeds had
+    finished within 0.9 s since issue 17, and the case then tested nothing)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     p = subprocess.Popen([PY, "-m", "mcstudy", "run", str(short_ci(tmp_path, seeds=5000)),
                           "--out",

@@ -140,6 +140,23 @@ def main(argv=None):
             signal.signal(signal.SIGINT, previous)
 
 
+def console():
+    """The ``mcstudy`` console script and ``python -m mcstudy``: :func:`main` on the
+    process's arguments, whose exit status it returns to end the process.
+
+    By then the command has written, closed and flushed everything it made. The objects
+    alive are moved to the garbage collector's permanent generation
+    (:func:`gc.freeze`), so that the interpreter's shutdown does not search the ~120,000
+    objects that numba and scipy leave for reference cycles once more (0.15-0.2 s of
+    every command; module teardown and ``atexit`` handlers run as before). :func:`main`
+    itself, as the tests call it in their own process, leaves the collector alone.
+    """
+    code = main()
+    import gc
+    gc.freeze()
+    return code
+
+
 def _main(argv):
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = debug_requested(argv)
@@ -173,4 +190,4 @@ def _threads_only(args):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())
