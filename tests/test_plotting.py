@@ -149,13 +149,53 @@ def _log_panels(style):
         return finish(fig)
 
 
+def _titled_panels(style):
+    """Panels whose titles matplotlib's automatic placement moves, beside ones it leaves
+    at the top: a twin x axis at the top, x tick labels at the top, a y offset text
+    under a title, a title on a pad of 0 with descenders (its box reaches below the
+    axes' top), and plain titles on small pads."""
+    import numpy as np
+    from mcstudy.plotting.style import finish, new_figure, theme
+    with theme(style):
+        fig = new_figure((9, 6), style=style)
+        axs = fig.subplots(2, 3)
+        t = np.linspace(0.0, 1.0, 20)
+        for ax in axs.flat:
+            ax.plot(t, t ** 2)
+        axs[0, 0].twiny().plot(10 * t, t)
+        axs[0, 0].set_title("twin at the top")
+        axs[0, 1].tick_params(axis="x", labeltop=True)
+        axs[0, 1].set_title("labels at the top")
+        axs[0, 2].plot(t, 1e6 + t * 1e-1)
+        axs[0, 2].set_title("offset text", loc="left")
+        axs[1, 0].set_title("gyp, on no pad", pad=0)
+        axs[1, 1].set_title("beta_x", pad=3, fontsize="medium")
+        axs[1, 2].set_title("left", loc="left")
+        axs[1, 2].set_title("centre")
+        return finish(fig)
+
+
+def _reference_png(build, style):
+    """The figure ``build(style)`` saved by matplotlib alone: every minor tick made in
+    its theme, the titles placed automatically."""
+    import io
+    from mcstudy.plotting import style as st
+    fig = build(style)
+    with st.theme(style):
+        for ax in fig.axes:
+            for a in (ax.xaxis, ax.yaxis):
+                a.get_minor_ticks()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=st.DPI, bbox_inches="tight")
+    return buf.getvalue()
+
+
 @pytest.mark.parametrize("style", ["whitegrid", "ticks"])
 def test_drawing_one_inert_minor_tick_is_drawing_them_all(style):
     """png_bytes draws one of the minor ticks that draw nothing (style._one_inert_minor_
     tick): the PNG equals the figure drawn with every minor tick made in its theme, and
     the figure keeps its own minor locators. ``ticks`` shows its minor ticks (nothing is
     dropped); ``whitegrid`` hides them (they are dropped)."""
-    import io
     from mcstudy.plotting import style as st
     fig = _log_panels(style)
     axes = [a for ax in fig.axes for a in (ax.xaxis, ax.yaxis)]
@@ -163,11 +203,22 @@ def test_drawing_one_inert_minor_tick_is_drawing_them_all(style):
     assert any(st._inert_minor(a) for a in axes) == (style == "whitegrid")
     fast = png_bytes(fig)
     assert [(a.get_minor_locator(), a.isDefault_minloc) for a in axes] == locators
-    full = _log_panels(style)
-    with st.theme(style):
-        for ax in full.axes:
-            for a in (ax.xaxis, ax.yaxis):
-                a.get_minor_ticks()
-        buf = io.BytesIO()
-        full.savefig(buf, format="png", dpi=st.DPI, bbox_inches="tight")
-    assert fast == buf.getvalue()
+    assert fast == _reference_png(_log_panels, style)
+
+
+@pytest.mark.parametrize("style", ["whitegrid", "ticks"])
+def test_titles_left_at_the_top_are_where_matplotlib_places_them(style):
+    """png_bytes places at the top the titles that matplotlib's automatic placement
+    leaves there (style._titles_left_at_the_top) and leaves the others to it: the PNG
+    equals matplotlib's own, the figure keeps automatic placement, and exactly the two
+    plain panels are placed (a twin, top labels, an offset text and a title box below
+    the top are the placement's cases)."""
+    from matplotlib.backends.backend_agg import RendererAgg
+    from mcstudy.plotting import style as st
+    fig = _titled_panels(style)
+    renderer = RendererAgg(int(fig.bbox.width), int(fig.bbox.height), fig.dpi)
+    main = fig.axes[:6]
+    assert [st._title_stays_at_the_top(ax, renderer) for ax in main] == [
+        False, False, False, False, True, True]
+    assert png_bytes(fig) == _reference_png(_titled_panels, style)
+    assert all(ax._autotitlepos for ax in main)
