@@ -388,10 +388,18 @@ def test_renders_in_headless_chromium(cold, tmp_path):
         assert len(" ".join(text.split())) > 40, sid
 
 
-def test_figures_drawn_on_processes_are_the_serial_pngs(cold, tmp_path):
-    """``--jobs 2`` draws the figures on forked processes: the PNG bytes are those the
-    cold report (``--jobs 1``, drawn in its own process) wrote, and all are there."""
+#: the specs test_figures_drawn_on_processes_are_the_serial_pngs draws on the pool
+POOL_DRAWN = ("ratio_bars", "nees", "flight_rms", "program")
+
+
+def test_figures_drawn_on_processes_are_the_serial_pngs(cold, tmp_path, monkeypatch):
+    """``--jobs 2`` draws the figures the cache lacks on forked processes: the PNG bytes
+    are those the cold report (``--jobs 1``, drawn in its own process) wrote, and all
+    are there. The cache is the cold report's own without the figures of
+    :data:`POOL_DRAWN`, which the pool draws (that every figure drawn on a forked
+    process is the serial one is tests/test_report_speed.py's whole golden report)."""
     import os
+    import shutil
 
     from mcstudy.report import figures
     from mcstudy.report.cache import ReportCache
@@ -400,8 +408,19 @@ def test_figures_drawn_on_processes_are_the_serial_pngs(cold, tmp_path):
     if len(os.sched_getaffinity(0)) < 2 or figures._pool_workers(2, 2) != 2:
         pytest.skip("needs 2 cores and the fork start method")
     st = pipeline.study(load_scenario(scenario), cache_dir=out / ".cache")   # cached steps
-    pngs = figures.render_figures(st.steps, ReportCache(tmp_path / "report", st.cache_key),
-                                  pipeline.RunContext(jobs=2))
+    shutil.copytree(out / ".cache" / "report", tmp_path / "report")
+    cache = ReportCache(tmp_path / "report", st.cache_key)
+    for spec in POOL_DRAWN:
+        assert cache.load_figures(spec) is not None, spec
+        shutil.rmtree(cache.figures / spec)
+    calls = []
+    real = figures._draw_on_pool
+    monkeypatch.setattr(figures, "_draw_on_pool",
+                        lambda steps, todo, workers: calls.append((list(todo), workers))
+                        or real(steps, todo, workers))
+    pngs = figures.render_figures(st.steps, cache, pipeline.RunContext(jobs=2))
+    order = [spec for spec, _ in figures.figure_specs(st.steps)]
+    assert calls == [([s for s in order if s in POOL_DRAWN], 2)]
     serial = {p.stem: p.read_bytes() for p in (out / "figures").glob("*.png")}
     assert set(pngs) == set(serial) and len(pngs) >= 10
     for name, data in pngs.items():
