@@ -149,7 +149,7 @@ def _log_panels(style):
         return finish(fig)
 
 
-def _titled_panels(style):
+def _titled_panels(style, layout=None):
     """Panels whose titles matplotlib's automatic placement moves, beside ones it leaves
     at the top: a twin x axis at the top, x tick labels at the top, a y offset text
     under a title, a title on a pad of 0 with descenders (its box reaches below the
@@ -157,7 +157,7 @@ def _titled_panels(style):
     import numpy as np
     from mcstudy.plotting.style import finish, new_figure, theme
     with theme(style):
-        fig = new_figure((9, 6), style=style)
+        fig = new_figure((7, 4.5), style=style)
         axs = fig.subplots(2, 3)
         t = np.linspace(0.0, 1.0, 20)
         for ax in axs.flat:
@@ -172,10 +172,12 @@ def _titled_panels(style):
         axs[1, 1].set_title("beta_x", pad=3, fontsize="medium")
         axs[1, 2].set_title("left", loc="left")
         axs[1, 2].set_title("centre")
+        if layout is not None:
+            layout(fig)
         return finish(fig)
 
 
-def _reference_png(build, style):
+def _reference_png(build, style, dpi=None):
     """The figure ``build(style)`` saved by matplotlib alone: every minor tick made in
     its theme, the titles placed automatically."""
     import io
@@ -186,7 +188,7 @@ def _reference_png(build, style):
             for a in (ax.xaxis, ax.yaxis):
                 a.get_minor_ticks()
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=st.DPI, bbox_inches="tight")
+        fig.savefig(buf, format="png", dpi=dpi or st.DPI, bbox_inches="tight")
     return buf.getvalue()
 
 
@@ -222,3 +224,9 @@ def test_titles_left_at_the_top_are_where_matplotlib_places_them(style):
         False, False, False, False, True, True]
     assert png_bytes(fig) == _reference_png(_titled_panels, style)
     assert all(ax._autotitlepos for ax in main)
+    # laid out by style.tight_layout against the figure's own tight_layout, and saved at
+    # another resolution than the figure's (as the sweep's figures are)
+    fast = _titled_panels(style, layout=st.tight_layout)
+    assert all(ax._autotitlepos for ax in fast.axes[:6])
+    assert png_bytes(fast, dpi=72) == _reference_png(
+        lambda s: _titled_panels(s, layout=lambda f: f.tight_layout()), style, dpi=72)

@@ -17,6 +17,7 @@ from mcstudy.plotting.style import (
     new_figure,
     theme,
     tidy_log_axis,
+    tight_layout,
 )
 
 
@@ -49,7 +50,7 @@ def ratio_history_figure(tidy, boundaries_s, fig=None):
             for level in (0.5, 0.9):
                 ax.axhline(level, color="0.6", ls=":", lw=0.8)
         label_facets(fig, axs, "time [h]", "filter sigma / prior sigma [1]", 4)
-        fig.tight_layout()
+        tight_layout(fig)
         fig.suptitle("How far the calibration shrinks each parameter's uncertainty "
                      "(dashed: segment boundaries; dotted: 0.5 and 0.9; lower is better)",
                      y=1.02)

@@ -16,6 +16,7 @@ from mcstudy.plotting.style import (
     new_figure,
     theme,
     tidy_log_axis,
+    tight_layout,
 )
 
 
@@ -172,7 +173,7 @@ def group_nees_figure(nees, fig=None):
         label_facets(fig, axs, "time [h]", "group ANEES [1]", ncols)
         axs[0].legend(fontsize="small")
         sns.despine(fig=fig)
-        fig.tight_layout()
+        tight_layout(fig)
         fig.suptitle("NEES of each parameter group with its marginal covariance, against the "
                      "group's 95% band (green): which groups are inconsistent", y=1.03)
         return finish(fig)

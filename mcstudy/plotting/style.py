@@ -49,9 +49,12 @@ def finish(fig):
     the theme, keeps the style) and return it. Of an axis whose minor ticks draw nothing
     (:func:`_inert_minor`) only the first minor tick is made: :func:`png_bytes` draws no
     other."""
+    from matplotlib.ticker import NullLocator
     for ax in fig.axes:
         for axis in (ax.xaxis, ax.yaxis):
             axis.get_major_ticks()
+            if isinstance(axis.get_minor_locator(), NullLocator):
+                continue                            # no minor tick to make
             axis.get_minor_ticks(1)
             if not _inert_minor(axis):
                 axis.get_minor_ticks()
@@ -68,6 +71,17 @@ def _inert_minor(axis):
     tick = axis.minorTicks[0]
     return not any(line.get_visible() for line in (tick.tick1line, tick.tick2line,
                                                   tick.gridline))
+
+
+def tight_layout(fig):
+    """``fig.tight_layout()``, with the titles that matplotlib's automatic placement
+    leaves at the top placed there (:func:`_titles_left_at_the_top`) where the figure is
+    laid out with Agg's text metrics, as the report's figures are."""
+    from matplotlib.backend_bases import FigureCanvasBase
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    agg = type(fig.canvas) is FigureCanvasBase or isinstance(fig.canvas, FigureCanvasAgg)
+    with _titles_left_at_the_top(fig, fig.dpi) if agg else nullcontext():
+        fig.tight_layout()
 
 
 def _title_stays_at_the_top(ax, renderer):
@@ -119,13 +133,17 @@ def _titles_left_at_the_top(fig, dpi):
     cases that move a title)."""
     from matplotlib.backends.backend_agg import RendererAgg
     placed = []
-    if fig.dpi == dpi:
+    own_dpi = fig.dpi
+    fig.dpi = dpi                    # measured at the resolution drawn, as savefig does
+    try:
         renderer = RendererAgg(int(fig.bbox.width), int(fig.bbox.height), dpi)
         for ax in fig.axes:
             previous = ax._autotitlepos
             if _title_stays_at_the_top(ax, renderer):
                 ax._autotitlepos = False
                 placed.append((ax, previous))
+    finally:
+        fig.dpi = own_dpi
     try:
         yield
     finally:
