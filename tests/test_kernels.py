@@ -232,18 +232,23 @@ def test_fast_nees_is_numpy_nees():
 def test_normal_equations_add_as_the_per_seed_pass(kb):
     """The blocked normal-equation sums equal the per-seed pass's step-by-step additions
     (a zero Jacobian entry skipped) bit for bit: on finite blocks with zero entries (the
-    vectorized sums) and on a block with a non-finite entry (the exact ones)."""
+    vectorized sums) and on blocks with a non-finite Jacobian entry or residual (the
+    exact ones: a residual of inf beside a zero Jacobian entry is skipped, not 0 * inf)."""
     from mcstudy.estimation.gauss_newton import BLOCK, normal_equations
     rng = np.random.default_rng(29)
     n, lanes = 23, 24
     rinv = np.array([1.0 / 3e-9, 1.0 / 7e-9])
-    for bad in (False, True):
+    for bad in (None, "jacobian", "residual"):
         jb = rng.standard_normal((n, BLOCK, 2, lanes)) * 1e-3
         jb[rng.random(jb.shape) < 0.2] = 0.0
         jb[:, :, :, 5] = -0.0
         rb = rng.standard_normal((BLOCK, 2, lanes)) * 1e-5
-        if bad:
+        if bad == "jacobian":
             jb[4, 1, 0, 7] = np.inf
+        elif bad == "residual":
+            jb[:, 2, 1, 9] = 0.0
+            jb[3, 2, 1, 9] = 1e-3
+            rb[2, 1, 9] = np.inf
         Y0 = rng.standard_normal((n, n, lanes)) * 1e-2
         g0 = rng.standard_normal((n, lanes)) * 1e-2
         Y0[:, :, 5], g0[:, 5] = 0.0, 0.0

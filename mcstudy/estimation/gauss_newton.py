@@ -102,26 +102,34 @@ def normal_equations(jb, rb, kb, rinv, Y, g):
     n = Y.shape[0]
     A = Y.shape[2]
     jib = np.empty_like(jb)
-    finite = True
+    # t stays +0 while every entry is finite: x - x is 0 for a finite x and NaN for an
+    # infinite or NaN one (a sum without branches, which vectorizes); v = x / r is not
+    # finite when x is not (r is a positive, finite variance)
+    t = 0.0
     for i in range(n):
-        for kk in range(BLOCK):
+        for kk in range(kb):
             for c in range(2):
                 rc = rinv[c]
                 for a in range(A):
-                    if kk < kb:
-                        v = jb[i, kk, c, a] * rc
-                        finite = finite and np.isfinite(v) and np.isfinite(jb[i, kk, c, a])
-                    else:
-                        v = 0.0
-                        jb[i, kk, c, a] = 0.0
+                    x = jb[i, kk, c, a]
+                    v = x * rc
+                    t += v - v
                     jib[i, kk, c, a] = v
-    for kk in range(BLOCK):
+        for kk in range(kb, BLOCK):
+            for c in range(2):
+                for a in range(A):
+                    jb[i, kk, c, a] = 0.0
+                    jib[i, kk, c, a] = 0.0
+    for kk in range(kb):
         for c in range(2):
             for a in range(A):
-                if kk < kb:
-                    finite = finite and np.isfinite(rb[kk, c, a])
-                else:
-                    rb[kk, c, a] = 0.0
+                x = rb[kk, c, a]
+                t += x - x
+    for kk in range(kb, BLOCK):
+        for c in range(2):
+            for a in range(A):
+                rb[kk, c, a] = 0.0
+    finite = t == 0.0
     if finite:
         _sums_finite(jib, jb, rb, Y, g)
     else:
