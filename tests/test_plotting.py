@@ -123,6 +123,7 @@ def _log_panels(style):
     axis with no major tick in view, axis labels and titles."""
     import numpy as np
     from matplotlib.ticker import NullFormatter
+
     from mcstudy.plotting.style import finish, new_figure, theme, tidy_log_axis
     with theme(style):
         fig = new_figure((7, 5), style=style)
@@ -155,6 +156,7 @@ def _titled_panels(style, layout=None):
     under a title, a title on a pad of 0 with descenders (its box reaches below the
     axes' top), and plain titles on small pads."""
     import numpy as np
+
     from mcstudy.plotting.style import finish, new_figure, theme
     with theme(style):
         fig = new_figure((7, 4.5), style=style)
@@ -181,6 +183,7 @@ def _reference_png(build, style, dpi=None):
     """The figure ``build(style)`` saved by matplotlib alone: every minor tick made in
     its theme, the titles placed automatically."""
     import io
+
     from mcstudy.plotting import style as st
     fig = build(style)
     with st.theme(style):
@@ -216,6 +219,7 @@ def test_titles_left_at_the_top_are_where_matplotlib_places_them(style):
     plain panels are placed (a twin, top labels, an offset text and a title box below
     the top are the placement's cases)."""
     from matplotlib.backends.backend_agg import RendererAgg
+
     from mcstudy.plotting import style as st
     fig = _titled_panels(style)
     renderer = RendererAgg(int(fig.bbox.width), int(fig.bbox.height), fig.dpi)
