@@ -270,6 +270,41 @@ def test_normal_equations_add_as_the_per_seed_pass(kb):
         assert np.signbit(Y[:, :, 5]).sum() == 0
 
 
+@pytest.mark.parametrize("kb", [8, 3])
+def test_normal_equations_of_one_channel_rows_are_the_full_sums(kb):
+    """With rows 18-22 nonzero in their one channel only (gauss_newton.ONE_CHANNEL, as the
+    pass writes them), the sums that skip the other channel's +0 terms are the full
+    sums bit for bit, zero entries and -0 included; a nonzero entry in a skipped
+    channel would be lost (so the rows must have the pass's shape)."""
+    from mcstudy.estimation.gauss_newton import BLOCK, ONE_CHANNEL, normal_equations
+    rng = np.random.default_rng(31)
+    n, lanes = 23, 12
+    rinv = np.array([1.0 / 3e-9, 1.0 / 7e-9])
+    jb = rng.standard_normal((n, BLOCK, 2, lanes)) * 1e-3
+    jb[rng.random(jb.shape) < 0.2] = 0.0
+    jb[:, :, :, 5] = -0.0
+    for r, c in enumerate(ONE_CHANNEL):
+        jb[18 + r, :, 1 - c, :] = 0.0
+    rb = rng.standard_normal((BLOCK, 2, lanes)) * 1e-5
+    Y0 = np.tril(rng.standard_normal((n, n, lanes)).transpose(2, 0, 1)).transpose(1, 2, 0)
+    g0 = rng.standard_normal((n, lanes)) * 1e-2
+    Y0[:, :, 5], g0[:, 5] = 0.0, 0.0
+    out = {}
+    for one in (False, True):
+        Y, g = Y0.copy(), g0.copy()
+        normal_equations(jb.copy(), rb.copy(), kb, rinv, Y, g, one)
+        out[one] = (Y, g)
+    np.testing.assert_array_equal(out[True][0], out[False][0])
+    np.testing.assert_array_equal(out[True][1], out[False][1])
+    assert np.signbit(out[True][0][:, :, 5]).sum() == 0
+    jb[20, 0, 1, 0] = 1e-3                        # not the pass's shape: the sums differ
+    Y, g = Y0.copy(), g0.copy()
+    normal_equations(jb.copy(), rb.copy(), kb, rinv, Y, g, True)
+    Yf, gf = Y0.copy(), g0.copy()
+    normal_equations(jb.copy(), rb.copy(), kb, rinv, Yf, gf, False)
+    assert not np.array_equal(g, gf)
+
+
 def test_batched_closed_loop_filter_is_run_linear():
     """The closed-loop linear filter batched over seeds (transition rows built on the fly,
     one Joseph pass per seed in one loop) gives run_linear's estimates and covariances

@@ -92,13 +92,62 @@ def _sums_finite(jib, jb, rb, Y, g):
                 yij[a] = y
 
 
+#: the measurement channel of each of the pass's Jacobian rows 18-22 (the scale factor and
+#: zero offset of accelerometer 1 and 2 and the misalignment alpha), whose other channel
+#: is never written and stays +0
+ONE_CHANNEL = np.array([0, 1, 0, 1, 1])
+
+
 @numba.njit(cache=True, nogil=True)
-def normal_equations(jb, rb, kb, rinv, Y, g):
+def _sums_one_channel(jib, jb, rb, Y, g):
+    """:func:`_sums_finite` for rows whose entries 18-22 lie in one channel each
+    (:data:`ONE_CHANNEL`): the terms of the other channel are products with +0, which
+    add +-0 and leave every sum as it is, so they are not formed. Each entry adds the
+    remaining terms in the order :func:`_sums_finite` does; the same bits."""
+    n = Y.shape[0]
+    A = Y.shape[2]
+    _sums_finite(jib[:18], jb, rb, Y[:18], g[:18])
+    for i in range(18, n):
+        ci = ONE_CHANNEL[i - 18]
+        ji = jib[i]
+        gi = g[i]
+        for a in range(A):
+            y = gi[a]
+            y = y + ji[0, ci, a] * rb[0, ci, a]
+            y = y + ji[1, ci, a] * rb[1, ci, a]
+            y = y + ji[2, ci, a] * rb[2, ci, a]
+            y = y + ji[3, ci, a] * rb[3, ci, a]
+            y = y + ji[4, ci, a] * rb[4, ci, a]
+            y = y + ji[5, ci, a] * rb[5, ci, a]
+            y = y + ji[6, ci, a] * rb[6, ci, a]
+            y = y + ji[7, ci, a] * rb[7, ci, a]
+            gi[a] = y
+        for j in range(i + 1):
+            if j >= 18 and ONE_CHANNEL[j - 18] != ci:
+                continue                           # every term is a product with +0
+            jj = jb[j]
+            yij = Y[i, j]
+            for a in range(A):
+                y = yij[a]
+                y = y + ji[0, ci, a] * jj[0, ci, a]
+                y = y + ji[1, ci, a] * jj[1, ci, a]
+                y = y + ji[2, ci, a] * jj[2, ci, a]
+                y = y + ji[3, ci, a] * jj[3, ci, a]
+                y = y + ji[4, ci, a] * jj[4, ci, a]
+                y = y + ji[5, ci, a] * jj[5, ci, a]
+                y = y + ji[6, ci, a] * jj[6, ci, a]
+                y = y + ji[7, ci, a] * jj[7, ci, a]
+                yij[a] = y
+
+
+@numba.njit(cache=True, nogil=True)
+def normal_equations(jb, rb, kb, rinv, Y, g, one_channel=False):
     """Add the first ``kb`` steps of ``jb`` (23, BLOCK, 2, A) and ``rb`` (BLOCK, 2, A) to
     ``Y`` (lower triangle) and ``g``: for each entry the additions of the per-seed pass,
     step by step and measurement by measurement (``J^T R^-1 J``, ``J^T R^-1 r``, a zero
     Jacobian entry skipped), in the same order. Steps ``kb..BLOCK`` are padded with zero
-    rows, which add nothing."""
+    rows, which add nothing. ``one_channel``: rows 18-22 are the pass's, nonzero in their
+    :data:`ONE_CHANNEL` only (:func:`_sums_one_channel`)."""
     n = Y.shape[0]
     A = Y.shape[2]
     jib = np.empty_like(jb)
@@ -130,7 +179,9 @@ def normal_equations(jb, rb, kb, rinv, Y, g):
             for a in range(A):
                 rb[kk, c, a] = 0.0
     finite = t == 0.0
-    if finite:
+    if finite and one_channel:
+        _sums_one_channel(jib, jb, rb, Y, g)
+    elif finite:
         _sums_finite(jib, jb, rb, Y, g)
     else:
         _sums_exact(jib, jb, rb, Y, g)
@@ -292,7 +343,7 @@ def gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act
                         rows[k, c, j] = jb[j, kb, c, a]
         kb += 1
         if kb == BLOCK or k == n_steps - 1:
-            normal_equations(jb, rb, kb, rinv, Y, g)
+            normal_equations(jb, rb, kb, rinv, Y, g, True)
             kb = 0
         if record[k + 1]:
             for a in range(A):
