@@ -141,6 +141,40 @@ def test_failed_chunk_keeps_the_others_and_a_rerun_retries_only_it(tmp_path, mon
     _same(clean, resumed)
 
 
+def test_grouped_chunks_are_the_single_chunks(tmp_path, monkeypatch):
+    """With the iterated estimator the local backend runs two chunks per call
+    (montecarlo.GROUP_CHUNKS): the same bits as one chunk per call, on one and on two
+    workers, and a failure inside a group fails only its own chunk."""
+    sc, cfg = _small(tmp_path, seeds=26, chunk=3)       # 9 chunks: groups of 2 and a 1
+    assert "iterated" in cfg.estimators
+    assert [len(g) for g in mc._chunk_groups(mc.chunks(26, 3), cfg, "local", 2)] == [
+        2, 2, 2, 2, 1]
+    assert [len(g) for g in mc._chunk_groups(mc.chunks(26, 3), cfg, "dask", 2)] == [1] * 9
+    lin = replace(cfg, estimators=("linear",))
+    assert {len(g) for g in mc._chunk_groups(mc.chunks(26, 3), lin, "local", 2)} == {1}
+    calls = []
+    real = mc.run_chunk
+    monkeypatch.setattr(mc, "run_chunk", lambda *a: calls.append(len(a[2])) or real(*a))
+    grouped = {jobs: run_montecarlo(sc, cfg, jobs=jobs) for jobs in (1, 2)}
+    assert sorted(calls) == sorted([6, 6, 6, 6, 2] * 2)
+    monkeypatch.setattr(mc, "GROUP_CHUNKS", 1)
+    single = run_montecarlo(sc, cfg, jobs=2)
+    for g in grouped.values():
+        _same(g, single)
+
+    def flaky(scenario, config, indices):
+        if 7 in indices:
+            raise RuntimeError("injected fault")
+        return real(scenario, config, indices)
+
+    monkeypatch.setattr(mc, "GROUP_CHUNKS", 2)
+    monkeypatch.setattr(mc, "run_chunk", flaky)
+    with pytest.raises(MonteCarloIncomplete) as e:
+        run_montecarlo(sc, cfg, jobs=2)
+    assert e.value.failures == [([6, 7, 8], "RuntimeError: injected fault")]
+    assert e.value.saved == 8
+
+
 def test_resume_refuses_a_changed_scenario(tmp_path):
     sc, cfg = _small(tmp_path, seeds=8)
     ck = tmp_path / "ck"

@@ -20,6 +20,7 @@ import os
 import threading
 import time
 from dataclasses import dataclass, field, replace
+from itertools import chain
 from pathlib import Path
 
 import numpy as np
@@ -310,6 +311,44 @@ def _guarded_chunk(scenario, config, indices):
         return ChunkFailure(np.asarray(indices), f"{type(e).__name__}: {e}")
 
 
+#: most chunks whose seeds one call of the estimators takes together (the local
+#: backend, with the iterated estimator): its batched kernel's seeds are the lanes of
+#: its inner loops, and more lanes run a seed in less time. Each seed's numbers do not
+#: depend on the seeds beside it (the identity tests across chunk sizes), so the results
+#: are the same bits.
+GROUP_CHUNKS = 2
+
+
+def _chunk_groups(todo, config, backend, workers):
+    """``todo``'s chunks in consecutive groups run by one call each: groups of up to
+    :data:`GROUP_CHUNKS` chunks for the local backend with the iterated estimator, as
+    long as every worker still gets two groups; single chunks otherwise."""
+    size = 1
+    if backend == "local" and "iterated" in config.estimators:
+        size = max(1, min(GROUP_CHUNKS, len(todo) // (2 * max(1, workers))))
+    return [todo[i:i + size] for i in range(0, len(todo), size)]
+
+
+def _guarded_group(scenario, config, group):
+    """The :class:`ChunkResult` or :class:`ChunkFailure` of each chunk of ``group``, in
+    order, from one :func:`run_chunk` of all their seeds; when that fails, each chunk
+    alone (so that only a failing chunk fails)."""
+    if len(group) == 1:
+        return [_guarded_chunk(scenario, config, group[0])]
+    try:
+        whole = run_chunk(scenario, config, np.concatenate(group))
+    except Exception:                            # noqa: BLE001 - isolated below
+        return [_guarded_chunk(scenario, config, idx) for idx in group]
+    out, a = [], 0
+    for idx in group:
+        b = a + len(idx)
+        out.append(ChunkResult(whole.indices[a:b], whole.true_final[a:b].copy(), {
+            name: {k: v[a:b].copy() for k, v in d.items()}
+            for name, d in whole.per_estimator.items()}))
+        a = b
+    return out
+
+
 def _chunk_file(folder, indices):
     return Path(folder) / f"chunk-{int(indices[0]):07d}-{int(indices[-1]):07d}.npz"
 
@@ -405,8 +444,10 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
     failures = []
     prefix = None
     with _executor(backend, scheduler, jobs, len(todo)) as parallel:
-        computed = (parallel(_guarded_chunk, ((scenario, config, idx) for idx in todo))
-                    if parallel else (_guarded_chunk(scenario, config, idx) for idx in todo))
+        groups = _chunk_groups(todo, config, backend, _workers(jobs, len(todo)))
+        computed = chain.from_iterable(
+            parallel(_guarded_group, ((scenario, config, g) for g in groups)) if parallel
+            else (_guarded_group(scenario, config, g) for g in groups))
         for i, idx in enumerate(work):
             chunk = load_chunk(_chunk_file(folder, idx)) if i in done else next(computed)
             if isinstance(chunk, ChunkFailure):
