@@ -98,6 +98,20 @@ def _sums_finite(jib, jb, rb, Y, g):
 ONE_CHANNEL = np.array([0, 1, 0, 1, 1])
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _add_channel(y, u, v, c, a):
+    """``y`` plus the block's eight products ``u[k, c, a] * v[k, c, a]``, step by step."""
+    y = y + u[0, c, a] * v[0, c, a]
+    y = y + u[1, c, a] * v[1, c, a]
+    y = y + u[2, c, a] * v[2, c, a]
+    y = y + u[3, c, a] * v[3, c, a]
+    y = y + u[4, c, a] * v[4, c, a]
+    y = y + u[5, c, a] * v[5, c, a]
+    y = y + u[6, c, a] * v[6, c, a]
+    y = y + u[7, c, a] * v[7, c, a]
+    return y
+
+
 @numba.njit(cache=True, nogil=True)
 def _sums_one_channel(jib, jb, rb, Y, g):
     """:func:`_sums_finite` for rows whose entries 18-22 lie in one channel each
@@ -112,32 +126,14 @@ def _sums_one_channel(jib, jb, rb, Y, g):
         ji = jib[i]
         gi = g[i]
         for a in range(A):
-            y = gi[a]
-            y = y + ji[0, ci, a] * rb[0, ci, a]
-            y = y + ji[1, ci, a] * rb[1, ci, a]
-            y = y + ji[2, ci, a] * rb[2, ci, a]
-            y = y + ji[3, ci, a] * rb[3, ci, a]
-            y = y + ji[4, ci, a] * rb[4, ci, a]
-            y = y + ji[5, ci, a] * rb[5, ci, a]
-            y = y + ji[6, ci, a] * rb[6, ci, a]
-            y = y + ji[7, ci, a] * rb[7, ci, a]
-            gi[a] = y
+            gi[a] = _add_channel(gi[a], ji, rb, ci, a)
         for j in range(i + 1):
             if j >= 18 and ONE_CHANNEL[j - 18] != ci:
                 continue                           # every term is a product with +0
             jj = jb[j]
             yij = Y[i, j]
             for a in range(A):
-                y = yij[a]
-                y = y + ji[0, ci, a] * jj[0, ci, a]
-                y = y + ji[1, ci, a] * jj[1, ci, a]
-                y = y + ji[2, ci, a] * jj[2, ci, a]
-                y = y + ji[3, ci, a] * jj[3, ci, a]
-                y = y + ji[4, ci, a] * jj[4, ci, a]
-                y = y + ji[5, ci, a] * jj[5, ci, a]
-                y = y + ji[6, ci, a] * jj[6, ci, a]
-                y = y + ji[7, ci, a] * jj[7, ci, a]
-                yij[a] = y
+                yij[a] = _add_channel(yij[a], ji, jj, ci, a)
 
 
 @numba.njit(cache=True, nogil=True)
