@@ -165,14 +165,15 @@ def _main(argv):
         _single_threaded_blas()
         if "scipy" not in sys.modules:
             _defer_unused_numpy_modules()
-        if not _threads_only(args):
+        threads_only = _threads_only(args)
+        if not threads_only:
             from joblib import parallel_config
 
             from mcstudy.config.limits import die_with_parent
     except KeyboardInterrupt:
         print("mcstudy: interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED
-    if _threads_only(args):                 # no joblib worker process to configure
+    if threads_only:                        # no joblib worker process to configure
         return guarded(args.func, args, debug)
     with parallel_config(backend="loky", initializer=die_with_parent,    # no orphan workers
                          initargs=(os.getpid(),)):

@@ -111,7 +111,7 @@ def flight_analysis(cfg, site, prior_sd, posterior_cov, L_end, grid_every_s=60.0
         Model attitude at the end of calibration.
     """
     tilt = float(tilt_rad(np.asarray(L_end)))
-    az = azimuth_of(L_end) if cfg.platform_azimuth == "as-calibrated" else 0.0
+    az = _platform_azimuth(cfg, L_end)
     model = flight_model(cfg, site, az, grid_every_s)
     c_pn = model.c_pn
     b2n = beta_to_nav(L_end)
@@ -249,19 +249,30 @@ def end_to_end_dict(e2e):
                      "probability": (np.arange(1, len(srt) + 1) / len(srt)).tolist()}}
 
 
+def _platform_azimuth(cfg, L_end):
+    """The platform azimuth in flight, rad: the calibration's last (``as-calibrated``) or
+    north."""
+    return azimuth_of(L_end) if cfg.platform_azimuth == "as-calibrated" else 0.0
+
+
+def _end_attitude(scenario):
+    """The model attitude at the end of the calibration program."""
+    from mcstudy.model.program import model_attitude
+    return model_attitude(scenario.program, [scenario.program.duration_s])[0]
+
+
 def scenario_flight(scenario, cfg=None, grid_every_s=60.0, covariance=None):
     """Flight covariance analysis of a scenario (its ``[flight]``, or ``cfg``, or the
     defaults), from its calibration covariance analysis (``covariance``, a
     :class:`mcstudy.covariance.CovarianceResult` of the same scenario, when the caller
     has it already; computed otherwise)."""
     from mcstudy.estimation.covariance import analyze
-    from mcstudy.model.program import model_attitude
     cfg = cfg or scenario.flight or FlightConfig()
     from mcstudy.io.scenario import check_flight_latitude
     check_flight_latitude(cfg, scenario.site, scenario.source or "<scenario>")
     ca = covariance or analyze(scenario.site, scenario.sensors, scenario.prior,
                                scenario.program)
-    L_end = model_attitude(scenario.program, [scenario.program.duration_s])[0]
+    L_end = _end_attitude(scenario)
     p_cal = ca.p_final
     if scenario.truth.differs(scenario.sensors) or scenario.filter.consider or \
             scenario.filter.estimate:     # [truth]: the real error covariance, not the claim
@@ -275,11 +286,9 @@ def prefetch_scenario_flight(scenario, cfg=None, grid_every_s=60.0):
     """Start computing the flight model :func:`scenario_flight` will need, on a
     background thread (:func:`mcstudy.model.flight.prefetch_flight_model`); nothing when
     the scenario's flight cannot be analyzed (the analysis itself says why)."""
-    from mcstudy.model.program import model_attitude
     cfg = cfg or scenario.flight or FlightConfig()
     try:
-        L_end = model_attitude(scenario.program, [scenario.program.duration_s])[0]
-        az = azimuth_of(L_end) if cfg.platform_azimuth == "as-calibrated" else 0.0
+        az = _platform_azimuth(cfg, _end_attitude(scenario))
     except Exception:                      # noqa: BLE001
         return
     prefetch_flight_model(cfg, scenario.site, az, grid_every_s)
