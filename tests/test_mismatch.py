@@ -243,7 +243,10 @@ def test_estimating_a_gauss_markov_bias_restores_iterated_consistency():
 def test_tolerance_json(tmp_path):
     """mcstudy tolerance --json: the issue's shape; the consistency limit is where the
     expected ANEES reaches the band's upper edge, confirmed by a Monte Carlo run there
-    (99.9% interval: false alarm 1e-3); considering the source raises the payoff limit."""
+    (99.9% interval: false alarm 1e-3 under the covariance analysis' model, exact for
+    equal or one dominant eigenvalue: test_predicted_anees_interval_is_exact_in_its_two_
+    limits; before, a normal interval let through up to 3.9e-3); considering the source
+    raises the payoff limit."""
     r = _run_cli(tmp_path, SMALL + "\n[flight]\nduration_h = 0.25\n", "tolerance", "--sources",
                  "accel_bias_instability_mgal,accel_noise_mgal_per_rthz", "--confirm-seeds",
                  "20", "--json")
@@ -265,6 +268,25 @@ def test_tolerance_json(tmp_path):
         noise["consistency_limit"]["iterated"]["level"]
     bad = _run_cli(tmp_path, SMALL, "tolerance", "--sources", "nope")
     assert bad.returncode == 2 and "unknown source 'nope'" in bad.stderr
+
+
+def test_predicted_anees_interval_is_exact_in_its_two_limits():
+    """The confirmation's 99.9% interval (tolerance.predicted_anees_interval) is the
+    chi-square one where it is exact: 23 equal eigenvalues (the ANEES band of a
+    consistent filter, scaled) and one eigenvalue (lambda chi2(seeds) / seeds)."""
+    from scipy import stats
+
+    from mcstudy.estimation.consistency import anees_band
+    from mcstudy.studies.tolerance import predicted_anees_interval
+    q = [5e-4, 1 - 5e-4]
+    for seeds in (20, 100):
+        np.testing.assert_allclose(predicted_anees_interval(np.eye(23), seeds),
+                                   anees_band(seeds, 23, 0.999), rtol=1e-12)
+        np.testing.assert_allclose(predicted_anees_interval(1.7 * np.eye(23), seeds),
+                                   1.7 * stats.chi2.ppf(q, 23 * seeds) / seeds, rtol=1e-12)
+        one = np.diag([2.5] + [0.0] * 22)
+        np.testing.assert_allclose(predicted_anees_interval(one, seeds),
+                                   2.5 * stats.chi2.ppf(q, seeds) / seeds, rtol=1e-12)
 
 
 def test_robustness_section_renders():

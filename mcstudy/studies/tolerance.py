@@ -35,7 +35,7 @@ from scipy.optimize import brentq
 
 from mcstudy.config.mismatch import PROCESS_KEYS, SOURCES, FilterConfig
 from mcstudy.config.scenario import FlightConfig
-from mcstudy.estimation.consistency import anees_band
+from mcstudy.estimation.consistency import anees_band, chi2_ppf
 from mcstudy.estimation.covariance import analyze, normalized_model
 from mcstudy.estimation.suboptimal import analyze_mismatch, ignore_decomposition
 from mcstudy.model.errormodel import N_DYN
@@ -233,6 +233,22 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
                            rms0 / 1000.0, estimator, tuple(out))
 
 
+def predicted_anees_interval(m, seeds, false_alarm=1e-3):
+    """Two-sided interval of the ANEES of ``seeds`` seeds whose NEES matrix products are
+    ``m = P_filter^-1 P_true`` (prior-normalized), of probability ``1 - false_alarm``.
+
+    ``seeds x ANEES`` is ``sum_i lambda_i chi2(seeds)`` over the eigenvalues of ``m``.
+    The interval is that of the scaled chi-square ``g chi2(nu)`` of the same mean and
+    variance (Satterthwaite): exact when the eigenvalues are equal or one dominates. The
+    normal interval it replaced let through 1.2e-3 (23 equal eigenvalues, 20 seeds) to
+    3.9e-3 (one) instead of 1e-3.
+    """
+    pred, sq = float(np.trace(m)), float(np.trace(m @ m))
+    g, nu = sq / pred, seeds * pred ** 2 / sq
+    q = [false_alarm / 2, 1 - false_alarm / 2]
+    return tuple(float(v) for v in g * chi2_ppf(q, nu) / seeds)
+
+
 def _confirm(scenario, key, level, estimator, seeds, pf_inv, p_true, s2, jobs):
     """A Monte Carlo run with the source at ``level`` (the rest of ``[truth]`` off)."""
     from mcstudy.studies.montecarlo import run_montecarlo
@@ -245,9 +261,7 @@ def _confirm(scenario, key, level, estimator, seeds, pf_inv, p_true, s2, jobs):
     res = run_montecarlo(sc, cfg, jobs=jobs).estimators[estimator]
     m = pf_inv @ (p_true(level) / s2)
     pred = float(np.trace(m))
-    sd = float(np.sqrt(2.0 * np.trace(m @ m) / seeds))
-    z = 3.2905                                   # two-sided 99.9% normal quantile
-    lo, hi = pred - z * sd, pred + z * sd
+    lo, hi = predicted_anees_interval(m, seeds)
     return {"level": level, "estimator": estimator, "seeds": seeds, "truth": cfg.truth,
             "anees": res.anees_final, "predicted_anees": pred,
             "interval_999": [lo, hi], "agrees": bool(lo <= res.anees_final <= hi),
