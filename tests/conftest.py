@@ -47,34 +47,20 @@ def small_scenario_text(name, rest, head=""):
     return f"\nschema_version = 1\nname = \"{name}\"\n{head}" + SHORT_PROGRAM_TOML + rest
 
 
+def fast_scenario_text(name, description, segments, rest=""):
+    """A fast scenario's TOML text: the test site (50 deg), 1 s steps, ``segments``
+    (``(axis, rate_deg_per_h, duration_s)`` each) and then ``rest``."""
+    program = "".join(f'\n[[program]]\naxis = "{axis}"\nrate_deg_per_h = {rate:.1f}\n'
+                      f"duration_s = {duration:.1f}\n" for axis, rate, duration in segments)
+    head = (f'schema_version = 1\nname = "{name}"\ndescription = "{description}"\n\n'
+            "[site]\nlatitude_deg = 50.0\n\n[sensors]\nstep_s = 1.0\n")
+    return head + program + (f"\n{rest}" if rest else "")
+
+
 #: the tiny scenario of the report tests (tests/test_report.py, tests/test_cli.py): three
 #: 200 s segments at 900 deg/h, 8 seeds, a quarter-hour flight, a 2 x 2 sweep
-TINY = """\
-schema_version = 1
-name = "tiny"
-description = "three fast segments for report tests"
-
-[site]
-latitude_deg = 50.0
-
-[sensors]
-step_s = 1.0
-
-[[program]]
-axis = "x"
-rate_deg_per_h = 900.0
-duration_s = 200.0
-
-[[program]]
-axis = "z"
-rate_deg_per_h = 900.0
-duration_s = 200.0
-
-[[program]]
-axis = "y"
-rate_deg_per_h = 900.0
-duration_s = 200.0
-
+TINY = fast_scenario_text("tiny", "three fast segments for report tests",
+                          [("x", 900, 200), ("z", 900, 200), ("y", 900, 200)], """\
 [montecarlo]
 seeds = 8
 
@@ -85,7 +71,7 @@ duration_h = 0.25
 sweep_tilt_deg = [10.0, 45.0]
 sweep_segments = [1, 3]
 flight_validate_draws = 1
-"""
+""")
 
 
 @pytest.fixture(scope="session")

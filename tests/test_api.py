@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import fast_scenario_text
 
 import mcstudy
 from mcstudy.cli.main import main
@@ -19,31 +20,12 @@ from mcstudy.model.errormodel import LAYOUT
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Two fast segments (1200 s) and a short flight (0.1 h), so every study runs in seconds.
-FAST = """\
-schema_version = 1
-name = "fast"
-description = "two fast segments and a short flight for API tests"
-
-[site]
-latitude_deg = 50.0
-
-[sensors]
-step_s = 1.0
-
-[[program]]
-axis = "x"
-rate_deg_per_h = 600.0
-duration_s = 600.0
-
-[[program]]
-axis = "z"
-rate_deg_per_h = 600.0
-duration_s = 600.0
-
+FAST = fast_scenario_text("fast", "two fast segments and a short flight for API tests",
+                          [("x", 600, 600), ("z", 600, 600)], """\
 [flight]
 duration_h = 0.1
 step_s = 10.0
-"""
+""")
 
 TIMING_KEYS = {"wall_time_s"}
 

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import mcstudy_in_process
+from conftest import fast_scenario_text, mcstudy_in_process
 
 from mcstudy.io.scenario import load_scenario
 from mcstudy.model.errormodel import LAYOUT
@@ -19,27 +19,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER = "scenarios/paper.toml"
 
 #: A fast scenario: two segments of 600 s at 600 deg/h (1200 steps of 1 s).
-SMALL = """\
-schema_version = 1
-name = "small"
-description = "two fast segments for CLI tests"
-
-[site]
-latitude_deg = 50.0
-
-[sensors]
-step_s = 1.0
-
-[[program]]
-axis = "x"
-rate_deg_per_h = 600.0
-duration_s = 600.0
-
-[[program]]
-axis = "z"
-rate_deg_per_h = 600.0
-duration_s = 600.0
-"""
+SMALL = fast_scenario_text("small", "two fast segments for CLI tests",
+                           [("x", 600, 600), ("z", 600, 600)])
 
 #: paper.toml's prior in scenario-file units, state order.
 PAPER_PRIOR = ([0.01] * 3 + [1e-4] * 9 + [0.1] * 3 + [1e-3] * 3 + [1e-4] * 2 + [10.0] * 2
