@@ -1,6 +1,7 @@
-"""Figures on matplotlib's object API: importing mcstudy leaves the backend alone, drawing
-a figure leaves rcParams and pyplot alone, and every figure function draws into the
-``ax`` or ``fig`` it is given.
+"""Figures on matplotlib's object API: importing mcstudy leaves the backend alone (and
+imports no python-control, whose import takes a second: the stationary baseline imports
+it when it runs), drawing a figure leaves rcParams and pyplot alone, and every figure
+function draws into the ``ax`` or ``fig`` it is given.
 
 The inputs are the golden scenario's stored step results (``tests/golden/``).
 """
@@ -29,6 +30,8 @@ for m in pkgutil.walk_packages(mcstudy.__path__, "mcstudy."):
     if m.name != "mcstudy.__main__":
         importlib.import_module(m.name)
 assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
+import sys
+assert "control" not in sys.modules      # python-control: imported by its one analysis
 rc = {k: str(v) for k, v in matplotlib.rcParams.items()}
 import pandas as pd
 from mcstudy.plotting.calibration import ratio_history_figure

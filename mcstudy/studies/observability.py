@@ -25,7 +25,6 @@ least half fall in directions of ratio 0.5 or more, else ``estimated``.
 
 from dataclasses import dataclass, replace
 
-import control
 import numpy as np
 import scipy.linalg
 
@@ -135,6 +134,7 @@ def stationary_baseline(site, prior):
     scalings leave the rank and the subspace unchanged. The rank uses numpy's
     ``matrix_rank`` tolerance.
     """
+    import control      # (here, not at the top: it imports pyplot and scipy.stats, ~1 s)
     sd = prior.sd_si
     u = site.earth_rate_rad_per_s or 1.0
     w_y, f_y = site.omega_x, site.f_x
