@@ -17,6 +17,7 @@ from mcstudy.studies.observability import (
     format_terms,
     information_directions,
     null_space_basis,
+    observability_matrix,
     sparse_basis,
     stationary_baseline,
     verdict_of,
@@ -43,7 +44,25 @@ def test_hand_made_system_with_a_sum_null_space():
     assert all(d.ratio < 0.5 for d in dirs if not d.exact_null)
 
 
-def test_stationary_rank_from_control_equals_information_rank(paper):
+def test_observability_matrix_is_python_controls_obsv_bit_for_bit(paper):
+    """The stationary baseline's observability matrix is python-control's ``obsv``, to
+    the last bit, for its own pair (A, H) and for random pairs of other shapes."""
+    control = pytest.importorskip("control")
+    from mcstudy.model.errormodel import continuous_matrix, measurement_matrix
+    site, sd = paper.site, paper.prior.sd_si
+    a = continuous_matrix(site.omega_x, site.f_x) * sd[None, :] / sd[:, None] / (
+        site.earth_rate_rad_per_s)
+    h = measurement_matrix(site.f_x) * sd
+    rng = np.random.default_rng(3)
+    for a, h in [(a, h), (rng.normal(size=(5, 5)), rng.normal(size=(3, 5))),
+                 (rng.normal(size=(4, 4)), rng.normal(size=4))]:
+        got = observability_matrix(a, h)
+        want = control.obsv(a, np.atleast_2d(h))
+        assert got.shape == want.shape and got.dtype == want.dtype
+        assert got.tobytes() == want.tobytes()
+
+
+def test_stationary_rank_equals_information_rank(paper):
     st = stationary_baseline(paper.site, paper.prior)
     hold = Program((Segment((0.0, 0.0, 0.0), 10800.0),))
     m = normalized_model(paper.site, paper.sensors, paper.prior, hold)

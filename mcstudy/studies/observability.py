@@ -117,12 +117,29 @@ def sparse_basis(basis):
 
 @dataclass(frozen=True)
 class StationaryBaseline:
-    """The platform held still: a time-invariant system (python-control)."""
+    """The platform held still: a time-invariant system."""
 
     rank: int
     n_states: int
     singular_values: np.ndarray
     unobservable: np.ndarray     # (23, 23 - rank), sparse basis of the unobservable subspace
+
+
+def observability_matrix(a, h):
+    """The observability matrix ``[H; H A; ...; H A^(n-1)]`` of the time-invariant pair
+    ``(A, H)``, shape (n p, n) for ``A`` (n, n) and ``H`` (p, n): each block row is the
+    one above times ``A``, the products python-control's ``obsv`` forms, so its bits are
+    ``obsv``'s (tests/test_observability.py). Written here because importing
+    python-control imports pyplot, scipy.signal and scipy.stats: over two seconds of the
+    ``observability`` command, for these few lines."""
+    a = np.asarray(a, dtype=float)
+    h = np.atleast_2d(np.asarray(h, dtype=float))
+    n, p = a.shape[0], h.shape[0]
+    obs = np.zeros((n * p, n))
+    obs[:p] = h
+    for k in range(1, n):
+        obs[k * p:(k + 1) * p] = np.dot(obs[(k - 1) * p:k * p], a)
+    return obs
 
 
 def stationary_baseline(site, prior):
@@ -134,14 +151,12 @@ def stationary_baseline(site, prior):
     scalings leave the rank and the subspace unchanged. The rank uses numpy's
     ``matrix_rank`` tolerance.
     """
-    import control      # (here, not at the top: it imports pyplot and scipy.stats, ~1 s)
     sd = prior.sd_si
     u = site.earth_rate_rad_per_s or 1.0
     w_y, f_y = site.omega_x, site.f_x
     a = continuous_matrix(w_y, f_y) * sd[None, :] / sd[:, None] / u
     h = measurement_matrix(f_y) * sd
-    sys = control.ss(a, np.zeros((LAYOUT.n, 1)), h, np.zeros((2, 1)))
-    obs = control.obsv(sys.A, sys.C)
+    obs = observability_matrix(a, h)
     sv = np.linalg.svd(obs, compute_uv=False)
     rank = int(np.linalg.matrix_rank(obs))
     null = scipy.linalg.null_space(obs, rcond=max(obs.shape) * np.finfo(float).eps)
