@@ -237,7 +237,21 @@ def test_3_sigkill_of_the_parent_leaves_no_process(tmp_path, command):
     p.kill()
     p.wait()
     gone, alive = psutil.wait_procs(kids, timeout=10)
+    alive = [k for k in alive if not _ended(k)]
     assert not alive, [k.cmdline() for k in alive]
+
+
+def _ended(proc):
+    """Whether ``proc`` has exited: gone, or a zombie, whose exit status only waits for
+    its parent to collect it. An orphaned worker's parent is then the nearest subreaper
+    above the test (the benchmark's timer, which collects them after the suite: a zombie
+    there failed this test under ``mcstudy.bench --suite``) or an init that may be slow
+    to reap."""
+    import psutil
+    try:
+        return proc.status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
 
 
 # --- 4. no hang on input the validator accepted ---------------------------------------
