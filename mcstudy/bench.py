@@ -578,10 +578,15 @@ def bench_first_result(scenario, suite=False, repeats=2):
     figures = {}
     for label, cmd, target in rows:
         got, cpu = {}, {}
-        for name, tree in trees.items():
-            runs = [_timed(cmd, tree, tree) for _ in range(repeats)]
-            best = min(runs)                 # CPU and wall of the same run
-            got[name], cpu[name] = best[0], best[2]
+        try:
+            for name, tree in trees.items():
+                runs = [_timed(cmd, tree, tree) for _ in range(repeats)]
+                best = min(runs)                 # CPU and wall of the same run
+                got[name], cpu[name] = best[0], best[2]
+        except RuntimeError as e:            # the command failed: say so, time the rest
+            figures[label] = {"failed": f"{name} code: {e}"}
+            print(f"  {label:<36} FAILED ({name} code): {e}")
+            continue
         before, cpu_before = got.get("old", float("nan")), cpu.get("old", float("nan"))
         figures[label] = {"wall_s": got, "cpu_s": cpu, "target_s": target}
         verdict = ("-" if target is None else "ok" if got["new"] <= target else "MISSED")
