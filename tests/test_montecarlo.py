@@ -293,13 +293,19 @@ def test_paper_scenario_iterated_is_consistent_at_the_covariance_sigmas(paper):
 def test_run_csv_writer_is_pandas_to_csv_in_blocks(tmp_path):
     """``run``'s CSV writer (no pandas) writes pandas' ``to_csv(index=False)`` bytes, also
     for tables longer than its block of rows (its memory stays flat in the rows), NaN as
-    an empty field, strings, integers and booleans."""
+    an empty field, floats of every exponent (and -0, infinities, the extremes),
+    strings, integers and booleans."""
     import pandas as pd
 
     from mcstudy.studies import tables
     rng = np.random.default_rng(41)
+    edge = [0.0, -0.0, np.inf, -np.inf, 5e-324, 1.7976931348623157e308, 1e16, 1e15, 1e-5,
+            1e-4, 0.1, 1 / 3, 123456789012345678.0, 9999999999999998.0]
     for n in (0, 1, tables._CSV_ROWS - 1, tables._CSV_ROWS, 3 * tables._CSV_ROWS + 7):
-        x = rng.standard_normal(n) * 10.0 ** rng.integers(-12, 12, n)
+        x = rng.standard_normal(n) * 10.0 ** rng.integers(-300, 300, n)
+        x[1::5] = rng.standard_normal(len(x[1::5])) * 10.0 ** rng.integers(-12, 12,
+                                                                          len(x[1::5]))
+        x[2:2 + len(edge)] = edge[:max(0, n - 2)]
         x[::5] = np.nan
         table = {"estimator": np.array(["linear"] * n), "seed": np.arange(n), "x": x,
                  "ok": x > 0, "y": rng.random(n).astype(np.float32)}
