@@ -54,10 +54,10 @@ def test_observability_matrix_is_python_controls_obsv_bit_for_bit(paper):
         site.earth_rate_rad_per_s)
     h = measurement_matrix(site.f_x) * sd
     rng = np.random.default_rng(3)
-    for a, h in [(a, h), (rng.normal(size=(5, 5)), rng.normal(size=(3, 5))),
-                 (rng.normal(size=(4, 4)), rng.normal(size=4))]:
-        got = observability_matrix(a, h)
-        want = control.obsv(a, np.atleast_2d(h))
+    for aa, hh in [(a, h), (rng.normal(size=(5, 5)), rng.normal(size=(3, 5))),
+                   (rng.normal(size=(4, 4)), rng.normal(size=4))]:
+        got = observability_matrix(aa, hh)
+        want = control.obsv(aa, np.atleast_2d(hh))
         assert got.shape == want.shape and got.dtype == want.dtype
         assert got.tobytes() == want.tobytes()
 

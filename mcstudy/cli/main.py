@@ -78,6 +78,37 @@ def _defer_unused_numpy_modules():
         setattr(numpy, name.rsplit(".", 1)[1], module)
 
 
+class _CoverageHiddenFromNumba:
+    """A finder on ``sys.meta_path`` that answers numba's own ``import coverage`` (in
+    ``numba.misc.coverage_support``, at numba's import) with ModuleNotFoundError, and no
+    other import. numba imports coverage.py wherever it is installed (a developer's
+    environment has it: mutmut needs it), 0.05-0.1 s of every command, for its support of
+    measuring compiled lines, which only a coverage run uses; a coverage run has imported
+    coverage before the command starts, and then finds it as usual (no finder is asked).
+    Only in the command-line process; it removes itself once numba has asked."""
+
+    @classmethod
+    def find_spec(cls, name, path=None, target=None):
+        if name != "coverage":
+            return
+        frame = sys._getframe(1)
+        while frame is not None and frame.f_code.co_filename.startswith("<frozen"):
+            frame = frame.f_back                 # (importlib's own frames)
+        if frame is None or frame.f_globals.get("__name__") != "numba.misc.coverage_support":
+            return
+        if cls in sys.meta_path:
+            sys.meta_path.remove(cls)
+        raise ModuleNotFoundError("coverage is not imported for numba by mcstudy's command line",
+                                  name=name)
+
+
+def _hide_coverage_from_numba():
+    """Install :class:`_CoverageHiddenFromNumba`, unless numba or coverage is loaded."""
+    if not ({"numba", "coverage"} & set(sys.modules)) and (
+            _CoverageHiddenFromNumba not in sys.meta_path):
+        sys.meta_path.insert(0, _CoverageHiddenFromNumba)
+
+
 def _single_threaded_blas():
     """--jobs is the parallelism: unless OPENBLAS_NUM_THREADS says otherwise, BLAS runs
     on one thread (its threads on the small matrices here only contend, ten times slower
@@ -165,6 +196,7 @@ def _main(argv):
         _single_threaded_blas()
         if "scipy" not in sys.modules:
             _defer_unused_numpy_modules()
+        _hide_coverage_from_numba()
         threads_only = _threads_only(args)
         if not threads_only:
             from joblib import parallel_config

@@ -45,7 +45,8 @@ def _write_csv(path, table):
             for v in table.values():
                 v = v[lo:lo + _CSV_ROWS]
                 if v.dtype == np.float64:       # Python's repr is numpy's str of a float64
-                    cols.append(["" if x != x else repr(x) for x in v.tolist()])
+                    cols.append(["" if x != x else repr(x)   # noqa: PLR0124 (NaN)
+                                 for x in v.tolist()])
                     continue                    # (twice as fast as astype(str))
                 text = v.astype(str)
                 if v.dtype.kind == "f":
