@@ -37,6 +37,14 @@ def chi2_sf(x, k):
     return chdtrc(np.asarray(k), np.asarray(x, dtype=float))
 
 
+def satterthwaite(sum_w, sum_w2, n):
+    """``(g, nu)``: the scaled chi-square ``g chi2(nu)`` with the mean and variance of a
+    sum of ``n`` independent copies of ``sum_i w_i chi2(1)`` (Satterthwaite), from the
+    weights' sum and sum of squares: ``g = sum w^2 / sum w``, ``nu = n (sum w)^2 /
+    sum w^2``. Exact when the weights are equal or one of them is alone."""
+    return sum_w2 / sum_w, n * sum_w ** 2 / sum_w2
+
+
 def _beta_ppf(q, a, b):
     """``scipy.stats.beta.ppf(q, a, b)`` for ``0 < q < 1``, ``a, b > 0`` (its ufunc)."""
     from scipy.special._ufuncs import _beta_ppf as ppf

@@ -162,14 +162,21 @@ class EndToEnd:
     def rms_m(self):
         return float(np.sqrt(np.mean(self.errors_m ** 2)))
 
-    def rms_interval_m(self, level=0.95):
-        """Interval of the true RMS from the seeds: the mean square of a 2-D Gaussian
-        error is a weighted chi-square, approximated (Satterthwaite) by a chi-square of
-        ``nu = n (l1 + l2)^2 / (l1^2 + l2^2)`` degrees of freedom (``l`` the eigenvalues of
-        the predicted covariance)."""
-        from mcstudy.estimation.consistency import chi2_ppf
+    @property
+    def dof(self):
+        """Degrees of freedom of the seeds' mean square error: a 2-D Gaussian error's
+        mean square is a weighted chi-square, approximated (Satterthwaite) by a
+        chi-square of ``nu = n (l1 + l2)^2 / (l1^2 + l2^2)`` degrees of freedom (``l`` the
+        eigenvalues of the predicted covariance)."""
+        from mcstudy.estimation.consistency import satterthwaite
         lam = np.linalg.eigvalsh(self.predicted_cov_m2)
-        nu = len(self.errors_m) * lam.sum() ** 2 / np.sum(lam ** 2)
+        return satterthwaite(lam.sum(), np.sum(lam ** 2), len(self.errors_m))[1]
+
+    def rms_interval_m(self, level=0.95):
+        """Interval of the true RMS from the seeds, from the chi-square of :attr:`dof`
+        degrees of freedom."""
+        from mcstudy.estimation.consistency import chi2_ppf
+        nu = self.dof
         a = (1 - level) / 2
         lo, hi = chi2_ppf([1 - a, a], nu)
         return self.rms_m * np.sqrt(nu / lo), self.rms_m * np.sqrt(nu / hi)
@@ -220,8 +227,7 @@ def prediction_power(e2e, ratio=1.1):
     (1.1 and 1 / 1.1) times the prediction: ``{"rms_ratio_1.1": p, "rms_ratio_0.909": p}``
     (Satterthwaite chi-square of the interval; its false-alarm rate is 0.05)."""
     from mcstudy.estimation.consistency import chi2_cdf, chi2_ppf, chi2_sf
-    lam = np.linalg.eigvalsh(e2e.predicted_cov_m2)
-    nu = len(e2e.errors_m) * lam.sum() ** 2 / np.sum(lam ** 2)
+    nu = e2e.dof
     q_lo, q_hi = chi2_ppf([0.025, 0.975], nu)
     out = {}
     for r in (ratio, 1.0 / ratio):

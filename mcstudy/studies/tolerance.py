@@ -35,7 +35,7 @@ from scipy.optimize import brentq
 
 from mcstudy.config.mismatch import PROCESS_KEYS, SOURCES, FilterConfig
 from mcstudy.config.scenario import FlightConfig
-from mcstudy.estimation.consistency import anees_band, chi2_ppf
+from mcstudy.estimation.consistency import anees_band, chi2_ppf, satterthwaite
 from mcstudy.estimation.covariance import analyze, normalized_model
 from mcstudy.estimation.suboptimal import analyze_mismatch, ignore_decomposition
 from mcstudy.model.errormodel import N_DYN
@@ -238,13 +238,13 @@ def predicted_anees_interval(m, seeds, false_alarm=1e-3):
     ``m = P_filter^-1 P_true`` (prior-normalized), of probability ``1 - false_alarm``.
 
     ``seeds x ANEES`` is ``sum_i lambda_i chi2(seeds)`` over the eigenvalues of ``m``.
-    The interval is that of the scaled chi-square ``g chi2(nu)`` of the same mean and
-    variance (Satterthwaite): exact when the eigenvalues are equal or one dominates. The
-    normal interval it replaced let through 1.2e-3 (23 equal eigenvalues, 20 seeds) to
-    3.9e-3 (one) instead of 1e-3.
+    The interval is that of the scaled chi-square of the same mean and variance
+    (:func:`~mcstudy.estimation.consistency.satterthwaite`; ``sum lambda = tr m``,
+    ``sum lambda^2 = tr m^2``): exact when the eigenvalues are equal or one dominates.
+    The normal interval it replaced let through 1.2e-3 (23 equal eigenvalues, 20 seeds)
+    to 3.9e-3 (one) instead of 1e-3.
     """
-    pred, sq = float(np.trace(m)), float(np.trace(m @ m))
-    g, nu = sq / pred, seeds * pred ** 2 / sq
+    g, nu = satterthwaite(float(np.trace(m)), float(np.trace(m @ m)), seeds)
     q = [false_alarm / 2, 1 - false_alarm / 2]
     return tuple(float(v) for v in g * chi2_ppf(q, nu) / seeds)
 
