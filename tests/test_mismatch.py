@@ -218,16 +218,23 @@ def test_estimating_a_gauss_markov_bias_restores_iterated_consistency():
     """Nonlinear truth with a Gauss-Markov accelerometer bias (10 mGal, 600 s): the
     iterated estimator that ignores it is inconsistent, the one that estimates it is
     consistent. Band: two-sided 99.9% for the ANEES of 100 seeds x 23 (false alarm 1e-3
-    for the consistent case). The inconsistent one is an effect-size claim, not a seed's
-    luck: measured ANEES 1447 against the asserted 3 x 25.3, with every one of the 100
-    seeds' NEES above 76 (median 1078), so a miss needs the mean of 100 to fall 19-fold."""
+    for the consistent case, to first order: the estimating filter against the
+    nonlinear truth). The inconsistent one is a power claim whose miss rate is computed
+    and asserted, to first order: the ignoring filter's ANEES of 100 seeds is
+    ``sum_i lambda_i chi2(100) / 100`` over the eigenvalues of ``P_filter^-1 P_true``
+    (the suboptimal analysis: mean 1405), and its probability below the asserted
+    3 x 25.3 is under 1e-12 (measured ANEES 1447; every seed's NEES above 76)."""
     from dataclasses import replace
 
-    from mcstudy.estimation.consistency import anees_band
+    from mcstudy.estimation.consistency import anees_band, weighted_chi2_sf
+    from mcstudy.estimation.suboptimal import analyze_mismatch
     from mcstudy.studies.montecarlo import run_montecarlo
     truth = "\n[truth]\naccel_bias_instability_mgal = 10.0\naccel_bias_correlation_time_s = 600\n"
     n = 100
     lo, hi = anees_band(n, 23, level=0.999)
+    mm = analyze_mismatch(scenario(truth))
+    lam = np.linalg.eigvals(np.linalg.solve(mm.covariance.p_final, mm.p_true)).real
+    assert 1.0 - weighted_chi2_sf(3 * hi * n, lam, n) < 1e-12       # the miss rate
     out = {}
     for role in ("ignore", "estimate"):
         extra = truth + ("[filter]\nestimate = [\"accel_bias_instability_mgal\"]\n"
@@ -243,10 +250,11 @@ def test_estimating_a_gauss_markov_bias_restores_iterated_consistency():
 def test_tolerance_json(tmp_path):
     """mcstudy tolerance --json: the issue's shape; the consistency limit is where the
     expected ANEES reaches the band's upper edge, confirmed by a Monte Carlo run there
-    (99.9% interval: false alarm 1e-3 under the covariance analysis' model, exact for
-    equal or one dominant eigenvalue: test_predicted_anees_interval_is_exact_in_its_two_
-    limits; before, a normal interval let through up to 3.9e-3); considering the source
-    raises the payoff limit."""
+    (99.9% interval: false alarm 1e-3, exact under the covariance analysis' linear model,
+    test_predicted_anees_interval_is_exact_in_its_two_limits; the iterated estimator
+    against the nonlinear truth meets that model to first order; a Satterthwaite interval
+    let through 1.05e-3 here, a normal one up to 3.9e-3); considering the source raises
+    the payoff limit."""
     r = _run_cli(tmp_path, SMALL + "\n[flight]\nduration_h = 0.25\n", "tolerance", "--sources",
                  "accel_bias_instability_mgal,accel_noise_mgal_per_rthz", "--confirm-seeds",
                  "20", "--json")
@@ -271,12 +279,14 @@ def test_tolerance_json(tmp_path):
 
 
 def test_predicted_anees_interval_is_exact_in_its_two_limits():
-    """The confirmation's 99.9% interval (tolerance.predicted_anees_interval) is the
-    chi-square one where it is exact: 23 equal eigenvalues (the ANEES band of a
-    consistent filter, scaled) and one eigenvalue (lambda chi2(seeds) / seeds)."""
+    """The confirmation's 99.9% interval (tolerance.predicted_anees_interval) is exact:
+    the chi-square one for 23 equal eigenvalues (the ANEES band of a consistent filter,
+    scaled) and for one eigenvalue (lambda chi2(seeds) / seeds); for unequal eigenvalues
+    of 2 seeds, where ``seeds x ANEES`` is a sum of exponentials of means ``2 lambda``,
+    its ends have the closed form's tail probabilities 1 - 5e-4 and 5e-4."""
     from scipy import stats
 
-    from mcstudy.estimation.consistency import anees_band
+    from mcstudy.estimation.consistency import anees_band, weighted_chi2_sf
     from mcstudy.studies.tolerance import predicted_anees_interval
     q = [5e-4, 1 - 5e-4]
     for seeds in (20, 100):
@@ -286,7 +296,17 @@ def test_predicted_anees_interval_is_exact_in_its_two_limits():
                                    1.7 * stats.chi2.ppf(q, 23 * seeds) / seeds, rtol=1e-12)
         one = np.diag([2.5] + [0.0] * 22)
         np.testing.assert_allclose(predicted_anees_interval(one, seeds),
-                                   2.5 * stats.chi2.ppf(q, seeds) / seeds, rtol=1e-12)
+                                   2.5 * stats.chi2.ppf(q, seeds) / seeds, rtol=1e-9)
+    lam = np.array([3.0, 1.0, 0.5])
+
+    def sf(x):                                  # P(sum_i lam_i chi2_i(2) > x)
+        return sum(np.prod([a / (a - b) for b in lam if b != a]) * np.exp(-x / (2 * a))
+                   for a in lam)
+    for x in (1.0, 10.0, 40.0):
+        assert weighted_chi2_sf(x, lam, 2) == pytest.approx(sf(x), abs=1e-9)
+    lo, hi = predicted_anees_interval(np.diag(np.r_[lam, np.zeros(20)]), 2)
+    assert sf(2 * lo) == pytest.approx(1 - 5e-4, abs=1e-9)
+    assert sf(2 * hi) == pytest.approx(5e-4, abs=1e-9)
 
 
 def test_robustness_section_renders():

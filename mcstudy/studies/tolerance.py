@@ -35,7 +35,12 @@ from scipy.optimize import brentq
 
 from mcstudy.config.mismatch import PROCESS_KEYS, SOURCES, FilterConfig
 from mcstudy.config.scenario import FlightConfig
-from mcstudy.estimation.consistency import anees_band, chi2_ppf, satterthwaite
+from mcstudy.estimation.consistency import (
+    anees_band,
+    chi2_ppf,
+    satterthwaite,
+    weighted_chi2_sf,
+)
 from mcstudy.estimation.covariance import analyze, normalized_model
 from mcstudy.estimation.suboptimal import analyze_mismatch, ignore_decomposition
 from mcstudy.model.errormodel import N_DYN
@@ -235,18 +240,31 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
 
 def predicted_anees_interval(m, seeds, false_alarm=1e-3):
     """Two-sided interval of the ANEES of ``seeds`` seeds whose NEES matrix products are
-    ``m = P_filter^-1 P_true`` (prior-normalized), of probability ``1 - false_alarm``.
+    ``m = P_filter^-1 P_true`` (prior-normalized), of probability ``1 - false_alarm``,
+    ``false_alarm / 2`` in each tail.
 
-    ``seeds x ANEES`` is ``sum_i lambda_i chi2(seeds)`` over the eigenvalues of ``m``.
-    The interval is that of the scaled chi-square of the same mean and variance
-    (:func:`~mcstudy.estimation.consistency.satterthwaite`; ``sum lambda = tr m``,
-    ``sum lambda^2 = tr m^2``): exact when the eigenvalues are equal or one dominates.
-    The normal interval it replaced let through 1.2e-3 (23 equal eigenvalues, 20 seeds)
-    to 3.9e-3 (one) instead of 1e-3.
+    ``seeds x ANEES`` is ``sum_i lambda_i chi2(seeds)`` over the eigenvalues of ``m``
+    (real and >= 0: ``m`` is similar to ``P_filter^-1/2 P_true P_filter^-1/2``). Its
+    quantiles are exact, from its distribution function
+    (:func:`~mcstudy.estimation.consistency.weighted_chi2_sf`), found by ``brentq`` from
+    the scaled chi-square of the same mean and variance
+    (:func:`~mcstudy.estimation.consistency.satterthwaite`). That approximation alone let
+    through 1.05e-3 for the eigenvalues of tests/test_mismatch.py's tolerance run, and
+    the normal interval before it 1.2e-3 to 3.9e-3, instead of 1e-3.
     """
+    lam = np.clip(np.linalg.eigvals(m).real, 0.0, None)
     g, nu = satterthwaite(float(np.trace(m)), float(np.trace(m @ m)), seeds)
-    q = [false_alarm / 2, 1 - false_alarm / 2]
-    return tuple(float(v) for v in g * chi2_ppf(q, nu) / seeds)
+
+    def quantile(p):                      # the x with P(seeds x ANEES > x) = p
+        x0 = float(g * chi2_ppf(1.0 - p, nu))
+        lo, hi = 0.5 * x0, 2.0 * x0
+        while weighted_chi2_sf(lo, lam, seeds) < p:
+            lo *= 0.5
+        while weighted_chi2_sf(hi, lam, seeds) > p:
+            hi *= 2.0
+        return brentq(lambda x: weighted_chi2_sf(x, lam, seeds) - p, lo, hi,
+                      xtol=1e-13 * x0, rtol=1e-12)
+    return quantile(1.0 - false_alarm / 2) / seeds, quantile(false_alarm / 2) / seeds
 
 
 def _confirm(scenario, key, level, estimator, seeds, pf_inv, p_true, s2, jobs):
