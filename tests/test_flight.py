@@ -46,8 +46,15 @@ def test_east_drift_gives_the_textbook_schuler_response():
     t = m.times_s
     ws = np.sqrt(site.gravity_m_per_s2 / EARTH_RADIUS_M)
     ref = EARTH_RADIUS_M * nu * (t - np.sin(ws * t) / ws)
-    # 4th-order Magnus with 1 s steps: agreement to 1e-9 of the largest value
-    np.testing.assert_allclose(north, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
+    # The system matrix is constant, so the Magnus step is exact and only round-off is
+    # left: expm's backward error, a few ulps of ||A|| (g), lands on the Schuler loop's
+    # smallest couplings (1/R), which moves ws^2 = g/R and the scale of dlat by up to
+    # kappa = ||A||_1 / min|A_ij| ulps; the error is that times (|ref| + |ws dref/dws|).
+    a = system_matrix(trajectory(STILL, site, np.zeros(1)), m.c_pn, 0.0)[0]
+    kappa = np.linalg.norm(a, 1) / np.abs(a[a != 0.0]).min()
+    dref_dws = EARTH_RADIUS_M * nu * (np.sin(ws * t) / ws**2 - t * np.cos(ws * t) / ws)
+    tol = 4 * 2.0**-52 * kappa * (np.abs(ref) + np.abs(ws * dref_dws))
+    assert np.all(np.abs(north - ref) <= tol), np.max(np.abs(north - ref) - tol)
     # and the nonlinear navigation says the same to first order (nu is tiny)
     nl = simulate_navigation(STILL, site, m.c_pn, x0[N_NAV:], np.zeros(3), t)
     np.testing.assert_allclose(EARTH_RADIUS_M * nl[:, 0], ref, rtol=0,

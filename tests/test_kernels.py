@@ -342,8 +342,9 @@ def test_flight_model_is_shared_by_assumption_variants():
 
 def test_grid_covariance_by_blocks_is_the_full_product():
     """The iterated estimator's grid covariance computed by blocks equals the full
-    ``T P0 T^T`` of the engine before, bit for bit, over shapes and scales (covariance
-    entries over 12 decades, sensitivities over 8)."""
+    ``T P0 T^T`` over shapes and scales (covariance entries over 12 decades, sensitivities
+    over 8): the copied block bit for bit, the product blocks within the round-off of a
+    product of three 23 x 23 matrices, whose summation order depends on the BLAS kernel."""
     from mcstudy.estimation.estimators import grid_covariance
 
     def full(sens, cov0):
@@ -351,11 +352,20 @@ def test_grid_covariance_by_blocks_is_the_full_product():
         T = np.broadcast_to(np.eye(n), (S, G, n, n)).copy()
         T[:, :, :3, :] = 0.0
         T[:, :, :3, :18] = sens
-        return T @ cov0[:, None] @ np.swapaxes(T, -1, -2)
+        return T, T @ cov0[:, None] @ np.swapaxes(T, -1, -2)
 
     rng = np.random.default_rng(31)
+    n = 23
+    # each of the two results is within gamma_2n |T| |P0| |T^T| of the exact product
+    # (Higham, Accuracy and Stability, 3.5), so they differ by at most twice that
+    gamma = 2 * n * 2.0**-53 / (1 - 2 * n * 2.0**-53)
     for S, G in ((1, 1), (3, 7), (20, 181)):
-        a = rng.standard_normal((S, 23, 23)) * np.logspace(-6, 0, 23)
+        a = rng.standard_normal((S, n, n)) * np.logspace(-6, 0, n)
         cov0 = a @ np.swapaxes(a, -1, -2)
         sens = rng.standard_normal((S, G, 3, 18)) * 10.0 ** rng.integers(-4, 4, (S, G, 3, 18))
-        np.testing.assert_array_equal(grid_covariance(sens, cov0), full(sens, cov0))
+        T, want = full(sens, cov0)
+        got = grid_covariance(sens, cov0)
+        # T's identity rows make these entries one exact term plus exact zeros
+        np.testing.assert_array_equal(got[:, :, 3:, 3:], want[:, :, 3:, 3:])
+        bound = 2 * gamma * (np.abs(T) @ np.abs(cov0[:, None]) @ np.swapaxes(np.abs(T), -1, -2))
+        assert np.all(np.abs(got - want) <= bound), np.max(np.abs(got - want) / bound)

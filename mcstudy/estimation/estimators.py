@@ -502,8 +502,10 @@ def grid_covariance(sens, cov0):
 
     Computed by blocks: ``T_k``'s identity rows copy ``P0``'s entries and only the three
     misalignment rows are products. These are the entries of the full product
-    ``T @ P0 @ T^T`` bit for bit when ``P0`` is finite (the full product's extra terms are
-    exact zeros; tests/test_kernels.py), at a quarter of its cost.
+    ``T @ P0 @ T^T`` (the full product's extra terms are exact zeros): the copied block
+    bit for bit when ``P0`` is finite, the product blocks within the round-off of their
+    sums, whose order depends on the BLAS kernel (tests/test_kernels.py), at a quarter of
+    its cost.
     """
     S, G = sens.shape[:2]
     n = cov0.shape[-1]
