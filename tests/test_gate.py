@@ -6,7 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import ROOT
-from stats_check import assert_rate_at_least, assert_rate_at_most
+from scipy import stats
+from stats_check import (
+    assert_interval_contains,
+    assert_interval_not_below,
+    assert_rate_at_least,
+    assert_rate_at_most,
+)
 
 from mcstudy.estimation.consistency import band_power
 from mcstudy.estimation.gate import ALPHA, gate, seeds_for_power
@@ -44,23 +50,42 @@ def test_gate_false_alarm_is_at_most_its_rate_for_correlated_times(rho):
     assert_rate_at_most(fails, 1000, ALPHA, what=f"gate false alarm, rho {rho}")
 
 
+def overall_power(n_seeds, dof, c, alpha=ALPHA):
+    """The gate's power against a NEES inflation ``c`` as its overall test has it, from
+    scipy.stats alone: the test at ``alpha / 2`` accepts a time-averaged ANEES inside
+    ``[chi2.ppf(alpha / 4, N n), chi2.ppf(1 - alpha / 4, N n)] / N``, and for the smoother
+    (perfectly correlated times) that ANEES is ``c chi2(N n) / N``."""
+    k = n_seeds * dof
+    lo, hi = stats.chi2.ppf([alpha / 4, 1 - alpha / 4], k)
+    return float(stats.chi2.cdf(lo / c, k) + stats.chi2.sf(hi / c, k))
+
+
 def test_gate_power_is_what_it_states_for_the_smoother():
-    """Perfectly correlated times (the smoother) at the CI scenario's 200 seeds: the gate
-    fails a NEES inflated by 10 % and one deflated by 10 % at least as often as its stated
-    power (which is the overall test's; the groups add a little). 500 studies each;
-    test false-alarm rate 1e-3 each. Simulated from the chi-square of 200 x 23 dof."""
+    """Perfectly correlated times (the smoother) at the CI scenario's 200 seeds, NEES
+    inflated by 10 % and deflated by 10 %. Exact: the stated power and the overall band
+    equal their closed forms from scipy.stats (:func:`overall_power`). Simulated, 500
+    studies each from the chi-square of 200 x 23 dof: the overall test's rejection count
+    has a 99.9 % Clopper-Pearson interval that contains the closed form (false-alarm rate
+    1e-3), and the whole gate (the groups add a little) fails at least as often as
+    stated, its interval not below the closed form (5e-4); 3e-3 for the test."""
     rng = np.random.default_rng(12)
+    k = 200 * 23
+    band = stats.chi2.ppf([ALPHA / 4, 1 - ALPHA / 4], k) / 200
     for c in (1.1, 0.9):
-        fails = 0
+        exact = overall_power(200, 23, c)
+        fails = overall = 0
         for _ in range(500):
             e2 = rng.standard_normal((200, 23)) ** 2 * c
             groups = np.stack([e2[:, s].sum(axis=1) for s in SLICES], axis=-1).mean(axis=0)
             g = gate(np.full(3, e2.sum(axis=1).mean()), np.tile(groups, (3, 1)), 200, 23,
                      SIZES, LAYOUT.groups)
             fails += not g.passed
-        stated = g.power[f"inflation_{c:g}"]
-        assert stated >= 0.9
-        assert_rate_at_least(fails, 500, stated, what=f"power at {c}")
+            overall += not g.overall["inside"]
+        assert g.power[f"inflation_{c:g}"] == pytest.approx(exact, rel=1e-9, abs=1e-15)
+        assert g.overall["band"] == pytest.approx(list(band), rel=1e-12)
+        assert exact >= 0.9
+        assert_interval_contains(overall, 500, exact, what=f"overall test's power at {c}")
+        assert_interval_not_below(fails, 500, exact, what=f"gate's power at {c}")
 
 
 def test_gate_statements_and_fields():
@@ -102,19 +127,86 @@ def _ci_variant(tmp_path, truth_noise=None):
     return p
 
 
+def weighted_chi2_cdf(x, weights, dof):
+    """P(sum_j w_j chi2(dof) <= x), independent chi-squares, by Imhof's inversion formula
+    (scipy's quad on the characteristic function; w_j > 0)."""
+    w = np.asarray(weights, dtype=float)
+
+    def integrand(u):
+        theta = 0.5 * dof * np.sum(np.arctan(w * u)) - 0.5 * x * u
+        return np.sin(theta) * np.exp(-0.25 * dof * np.sum(np.log1p((w * u) ** 2))) / u
+    from scipy.integrate import quad
+    val, _ = quad(integrand, 0.0, np.inf, limit=1000, epsabs=1e-13)
+    return 0.5 - val / np.pi
+
+
+def test_weighted_chi2_cdf_matches_the_chi_square():
+    """Exact: equal weights give the scaled chi-square (scipy), also far in the tails."""
+    for x in (4400.0, 4600.0, 4900.0, 5100.0):
+        assert weighted_chi2_cdf(x, np.full(23, 1.0), 200) == pytest.approx(
+            stats.chi2.cdf(x, 4600), abs=1e-10)
+    assert weighted_chi2_cdf(3.0 * 4400.0, np.full(23, 3.0), 200) == pytest.approx(
+        stats.chi2.cdf(4400.0, 4600), abs=1e-10)
+
+
+def posterior_eigenvalues(scenario):
+    """Eigenvalues of the linear model's posterior covariance of the initial state in
+    prior-normalized coordinates, ``(I + sum_k (H_k Phi_k0)^T R^-1 H_k Phi_k0)^-1``,
+    summed here from the discretized model (no process noise)."""
+    from mcstudy.estimation.covariance import normalized_model
+    m = normalized_model(scenario.site, scenario.sensors, scenario.prior, scenario.program)
+    cur, info = np.eye(LAYOUT.n), np.eye(LAYOUT.n)
+    for k in range(m.phi_dyn.shape[0]):
+        cur = cur.copy()
+        cur[:3] = m.phi_dyn[k] @ cur
+        hk = m.h[k] @ cur
+        info += hk.T @ (hk / m.r[:, None])
+    return np.linalg.eigvalsh(np.linalg.inv(info))
+
+
 @pytest.mark.parametrize("truth_noise", [11.0, 9.0])
-def test_check_fails_when_the_truth_noise_is_10_percent_off(tmp_path, capsys, truth_noise):
-    """The CI scenario with the real accelerometer noise 10 % above (below) the filter's:
-    the expected NEES inflation is 1 + 0.21 f (1 - 0.19 f) with f = 0.67 the noise share
-    of the posterior information, i.e. 1.14 (0.873); the gate's power there is 0.9997
-    (0.9999), so this test fails by chance with probability below 3e-4."""
+def test_check_fails_when_the_truth_noise_is_10_percent_off(tmp_path, truth_noise):
+    """The CI scenario with the real accelerometer noise 10 % above (below) the filter's.
+
+    Derived here from the linear model, independently of the gate: with the filter's
+    normalized posterior P (eigenvalues mu_j, prior I) the estimate's noise share of its
+    error covariance is P - P^2, so a noise variance k^2 times the filter's makes the true
+    error covariance P + (k^2 - 1)(P - P^2) and each seed's NEES a weighted chi-square with
+    weights nu_j = 1 + (k^2 - 1)(1 - mu_j) (mean inflation 1.140 at k = 1.1, 0.873 at 0.9;
+    the time-averaged NEES of the smoother is its final one). The sum over the 200 seeds
+    is then sum_j nu_j chi2(200) (:func:`weighted_chi2_cdf`; first order for the iterated
+    estimator on the nonlinear truth). Checked: the power of the gate's overall band
+    against that distribution, computed here, is above 1 - 5e-4 and the check exits 1;
+    the observed time-averaged ANEES has a two-sided p-value of at least 5e-4 under it;
+    the stated power at 0.9 and 1.1 is its closed form. False-alarm rate below 1e-3."""
+    import json
+
     from mcstudy.cli.main import main
-    code = main(["check", str(_ci_variant(tmp_path, truth_noise)), "--jobs", "2", "--quiet"])
-    out = capsys.readouterr().out
-    assert code == 1, out
-    assert "check: FAILED: iterated" in out and "NEES inflation" in out.splitlines()[0]
-    c = 1 + 0.21 * 0.67 if truth_noise > 10 else 1 - 0.19 * 0.67
-    assert band_power(200, 23, c, 1 - ALPHA / 2) > 1 - 3e-4
+    from mcstudy.cli.run import gate_lines
+    path = _ci_variant(tmp_path, truth_noise)
+    k2 = (truth_noise / 10.0) ** 2
+    nu = 1.0 + (k2 - 1.0) * (1.0 - posterior_eigenvalues(load_scenario(path)))
+    assert np.mean(nu) == pytest.approx(1.140 if truth_noise > 10 else 0.873, abs=1e-3)
+    lo, hi = stats.chi2.ppf([ALPHA / 4, 1 - ALPHA / 4], 200 * 23)   # band of 200 x ANEES
+    miss = weighted_chi2_cdf(hi, nu, 200) - weighted_chi2_cdf(lo, nu, 200)
+    assert 0.0 <= miss < 5e-4
+
+    import contextlib
+    import io
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(["check", str(path), "--jobs", "2", "--quiet", "--json"])
+    doc = json.loads(buf.getvalue())
+    g = doc["estimators"]["iterated"]["gate"]
+    assert code == 1 and doc["check"]["failed"] == ["iterated"] and not g["passed"]
+    assert gate_lines("iterated", g)[0].startswith("iterated: NEES inflation")
+    assert g["overall"]["band"] == pytest.approx([lo / 200, hi / 200], rel=1e-12)
+    assert not g["overall"]["inside"]
+    f = weighted_chi2_cdf(200 * g["overall"]["statistic"], nu, 200)
+    assert 2 * min(f, 1 - f) >= 5e-4, (g["inflation"], np.mean(nu))
+    for c in (0.9, 1.1):
+        assert g["power"][f"inflation_{c:g}"] == pytest.approx(overall_power(200, 23, c),
+                                                               rel=1e-9)
 
 
 def test_check_passes_the_unchanged_ci_scenario(tmp_path, capsys):
@@ -138,7 +230,8 @@ def test_joint_and_gate_rates_at_scale_on_the_control_case():
     alternative 'true error covariance c times the filter's'): the Holm joint verdict
     over 100 batches of 60 seeds rejects at most 5 %; the gate over 50 batches of the CI
     scenario's 200 seeds fails at most 1 % of the consistent batches and at least its
-    stated power of the batches inflated by 10 % and deflated by 10 %. Each count
+    power (the closed form :func:`overall_power`, which the gate states) of the batches
+    inflated by 10 % and deflated by 10 %. Each count
     against its binomial region (test false-alarm rate 1e-3 each)."""
     from dataclasses import replace
 
@@ -164,7 +257,7 @@ def test_joint_and_gate_rates_at_scale_on_the_control_case():
             fails[c] += not g.passed
     assert_rate_at_most(fails[1.0], 50, ALPHA, what="gate false alarm")
     for c in (1.1, 0.9):
-        assert_rate_at_least(fails[c], 50, g.power[f"inflation_{c:g}"], what=f"power {c}")
+        assert_rate_at_least(fails[c], 50, overall_power(s.n_seeds, 23, c), what=f"power {c}")
 
 
 def test_gate_document_is_complete_and_exact():
