@@ -81,6 +81,7 @@ nav:
       - Estimators: theory/estimators.md
       - Statistics: theory/statistics.md
       - Verdicts, rates and power: theory/verdicts.md
+      - The equality contract: theory/equality.md
   - Reading of the paper: paper.md
   - Developers: developer.md
   - API reference: api.md

@@ -115,30 +115,36 @@ def test_iterated_is_consistent_and_linear_is_not_against_the_nonlinear_truth(ci
 def test_golden_values_of_three_seeds(ci):
     """Pinned results of seeds 0-2 of the CI scenario (master seed 20091), so that a
     change of the seed recipe, the draw order, the truth or an estimator cannot move the
-    published numbers silently. Exact for the drawn parameters (pure generator output);
-    1e-9 relative for the nonlinear truth and 1e-7 for estimates and ANEES (round-off of
-    compiled kernels that may be reordered)."""
+    published numbers silently (within the equality contract, tests/equality.py).
+    Exact for the drawn parameters (pure generator output); 1e-9 relative for the
+    nonlinear truth (an integration of the drawn errors: ~1e3 ulps); 1e-7 for the
+    estimates and NEES (the estimators amplify round-off by the information's condition
+    number, ~1e6 here)."""
+    from equality import Tolerance, assert_close
+
     from mcstudy.sim.rng import draw_seed
+    truth_tol = Tolerance(1e-9, 0.0, "the nonlinear truth: an integration, ~1e3 ulps")
+    estimate_tol = Tolerance(1e-7, 0.0, "estimators: round-off times ~1e6")
     p, n = draw_seed(np.ones(23), 0.5, 4, 20091, 3)
     np.testing.assert_array_equal(p[:4], [-1.7429076844443754, 0.6926652551448317,
                                           -0.30141398427401456, -0.12782968829489347])
     np.testing.assert_array_equal(n[0], [0.33894752986443766, 0.37805976114320355])
     r = run_montecarlo(ci, replace(ci.montecarlo, seeds=3), jobs=1)
     cols = [0, 3, 20, 22]
-    np.testing.assert_allclose(r.true_final[1, cols], [
+    assert_close(r.true_final[1, cols], [
         -5.6831622039263969e-03, -5.3396903061796155e-05, -2.2870232571868576e-05,
-        -4.8586994363459477e-05], rtol=1e-9)
+        -4.8586994363459477e-05], truth_tol, "true_final")
     it, lin = r.estimators["iterated"], r.estimators["linear"]
-    np.testing.assert_allclose(it.estimate_final[1, cols], [
+    assert_close(it.estimate_final[1, cols], [
         -5.6889843012085106e-03, -5.3105191077608909e-05, -1.0804704731993306e-06,
-        -4.0075677509671851e-05], rtol=1e-7)
-    np.testing.assert_allclose(lin.estimate_final[1, cols], [
+        -4.0075677509671851e-05], estimate_tol, "iterated estimate")
+    assert_close(lin.estimate_final[1, cols], [
         -5.7246887038127827e-03, -4.1131345859446324e-05, -2.8831849257036435e-05,
-        -3.8218456823603446e-05], rtol=1e-7)
-    np.testing.assert_allclose(it.nees_final, [33.12669622562662, 27.765646998455274,
-                                               25.052850895592442], rtol=1e-7)
-    assert it.anees_final == pytest.approx(28.648398039891447, rel=1e-7)
-    assert lin.anees_final == pytest.approx(85837.00015027382, rel=1e-7)
+        -3.8218456823603446e-05], estimate_tol, "linear estimate")
+    assert_close(it.nees_final, [33.12669622562662, 27.765646998455274, 25.052850895592442],
+                 estimate_tol, "iterated NEES")
+    assert_close(it.anees_final, 28.648398039891447, estimate_tol, "iterated ANEES")
+    assert_close(lin.anees_final, 85837.00015027382, estimate_tol, "linear ANEES")
 
 
 def test_run_json_contract(small, tmp_path):

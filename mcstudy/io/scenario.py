@@ -12,6 +12,7 @@ import os
 import stat
 import tomllib
 import unicodedata
+import zlib
 from pathlib import Path
 
 from mcstudy import units
@@ -79,6 +80,22 @@ AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
 
 
+#: The portability run's switch (``make test-portable``): when set to ``k``, every number read
+#: from a scenario file is multiplied by ``1 + s k 2**-52`` (``s`` = +1 or -1, fixed by the
+#: section and key), which moves it by about ``k`` units in the last place: a stand-in for
+#: the round-off of another machine, CPU or library release. Unset in normal use.
+PERTURB_ENV = "MCSTUDY_PERTURB_ULPS"
+
+
+def _roundoff(section, key, value):
+    """``value``, moved by the portability run's few ulps when :data:`PERTURB_ENV` is set."""
+    ulps = os.environ.get(PERTURB_ENV)
+    if not ulps or value == 0.0:
+        return value
+    sign = 1.0 if zlib.crc32(f"{section}.{key}".encode()) & 1 else -1.0
+    return value * (1.0 + sign * float(ulps) * 2.0**-52)
+
+
 def _hint(key, allowed):
     """`` (did you mean 'x'?)`` for the closest valid name, or ''. A name that is the
     start of a valid one (a key written without its unit suffix) counts as close."""
@@ -126,7 +143,7 @@ class _Reader:
             self.fail(section, key, f"must be >= 0, got {value!r}")
         if ranged:
             limits.check_range(self.fail, section, key, value)
-        return value
+        return _roundoff(section, key, value)
 
     def vector(self, section, key, value, size, **kw):
         """A scalar (same for all axes) or a list of ``size`` numbers (nested lists ok)."""
