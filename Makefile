@@ -10,11 +10,13 @@ JOBS ?= 2
 
 venv: $(STAMP)
 
-# Re-installs only when the dependency pins or the package metadata change.
+# Re-installs only when the dependency pins or the package metadata change; then compiles
+# the numba kernels once (mcstudy/cli/warmup.py; seconds when they are cached already).
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade -c constraints.txt pip setuptools
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test]'
+	$(BIN)/python -m mcstudy.cli.warmup
 	touch $(STAMP)
 
 test: venv

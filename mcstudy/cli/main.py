@@ -155,15 +155,17 @@ def _on_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def main(argv=None):
+def main(argv=None, *, compile_first=False):
     """Run one command; every error is one line and an exit status (see
-    :mod:`mcstudy.cli.errors`); ``--debug`` anywhere shows tracebacks instead."""
+    :mod:`mcstudy.cli.errors`); ``--debug`` anywhere shows tracebacks instead.
+    ``compile_first``: before the command, compile the numerical kernels if their cache
+    is cold, saying so in one line (:func:`mcstudy.cli.warmup.ensure_compiled`)."""
     try:
         previous = signal.signal(signal.SIGINT, _on_interrupt)
     except ValueError:                    # not the main thread: as it is
         previous = None
     try:
-        return _main(argv)
+        return _main(argv, compile_first)
     finally:
         if previous is not None:
             for timer in _PENDING:        # the command ended first: nothing to interrupt
@@ -181,14 +183,26 @@ def console():
     objects that numba and scipy leave for reference cycles once more (0.15-0.2 s of
     every command; module teardown and ``atexit`` handlers run as before). :func:`main`
     itself, as the tests call it in their own process, leaves the collector alone.
+
+    Before the command, a cold kernel cache is compiled, with one line on stderr
+    (:func:`_compile_first`).
     """
-    code = main()
+    code = main(compile_first=_compile_first())
     import gc
     gc.freeze()
     return code
 
 
-def _main(argv):
+def _compile_first():
+    """Whether :func:`console` compiles a cold kernel cache before the command: yes,
+    unless ``MCSTUDY_COMPILE_FIRST=0`` or a test started the command (pytest's
+    ``PYTEST_CURRENT_TEST``, which its subprocesses inherit): such a command compiles
+    what it uses as it goes and prints nothing more, as the tests check its stderr."""
+    return (os.environ.get("MCSTUDY_COMPILE_FIRST", "1") != "0"
+            and "PYTEST_CURRENT_TEST" not in os.environ)
+
+
+def _main(argv, compile_first=False):
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = debug_requested(argv)
     try:                                  # a Ctrl-C while the parser or joblib loads
@@ -197,6 +211,8 @@ def _main(argv):
         if "scipy" not in sys.modules:
             _defer_unused_numpy_modules()
         _hide_coverage_from_numba()
+        if compile_first:
+            _compile_if_cold(debug)
         threads_only = _threads_only(args)
         if not threads_only:
             from joblib import parallel_config
@@ -210,6 +226,20 @@ def _main(argv):
     with parallel_config(backend="loky", initializer=die_with_parent,    # no orphan workers
                          initargs=(os.getpid(),)):
         return guarded(args.func, args, debug)
+
+
+def _compile_if_cold(debug):
+    """The warm-up of a cold kernel cache (:mod:`mcstudy.cli.warmup`), before the command
+    (its worker processes then load the kernels too). Should the warm-up itself fail,
+    one line says so and the command compiles what it uses as it goes."""
+    from mcstudy.cli.warmup import ensure_compiled
+    try:
+        ensure_compiled()
+    except Exception as e:
+        if debug:
+            raise
+        print(f"mcstudy: warning: compiling the kernels beforehand failed ({e}); the "
+              "command compiles what it uses", file=sys.stderr)
 
 
 #: commands that start no joblib worker process (the Monte Carlo of ``run`` and ``check``
