@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 SCENARIO ?= scenarios/paper.toml
 JOBS ?= 2
 
-.PHONY: venv test test-slow report bench mutate clean
+.PHONY: venv test test-slow test-portable report bench mutate clean
 
 venv: $(STAMP)
 
@@ -27,6 +27,17 @@ test: venv
 # command lines; FUZZ_LONG_EXAMPLES and FUZZ_LONG_CLI_EXAMPLES change the counts).
 test-slow: venv
 	$(BIN)/python -m pytest -m slow
+
+# The numerical tests once more with every number of a scenario (files and the tests'
+# fixtures) moved by 4 units in the last place (MCSTUDY_PERTURB_ULPS, mcstudy/io/scenario.py):
+# a stand-in for another machine's round-off; a result that holds only for the last bits of
+# its inputs fails here. The two deselected tests read no scenario (the same run as in test).
+PORTABLE_TESTS := golden kernels flight covariance observability consistency gate kalman \
+	truth estimators sweep mismatch
+test-portable: venv
+	MCSTUDY_PERTURB_ULPS=4 $(BIN)/python -m pytest $(PORTABLE_TESTS:%=tests/test_%.py) \
+		--deselect tests/test_mismatch.py::test_predicted_anees_interval_is_exact_in_its_two_limits \
+		--deselect tests/test_golden.py::test_the_contract_catches_a_changed_number
 
 # The whole study of one scenario into reports/<name>/index.html (cached: a rerun on an
 # unchanged tree takes seconds).

@@ -17,7 +17,7 @@ import pytest  # noqa: E402
 
 from mcstudy import units  # noqa: E402
 from mcstudy.config.scenario import Program, Segment, Sensors, Site  # noqa: E402
-from mcstudy.io.scenario import load_scenario  # noqa: E402
+from mcstudy.io.scenario import _roundoff, load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -101,6 +101,13 @@ def golden_serial_report(tmp_path_factory):
     return test_golden.run_report(tmp_path_factory.mktemp("golden") / "out")
 
 
+def perturbed(section, key, value):
+    """``value`` as the scenario loader returns a number read from ``[section] key``:
+    unchanged, or moved by a few ulps in ``make test-portable`` (MCSTUDY_PERTURB_ULPS), so
+    that the scenarios the tests build in Python are perturbed like the files."""
+    return _roundoff(section, key, value)
+
+
 @pytest.fixture(scope="session")
 def paper():
     """The paper scenario as loaded from scenarios/paper.toml."""
@@ -111,18 +118,25 @@ def paper():
 def short_program():
     """Three short segments at high rate about x, z and a skew axis (1200 s in all)."""
     w = 900.0 * units.DEG_PER_H
-    return Program((Segment((w, 0.0, 0.0), 300.0), Segment((0.0, 0.0, -w), 600.0),
-                    Segment((0.3 * w, 0.8 * w, 0.1 * w), 300.0)))
+
+    def segment(i, rate, duration_s):
+        sec = f"program #{i}"
+        return Segment(tuple(perturbed(sec, "rate_vector_deg_per_h", r) for r in rate),
+                       perturbed(sec, "duration_s", duration_s))
+    return Program((segment(1, (w, 0.0, 0.0), 300.0), segment(2, (0.0, 0.0, -w), 600.0),
+                    segment(3, (0.3 * w, 0.8 * w, 0.1 * w), 300.0)))
 
 
 @pytest.fixture(scope="session")
 def site():
-    return Site(np.radians(50.0), 9.81)
+    return Site(perturbed("site", "latitude_deg", np.radians(50.0)),
+                perturbed("site", "gravity_m_per_s2", 9.81))
 
 
 @pytest.fixture(scope="session")
 def sensors():
-    return Sensors(1.0, 10.0 * units.MGAL_PER_RTHZ)
+    return Sensors(perturbed("sensors", "step_s", 1.0),
+                   perturbed("sensors", "accel_noise_mgal_per_rthz", 10.0) * units.MGAL_PER_RTHZ)
 
 
 @pytest.fixture(scope="session")

@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import ROOT, mcstudy_in_process
+from conftest import ROOT, mcstudy_in_process, perturbed
 
 from mcstudy.config.scenario import FlightConfig, Site
 from mcstudy.model.flight import (
@@ -37,7 +37,8 @@ def test_no_errors_stay_zero(paper):
 def test_east_drift_gives_the_textbook_schuler_response():
     """Earth rate off, vehicle at rest, constant east gyro drift nu: the north position
     error is R nu (t - sin(w_s t) / w_s), w_s = sqrt(g / R) (Titterton and Weston 12.3)."""
-    site = Site(np.radians(50.0), 9.81, 0.0)
+    site = Site(perturbed("site", "latitude_deg", np.radians(50.0)),
+                perturbed("site", "gravity_m_per_s2", 9.81), 0.0)
     m = flight_model(STILL, site, 0.0, grid_every_s=30.0)
     nu = 1e-7                                                    # rad/s, about 0.02 deg/h
     x0 = np.zeros(27)

@@ -83,14 +83,18 @@ AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 #: The portability run's switch (``make test-portable``): when set to ``k``, every number read
 #: from a scenario file is multiplied by ``1 + s k 2**-52`` (``s`` = +1 or -1, fixed by the
 #: section and key), which moves it by about ``k`` units in the last place: a stand-in for
-#: the round-off of another machine, CPU or library release. Unset in normal use.
+#: the round-off of another machine, CPU or library release. Unset in normal use. Durations,
+#: steps and the grid spacing are not moved (see :func:`_roundoff`).
 PERTURB_ENV = "MCSTUDY_PERTURB_ULPS"
 
 
 def _roundoff(section, key, value):
     """``value``, moved by the portability run's few ulps when :data:`PERTURB_ENV` is set."""
     ulps = os.environ.get(PERTURB_ENV)
-    if not ulps or value == 0.0:
+    # the time grid's keys stay: exact in files, and segments, flight and grid are whole
+    # numbers of steps, so moving them would only shift a boundary off its step
+    if not ulps or value == 0.0 or key in ("duration_h", "duration_s", "step_s",
+                                           "grid_every_s"):
         return value
     sign = 1.0 if zlib.crc32(f"{section}.{key}".encode()) & 1 else -1.0
     return value * (1.0 + sign * float(ulps) * 2.0**-52)
