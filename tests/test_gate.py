@@ -12,6 +12,7 @@ from stats_check import (
     assert_interval_not_below,
     assert_rate_at_least,
     assert_rate_at_most,
+    clopper_pearson,
 )
 
 from mcstudy.estimation.consistency import band_power
@@ -47,6 +48,8 @@ def test_gate_false_alarm_is_at_most_its_rate_for_correlated_times(rho):
     rng = np.random.default_rng(int(10 * rho) + 1)
     a, ga = _studies(rng, 1000, 20, 6, rho)
     fails = sum(not gate(x, y, 20, 23, SIZES, LAYOUT.groups).passed for x, y in zip(a, ga))
+    print(f"gate false alarm, rho {rho}: {fails}/1000, 99.9% interval "
+          f"{clopper_pearson(fails, 1000)}, stated {ALPHA}")
     assert_rate_at_most(fails, 1000, ALPHA, what=f"gate false alarm, rho {rho}")
 
 
@@ -84,6 +87,9 @@ def test_gate_power_is_what_it_states_for_the_smoother():
         assert g.power[f"inflation_{c:g}"] == pytest.approx(exact, rel=1e-9, abs=1e-15)
         assert g.overall["band"] == pytest.approx(list(band), rel=1e-12)
         assert exact >= 0.9
+        print(f"gate power at {c}: overall test {overall}/500, whole gate {fails}/500, "
+              f"99.9% intervals {clopper_pearson(overall, 500)}, "
+              f"{clopper_pearson(fails, 500)}, stated {exact:.4f}")
         assert_interval_contains(overall, 500, exact, what=f"overall test's power at {c}")
         assert_interval_not_below(fails, 500, exact, what=f"gate's power at {c}")
 
@@ -203,6 +209,8 @@ def test_check_fails_when_the_truth_noise_is_10_percent_off(tmp_path, truth_nois
     assert g["overall"]["band"] == pytest.approx([lo / 200, hi / 200], rel=1e-12)
     assert not g["overall"]["inside"]
     f = weighted_chi2_cdf(200 * g["overall"]["statistic"], nu, 200)
+    print(f"noise {truth_noise}: predicted inflation {np.mean(nu):.4f}, observed "
+          f"{g['inflation']:.4f}, p-value {2 * min(f, 1 - f):.3f}, miss probability {miss:.2e}")
     assert 2 * min(f, 1 - f) >= 5e-4, (g["inflation"], np.mean(nu))
     for c in (0.9, 1.1):
         assert g["power"][f"inflation_{c:g}"] == pytest.approx(overall_power(200, 23, c),

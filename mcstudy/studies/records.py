@@ -23,7 +23,8 @@ NIS overall and per window against chi-square, Ljung-Box whiteness (statsmodels)
 noise level of each accelerometer with its interval against the scenario's, and the
 Allan deviation (allantools) against the white-noise slope ``tau^-1/2``. The verdict's
 family-wise false-alarm rate is at most :data:`FALSE_ALARM` (Bonferroni over the five
-tests and, inside each, over windows, channels and averaging times).
+tests and, inside each, over windows, channels and averaging times; exact for white
+residuals, first order for the smoother's: :mod:`mcstudy.studies.residuals`).
 """
 
 import threading
@@ -496,7 +497,9 @@ class RecordEstimate:
                "verdict": {"consistent": self.consistent, "line": self.line,
                            "family_false_alarm_rate": self.alpha,
                            "correction": "Bonferroni over the tests (and over windows, "
-                                         "channels and taus inside each)",
+                                         "channels and taus inside each); a Ljung-Box or "
+                                         "Allan rejection also needs its exact p-value "
+                                         "(randomization, circulant bound) below the rate",
                            "residuals": self.residuals.kind,
                            "tests": [t.to_dict() for t in self.tests]},
                "record_summary": {"rows": red.rows, "nan_rows": red.nan_rows,
