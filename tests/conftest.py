@@ -1,23 +1,21 @@
 """Shared fixtures: the paper scenario and a short, fast program for cross-checks."""
 
-import os
+from pathlib import Path
 
-# One BLAS thread per test process (set before numpy loads OpenBLAS; subprocesses inherit
-# it): the suite runs on pytest-xdist workers, and BLAS threads on the small matrices
-# here only contend with them. Results do not depend on it.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-if os.environ["OPENBLAS_NUM_THREADS"] == "1":    # the BLAS libraries loaded already
-    from threadpoolctl import threadpool_limits
-    threadpool_limits(limits=1, user_api="blas")
+import numpy as np
+import pytest
+import scipy.linalg  # noqa: F401  (loads scipy's BLAS, so that the limit below covers it)
+from threadpoolctl import threadpool_limits
 
-from pathlib import Path  # noqa: E402
+from mcstudy import units
+from mcstudy.config.scenario import Program, Segment, Sensors, Site
+from mcstudy.io.scenario import _roundoff, load_scenario
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-from mcstudy import units  # noqa: E402
-from mcstudy.config.scenario import Program, Segment, Sensors, Site  # noqa: E402
-from mcstudy.io.scenario import _roundoff, load_scenario  # noqa: E402
+# One BLAS thread in each test process: the suite runs on pytest-xdist workers, and BLAS
+# threads on the small matrices here only contend with them; results do not depend on it.
+# Set through threadpoolctl, not the environment: the tests leave the machine's BLAS
+# settings (OPENBLAS_* and the like) as they are, and the console script sets its own.
+threadpool_limits(limits=1, user_api="blas")
 
 ROOT = Path(__file__).resolve().parents[1]
 

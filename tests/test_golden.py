@@ -166,8 +166,9 @@ COVARIANCE = Tolerance(1e-8, 0.0, "ulp round-off times the ~5e5 amplification of
 #: NEES of 3e4 against the nonlinear truth, the iterated estimator's stopping rule) and
 #: averages of 6 seeds; 4-ulp inputs move them by up to 6e-8.
 MONTE_CARLO = Tolerance(1e-6, 0.0, "the estimators amplify input round-off ~6e7 times")
-#: Differences of nearly equal figures (relative differences), shares of an error budget
-#: and correlation coefficients: absolute, since each is a fraction of a whole known to
+#: Differences of nearly equal figures (relative differences, such as the flight
+#: validation's linear against nonlinear, 1e-4), shares of an error budget and
+#: correlation coefficients: absolute, since each is a fraction of a whole known to
 #: relative 1e-8 (a small share or correlation is the difference of large terms).
 DIFFERENCE = Tolerance(0.0, 1e-8, "a fraction of a whole known to 1e-8 relative")
 #: Eigenvalues of the prior-normalized information along the weak directions: absolute,
@@ -195,7 +196,8 @@ def tolerance(rel, where):
     """The :class:`~equality.Tolerance` of the number at ``where`` (a JSON path or a CSV
     column) of the file ``rel``."""
     w = where.lower()
-    if any(k in w for k in ("relative_difference", "share", "budget", "correlation")):
+    if any(k in w for k in ("relative_difference", "share", "budget", "correlation",
+                            "validation")):
         return DIFFERENCE
     if "coef" in w:
         return DIRECTION
