@@ -20,8 +20,8 @@ the rejection region lies inside an exact one. For the smoother's residuals (the
 - ``whiteness``: Ljung-Box Q at 20 lags (statsmodels ``acorr_ljungbox``) of each
   accelerometer's whitened residual, Bonferroni over the two; a channel is rejected when
   its chi-square p-value and its randomization p-value (:func:`randomization_pvalue`,
-  exact for exchangeable residuals; the chi-square's rate is 2.3 times the stated one for
-  a 180-step record) are both below the rate;
+  exact for exchangeable residuals; the chi-square alone is liberal in short records) are
+  both below the rate;
 - ``noise_level``: each accelerometer's root-PSD from the residuals over the
   scenario's, with its chi-square interval (two-sided, Bonferroni over the two);
 - ``allan``: the overlapping Allan deviation (allantools ``oadev``) of each whitened
