@@ -1,0 +1,258 @@
+"""One-line mutants of the compiled (numba) kernels, which mutmut does not mutate (it
+skips decorated functions), and the tests that must kill each.
+
+Each mutant names a file, a compiled top-level function, the exact text of one of its
+lines (stripped; it must occur exactly once in that function) and the replacement. The
+list is data: :mod:`tests.mutants.runner` applies each to a copy of the tree and runs
+its tests; ``--check`` (and ``tests/test_kernel_mutants.py``) fails when a line is no
+longer found, so the list cannot go stale silently. ``equivalent`` gives the reason a
+mutant cannot change a result; such a mutant is still run and reported.
+
+``python -m tests.mutants.kernels [--check] [--only ID] [--json FILE]``
+"""
+
+import sys
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Mutant:
+    id: str
+    file: str
+    function: str
+    original: str
+    replacement: str
+    tests: tuple
+    kind: str            # sign, index, factor, term
+    equivalent: str = ""
+
+
+KALMAN = ("tests/test_kalman.py::test_pass_equals_filterpy_step_by_step",
+          "tests/test_kalman.py::test_pass_equals_dense_loop_and_information_form",
+          "tests/test_kalman.py::test_pass_reports_its_health_and_names_bad_input",
+          "tests/test_kernel_mutants.py::test_joseph_pass_with_process_noise_and_consider_states")
+TRUTH = ("tests/test_kernels.py::test_attitude_product_rounds_as_the_blas_product",
+         "tests/test_kernels.py::test_batched_truth_is_the_per_seed_truth",
+         "tests/test_kernels.py::test_constant_gyro_error_is_a_drift",
+         "tests/test_kernels.py::test_additive_accelerometer_error_adds_to_the_measurements",
+         "tests/test_truth.py::test_nonlinear_truth_matches_solve_ivp",
+         "tests/test_truth.py::test_compiled_kernel_equals_numpy_reference")
+LINEAR_TRUTH = ("tests/test_kernel_mutants.py::test_linear_truth_is_the_linear_recursion",
+                "tests/test_truth.py::test_linear_model_is_first_order_of_truth")
+GN = ("tests/test_kernels.py::test_normal_equations_add_as_the_per_seed_pass",
+      "tests/test_kernels.py::test_normal_equations_of_one_channel_rows_are_the_full_sums",
+      "tests/test_kernels.py::test_batched_iterations_are_the_per_seed_iterations",
+      "tests/test_estimators.py::test_iterated_on_noise_free_data_converges_to_the_truth",
+      "tests/test_estimators.py::test_iterated_reaches_the_covariance_analysis_sigmas")
+LINEAR_FILTER = ("tests/test_estimators.py::test_batched_linear_filter_equals_filterpy_per_seed",
+                 "tests/test_kernels.py::test_batched_closed_loop_filter_is_run_linear")
+LOOP_FILTER = ("tests/test_kernels.py::test_batched_closed_loop_filter_is_run_linear",)
+NEES = ("tests/test_kernels.py::test_fast_nees_is_numpy_nees",)
+PROCESSES = ("tests/test_mismatch.py::test_compiled_process_streams_are_numpys_to_the_bit",
+             "tests/test_mismatch.py::test_compiled_normals_cover_numpys_rare_branches",
+             "tests/test_mismatch.py::test_process_streams_are_their_own")
+GIVEN = ("tests/test_kernel_mutants.py::test_given_gain_pass_is_the_joseph_pass",)
+AUGMENTED = ("tests/test_kernel_mutants.py::test_augmented_filter_kernel_is_the_recursion",)
+
+K, T, B = "mcstudy/estimation/kalman.py", "mcstudy/sim/truth.py", "mcstudy/sim/batched.py"
+G, E = "mcstudy/estimation/gauss_newton.py", "mcstudy/estimation/estimators.py"
+L, N = "mcstudy/estimation/loopfilter.py", "mcstudy/estimation/fastnees.py"
+P, S = "mcstudy/sim/processes.py", "mcstudy/estimation/suboptimal.py"
+A = "mcstudy/estimation/augmented.py"
+
+MUTANTS = [
+    # the Joseph pass
+    Mutant("kalman-prediction-sign", K, "_joseph_pass", "acc += top[a, c] * F[b, c]",
+           "acc -= top[a, c] * F[b, c]", KALMAN, "sign"),
+    Mutant("kalman-process-noise-dropped", K, "_joseph_pass", "P[i, i] += q[i]",
+           "P[i, i] += 0.0 * q[i]", KALMAN, "term"),
+    Mutant("kalman-decay-one-factor", K, "_joseph_pass", "P[i, j] *= diag[i] * diag[j]",
+           "P[i, j] *= diag[i]", KALMAN, "factor"),
+    Mutant("kalman-innovation-noise-doubled", K, "_joseph_pass", "s[c, c] += r[c]",
+           "s[c, c] += 2.0 * r[c]", KALMAN, "factor"),
+    Mutant("kalman-consider-mask-dropped", K, "_joseph_pass", "K[i, c] = acc * mask[i]",
+           "K[i, c] = acc", KALMAN, "term"),
+    Mutant("kalman-joseph-noise-term", K, "_joseph_pass", "kk = K[i, c] * K[j, c] * r[c]",
+           "kk = K[i, c] * K[j, c]", KALMAN, "factor"),
+    Mutant("kalman-variance-row-off-by-one", K, "_joseph_pass", "variances[k + 1, i] = P[i, i]",
+           "variances[k, i] = P[i, i]", KALMAN, "index"),
+    Mutant("kalman-worst-asymmetry-comparison", K, "_joseph_pass", "if d > worst[0]:",
+           "if d < worst[0]:", KALMAN, "sign"),
+    # the per-seed nonlinear truth and its shared pieces
+    Mutant("truth-exp-sign", T, "exp_neg_into", "out[0, 1] = -a * v2 + b * v0 * v1",
+           "out[0, 1] = a * v2 + b * v0 * v1", TRUTH, "sign"),
+    Mutant("truth-log-sign", T, "log_into", "w1 = 0.5 * (m[0, 2] - m[2, 0])",
+           "w1 = 0.5 * (m[2, 0] - m[0, 2])", TRUTH, "sign"),
+    Mutant("truth-log-series-term", T, "log_into",
+           "f = 1.0 + theta * theta / 6.0 if s < 1e-8 else theta / s",
+           "f = 1.0 if s < 1e-8 else theta / s", TRUTH, "term",
+           equivalent="the branch runs for s < 1e-8, where theta = atan2(s, c) < 1.1e-8 for "
+           "the small rotations of the truth (c > 0): theta^2 / 6 < 2.1e-17 is below half "
+           "an ulp of 1.0, so 1 + theta^2 / 6 rounds to 1.0 exactly"),
+    Mutant("truth-cross-sign", T, "_cross_into", "out[1] = a[2] * b[0] - a[0] * b[2]",
+           "out[1] = a[2] * b[0] + a[0] * b[2]", TRUTH, "sign"),
+    Mutant("truth-magnus-second-order-dropped", T, "attitude_step",
+           "fq[q, i] = fp[i] - t * c[i] + (0.5 * t * t) * cc[i]", "fq[q, i] = fp[i] - t * c[i]",
+           TRUTH, "term"),
+    Mutant("truth-rotate-index", T, "rotate_into",
+           "ci[i, j] = _fma(rot[i, 2], a2, _fma(rot[i, 1], a1, rot[i, 0] * a0))",
+           "ci[i, j] = _fma(rot[i, 2], a2, _fma(rot[i, 1], a1, rot[i, 0] * a1))", TRUTH, "index"),
+    Mutant("truth-gyro-matrix-transposed", T, "gyro_matrix_into",
+           "ig[i, j] = (1.0 if i == j else 0.0) + p[3 + 3 * i + j]",
+           "ig[i, j] = (1.0 if i == j else 0.0) + p[3 + 3 * j + i]", TRUTH, "index"),
+    Mutant("truth-loop-tilt-sign", T, "_loop_update", "e2 = -z0 / g", "e2 = z0 / g",
+           TRUTH + LINEAR_TRUTH[:1], "sign"),
+    Mutant("truth-measurement-step-off-by-one", T, "_truth_kernel",
+           "z[s, k, 0] = ((1.0 + p[18]) * fz[0] + p[20]) + noise[s, k, 0] - f_y[k + 1, 0]",
+           "z[s, k, 0] = ((1.0 + p[18]) * fz[0] + p[20]) + noise[s, k, 0] - f_y[k, 0]",
+           TRUTH, "index"),
+    Mutant("truth-linear-transition-sign", T, "_linear_kernel", "xb[a, s] += c * x[j, s]",
+           "xb[a, s] -= c * x[j, s]", LINEAR_TRUTH, "sign"),
+    Mutant("truth-linear-loop-rate-index", T, "_linear_kernel",
+           "rate[i, s] = u[i, s] + (x[3 + 3 * i, s] * u[0, s] + x[4 + 3 * i, s]",
+           "rate[i, s] = u[i, s] + (x[3 + 3 * i, s] * u[1, s] + x[4 + 3 * i, s]",
+           LINEAR_TRUTH, "index"),
+    Mutant("truth-linear-accel-error-sign", T, "_linear_kernel",
+           "z[s, k, c] += accel_err[k, c, s]", "z[s, k, c] -= accel_err[k, c, s]",
+           LINEAR_TRUTH, "sign"),
+    # the batched nonlinear truth
+    Mutant("batched-exp-sign", B, "exp_neg_batch", "out[1, 2, s] = -a * v0 + b * v1 * v2",
+           "out[1, 2, s] = -a * v0 - b * v1 * v2", TRUTH, "sign"),
+    Mutant("batched-cross-index", B, "attitude_step_batch",
+           "c[2, s] = base[0, s] * fp[1, s] - base[1, s] * fp[0, s]",
+           "c[2, s] = base[0, s] * fp[1, s] - base[1, s] * fp[1, s]", TRUTH, "index"),
+    Mutant("batched-magnus-commutator-dropped", B, "attitude_step_batch",
+           "base[i, s] = c1 * (wq[0, i, s] + wq[1, i, s]) + c2 * c[i, s]",
+           "base[i, s] = c1 * (wq[0, i, s] + wq[1, i, s])", TRUTH, "term"),
+    Mutant("batched-gyro-matrix-transposed", B, "start_batch",
+           "ig[i, j, s] = (1.0 if i == j else 0.0) + p[s, 3 + 3 * i + j]",
+           "ig[i, j, s] = (1.0 if i == j else 0.0) + p[s, 3 + 3 * j + i]", TRUTH, "index"),
+    Mutant("batched-offset-index", B, "truth_batch_kernel",
+           "z[s, k, 0] = ((1.0 + pt[18, s]) * fz[0, s] + pt[20, s]) + noise[s, k, 0] - fy0",
+           "z[s, k, 0] = ((1.0 + pt[18, s]) * fz[0, s] + pt[21, s]) + noise[s, k, 0] - fy0",
+           TRUTH, "index"),
+    Mutant("batched-loop-integrator-index", B, "truth_batch_kernel",
+           "u[1, s] = -(gains[0] * e2 + gains[1] * integ[1, s])",
+           "u[1, s] = -(gains[0] * e2 + gains[1] * integ[0, s])", TRUTH + LINEAR_TRUTH[:1],
+           "index"),
+    Mutant("batched-gyro-error-dropped", B, "truth_batch_kernel",
+           "nu_k[i, s] = nu[i, s] + gyro_err[s, k, i]", "nu_k[i, s] = nu[i, s]", TRUTH, "term"),
+    Mutant("batched-misalignment-transposed", B, "misalignment_into", "one[i, j] = ci[i, j, s]",
+           "one[i, j] = ci[j, i, s]", TRUTH, "index"),
+    # the Gauss-Newton passes
+    Mutant("gn-exact-sum-sign", G, "_sums_exact", "y = g[i, a] + v * rb[kk, c, a]",
+           "y = g[i, a] - v * rb[kk, c, a]", GN, "sign"),
+    Mutant("gn-finite-sum-term-dropped", G, "_sums_finite",
+           "y = y + ji[3, 0, a] * rb[3, 0, a] + ji[3, 1, a] * rb[3, 1, a]",
+           "y = y + ji[3, 0, a] * rb[3, 0, a]", GN, "term"),
+    Mutant("gn-channel-step-index", G, "_add_channel", "y = y + u[5, c, a] * v[5, c, a]",
+           "y = y + u[5, c, a] * v[4, c, a]", GN, "index"),
+    Mutant("gn-one-channel-skip-inverted", G, "_sums_one_channel",
+           "if j >= 18 and ONE_CHANNEL[j - 18] != ci:", "if j >= 18 and ONE_CHANNEL[j - 18] == ci:",
+           GN, "sign"),
+    Mutant("gn-finiteness-probe-dropped", G, "normal_equations", "t += v - v", "t += 0.0",
+           GN, "term"),
+    Mutant("gn-noise-weight-dropped", G, "normal_equations", "v = x * rc", "v = x", GN, "factor"),
+    Mutant("gn-shared-residual-sign", G, "shared_gradients", "rk = z[s, k, c] - pred[k, c]",
+           "rk = z[s, k, c] + pred[k, c]", GN, "sign"),
+    Mutant("gn-step-convergence-unnormalized", G, "gn_step",
+           "v = abs(d[i]) / np.sqrt(p0[i, i])", "v = abs(d[i])", GN, "factor"),
+    Mutant("gn-step-prior-sign", G, "gn_step", "y = np.linalg.solve(L, g - x)",
+           "y = np.linalg.solve(L, g + x)", GN, "sign"),
+    Mutant("gn-batch-debalance-sign", G, "gn_pass_batch",
+           "new[0, j, a] += step_s * (rho[1, a] * u2 - rho[2, a] * u1)",
+           "new[0, j, a] += step_s * (rho[1, a] * u2 + rho[2, a] * u1)", GN, "sign"),
+    Mutant("gn-batch-channel-weight-index", G, "gn_batch_kernel",
+           "rinv[0], rinv[1] = 1.0 / r[0], 1.0 / r[1]", "rinv[0], rinv[1] = 1.0 / r[0], 1.0 / r[0]",
+           GN + ("tests/test_kernel_mutants.py"
+                 "::test_iterated_weighs_each_channel_by_its_own_noise",),
+           "index"),
+    # the linear filter and the per-seed Gauss-Newton pass
+    Mutant("linear-innovation-sign", E, "_linear_filter_kernel",
+           "innov[c, s] = z[s, k, c] - acc[s]",
+           "innov[c, s] = z[s, k, c] + acc[s]", LINEAR_FILTER, "sign"),
+    Mutant("linear-known-input-sign", E, "_linear_filter_kernel", "xb[a, s] += inp[s, k, a]",
+           "xb[a, s] -= inp[s, k, a]", LINEAR_FILTER, "sign"),
+    Mutant("gn-pass-jacobian-index", E, "_gn_pass",
+           "jac[1, 19], jac[1, 21], jac[1, 22] = fz[1] * sd[19], sd[21], fz[0] * sd[22]",
+           "jac[1, 19], jac[1, 21], jac[1, 22] = fz[1] * sd[19], sd[21], fz[1] * sd[22]", GN,
+           "index"),
+    Mutant("gn-pass-misalignment-term-dropped", E, "_gn_pass",
+           "a[1, 2] = -fz[0] * (1.0 + d2) + al * fz[1]", "a[1, 2] = -fz[0] * (1.0 + d2)", GN,
+           "term"),
+    Mutant("gn-pass-sensitivity-sign", E, "_gn_pass",
+           "sens_rec[rec, 1, j] = s1 + 0.5 * (bb2 * s0 - bb0 * s2)",
+           "sens_rec[rec, 1, j] = s1 - 0.5 * (bb2 * s0 - bb0 * s2)", GN, "sign"),
+    # the closed-loop filter
+    Mutant("loop-times-ht-transposed", L, "_times_ht", "acc[s] += a[i, j, s] * hc",
+           "acc[s] += a[j, i, s] * hc", LOOP_FILTER, "index"),
+    Mutant("loop-input-column-scale", L, "_closed_filter_kernel",
+           "F[a, col, s] = F[a, col, s] + ((bu * u[s, k, j]) * sc) / sa",
+           "F[a, col, s] = F[a, col, s] + ((bu * u[s, k, j]) * sa) / sc", LOOP_FILTER, "factor"),
+    Mutant("loop-joseph-gain-index", L, "_closed_filter_kernel",
+           "kk = K[i, c, s] * K[j, c, s] * rc", "kk = K[i, c, s] * K[i, c, s] * rc",
+           LOOP_FILTER, "index"),
+    Mutant("loop-grid-transposed", L, "_closed_filter_kernel", "p_grid[s, g, i, j] = P[i, j, s]",
+           "p_grid[s, g, i, j] = P[j, i, s]", LOOP_FILTER, "index",
+           equivalent="P is exactly symmetric when it is kept: the update writes the same v "
+           "into P[i, j, s] and P[j, i, s]"),
+    # NEES
+    Mutant("nees-pairwise-term-dropped", N, "_pairwise_dot",
+           "res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))",
+           "res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + r6)", NEES, "term"),
+    Mutant("nees-pairwise-index", N, "_pairwise_dot", "r3 += x[i + 3] * y[i + 3]",
+           "r3 += x[i + 3] * y[i + 2]", NEES, "index"),
+    Mutant("nees-shared-covariance-seed", N, "_nees_kernel", "c = 0 if shared else s", "c = 0",
+           NEES, "index"),
+    Mutant("nees-factorization-reused", N, "_nees_kernel", "if s == 0 or not shared:",
+           "if s == 0:", NEES, "term"),
+    Mutant("nees-group-offset-dropped", N, "_nees_kernel", "e[i] = err[s, q, lo + i]",
+           "e[i] = err[s, q, i]", NEES, "index"),
+    Mutant("nees-covariance-transposed", N, "_nees_kernel",
+           "lu[j * m + i] = cov[c, q, lo + i, lo + j]", "lu[j * m + i] = cov[c, q, lo + j, lo + i]",
+           NEES, "index"),
+    # the process streams (numpy's PCG64, SeedSequence and ziggurat)
+    Mutant("proc-mulhi-term-dropped", P, "_mulhi", "mid = (p0 >> _U32) + (p1 & _M32) + (p2 & _M32)",
+           "mid = (p0 >> _U32) + (p1 & _M32)", PROCESSES, "term"),
+    Mutant("proc-pcg-carry-dropped", P, "_next_uint64",
+           "new_hi = new_hi + inc_hi + (_U1 if out_lo < new_lo else np.uint64(0))",
+           "new_hi = new_hi + inc_hi", PROCESSES, "term"),
+    Mutant("proc-double-scale", P, "_next_double",
+           "return np.float64(r >> _U11) * (1.0 / 9007199254740992.0), hi, lo",
+           "return np.float64(r >> _U11) * (1.0 / 4503599627370496.0), hi, lo", PROCESSES,
+           "factor"),
+    Mutant("proc-tail-acceptance-factor", P, "_normal_tail", "if yy + yy > xx * xx:",
+           "if yy > xx * xx:", PROCESSES, "factor"),
+    Mutant("proc-wedge-density-factor", P, "_normal_slow",
+           "if ((_ZIG_FI[idx - 1] - _ZIG_FI[idx]) * u + _ZIG_FI[idx]) < np.exp(-0.5 * x * x):",
+           "if ((_ZIG_FI[idx - 1] - _ZIG_FI[idx]) * u + _ZIG_FI[idx]) < np.exp(-x * x):",
+           PROCESSES, "factor"),
+    Mutant("proc-normal-sign-bit", P, "_standard_normal", "if (r & _U1) != np.uint64(0):",
+           "if (r & _U1) == np.uint64(0):", PROCESSES, "sign"),
+    Mutant("proc-gauss-markov-decay-dropped", P, "_draw_accumulate",
+           "x[j, r] = buf[i, j, r] * sqm + am * x[j, r]", "x[j, r] = buf[i, j, r] * sqm + x[j, r]",
+           PROCESSES, "factor"),
+    Mutant("proc-seed-output-constant", P, "_seed_sequence_state",
+           "h = (h * _SS_MULT_B) & _M32", "h = (h * _SS_MULT_A) & _M32", PROCESSES, "factor"),
+    Mutant("proc-hashmix-xor", P, "_hashmix", "value = (value ^ h) & _M32",
+           "value = (value + h) & _M32", PROCESSES, "sign"),
+    # the suboptimal filter's given-gain pass
+    Mutant("given-process-noise-dropped", S, "_given_gain_pass", "P[i, i] += q[i]",
+           "P[i, i] += 0.0 * q[i]", GIVEN, "term"),
+    Mutant("given-update-sign", S, "_given_gain_pass", "M[i, j] -= kc * phtT[c, j]",
+           "M[i, j] += kc * phtT[c, j]", GIVEN, "sign"),
+    Mutant("given-cross-decay-dropped", S, "_given_gain_pass", "v = top[a, j] * diag[j]",
+           "v = top[a, j]", GIVEN, "factor"),
+    Mutant("given-joseph-noise-term", S, "_given_gain_pass", "kk = kic * KT[c, j] * rc",
+           "kk = kic * KT[c, j]", GIVEN, "factor"),
+    # the augmented (estimated-process) filter
+    Mutant("augmented-decay-squared", A, "_filter_kernel", "x[i] *= diag[i]",
+           "x[i] *= diag[i] * diag[i]", AUGMENTED, "factor"),
+    Mutant("augmented-innovation-sign", A, "_filter_kernel", "innov[c] = z[s, k, c] - acc",
+           "innov[c] = z[s, k, c] + acc", AUGMENTED, "sign"),
+]
+
+
+if __name__ == "__main__":
+    from tests.mutants.runner import main
+    sys.exit(main(MUTANTS))

@@ -1,0 +1,435 @@
+"""Tests written to kill mutmut's survivors in the modules that compute a verdict, an
+interval or a statistic (docs/theory/verdicts.md, "Mutation testing"): each figure a
+function reports is recomputed from its definition through an independent route
+(scipy's distributions, statsmodels' Ljung-Box, allantools, loops instead of bincount),
+on fixed synthetic inputs, so each check is exact (deterministic, no false alarm)."""
+
+from types import SimpleNamespace
+
+import allantools
+import numpy as np
+import pytest
+from scipy import stats
+from statsmodels.stats.diagnostic import acorr_ljungbox
+
+from mcstudy.studies.flight import EndToEnd, end_to_end_dict, prediction_power, reliability_rates
+from mcstudy.studies.records import Residuals
+from mcstudy.studies.residuals import (
+    FALSE_ALARM,
+    TESTS,
+    ljung_box,
+    residual_verdict,
+    verdict_line,
+)
+from mcstudy.studies.tolerance import _upper_root
+
+
+def _residuals(n, rng, gap=None, scale=(1.0, 1.0), step=1.0):
+    e = rng.standard_normal((n, 2)) * np.asarray(scale)
+    t = np.arange(1.0, n + 1.0) * step
+    if gap is not None:                       # steps without a valid measurement
+        keep = (t <= gap[0]) | (t > gap[1])
+        e, t = e[keep], t[keep]
+    nis = np.sum(e * e, axis=1)
+    u2 = e * e * np.array([1.02, 0.97])
+    return Residuals(e, nis, t, u2, float(nis.sum() + 1.5), 2 * len(t) + 23, "iterated")
+
+
+def _scenario(duration_s, step_s=1.0, psd=2e-5):
+    return SimpleNamespace(sensors=SimpleNamespace(step_s=step_s,
+                                                   accel_noise_m_per_s2_per_rthz=psd),
+                           program=SimpleNamespace(duration_s=duration_s))
+
+
+def _expected(res, sc, window_s, alpha):
+    """Every figure of the verdict from its definition."""
+    a = alpha / 5
+    n = len(res.nis)
+    out = {}
+    lo, hi = stats.chi2.ppf(a / 2, res.dof), stats.chi2.isf(a / 2, res.dof)
+    out["nis_overall"] = (res.overall, [lo, hi], lo <= res.overall <= hi)
+    starts = list(np.arange(0.0, sc.program.duration_s + 1e-9, window_s))
+    ends = starts[1:] + ([sc.program.duration_s] if starts[-1] < sc.program.duration_s - 1e-9
+                         else [])
+    starts = starts[:len(ends)]
+    sums, counts = [], []
+    for w, (t0, t1) in enumerate(zip(starts, ends)):
+        inw = (res.times_s > t0) & (res.times_s <= t1)
+        if w == 0:
+            inw |= res.times_s <= t0
+        if w == len(ends) - 1:
+            inw |= res.times_s > t1
+        sums.append(float(res.nis[inw].sum()))
+        counts.append(int(inw.sum()))
+    used = [c > 0 for c in counts]
+    aw = a / sum(used)
+    bands = [[stats.chi2.ppf(aw / 2, 2 * c), stats.chi2.isf(aw / 2, 2 * c)] if c else None
+             for c in counts]
+    inside = [(not u) or (b[0] <= s <= b[1]) for s, b, u in zip(sums, bands, used)]
+    z = [abs(((s / (2 * c)) ** (1 / 3) - (1 - 2 / (18 * c))) / np.sqrt(2 / (18 * c)))
+         if c else 0.0 for s, c in zip(sums, counts)]
+    out["nis_windows"] = (max(z), [stats.norm.isf(aw / 2)], all(inside), sums, counts, bands,
+                          starts, sum(not i for i in inside), sum(used))
+    lags = min(20, max(1, n // 5))
+    lb = [acorr_ljungbox(res.e[:, c], lags=[lags]) for c in range(2)]
+    qs = [float(x["lb_stat"].iloc[0]) for x in lb]
+    ps = [float(x["lb_pvalue"].iloc[0]) for x in lb]
+    out["whiteness"] = (max(qs), [stats.chi2.isf(a / 2, lags)], min(ps) >= a / 2, qs, ps, lags)
+    band = [np.sqrt(stats.chi2.ppf(a / 4, n) / n), np.sqrt(stats.chi2.isf(a / 4, n) / n)]
+    ratio = [np.sqrt(np.mean(res.u2[:, c])) for c in range(2)]
+    far = ratio[int(np.argmax(np.abs(np.log(ratio))))]
+    out["noise_level"] = (far, band, all(band[0] <= x <= band[1] for x in ratio), ratio)
+    h = sc.sensors.step_s
+    adev, taus = [], None
+    for c in range(2):
+        t, d, _, _ = allantools.oadev(res.e[:, c], rate=1 / h, data_type="freq", taus="octave")
+        taus, adev = t[t / h <= n / 10], adev + [d[t / h <= n / 10]]
+    at = a / (2 * len(taus))
+    lim = []
+    for tau in taus:
+        m = int(round(tau / h))
+        edf = allantools.edf_greenhall(alpha=0, d=2, m=m, N=n, overlapping=True, modified=False)
+        lim.append(np.sqrt(stats.chi2.isf(at, edf) / edf) / np.sqrt(m))
+    worst = max(float(adev[c][q] * np.sqrt(round(tau / h))) for c in range(2)
+                for q, tau in enumerate(taus))
+    ok = all(adev[c][q] <= lim[q] for c in range(2) for q in range(len(taus)))
+    out["allan"] = (worst, [max(li * np.sqrt(round(t / h)) for li, t in zip(lim, taus))], ok,
+                    lim, taus, adev)
+    return out, a
+
+
+CASES = {"white": 1, "gap": 2, "noisy": 3, "short-window": 4, "empty-tail": 5,
+         "half-steps": 6, "one-window": 7}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_residual_verdict_figures_are_their_definitions(case):
+    """Each of the five tests: its statistic, acceptance region, stated rate and decision
+    equal the definitions (scipy's chi-square and normal quantiles, statsmodels'
+    Ljung-Box, allantools' Allan deviation and Greenhall's dof), the NIS windows counted
+    by a loop; a record with a gap (an empty window), one whose last windows are empty,
+    a noisy one (rejected), a duration that is not a whole number of windows, one whose
+    last window holds one step of 0.5 s, and one window for the whole record."""
+    rng = np.random.default_rng(CASES[case])
+    n, window, alpha, step = 3000, 600.0, FALSE_ALARM, 1.0
+    duration = float(n)
+    if case == "gap":
+        res = _residuals(n, rng, gap=(1150, 1850))
+    elif case == "empty-tail":
+        res = _residuals(n, rng, gap=(1700, n))
+    elif case == "half-steps":
+        n, step = 3601, 0.5
+        duration = n * step                          # 1800.5 s: a last window of one step
+        res = _residuals(n, rng, step=step)
+    elif case == "noisy":
+        res = _residuals(n, rng, scale=(1.3, 1.0))
+        alpha = 0.2
+    else:
+        res = _residuals(n, rng)
+    if case == "short-window":
+        window = 700.0
+    if case == "one-window":
+        window = 5000.0
+    sc = _scenario(duration, step_s=step)
+    tests = residual_verdict(res, sc, window_s=window, alpha=alpha)
+    exp, a = _expected(res, sc, window, alpha)
+    assert [t.name for t in tests] == list(TESTS)
+    by = {t.name: t for t in tests}
+    for name, t in by.items():
+        e = exp[name]
+        assert t.false_alarm_rate == pytest.approx(a, rel=1e-15)
+        np.testing.assert_allclose(t.statistic, e[0], rtol=1e-9)
+        np.testing.assert_allclose(t.threshold, e[1], rtol=1e-9)
+        assert t.passed is bool(e[2]), name
+        assert t.to_dict() == {"name": name, "description": t.description,
+                               "statistic": t.statistic, "threshold": t.threshold,
+                               "false_alarm_rate": t.false_alarm_rate, "passed": t.passed,
+                               **t.detail}
+        assert isinstance(t.description, str) and len(t.description) > 10
+    w = by["nis_windows"].detail
+    np.testing.assert_allclose(w["window_nis"], exp["nis_windows"][3], rtol=1e-12)
+    assert w["window_steps"] == exp["nis_windows"][4]
+    for got, band in zip(w["window_band"], exp["nis_windows"][5]):
+        if band is not None:
+            np.testing.assert_allclose(got, band, rtol=1e-9)
+    np.testing.assert_allclose(w["window_start_s"], exp["nis_windows"][6])
+    assert w["rejected_windows"] == exp["nis_windows"][7]
+    assert w["windows"] == exp["nis_windows"][8]
+    wt = by["whiteness"].detail
+    np.testing.assert_allclose(wt["q"], exp["whiteness"][3], rtol=1e-9)
+    np.testing.assert_allclose(wt["p_values"], exp["whiteness"][4], rtol=1e-7)
+    assert wt["lags"] == exp["whiteness"][5]
+    nl = by["noise_level"].detail
+    psd = sc.sensors.accel_noise_m_per_s2_per_rthz / 1e-5
+    assert nl["scenario_mgal_per_rthz"] == pytest.approx(psd, rel=1e-15)
+    np.testing.assert_allclose(nl["estimate_mgal_per_rthz"],
+                               [psd * x for x in exp["noise_level"][3]], rtol=1e-12)
+    band = exp["noise_level"][1]
+    np.testing.assert_allclose(nl["interval_mgal_per_rthz"],
+                               [[psd * x / band[1], psd * x / band[0]]
+                                for x in exp["noise_level"][3]], rtol=1e-9)
+    al = by["allan"].detail
+    np.testing.assert_allclose(al["limit"], exp["allan"][3], rtol=1e-9)
+    np.testing.assert_allclose(al["tau_s"], exp["allan"][4], rtol=1e-12)
+    np.testing.assert_allclose(al["adev"], exp["allan"][5], rtol=1e-12)
+    np.testing.assert_allclose(al["white"], 1 / np.sqrt(np.asarray(exp["allan"][4]) / step),
+                               rtol=1e-12)
+    assert by["nis_overall"].detail["mean_nis"] == pytest.approx(res.overall / len(res.nis))
+    bad = [t.name for t in tests if not t.passed]
+    assert verdict_line(tests) == ("record consistent with the model" if not bad else
+                                   "record rejected by: " + ", ".join(bad))
+    if case == "noisy":
+        assert not by["noise_level"].passed
+    assert by["nis_overall"].description == f"sum of NIS ~ chi2({res.dof})"
+    assert by["whiteness"].description.startswith(f"Ljung-Box Q at {wt['lags']} lags")
+    if case == "gap":
+        assert w["windows"] == len(w["window_steps"]) - 1
+    if case == "empty-tail":
+        assert w["window_steps"][-2:] == [0, 0] and w["windows"] == 3
+    if case == "half-steps":
+        assert w["window_steps"][-1] == 1 and w["window_start_s"][-1] == 1800.0
+    if case == "one-window":
+        assert w["windows"] == 1
+
+
+def test_each_verdict_decides_at_its_own_bounds():
+    """A statistic on either side of each band's ends flips the decision: the overall
+    NIS at its two quantiles (inclusive), the noise ratio just inside and outside."""
+    rng = np.random.default_rng(9)
+    res = _residuals(2400, rng)
+    sc = _scenario(2400.0)
+    a = FALSE_ALARM / 5
+    lo, hi = stats.chi2.ppf([a / 2, 1 - a / 2], res.dof)
+    for value, ok in [(lo, True), (hi, True), (np.nextafter(lo, 0), False),
+                      (np.nextafter(hi, np.inf), False)]:
+        r = Residuals(res.e, res.nis, res.times_s, res.u2, float(value), res.dof, res.kind)
+        assert residual_verdict(r, sc)[0].passed is ok
+    n = len(res.nis)
+    top = np.sqrt(stats.chi2.ppf(1 - a / 4, n) / n)
+    for f, ok in [(0.999, True), (1.001, False)]:
+        u2 = np.ones_like(res.u2)
+        u2[:, 1] = (f * top) ** 2
+        r = Residuals(res.e, res.nis, res.times_s, u2, res.overall, res.dof, res.kind)
+        assert residual_verdict(r, sc)[3].passed is ok
+
+
+def test_ljung_box_is_statsmodels():
+    x = np.random.default_rng(2).standard_normal(500)
+    x[1:] += 0.3 * x[:-1]
+    for lags in (1, 7, 20):
+        q, p = ljung_box(x, lags)
+        ref = acorr_ljungbox(x, lags=[lags])
+        assert q == pytest.approx(float(ref["lb_stat"].iloc[0]), rel=1e-12)
+        assert p == pytest.approx(float(ref["lb_pvalue"].iloc[0]), rel=1e-9)
+
+
+def _e2e(n=60, seed=3):
+    rng = np.random.default_rng(seed)
+    cov = np.array([[4.0e6, 1.0e6], [1.0e6, 1.0e6]])
+    err = rng.multivariate_normal([0.0, 0.0], cov, size=n)
+    return EndToEnd(np.linalg.norm(err, axis=1), float(np.sqrt(np.trace(cov))), cov, 1800.0)
+
+
+def test_end_to_end_figures_are_their_definitions():
+    """RMS, Satterthwaite dof, the RMS interval, reliability and its Clopper-Pearson
+    interval, the prediction's power, the percentiles and the ECDF of the JSON."""
+    e = _e2e()
+    n = len(e.errors_m)
+    lam = np.linalg.eigvalsh(e.predicted_cov_m2)
+    nu = n * lam.sum() ** 2 / np.sum(lam ** 2)
+    rms = np.sqrt(np.mean(e.errors_m ** 2))
+    assert e.rms_m == pytest.approx(rms, rel=1e-14)
+    assert e.dof == pytest.approx(nu, rel=1e-12)
+    for level in (0.95, 0.9):
+        q = (1 - level) / 2
+        lo, hi = e.rms_interval_m(level)
+        assert lo == pytest.approx(rms * np.sqrt(nu / stats.chi2.isf(q, nu)), rel=1e-9)
+        assert hi == pytest.approx(rms * np.sqrt(nu / stats.chi2.ppf(q, nu)), rel=1e-9)
+    k = int(np.sum(e.errors_m < e.threshold_m))
+    assert 0 < k < n
+    assert e.reliability == pytest.approx(k / n, rel=1e-15)
+    ci = stats.binomtest(k, n).proportion_ci(0.95, method="exact")
+    np.testing.assert_allclose(e.reliability_interval(), [ci.low, ci.high], rtol=1e-9)
+    ci90 = stats.binomtest(k, n).proportion_ci(0.9, method="exact")
+    np.testing.assert_allclose(e.reliability_interval(0.9), [ci90.low, ci90.high], rtol=1e-9)
+    lo95, hi95 = stats.chi2.ppf(0.025, nu), stats.chi2.ppf(0.975, nu)
+    pw = prediction_power(e)
+    assert set(pw) == {"rms_ratio_1.1", "rms_ratio_0.909"}
+    for key, r in (("rms_ratio_1.1", 1.1), ("rms_ratio_0.909", 1 / 1.1)):
+        ref = stats.chi2.sf(hi95 / r ** 2, nu) + stats.chi2.cdf(lo95 / r ** 2, nu)
+        assert pw[key] == pytest.approx(ref, rel=1e-9)
+    assert prediction_power(e, 1.3)["rms_ratio_1.3"] == pytest.approx(
+        stats.chi2.sf(hi95 / 1.69, nu) + stats.chi2.cdf(lo95 / 1.69, nu), rel=1e-9)
+    d = end_to_end_dict(e)
+    km = 1000.0
+    assert d["rms_position_km"] == pytest.approx(rms / km, rel=1e-14)
+    np.testing.assert_allclose(d["rms_position_ci_km"], np.array(e.rms_interval_m()) / km,
+                               rtol=1e-14)
+    assert d["predicted_km"] == pytest.approx(e.predicted_m / km, rel=1e-14)
+    lo, hi = e.rms_interval_m()
+    assert d["prediction_inside_ci"] is bool(lo <= e.predicted_m <= hi)
+    for p, v in d["percentiles_km"].items():
+        assert v == pytest.approx(np.percentile(e.errors_m, int(p)) / km, rel=1e-14)
+    assert list(d["percentiles_km"]) == ["1", "5", "25", "50", "75", "95", "99"]
+    rel = d["reliability"]
+    assert rel["threshold_km"] == pytest.approx(1.8) and rel["fraction"] == e.reliability
+    np.testing.assert_allclose(rel["ci"], [ci.low, ci.high], rtol=1e-9)
+    assert rel["false_alarm"] == 0.05
+    assert rel["power"] == reliability_rates(n, e.reliability)["power"]
+    assert d["prediction_false_alarm"] == 0.05 and d["prediction_power"] == pw
+    np.testing.assert_allclose(d["ecdf"]["error_km"], np.sort(e.errors_m) / km, rtol=1e-14)
+    np.testing.assert_allclose(d["ecdf"]["probability"], np.arange(1, n + 1) / n, rtol=1e-14)
+
+
+def test_reliability_power_is_the_binomial_power():
+    """The reliability interval's power: the smaller of the probabilities that the
+    Clopper-Pearson interval excludes the fraction 0.1 below and 0.1 above the true one,
+    summed over the binomial outcomes with scipy."""
+    n, f = 40, 0.7
+    got = reliability_rates(n, f)
+    assert got["false_alarm"] == 0.05
+    power = {}
+    for k in range(n + 1):
+        ci = stats.binomtest(k, n).proportion_ci(0.95, method="exact")
+        for q in (f - 0.1, f + 0.1):
+            power[q] = power.get(q, 0.0) + stats.binom.pmf(k, n, f) * (
+                not ci.low <= q <= ci.high)
+    power = min(power.values())
+    assert got["power"]["shift_0.1"] == pytest.approx(power, rel=1e-6)
+
+
+def test_upper_root_is_the_largest_level_within_the_limit():
+    """The bracket doubles from ``start`` and brentq finds the root to 1e-10; a function
+    still below 0 when the bracket passes the limit gives None; a root at the first
+    bracket end is found."""
+    for root, start in [(3.7, 1.0), (3.7, 0.01), (1e-6, 1.0), (123.0, 0.5), (1.0, 1.0)]:
+        got = _upper_root(lambda x: x - root, start)
+        assert got == pytest.approx(root, rel=1e-9)
+    assert _upper_root(lambda x: x - 1e9, 1.0) is None
+    assert _upper_root(lambda x: x - 60.0, 1.0, limit_factor=100.0) == pytest.approx(60.0)
+    assert _upper_root(lambda x: x - 130.0, 1.0, limit_factor=100.0) is None
+
+
+# --- the Monte Carlo reduction ----------------------------------------------------------
+
+def _small():
+    from conftest import small_scenario_text
+
+    import tomllib
+
+    from mcstudy.io.scenario import parse_scenario
+    return parse_scenario(tomllib.loads(small_scenario_text(
+        "small", "[montecarlo]\nseeds = 5\nmaster_seed = 5\ngrid_every_s = 120\n")))
+
+
+def test_the_fold_is_the_mean_over_seeds_of_the_chunk():
+    """The run's summary of 5 seeds folded in chunks of 2 equals the means over the
+    seeds of one chunk of all 5 (errors, sds, NEES, group NEES on the whole grid), its
+    per-seed arrays are the chunk's, and the JSON parameters are those figures in file
+    units."""
+    from dataclasses import replace
+
+    from mcstudy.estimation.consistency import rms_ratio_interval
+    from mcstudy.model.errormodel import LAYOUT
+    from mcstudy.studies.montecarlo import run_chunk, run_montecarlo, summary_dict
+    sc = _small()
+    cfg = replace(sc.montecarlo, chunk_size=2)
+    res = run_montecarlo(sc, cfg)
+    chunk = run_chunk(sc, cfg, np.arange(5))
+    sd0 = res.estimators["linear"].mean_sd[0] / 1.0       # prior sigmas, SI (t_0: sd = 1)
+    np.testing.assert_allclose(res.true_final, chunk.true_final, rtol=1e-15)
+    doc = summary_dict(res)
+    for name, s in res.estimators.items():
+        d = chunk.per_estimator[name]
+        err, sd = d["err"], d["sd"]
+        np.testing.assert_allclose(s.mean_error, err.mean(0) * sd0, rtol=1e-9, atol=1e-300)
+        np.testing.assert_allclose(s.rms_error, np.sqrt((err ** 2).mean(0)) * sd0, rtol=1e-9)
+        np.testing.assert_allclose(s.mean_sd, sd.mean(0) * sd0, rtol=1e-9)
+        np.testing.assert_allclose(s.rms_over_sd, np.sqrt(((err / sd) ** 2).mean(0)), rtol=1e-9)
+        np.testing.assert_allclose(s.anees, d["nees"].mean(0), rtol=1e-12)
+        np.testing.assert_allclose(s.group_anees, d["group_nees"].mean(0), rtol=1e-12)
+        np.testing.assert_array_equal(s.nees_final, d["nees"][:, -1])
+        np.testing.assert_array_equal(s.group_nees_final, d["group_nees"][:, -1])
+        np.testing.assert_array_equal(s.nees_grid, d["nees"].astype(np.float32))
+        np.testing.assert_array_equal(s.estimate_final, d["estimate_final"])
+        np.testing.assert_array_equal(s.iterations, d["iterations"])
+        np.testing.assert_array_equal(s.converged, d["converged"])
+        np.testing.assert_array_equal(s.finite, d["finite"])
+        assert s.n_seeds == 5 and s.anees_final == float(s.anees[-1])
+        e = doc["estimators"][name]
+        lo, hi = rms_ratio_interval(s.rms_over_sd[-1], 5)
+        for i, p in enumerate(e["parameters"]):
+            u = LAYOUT.to_si[i]
+            assert p["label"] == LAYOUT.labels[i] and p["unit"] == LAYOUT.units[i]
+            assert p["mean_error"] == pytest.approx(s.mean_error[-1, i] / u, rel=1e-14)
+            assert p["rms_error"] == pytest.approx(s.rms_error[-1, i] / u, rel=1e-14)
+            assert p["mean_sd"] == pytest.approx(s.mean_sd[-1, i] / u, rel=1e-14)
+            assert p["rms_over_sd"] == s.rms_over_sd[-1, i]
+            assert p["rms_over_sd_ci"] == [lo[i], hi[i]]
+        assert e["anees"] == s.anees_final and e["anees_band"] == list(s.band())
+        assert e["mean_iterations"] == pytest.approx(np.mean(s.iterations))
+        assert e["diverged"] == s.diverged and e["divergence"] == s.divergence
+        assert e["expected_consistent"] == (name in cfg.expected())
+    assert doc["seeds"] == 5 and doc["final_time_s"] == float(res.times_s[-1])
+    assert np.all(res.estimators["linear"].mean_sd[0] == sd0)
+
+
+def test_divergence_counts_each_cause():
+    """Diverged seeds: non-finite, not converged, or a final NEES beyond the chi-square
+    quantile of probability 1 - 1e-12 (23 dof); NaN counts as beyond; each listed once."""
+    from mcstudy.studies.montecarlo import EstimatorSummary
+    limit = stats.chi2.ppf(1.0 - 1e-12, 23)
+    nees = np.array([10.0, limit, np.nextafter(limit, np.inf), np.nan, 5.0, 7.0, 1e9])
+    finite = np.array([True, True, True, True, False, True, True])
+    conv = np.array([True, True, True, True, True, False, True])
+    z = np.zeros((1, 23))
+    s = EstimatorSummary("x", z, z, z, z, np.zeros(1), np.zeros((1, 7)), nees,
+                         np.zeros((7, 7)), np.zeros((7, 1)), np.zeros((7, 23)),
+                         np.ones(7, dtype=int), conv, finite)
+    assert s.nees_limit == pytest.approx(limit, rel=1e-9)
+    d = s.divergence
+    assert d == {"non_finite": 1, "not_converged": 1, "nees_beyond_limit": 3,
+                 "nees_limit": s.nees_limit, "seeds": [2, 3, 4, 5, 6]}
+    assert s.diverged == 5
+
+
+# --- NEES of many seeds -------------------------------------------------------------------
+
+def test_fast_nees_takes_the_compiled_kernel_for_contiguous_groups(monkeypatch):
+    """``nees_and_groups`` calls the self-checked kernel twice (full state, groups) for
+    shared and per-seed covariances and returns its bits; groups that do not tile the
+    state, or a covariance of another seed count, go to numpy without calling it."""
+    from mcstudy.estimation import fastnees
+    from mcstudy.estimation.consistency import group_nees, nees
+    from mcstudy.studies.montecarlo import GROUP_SLICES
+    k = fastnees._kernel()
+    assert k is not None
+    calls = []
+
+    def spy(err, cov, bounds, out):
+        calls.append(bounds.tolist())
+        return k(err, cov, bounds, out)
+    monkeypatch.setitem(fastnees._STATE, "kernel", spy)
+    rng = np.random.default_rng(8)
+    S, G, n = 4, 3, 23
+    bounds = [s.start for s in GROUP_SLICES] + [GROUP_SLICES[-1].stop]
+    for lead in (1, S):
+        a = rng.standard_normal((lead, G, n, n))
+        cov = a @ np.swapaxes(a, -1, -2) + np.eye(n)
+        err = rng.standard_normal((S, G, n))
+        calls.clear()
+        full, groups = fastnees.nees_and_groups(err, cov, GROUP_SLICES)
+        assert calls == [[0, n], bounds]
+        np.testing.assert_array_equal(full, nees(err, cov))
+        np.testing.assert_array_equal(groups, group_nees(err, cov, GROUP_SLICES))
+        assert full.shape == (S, G) and groups.shape == (S, G, len(GROUP_SLICES))
+    gapped = (slice(0, 3), slice(5, 23))
+    calls.clear()
+    full, groups = fastnees.nees_and_groups(err, cov, gapped)
+    assert calls == []
+    np.testing.assert_array_equal(groups, group_nees(err, cov, gapped))
+    calls.clear()
+    with pytest.raises(ValueError):
+        fastnees.nees_and_groups(err, cov[:2], GROUP_SLICES)     # numpy's broadcast error
+    assert calls == []
+
