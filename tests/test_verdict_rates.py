@@ -222,3 +222,16 @@ def test_allan_variance_is_bounded_by_its_circulant_form():
         bound = circulant_allan_sf(a, m, n)
         assert weighted_chi2_sf(qa, exact, 1) <= bound
         assert bound >= weighted_chi2_sf(qa, np.abs(np.fft.fft(kernel)) ** 2, 1) - 1e-12
+
+
+def test_permutations_are_the_same_kept_or_drawn_in_batches(monkeypatch):
+    """Exact: a table too large to keep is drawn batch by batch from the same stream, so
+    the randomization p-value does not depend on the memory limit."""
+    from mcstudy.studies import residuals
+    kept = np.vstack(list(residuals._permutation_batches(300, 999, 7, 200)))
+    monkeypatch.setattr(residuals, "KEEP_PERMUTATIONS", 10)
+    drawn = np.vstack(list(residuals._permutation_batches(300, 999, 7, 200)))
+    assert kept.shape == (999, 300) and np.array_equal(kept, drawn)
+    assert np.array_equal(np.sort(drawn, axis=1), np.broadcast_to(np.arange(300), (999, 300)))
+    x = np.cumsum(np.random.default_rng(8).standard_normal(300))
+    assert residuals.randomization_pvalue(x, 20, 0.005) == (1 / 1000, 999, True)

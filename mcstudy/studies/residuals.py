@@ -94,6 +94,10 @@ def ljung_box_rows(x, lags):
                                 axis=1)
 
 
+#: largest permutation table kept between records (entries; 4 bytes each)
+KEEP_PERMUTATIONS = 2 ** 24
+
+
 @functools.lru_cache(maxsize=2)
 def _permutations(n, draws, seed):
     """``draws`` random permutations of ``range(n)`` (rows), from ``seed``; read-only."""
@@ -101,6 +105,20 @@ def _permutations(n, draws, seed):
     idx = rng.permuted(np.broadcast_to(np.arange(n, dtype=np.int32), (draws, n)), axis=1)
     idx.setflags(write=False)
     return idx
+
+
+def _permutation_batches(n, draws, seed, batch):
+    """The rows of :func:`_permutations` in batches of ``batch``: from the kept table when
+    it is small enough, else drawn batch by batch from the same stream (the same rows)."""
+    if draws * n <= KEEP_PERMUTATIONS:
+        table = _permutations(n, draws, seed)
+        for i in range(0, draws, batch):
+            yield table[i: i + batch]
+        return
+    rng = np.random.default_rng(seed)
+    for i in range(0, draws, batch):
+        b = min(batch, draws - i)
+        yield rng.permuted(np.broadcast_to(np.arange(n, dtype=np.int32), (b, n)), axis=1)
 
 
 def randomization_pvalue(x, lags, level, seed=RANDOMIZATION_SEED, batch=200):
@@ -123,10 +141,8 @@ def randomization_pvalue(x, lags, level, seed=RANDOMIZATION_SEED, batch=200):
     total = int(np.ceil(5.0 / level - 1e-9))           # B + 1
     room = int(np.floor(level * total + 1e-9)) - 1     # reject iff c <= room
     q0 = ljung_box_rows(x[None], lags)[0]
-    perms = _permutations(x.size, total - 1, int(seed))
     count, draws = 0, 0
-    while draws < total - 1:
-        rows = perms[draws: draws + batch]
+    for rows in _permutation_batches(x.size, total - 1, int(seed), batch):
         count += int(np.sum(ljung_box_rows(x[rows], lags) >= q0))
         draws += len(rows)
         if count > room:
