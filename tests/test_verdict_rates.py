@@ -235,3 +235,40 @@ def test_permutations_are_the_same_kept_or_drawn_in_batches(monkeypatch):
     assert np.array_equal(np.sort(drawn, axis=1), np.broadcast_to(np.arange(300), (999, 300)))
     x = np.cumsum(np.random.default_rng(8).standard_normal(300))
     assert residuals.randomization_pvalue(x, 20, 0.005) == (1 / 1000, 999, True)
+
+
+@pytest.mark.parametrize("gap", [False, True])
+def test_whitened_smoother_residuals_are_the_exact_whitening(tmp_path, gap):
+    """Exact, in the linear model of the 180 s program: for whitened measurements z the
+    MAP residuals r = z - J x_hat, whitened, equal (I + J J^T)^(-1/2) z (a dense
+    eigen-decomposition of the 360 x 360 matrix), from the residuals alone or with the
+    well-observed directions from the estimate, and their squared norm is the smoother's
+    cost |r|^2 + |x_hat|^2; with a gap the Jacobian's rows are the valid steps'. J is
+    built here from the discretized model."""
+    from test_records import TINY
+
+    from mcstudy.estimation.covariance import normalized_model
+    from mcstudy.studies.records import whitened_smoother_residuals
+    (tmp_path / "tiny.toml").write_text(TINY)
+    sc = load_scenario(tmp_path / "tiny.toml")
+    m = normalized_model(sc.site, sc.sensors, sc.prior, sc.program)
+    cur, rows = np.eye(LAYOUT.n), []
+    for k in range(m.phi_dyn.shape[0]):
+        cur = cur.copy()
+        cur[:3] = m.phi_dyn[k] @ cur
+        rows.append(m.h[k] @ cur / np.sqrt(m.r)[:, None])
+    valid = np.ones(len(rows), dtype=bool)
+    if gap:
+        valid[50:80] = False
+    jac = np.concatenate([r for r, v in zip(rows, valid) if v])
+    z = np.random.default_rng(6).standard_normal(len(jac))
+    xhat = np.linalg.solve(np.eye(LAYOUT.n) + jac.T @ jac, jac.T @ z)
+    r = z - jac @ xhat
+    lam, vec = np.linalg.eigh(np.eye(len(jac)) + jac @ jac.T)
+    expected = vec @ ((vec.T @ z) / np.sqrt(lam))
+    w = whitened_smoother_residuals(sc, r.reshape(-1, 2), valid)
+    np.testing.assert_allclose(w.reshape(-1), expected, atol=1e-6)   # cond(J) ~ 1e5
+    assert np.sum(w ** 2) == pytest.approx(r @ r + xhat @ xhat, rel=1e-10)
+    w = whitened_smoother_residuals(sc, r.reshape(-1, 2), valid, xhat)  # from the estimate
+    np.testing.assert_allclose(w.reshape(-1), expected, atol=1e-6)
+    assert np.sum(w ** 2) == pytest.approx(r @ r + xhat @ xhat, rel=1e-10)

@@ -18,13 +18,14 @@ are summed). A step with any missing or NaN row is a gap: the filters predict th
 
 Residual verdict (``--estimator linear``: the filter's innovations, whitened by their
 covariance ``S_k = (I - H_k K_k)^-1 R`` from the gains of the covariance pass;
-``iterated``: the residuals ``z_k - h_k(x_hat)`` of the smoother over ``sqrt(R)``):
+``iterated``: the residuals ``z_k - h_k(x_hat)`` of the smoother over ``sqrt(R)``, made
+white by :func:`whitened_smoother_residuals`):
 NIS overall and per window against chi-square, Ljung-Box whiteness (statsmodels), the
 noise level of each accelerometer with its interval against the scenario's, and the
 Allan deviation (allantools) against the white-noise slope ``tau^-1/2``. The verdict's
 family-wise false-alarm rate is at most :data:`FALSE_ALARM` (Bonferroni over the five
-tests and, inside each, over windows, channels and averaging times; exact for white
-residuals, first order for the smoother's: :mod:`mcstudy.studies.residuals`).
+tests and, inside each, over windows, channels and averaging times; exact for the
+linear model, first order for the nonlinear one: :mod:`mcstudy.studies.residuals`).
 """
 
 import threading
@@ -56,7 +57,8 @@ from mcstudy.studies.residuals import (
 #: child of the seed's SeedSequence for the noise of records finer than the filter step
 FINE_NOISE_CHILD = 1016
 __all__ = ["FALSE_ALARM", "TESTS", "estimate_record", "reduce_record",
-           "simulate_record", "masked_gauss_newton", "step_average_correction"]
+           "simulate_record", "masked_gauss_newton", "step_average_correction",
+           "whitened_smoother_residuals"]
 _GL3 = (0.5 * (1.0 + np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])),
         np.array([5.0, 8.0, 5.0]) / 18.0)
 
@@ -444,11 +446,66 @@ def _iterated(scenario, red, max_iter, dt):
                                  record_steps=[0]).z[0]
     res = (z - model_z)[v]
     e = res / np.sqrt(r)[None]
+    overall = float(np.sum(e * e) + x0n @ x0n)
+    e = whitened_smoother_residuals(scenario, e, v, x0n)
     nis = np.sum(e * e, axis=1)
-    overall = float(nis.sum() + x0n @ x0n)
     out = Residuals(e, nis, inputs.times_s[1:][v], e * e, overall, 2 * int(v.sum()),
                     "smoother residuals")
     return x_end, cov, out, iters, conv
+
+
+def whitened_smoother_residuals(scenario, e, valid, x0=None):
+    """The smoother's residuals ``e`` (valid steps, over ``sqrt(R)``) made white.
+
+    In the linear model with whitened measurements ``z = J x0 + v`` (``x0`` the
+    prior-normalized initial state, ``x0, v ~ N(0, I)``) the smoother's residuals are
+    ``r = z - J x_hat = (I + J J^T)^-1 z``, of covariance ``(I + J J^T)^-1``: below the
+    identity in the fitted directions, so a window's or a channel's sum of squares is
+    short of its chi-square and the series is not exchangeable. ``w = (I + J J^T)^(1/2) r
+    = (I + J J^T)^(-1/2) z`` is exactly N(0, I); with the thin SVD ``J = U S V^T``,
+    ``w = r + U ((1 + s^2)^(1/2) - 1) U^T r``. ``J`` is the linear model's Jacobian of
+    the valid steps' whitened measurements (first order for the nonlinear model);
+    ``|w|^2 = |r|^2 + |x_hat|^2`` in the linear model, the overall statistic.
+
+    Given the estimate ``x0`` (``x_hat``), the well-observed directions (``s > 1``) take
+    their component from it instead: the smoother's optimality ``J^T r = x_hat`` gives
+    ``U^T r = S^-1 V^T x_hat``, so ``w``'s component there is ``(1 + s^2)^(1/2) / s V^T
+    x_hat``, the same in the linear model, and on the nonlinear one free of the
+    residual's tiny fitted component multiplied by ``(1 + s^2)^(1/2)`` (up to 1e5).
+    """
+    u, s, vt = _whitening_basis(scenario, np.asarray(valid, dtype=bool))
+    flat = np.asarray(e, dtype=float).reshape(-1)
+    comp = u.T @ flat
+    white = np.sqrt(1.0 + s * s) * comp
+    if x0 is not None:
+        strong = s > 1.0
+        white[strong] = (np.sqrt(1.0 + s * s) / s * (vt @ np.asarray(x0, dtype=float)))[strong]
+    return (flat + u @ (white - comp)).reshape(np.shape(e))
+
+
+_WHITENING = {}
+_WHITENING_LOCK = threading.Lock()
+
+
+def _whitening_basis(scenario, valid):
+    """``(U, s, V^T)``, the thin SVD of the valid steps' Jacobian (see
+    :func:`whitened_smoother_residuals`); the last four are kept, by scenario and gaps."""
+    from mcstudy.estimation.kalman import cumulative_transition
+    key = (scenario.hash, valid.tobytes())
+    with _WHITENING_LOCK:
+        hit = _WHITENING.get(key)
+    if hit is not None:
+        return hit
+    model = normalized_model(scenario.site, scenario.sensors, scenario.prior,
+                             scenario.program)
+    phi0 = cumulative_transition(model.phi_dyn)
+    jac = np.einsum("kcj,kji->kci", model.h, phi0) / np.sqrt(model.r)[None, :, None]
+    out = np.linalg.svd(jac[valid].reshape(-1, LAYOUT.n), full_matrices=False)
+    with _WHITENING_LOCK:
+        _WHITENING[key] = out
+        while len(_WHITENING) > 4:
+            _WHITENING.pop(next(iter(_WHITENING)))
+    return out
 
 
 @dataclass(frozen=True)

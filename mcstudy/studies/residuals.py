@@ -4,13 +4,14 @@ the white noise the model promises?
 Five tests on whitened residuals ``e`` (N(0, I) per step under the model), each at
 ``alpha / 5`` so the family-wise false-alarm rate is at most ``alpha`` (Bonferroni, for
 any dependence between the tests). Each test's own rate is exact for independent N(0, 1)
-residuals (the linear filter's whitened innovations of a linear model), at any record
-length: the chi-square tests are exact, and where a test's reference distribution is an
-approximation (Ljung-Box's chi-square, Greenhall's degrees of freedom) a rejection also
-needs an exact p-value, the randomization p-value or an exact bound, below the rate, so
-the rejection region lies inside an exact one. For the smoother's residuals (the default
-``iterated`` estimator) the rates are first order. Measured in
-``tests/test_verdict_rates.py`` (docs/theory/verdicts.md):
+residuals (the linear filter's whitened innovations, and the smoother's whitened
+residuals of :func:`mcstudy.studies.records.whitened_smoother_residuals`, of a linear
+model; first order for the nonlinear one), at any record length: the chi-square tests
+are exact, and where a test's reference distribution is an approximation (Ljung-Box's
+chi-square, Greenhall's degrees of freedom) a rejection also needs an exact p-value, the
+randomization p-value or an exact bound, below the rate, so the rejection region lies
+inside an exact one. Measured in ``tests/test_verdict_rates.py``
+(docs/theory/verdicts.md):
 
 - ``nis_overall``: the sum of the NIS against chi-square with 2 N degrees of freedom
   (two-sided; for the smoother the prior term ``|x0|^2`` is included, which makes the
