@@ -9,24 +9,21 @@ from mcstudy.io.scenario import load_scenario
 
 def cmd_report(args):
     from mcstudy.report.build import build_report_for_scenario as build_report
+    from mcstudy.report.build import claim_report
     from mcstudy.studies.settings import report_settings
     scenario = load_scenario(args.scenario)
     settings = report_settings(scenario)
     from mcstudy.config.limits import check_budget
-    from mcstudy.io.outdir import claim
     check_budget(scenario, seeds=scenario.montecarlo.seeds, jobs=args.jobs,
                  what="mcstudy report")
     from mcstudy.cli.errors import out_path
     out = out_path(args.out, Path("reports") / scenario.name)
-    # what the report writes at its top level (a file of the user's by one of these names
-    # is never overwritten, not even with --force)
-    folder = claim(out, "report", scenario.hash, force=args.force, names=(
-        "index.html", "covariance.csv", "covariance.md", "sigma_over_prior.png", "data",
-        "figures", "tables"))
+    # refused here, before any work, when the folder holds files mcstudy did not write
+    # (unless --force) or one at a path the report writes (even with --force)
+    folder = claim_report(out, scenario, force=args.force)
     writable_parent(out)
     show = not args.quiet and sys.stderr.isatty()
-    res = build_report(scenario, out, settings, jobs=args.jobs, progress=show)
-    folder.record()
+    res = build_report(scenario, out, settings, jobs=args.jobs, progress=show, folder=folder)
     print(f"wrote {out}/ (index.html: {res.figures} figures, {res.tables} tables, also as "
           f"PNG and CSV) in {res.wall_time_s:.1f} s")
     for row in res.steps.itertuples(index=False):

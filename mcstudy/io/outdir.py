@@ -1,19 +1,33 @@
 """Output folders that mcstudy owns, never takes over.
 
 A command writes its results into a folder through :func:`claim` (before any work:
-checks the path and what the folder holds) and :meth:`OutputFolder.commit` (after the
-work: moves each file into place atomically). The folder's manifest,
-``.mcstudy-manifest.json``, lists the files mcstudy wrote there, the command and the
-scenario hash. The rules:
+checks the path and every file the folder holds) and :meth:`OutputFolder.commit` (after
+the work: moves each result file into place atomically). The folder's manifest,
+``.mcstudy-manifest.json``, lists every file mcstudy wrote there by its path relative to
+the folder (``figures/nees.png``), the folders it created, the command and the scenario
+hash. The rules:
 
-- a folder holding files the manifest does not list (the user's own files) is refused,
-  with one line, unless ``force``; even with ``force`` those files are never deleted or
-  overwritten (a result whose name collides with one is refused);
+- a folder holding, anywhere inside it (sub-folders included, symbolic links not
+  followed), a file the manifest does not list (the user's own files) is refused, with
+  one line, unless ``force``; even with ``force`` those files are never moved, deleted
+  or overwritten: a result whose path collides with one (the same path, a file where a
+  result's folder goes, a folder where a result file goes) is refused, before the work
+  for the paths known then and otherwise before anything is moved;
+- a symbolic link is never mcstudy's, even when the manifest lists its path;
 - a folder holding the results of another scenario hash, or of another command, is
   refused unless ``force`` (then those results, which mcstudy wrote, are replaced);
-- a command replaces only the files it owns, each atomically (``os.replace``), and
-  removes its own files that the new results no longer have; the manifest is rewritten
-  atomically last.
+- a command replaces only the files it owns, each atomically (``os.replace``), removes
+  its own files that the new results no longer have, and then only the folders that it
+  created and that became empty; the manifest is rewritten atomically before the files
+  move (listing the old and the new files, so that an interruption leaves no file of
+  mcstudy's unlisted) and again at the end.
+
+A manifest written before the manifest became file-level lists whole folders
+(``figures``, ``tables``, ``data``). Such a folder is taken to hold mcstudy's files only
+where the name has the report's own form (``figures/*.png``, ``tables/*.csv``,
+``data/*.json``, directly inside): these do not make the folder refused, are replaced
+when the new results write the same path, and are never deleted (mcstudy cannot prove it
+wrote them); everything else inside is the user's.
 
 Everything that can be checked before the work is checked in :func:`claim`, so a refusal
 costs nothing and writes nothing.
@@ -22,6 +36,7 @@ costs nothing and writes nothing.
 import json
 import os
 import shutil
+import stat
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,12 +47,19 @@ MANIFEST = ".mcstudy-manifest.json"
 STAGING_PREFIX = ".mcstudy-tmp-"
 #: Entries mcstudy keeps in result folders besides the listed files: its caches.
 INTERNAL = (".cache",)
+#: Folders an old, folder-level manifest may list, and the suffix of the files in them
+#: (directly inside) that are taken as mcstudy's.
+LEGACY_FOLDERS = {"figures": ".png", "tables": ".csv", "data": ".json"}
 
 
 def _short_list(names, k=3):
     names = sorted(names)
     more = f" and {len(names) - k} more" if len(names) > k else ""
     return ", ".join(names[:k]) + more
+
+
+def _str_list(value):
+    return isinstance(value, list) and all(isinstance(n, str) for n in value)
 
 
 def read_manifest(folder):
@@ -49,21 +71,81 @@ def read_manifest(folder):
         doc = json.loads(f.read_text())
     except (OSError, ValueError, UnicodeDecodeError):
         return None
-    if not isinstance(doc, dict) or not isinstance(doc.get("files"), list) or not all(
-            isinstance(n, str) for n in doc["files"]):
+    if not isinstance(doc, dict) or not _str_list(doc.get("files")) or not _str_list(
+            doc.get("folders", [])):
         return None
     return doc
 
 
-def _owned_elsewhere(entry):
-    """True for an entry mcstudy owns without this manifest listing it: a sub-folder
-    with its own manifest, a checkpoint folder, a cache, a staging folder of ours."""
+def _owned_elsewhere(entry, top):
+    """True for an entry mcstudy owns without this manifest listing it: at the top level
+    the manifest, a cache, a staging folder of ours, a checkpoint folder; at any level a
+    sub-folder with its own manifest (another command's output folder)."""
     name = entry.name
-    if name == MANIFEST or name in INTERNAL or name.startswith(STAGING_PREFIX):
+    if top and (name == MANIFEST or name in INTERNAL or name.startswith(STAGING_PREFIX)):
         return True
-    if entry.is_dir() and not entry.is_symlink():
-        return name.endswith(".partial") or (entry / MANIFEST).is_file()
+    if entry.is_dir(follow_symlinks=False):
+        return (top and name.endswith(".partial")) or (Path(entry.path) / MANIFEST).is_file()
     return False
+
+
+def _walk(root, display):
+    """``(files, folders)`` under ``root``: the relative POSIX paths of every entry that
+    is not a folder (regular files, symbolic links, anything else) and of every real
+    folder, not following symbolic links, leaving out what is owned elsewhere."""
+    files, folders = set(), set()
+    stack = [("", Path(root))]
+    while stack:
+        rel, d = stack.pop()
+        try:
+            with os.scandir(d) as it:
+                entries = list(it)
+        except OSError as e:
+            raise ScenarioError(f"{display}: output folder {rel or '.'} cannot be listed "
+                                f"({e.strerror})") from None
+        for e in entries:
+            if _owned_elsewhere(e, top=not rel):
+                continue
+            r = f"{rel}/{e.name}" if rel else e.name
+            if e.is_dir(follow_symlinks=False):
+                folders.add(r)
+                stack.append((r, Path(e.path)))
+            else:
+                files.add(r)
+    return files, folders
+
+
+def _regular(path):
+    """True when ``path`` is a regular file (a symbolic link is not)."""
+    try:
+        return stat.S_ISREG(os.lstat(path).st_mode)
+    except OSError:
+        return False
+
+
+def _legacy_name(name, old_dirs):
+    """True for a file that a folder-level manifest's folder holds and whose name has the
+    report's own form (``figures/<x>.png`` directly inside ``figures``, ...)."""
+    head, _, tail = name.partition("/")
+    return (head in old_dirs and head in LEGACY_FOLDERS and tail != "" and "/" not in tail
+            and tail.endswith(LEGACY_FOLDERS[head]))
+
+
+def _real_parents(root, name):
+    """True when every folder on the way from ``root`` to ``name`` is a real folder (no
+    symbolic link, so nothing outside ``root`` is reached)."""
+    for p in _parents(name):
+        try:
+            if not stat.S_ISDIR(os.lstat(Path(root) / p).st_mode):
+                return False
+        except OSError:
+            return False
+    return True
+
+
+def _parents(name):
+    parts = name.split("/")
+    return ["/".join(parts[:i]) for i in range(1, len(parts))]
 
 
 @dataclass
@@ -73,64 +155,104 @@ class OutputFolder:
     path: Path
     command: str
     scenario_hash: str
-    owned: set = field(default_factory=set)      # names listed by the old manifest
-    foreign: set = field(default_factory=set)    # names mcstudy did not write
+    owned: set = field(default_factory=set)      # files listed by the old manifest
+    foreign: set = field(default_factory=set)    # files mcstudy did not write
+    legacy: set = field(default_factory=set)     # maybe ours (an old manifest's folders)
+    folders: set = field(default_factory=set)    # folders mcstudy created
+
+    def clashes(self, names):
+        """The paths of files mcstudy did not write that results named ``names``
+        (relative paths; one ending in ``/`` is a folder the results go into) would
+        overwrite or write through."""
+        found = set()
+        for n in names:
+            is_dir = n.endswith("/")
+            n = n.rstrip("/")
+            for p in _parents(n) + [n]:
+                if p in self.foreign:
+                    found.add(p)
+            if not is_dir:
+                found.update(f for f in self.foreign if f.startswith(n + "/"))
+        return found
 
     def check_names(self, names):
-        """Refuse results whose names collide with files mcstudy did not write."""
-        clash = self.foreign & set(names)
+        """Refuse results whose paths collide with files mcstudy did not write."""
+        clash = self.clashes(names)
         if clash:
             raise ScenarioError(
                 f"{self.path}: would overwrite {_short_list(clash)}, which mcstudy did not "
                 "write; choose another output folder")
 
+    def _check_now(self, names):
+        """Refuse, before anything moves, results that would replace what the folder
+        holds now and mcstudy does not own (added while the command worked)."""
+        bad = set()
+        for n in names:
+            for p in _parents(n):
+                q = self.path / p
+                if (q.exists() or q.is_symlink()) and (q.is_symlink() or not q.is_dir()):
+                    bad.add(p)
+            q = self.path / n
+            if (q.exists() or q.is_symlink()) and not (
+                    n in self.owned | self.legacy and _regular(q)):
+                bad.add(n)
+        if bad:
+            raise ScenarioError(
+                f"{self.path}: would overwrite {_short_list(bad)}, which mcstudy did not "
+                "write; choose another output folder")
+
+    def _manifest(self, files, folders):
+        write_manifest(self.path, {"command": self.command,
+                                   "scenario_hash": self.scenario_hash,
+                                   "files": sorted(files), "folders": sorted(folders)})
+
     def commit(self, build):
         """Call ``build(staging)`` to write the results into a staging folder inside the
-        output folder, then move each of them into place atomically, remove this
-        command's old files the new results lack, and rewrite the manifest.
+        output folder, then move each result file into place atomically, remove this
+        command's old files the new results lack (and the folders it created that are
+        then empty), and rewrite the manifest.
 
         Returns
         -------
         list of str
-            The names written.
+            The relative paths written.
         """
         self.path.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=self.path))
         try:
             inner = staging / "out"
+            inner.mkdir()
             build(inner)
-            names = sorted(e.name for e in inner.iterdir()) if inner.is_dir() else []
-            names = [n for n in names if n != MANIFEST]
+            names, made = _walk(inner, inner) if inner.is_dir() else (set(), set())
+            names.discard(MANIFEST)
+            odd = [n for n in names if not _regular(inner / n)]
+            if odd:
+                raise RuntimeError(f"results are not regular files: {_short_list(odd)}")
             self.check_names(names)
-            # which names changed hands: the manifest goes last, so until it is written
-            # the old one still lists the old names (a crash leaves no file unowned)
-            for n in names:
-                src, dst = inner / n, self.path / n
-                if src.is_dir() and dst.is_dir() and not dst.is_symlink():
-                    old = staging / f"old-{n}"
-                    os.replace(dst, old)
-                os.replace(src, dst)
-            for n in sorted(self.owned - set(names)):
+            self._check_now(names)
+            new_dirs = {p for n in names for p in _parents(n)
+                        if not (self.path / p).is_dir()}
+            # ownership is written down before the files appear, so that an interruption
+            # leaves every file of mcstudy's listed
+            self._manifest(self.owned | names, self.folders | new_dirs)
+            for n in sorted(names, key=lambda n: (n == "index.html", n)):
+                dst = self.path / n
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(inner / n, dst)
+            for n in sorted(self.owned - names):
                 p = self.path / n
-                if p.is_dir() and not p.is_symlink():
-                    shutil.rmtree(p, ignore_errors=True)
-                elif p.exists() or p.is_symlink():
+                if _real_parents(self.path, n) and _regular(p):
                     p.unlink()
-            write_manifest(self.path, {"command": self.command,
-                                       "scenario_hash": self.scenario_hash, "files": names})
+            folders = self.folders | new_dirs
+            for d in sorted(folders, key=lambda d: -d.count("/")):
+                p = self.path / d
+                if (_real_parents(self.path, d) and p.is_dir() and not p.is_symlink()
+                        and not any(p.iterdir())):
+                    p.rmdir()
+            self._manifest(names, {d for d in folders if (self.path / d).is_dir()})
         finally:
             shutil.rmtree(staging, ignore_errors=True)
-        return names
-
-
-    def record(self):
-        """After a command that wrote its folder itself (``mcstudy report``): list as
-        this command's every entry that is not the user's nor owned elsewhere."""
-        names = sorted(e.name for e in self.path.iterdir() if e.name not in self.foreign
-                       and not _owned_elsewhere(e))
-        write_manifest(self.path, {"command": self.command,
-                                   "scenario_hash": self.scenario_hash, "files": names})
-        return names
+        return sorted(names)
 
 
 def write_manifest(folder, doc):
@@ -185,8 +307,9 @@ def claim(path, command, scenario_hash, force=False, names=()):
         Write beside files mcstudy did not write, and replace results of another
         scenario or command. Files mcstudy did not write are still never touched.
     names : iterable of str
-        File names the command will write, when known now (collisions with files mcstudy
-        did not write are then refused before the work).
+        Paths (relative to the folder, ``/``-separated; one ending in ``/`` is a folder
+        the results go into) the command will write, when known now: collisions with
+        files mcstudy did not write are then refused before the work.
 
     Returns
     -------
@@ -204,25 +327,24 @@ def claim(path, command, scenario_hash, force=False, names=()):
     folder = OutputFolder(p, command, scenario_hash)
     if not p.exists():
         return folder
-    try:
-        entries = list(p.iterdir())
-    except OSError as e:
-        raise ScenarioError(f"{path}: output folder cannot be listed ({e.strerror})") from None
     manifest = read_manifest(p)
     if manifest is None:
         raise ScenarioError(f"{path}: its {MANIFEST} is unreadable, so mcstudy cannot tell "
                             "its files from yours; remove it or choose another folder")
+    files, dirs = _walk(p, path)
     listed = set(manifest.get("files", []))
-    present = {e.name for e in entries}
-    folder.owned = listed & present
-    folder.foreign = {e.name for e in entries if e.name not in listed
-                      and not _owned_elsewhere(e)}
+    folder.owned = {n for n in listed & files if _regular(p / n)}
+    old_dirs = listed & dirs                      # listed by a folder-level manifest
+    folder.legacy = {n for n in files - folder.owned
+                     if _legacy_name(n, old_dirs) and _regular(p / n)}
+    folder.folders = (set(manifest.get("folders", [])) | old_dirs) & dirs
+    folder.foreign = files - folder.owned - folder.legacy
     if folder.foreign and not force:
         raise ScenarioError(
             f"{path}: holds files mcstudy did not write ({_short_list(folder.foreign)}); "
             "choose an empty or new folder, or --force to write beside them (they are "
             "kept)")
-    if folder.owned and not force:
+    if (folder.owned or folder.legacy) and not force:
         if manifest.get("command") != command:
             raise ScenarioError(
                 f"{path}: holds the results of `mcstudy {manifest.get('command')}`; choose "

@@ -1,6 +1,8 @@
 """Building the report of a study: figures, the page, the tables and the raw results,
-assembled in a temporary folder beside the destination and moved into place at the end
-(an interrupted build never leaves a half-written report).
+assembled in a staging folder inside the destination and moved into place file by file
+at the end (an interrupted build leaves the old report as it was), through
+:mod:`mcstudy.io.outdir`: the report replaces only the files it wrote, and never moves,
+hides or deletes one it did not write.
 
 The report folder holds ``index.html`` (figures embedded as data URIs, no external URL),
 the figures as PNG in ``figures/``, every table as CSV in ``tables/``, the raw results as
@@ -15,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from mcstudy.io.atomic import atomic_directory
+from mcstudy.io.outdir import claim
 from mcstudy.report.cache import ReportCache, cache_key
 from mcstudy.report.claims import claims_frame
 from mcstudy.report.figures import EarlyFigures, figure_specs, render_figures
@@ -43,6 +45,23 @@ DATA_NAMES = {"covariance": "analyze", "montecarlo": "montecarlo",
               "observability": "observability", "flight": "flight", "sweep": "sweep",
               "closedloop": "closedloop", "robustness": "robustness",
               "detection": "detection"}
+
+#: The report's paths known before the work (a file of the user's at one of them, or at
+#: ``figures`` or ``tables``, is refused before anything is computed).
+REPORT_NAMES = ("index.html", "covariance.csv", "covariance.md", "sigma_over_prior.png",
+                "data/report.json", "data/analyze.json", "figures/", "tables/")
+
+
+def claim_report(out, scenario, force=True):
+    """Claim the report folder ``out`` (:func:`mcstudy.io.outdir.claim`) before the work.
+
+    Raises
+    ------
+    ScenarioError
+        An empty or unwritable path, or a folder holding files mcstudy did not write
+        (without ``force``) or one at a path the report writes.
+    """
+    return claim(out, "report", scenario.hash, force=force, names=REPORT_NAMES)
 
 
 @dataclass(frozen=True)
@@ -93,7 +112,7 @@ def write_outputs(folder, scenario, steps, page, figures, html_text, extra):
 
 def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | None = None,
                  progress: bool = False, t0: float | None = None,
-                 early=None) -> ReportResult:
+                 early=None, folder=None) -> ReportResult:
     """Render a study as the report in ``out_dir``.
 
     Parameters
@@ -101,8 +120,11 @@ def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | N
     study : mcstudy.studies.pipeline.Study
         From :func:`mcstudy.studies.pipeline.study`.
     out_dir : path
-        Report folder (``index.html``, ``figures/``, ``tables/``, ``data/``); entries the
-        report does not write (caches, other commands' outputs) are kept.
+        Report folder (``index.html``, ``figures/``, ``tables/``, ``data/``); files the
+        report did not write (the user's, caches, other commands' outputs) are kept where
+        they are, and a report file whose path collides with one of them is refused. The
+        report replaces the files it wrote before, whatever their scenario (as
+        ``mcstudy report --force``). ``""`` is refused.
     cache_dir : path, optional
         Where figures are cached (``report/<key>/figures-*``); ``<out_dir>/.cache`` by
         default.
@@ -112,10 +134,18 @@ def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | N
         ``time.perf_counter()`` at the start of the whole run (the reported wall time).
     early : mcstudy.report.figures.EarlyFigures, optional
         The figures it drew while the study ran (passed as the study's ``on_step``).
+    folder : mcstudy.io.outdir.OutputFolder, optional
+        ``out_dir`` as claimed already (:func:`claim_report`); claimed here otherwise.
 
     Returns
     -------
     ReportResult
+
+    Raises
+    ------
+    ScenarioError
+        ``out_dir`` is empty or not writable, or a report file would replace a file
+        mcstudy did not write; raised before anything is written.
 
     Examples
     --------
@@ -127,6 +157,8 @@ def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | N
     t0 = time.perf_counter() if t0 is None else t0
     out = Path(out_dir)
     scenario, settings, steps = study.scenario, study.settings, study.steps
+    if folder is None:
+        folder = claim_report(out_dir, scenario)
     cache = ReportCache(Path(cache_dir or out / ".cache") / "report", study.cache_key)
     timing = [_timing_row(k, v.meta) for k, v in steps.items()]
     t1 = time.perf_counter()
@@ -168,14 +200,15 @@ def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | N
     extra = {"settings": asdict(settings), "sweep_note": sweep_note,
              "provenance": dict(zip(prov["item"], prov["value"])), "steps": timing,
              "claims": claims.to_dict(orient="records")}
-    with atomic_directory(out, carry_over=True) as tmp:
-        write_outputs(tmp, scenario, steps, page, figures, html_text, extra)
+    folder.commit(lambda tmp: write_outputs(tmp, scenario, steps, page, figures, html_text,
+                                            extra))
     cache.prune()
     return ReportResult(out, time.perf_counter() - t0, times, len(figures), len(page.tables))
 
 
 def build_report_for_scenario(scenario, out: str | Path, settings: ReportSettings | None = None,
-                              jobs: int = 1, progress: bool = False) -> ReportResult:
+                              jobs: int = 1, progress: bool = False,
+                              folder=None) -> ReportResult:
     """Run a scenario end to end and write its report to ``out`` (``mcstudy report``):
     :func:`mcstudy.studies.pipeline.study` with its cache in ``<out>/.cache``, then
     :func:`build_report`.
@@ -192,6 +225,9 @@ def build_report_for_scenario(scenario, out: str | Path, settings: ReportSetting
         Worker processes for the Monte Carlo, the sweep and the closed-loop comparison.
     progress : bool
         Progress bars on stderr for the long steps.
+    folder : mcstudy.io.outdir.OutputFolder, optional
+        ``out`` as claimed already (:func:`claim_report`); claimed here otherwise, as
+        :func:`build_report` does.
 
     Returns
     -------
@@ -200,13 +236,16 @@ def build_report_for_scenario(scenario, out: str | Path, settings: ReportSetting
     Raises
     ------
     ScenarioError
-        Bad ``[report]`` settings or sweep axes; raised before anything is written.
+        Bad ``[report]`` settings or sweep axes, or an output folder refused by
+        :func:`claim_report`; raised before anything is written.
     """
     t0 = time.perf_counter()
+    if folder is None:
+        folder = claim_report(out, scenario)
     cache_dir = Path(out) / ".cache"
     # the figures of each finished step are drawn while the later steps compute
     with EarlyFigures(ReportCache(cache_dir / "report", cache_key(scenario)), jobs) as early:
         st = pipeline.study(scenario, settings=settings, jobs=jobs, progress=progress,
                             cache_dir=cache_dir, on_step=early)
         return build_report(st, out, cache_dir=cache_dir, progress=progress, t0=t0,
-                            early=early)
+                            early=early, folder=folder)
