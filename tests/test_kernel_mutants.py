@@ -221,3 +221,22 @@ def test_iterated_weighs_each_channel_by_its_own_noise(ci):
     np.testing.assert_array_equal(a.cov, b.cov)
     c = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=3, per_seed=False)
     assert not np.allclose(a.cov[:, -1], c.cov[:, -1])
+
+
+def test_gauss_newton_step_is_the_regularized_solve():
+    """One Gauss-Newton step from normal equations Y, g about x: the step (I + Y)^-1 (g -
+    x), the covariance (I + Y)^-1 and the step's largest component in posterior sigmas
+    (the convergence test's statistic)."""
+    from mcstudy.estimation.gauss_newton import gn_step
+    rng = np.random.default_rng(14)
+    n = 23
+    a = rng.standard_normal((n, 3 * n)) * np.logspace(0, 4, n)[:, None]
+    Y = a @ a.T
+    g, x = rng.standard_normal(n) * 100.0, rng.standard_normal(n)
+    d, p0, worst = gn_step(Y, g, x, np.eye(n))
+    cov = np.linalg.inv(np.eye(n) + Y)
+    np.testing.assert_allclose(d, cov @ (g - x), rtol=1e-8, atol=1e-12 * np.abs(d).max())
+    np.testing.assert_allclose(p0, cov, rtol=1e-8, atol=1e-14 * np.abs(cov).max())
+    sig = np.abs(d) / np.sqrt(np.diag(cov))
+    assert worst == pytest.approx(sig.max(), rel=1e-8)
+    assert worst > 5 * np.abs(d).max()             # posterior sigmas below 1: they matter

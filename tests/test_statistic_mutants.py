@@ -99,7 +99,7 @@ def _expected(res, sc, window_s, alpha):
 
 
 CASES = {"white": 1, "gap": 2, "noisy": 3, "short-window": 4, "empty-tail": 5,
-         "half-steps": 6, "one-window": 7}
+         "half-steps": 6, "one-window": 7, "quiet": 8, "octave-end": 9, "short": 10}
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -109,7 +109,9 @@ def test_residual_verdict_figures_are_their_definitions(case):
     Ljung-Box, allantools' Allan deviation and Greenhall's dof), the NIS windows counted
     by a loop; a record with a gap (an empty window), one whose last windows are empty,
     a noisy one (rejected), a duration that is not a whole number of windows, one whose
-    last window holds one step of 0.5 s, and one window for the whole record."""
+    last window holds one step of 0.5 s, one window for the whole record, residuals half
+    the model's size (every Allan ratio below 1), a record whose tenth is an octave (256
+    steps of 2560: the longest tau kept) and one of 60 steps (12 lags)."""
     rng = np.random.default_rng(CASES[case])
     n, window, alpha, step = 3000, 600.0, FALSE_ALARM, 1.0
     duration = float(n)
@@ -121,6 +123,11 @@ def test_residual_verdict_figures_are_their_definitions(case):
         n, step = 3601, 0.5
         duration = n * step                          # 1800.5 s: a last window of one step
         res = _residuals(n, rng, step=step)
+    elif case == "quiet":
+        res = _residuals(n, rng, scale=(0.5, 0.5))
+    elif case in ("octave-end", "short"):
+        n = duration = {"octave-end": 2560, "short": 60}[case]
+        res = _residuals(n, rng)
     elif case == "noisy":
         res = _residuals(n, rng, scale=(1.3, 1.0))
         alpha = 0.2
@@ -190,6 +197,12 @@ def test_residual_verdict_figures_are_their_definitions(case):
         assert w["window_steps"][-1] == 1 and w["window_start_s"][-1] == 1800.0
     if case == "one-window":
         assert w["windows"] == 1
+    if case == "quiet":
+        assert by["allan"].statistic < 0.8
+    if case == "octave-end":
+        assert al["tau_s"][-1] == 256.0
+    if case == "short":
+        assert wt["lags"] == 12
 
 
 def test_each_verdict_decides_at_its_own_bounds():
@@ -219,8 +232,8 @@ def test_ljung_box_is_statsmodels():
     for lags in (1, 7, 20):
         q, p = ljung_box(x, lags)
         ref = acorr_ljungbox(x, lags=[lags])
-        assert q == pytest.approx(float(ref["lb_stat"].iloc[0]), rel=1e-12)
-        assert p == pytest.approx(float(ref["lb_pvalue"].iloc[0]), rel=1e-9)
+        assert q == float(ref["lb_stat"].iloc[0])          # bit for bit, as documented
+        assert p == float(ref["lb_pvalue"].iloc[0])
 
 
 def _e2e(n=60, seed=3):
@@ -240,9 +253,9 @@ def test_end_to_end_figures_are_their_definitions():
     rms = np.sqrt(np.mean(e.errors_m ** 2))
     assert e.rms_m == pytest.approx(rms, rel=1e-14)
     assert e.dof == pytest.approx(nu, rel=1e-12)
-    for level in (0.95, 0.9):
-        q = (1 - level) / 2
-        lo, hi = e.rms_interval_m(level)
+    for level in (None, 0.95, 0.9):               # None: the default, 95 %
+        q = (1 - (level or 0.95)) / 2
+        lo, hi = e.rms_interval_m() if level is None else e.rms_interval_m(level)
         assert lo == pytest.approx(rms * np.sqrt(nu / stats.chi2.isf(q, nu)), rel=1e-9)
         assert hi == pytest.approx(rms * np.sqrt(nu / stats.chi2.ppf(q, nu)), rel=1e-9)
     k = int(np.sum(e.errors_m < e.threshold_m))
@@ -302,9 +315,14 @@ def test_upper_root_is_the_largest_level_within_the_limit():
     """The bracket doubles from ``start`` and brentq finds the root to 1e-10; a function
     still below 0 when the bracket passes the limit gives None; a root at the first
     bracket end is found."""
-    for root, start in [(3.7, 1.0), (3.7, 0.01), (1e-6, 1.0), (123.0, 0.5), (1.0, 1.0)]:
+    for root, start in [(3.7, 1.0), (3.7, 0.01), (1e-6, 1.0), (123.0, 0.5), (1.0, 1.0),
+                        (1e-6, 1e-7)]:
         got = _upper_root(lambda x: x - root, start)
         assert got == pytest.approx(root, rel=1e-9)
+    # the bracket doubles, and the limit bounds its upper end: a root at 50 is inside the
+    # last bracket (32, 64] of the limit 64; at 70 the bracket (64, 128] passes 100
+    assert _upper_root(lambda x: x - 50.0, 1.0, limit_factor=64.0) == pytest.approx(50.0)
+    assert _upper_root(lambda x: x - 70.0, 1.0, limit_factor=100.0) is None
     assert _upper_root(lambda x: x - 1e9, 1.0) is None
     assert _upper_root(lambda x: x - 60.0, 1.0, limit_factor=100.0) == pytest.approx(60.0)
     assert _upper_root(lambda x: x - 130.0, 1.0, limit_factor=100.0) is None
@@ -371,6 +389,18 @@ def test_the_fold_is_the_mean_over_seeds_of_the_chunk():
         assert e["diverged"] == s.diverged and e["divergence"] == s.divergence
         assert e["expected_consistent"] == (name in cfg.expected())
     assert doc["seeds"] == 5 and doc["final_time_s"] == float(res.times_s[-1])
+    from mcstudy import __version__
+    from mcstudy.estimation.gate import gate
+    from mcstudy.studies.montecarlo import GROUP_DOFS, gate_summary
+    assert (res.scenario, res.scenario_hash, res.version) == (sc.name, sc.hash, __version__)
+    assert [s.name for s in res.estimators.values()] == list(res.estimators)
+    for name, s in res.estimators.items():
+        for alpha in (None, 0.05):
+            kw = {} if alpha is None else {"alpha": alpha}
+            want = gate(s.anees, s.group_anees, 5, LAYOUT.n, GROUP_DOFS, LAYOUT.groups,
+                        diverged=s.diverged, alpha=alpha or 0.01).to_dict()
+            assert gate_summary(s, **kw).to_dict() == want
+        assert doc["estimators"][name]["gate"] == gate_summary(s).to_dict()
     assert np.all(res.estimators["linear"].mean_sd[0] == sd0)
 
 
@@ -391,6 +421,8 @@ def test_divergence_counts_each_cause():
     assert d == {"non_finite": 1, "not_converged": 1, "nees_beyond_limit": 3,
                  "nees_limit": s.nees_limit, "seeds": [2, 3, 4, 5, 6]}
     assert s.diverged == 5
+    from mcstudy.studies.montecarlo import gate_summary
+    assert gate_summary(s).to_dict()["diverged"] == 5
 
 
 # --- NEES of many seeds -------------------------------------------------------------------
@@ -402,8 +434,9 @@ def test_fast_nees_takes_the_compiled_kernel_for_contiguous_groups(monkeypatch):
     from mcstudy.estimation import fastnees
     from mcstudy.estimation.consistency import group_nees, nees
     from mcstudy.studies.montecarlo import GROUP_SLICES
+    monkeypatch.delitem(fastnees._STATE, "kernel", raising=False)   # found and checked anew
     k = fastnees._kernel()
-    assert k is not None
+    assert k is not None and fastnees._kernel() is k
     calls = []
 
     def spy(err, cov, bounds, out):
@@ -433,3 +466,30 @@ def test_fast_nees_takes_the_compiled_kernel_for_contiguous_groups(monkeypatch):
         fastnees.nees_and_groups(err, cov[:2], GROUP_SLICES)     # numpy's broadcast error
     assert calls == []
 
+
+
+def test_fast_nees_self_check_rejects_a_wrong_kernel():
+    """The self-check passes the compiled kernel and fails one that writes wrong NEES,
+    one that reports a failed factorization, and one right only for shared covariances
+    (so the kernel is used only when it gives numpy's bits for both layouts)."""
+    from mcstudy.estimation import fastnees
+    k = fastnees._kernel()
+    assert fastnees._self_check(k) is True
+
+    def zeros(err, cov, bounds, out):
+        k(err, cov, bounds, out)
+        out[0, 0, 0] = 0.0
+        return 0
+
+    def failing(err, cov, bounds, out):
+        return 1
+
+    def shared_only(err, cov, bounds, out):
+        return k(err, np.ascontiguousarray(cov[:1]), bounds, out)
+
+    def last_group_wrong(err, cov, bounds, out):
+        r = k(err, cov, bounds, out)
+        out[-1, -1, -1] += 1e-300 if out.shape[-1] == 1 else 1.0
+        return r
+    for bad in (zeros, failing, shared_only, last_group_wrong):
+        assert fastnees._self_check(bad) is False, bad.__name__

@@ -39,7 +39,8 @@ TRUTH = ("tests/test_kernels.py::test_attitude_product_rounds_as_the_blas_produc
          "tests/test_truth.py::test_compiled_kernel_equals_numpy_reference")
 LINEAR_TRUTH = ("tests/test_kernel_mutants.py::test_linear_truth_is_the_linear_recursion",
                 "tests/test_truth.py::test_linear_model_is_first_order_of_truth")
-GN = ("tests/test_kernels.py::test_normal_equations_add_as_the_per_seed_pass",
+GN = ("tests/test_kernel_mutants.py::test_gauss_newton_step_is_the_regularized_solve",
+      "tests/test_kernels.py::test_normal_equations_add_as_the_per_seed_pass",
       "tests/test_kernels.py::test_normal_equations_of_one_channel_rows_are_the_full_sums",
       "tests/test_kernels.py::test_batched_iterations_are_the_per_seed_iterations",
       "tests/test_estimators.py::test_iterated_on_noise_free_data_converges_to_the_truth",

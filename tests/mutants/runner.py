@@ -256,6 +256,9 @@ def main(mutants, argv=None):
     p.add_argument("--only", action="append", default=[],
                    help="run the mutants whose id contains this text (repeatable)")
     p.add_argument("--json", type=Path, help="write the results here")
+    p.add_argument("--timeout", type=float, default=180.0,
+                   help="least seconds a mutant's tests may take (else 4 x the unmutated "
+                   "run's time) before the mutant counts as killed by a timeout")
     p.add_argument("--workdir", type=Path,
                    help="work in this folder and keep it (its copy and warm cache are reused "
                    "by the next run with the same folder); default: a temporary folder")
@@ -274,7 +277,8 @@ def main(mutants, argv=None):
     try:
         save = None if args.json is None else (
             lambda res: args.json.write_text(json.dumps(res, indent=1) + "\n"))
-        results = run(chosen, work, log=lambda s: print(s, flush=True), save=save)
+        results = run(chosen, work, log=lambda s: print(s, flush=True), save=save,
+                      min_timeout=args.timeout)
     finally:
         if args.workdir is None:
             shutil.rmtree(work, ignore_errors=True)
