@@ -224,6 +224,28 @@ def test_allan_variance_is_bounded_by_its_circulant_form():
         assert bound >= weighted_chi2_sf(qa, np.abs(np.fft.fft(kernel)) ** 2, 1) - 1e-12
 
 
+def test_chernoff_bound_lies_above_the_tail_and_settles_the_same_verdicts():
+    """Exact: Chernoff's bound is at least the chi-square tail where that is closed form
+    (equal weights: chi2 of the summed dof) and at least Imhof's value of the circulant
+    Allan tail; where it settles a verdict (at most the rate) Imhof's value does too, so
+    the cheap bound changes no verdict of the Allan test."""
+    from mcstudy.studies.residuals import chernoff_chi2_sf, circulant_allan_sf
+    for dof, k in ((1, 1), (1, 23), (2, 10), (2, 100)):
+        for x in (0.5 * dof * k, 2.0 * dof * k, 4.0 * dof * k + 20):
+            exact = stats.chi2.sf(x, dof * k)
+            assert chernoff_chi2_sf(x, np.full(k, 3.0), dof) >= stats.chi2.sf(x / 3.0, dof * k)
+            assert chernoff_chi2_sf(x, np.ones(k), dof) >= exact
+    assert chernoff_chi2_sf(1.0, np.ones(5), 2) == 1.0          # below the mean: no bound
+    rate = 0.05 / 5 / 8
+    for n, m in ((180, 4), (3600, 16), (3600, 256)):
+        for ratio in (1.05, 1.2, 1.4, 1.8):
+            adev = ratio / np.sqrt(m)
+            imhof = circulant_allan_sf(adev, m, n)
+            cheap = circulant_allan_sf(adev, m, n, settle_below=rate)
+            assert cheap >= imhof - 1e-12, (n, m, ratio)
+            assert (cheap <= rate) == (imhof <= rate) or cheap == imhof, (n, m, ratio)
+
+
 def test_permutations_are_the_same_kept_or_drawn_in_batches(monkeypatch):
     """Exact: a table too large to keep is drawn batch by batch from the same stream, so
     the randomization p-value does not depend on the memory limit."""

@@ -151,7 +151,7 @@ def randomization_pvalue(x, lags, level, seed=RANDOMIZATION_SEED, batch=200):
     return (1 + count) / (1 + draws), draws, True
 
 
-def circulant_allan_sf(adev, m, n):
+def circulant_allan_sf(adev, m, n, settle_below=None):
     """An exact upper bound on the probability that white noise of unit variance gives
     an overlapping Allan deviation at least ``adev`` at averaging ``m`` samples over ``n``.
 
@@ -165,6 +165,11 @@ def circulant_allan_sf(adev, m, n):
     equivalent degrees of freedom are an approximation). It also holds for residuals
     whose covariance is at most the identity (the smoother's, in the linear model), by
     Anderson's theorem.
+
+    With ``settle_below``, Chernoff's bound on the same tail (:func:`chernoff_chi2_sf`, an
+    exact upper bound too, above the Imhof value and a thousand times cheaper) is returned
+    when it is at most ``settle_below``, since a verdict at that rate is then settled;
+    otherwise, and without ``settle_below``, the tail by Imhof's inversion.
     """
     from mcstudy.estimation.consistency import weighted_chi2_sf
     kernel = np.zeros(n)
@@ -174,7 +179,33 @@ def circulant_allan_sf(adev, m, n):
     q = 2.0 * m * m * (n + 1 - 2 * m) * float(adev) ** 2
     # f_k = f_{n-k}: the pair of Fourier frequencies k, n - k is one chi2(2); f_0 = 0, and
     # for even n the lone f_{n/2} chi2(1) is bounded by f_{n/2} chi2(2)
+    if settle_below is not None:
+        bound = chernoff_chi2_sf(q, f[1:], 2)
+        if bound <= settle_below:
+            return bound
     return float(min(1.0, max(0.0, weighted_chi2_sf(q, f[1:], 2))))
+
+
+def chernoff_chi2_sf(x, weights, dof):
+    """Chernoff's upper bound on ``P(sum_i w_i chi2_i(dof) >= x)`` for independent
+    chi-squares and weights ``w_i >= 0``: ``min_t exp(-t x) E[exp(t Q)]`` over ``0 <= t <
+    1 / (2 max w)``, with ``E[exp(t w chi2(dof))] = (1 - 2 t w)^(-dof/2)``. An upper bound
+    for every ``t`` (Markov's inequality on ``exp(t Q)``), so the minimizer's accuracy only
+    makes it looser, never wrong; 1 when ``x`` is at most the mean."""
+    from scipy.optimize import minimize_scalar
+    w = np.asarray(weights, dtype=float)
+    w = w[w > 0]
+    scale = w.max()
+    w, x = w / scale, float(x) / scale
+    half = 0.5 * dof
+    if x <= dof * w.sum():
+        return 1.0
+
+    def log_bound(s):                    # s = 2 t max(w), in [0, 1)
+        return -0.5 * s * x - half * np.sum(np.log1p(-s * w))
+    best = minimize_scalar(log_bound, bounds=(0.0, 1.0 - 1e-12), method="bounded",
+                           options={"xatol": 1e-12})
+    return float(min(1.0, np.exp(min(0.0, log_bound(best.x)))))
 
 
 def _two_sided(value, dof, a):
@@ -277,7 +308,7 @@ def residual_verdict(res, scenario, window_s=WINDOW_S, alpha=FALSE_ALARM):
     # where Greenhall's limit is exceeded the exact bound decides, the largest excess
     # first, until one is confirmed
     for _, q, c, mm in sorted(flagged, reverse=True):
-        bounds[q][c] = circulant_allan_sf(rows[c][q], mm, n)
+        bounds[q][c] = circulant_allan_sf(rows[c][q], mm, n, settle_below=at)
         if bounds[q][c] <= at:
             okt = False
             break
