@@ -52,12 +52,15 @@ bench: venv
 docs: venv
 	$(BIN)/mkdocs build --strict --site-dir site
 # Mutation testing of the statistical core ([tool.mutmut] in pyproject.toml; slow: tens
-# of minutes on 2 cores). Prints the kill rate; survivors: docs/theory/verdicts.md.
+# of minutes on 2 cores), then of the compiled kernels, which mutmut skips (the one-line
+# mutants of tests/mutants/kernels.py, on a copy of the tree). Prints the kill rates per
+# module; survivors: docs/theory/verdicts.md.
 mutate: venv
 	rm -rf mutants
 	$(BIN)/mutmut run --max-children 2 || true
 	$(BIN)/mutmut results --all true > mutants/results.txt || true
-	$(BIN)/python -c "import re, collections; c = collections.Counter(l.rsplit(': ', 1)[-1].strip() for l in open('mutants/results.txt') if ': ' in l); k = c['killed'] + c['timeout']; n = sum(c.values()); print(dict(c)); print(f'kill rate {k}/{n} = {k / max(n, 1):.1%}')"
+	$(BIN)/python -m tests.mutants.mutmut_table mutants/results.txt
+	$(BIN)/python -m tests.mutants.kernels --json mutants/kernels.json
 
 clean:
 	rm -rf $(VENV) reports/*/ .pytest_cache .hypothesis

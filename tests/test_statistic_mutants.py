@@ -148,6 +148,10 @@ def test_residual_verdict_figures_are_their_definitions(case):
         np.testing.assert_allclose(t.statistic, e[0], rtol=1e-9)
         np.testing.assert_allclose(t.threshold, e[1], rtol=1e-9)
         assert t.passed is bool(e[2]), name
+        if name in ("whiteness", "allan") and case != "noisy":
+            # a rejection of these two also needs an exact p-value or bound below the
+            # rate; these white records are far from one, so both rules accept
+            assert t.passed and e[2], name
         assert t.to_dict() == {"name": name, "description": t.description,
                                "statistic": t.statistic, "threshold": t.threshold,
                                "false_alarm_rate": t.false_alarm_rate, "passed": t.passed,
@@ -393,6 +397,8 @@ def test_the_fold_is_the_mean_over_seeds_of_the_chunk():
     from mcstudy.estimation.gate import gate
     from mcstudy.studies.montecarlo import GROUP_DOFS, gate_summary
     assert (res.scenario, res.scenario_hash, res.version) == (sc.name, sc.hash, __version__)
+    assert res.scheme == sc.calibration.scheme == "open-loop"
+    assert isinstance(res.wall_time_s, float) and 0.0 < res.wall_time_s < 3600.0
     assert [s.name for s in res.estimators.values()] == list(res.estimators)
     for name, s in res.estimators.items():
         for alpha in (None, 0.05):
@@ -456,11 +462,11 @@ def test_fast_nees_takes_the_compiled_kernel_for_contiguous_groups(monkeypatch):
         np.testing.assert_array_equal(full, nees(err, cov))
         np.testing.assert_array_equal(groups, group_nees(err, cov, GROUP_SLICES))
         assert full.shape == (S, G) and groups.shape == (S, G, len(GROUP_SLICES))
-    gapped = (slice(0, 3), slice(5, 23))
-    calls.clear()
-    full, groups = fastnees.nees_and_groups(err, cov, gapped)
-    assert calls == []
-    np.testing.assert_array_equal(groups, group_nees(err, cov, gapped))
+    for gapped in ((slice(0, 3), slice(5, 23)), (slice(0, 3), slice(3, 12), slice(14, 23))):
+        calls.clear()
+        full, groups = fastnees.nees_and_groups(err, cov, gapped)
+        assert calls == []
+        np.testing.assert_array_equal(groups, group_nees(err, cov, gapped))
     calls.clear()
     with pytest.raises(ValueError):
         fastnees.nees_and_groups(err, cov[:2], GROUP_SLICES)     # numpy's broadcast error
@@ -493,3 +499,22 @@ def test_fast_nees_self_check_rejects_a_wrong_kernel():
         return r
     for bad in (zeros, failing, shared_only, last_group_wrong):
         assert fastnees._self_check(bad) is False, bad.__name__
+
+
+def test_fast_nees_without_the_library_is_numpy(monkeypatch):
+    """Where numpy's LAPACK is not found there is no kernel (None, remembered) and
+    ``nees_and_groups`` gives numpy's NEES."""
+    from mcstudy.estimation import fastnees
+    from mcstudy.estimation.consistency import group_nees, nees
+    from mcstudy.studies.montecarlo import GROUP_SLICES
+    monkeypatch.delitem(fastnees._STATE, "kernel", raising=False)
+    monkeypatch.setattr(fastnees, "_lapack", lambda: None)
+    assert fastnees._kernel() is None
+    assert fastnees._STATE["kernel"] is None
+    rng = np.random.default_rng(21)
+    a = rng.standard_normal((1, 2, 23, 23))
+    cov = a @ np.swapaxes(a, -1, -2) + np.eye(23)
+    err = rng.standard_normal((3, 2, 23))
+    full, groups = fastnees.nees_and_groups(err, cov, GROUP_SLICES)
+    np.testing.assert_array_equal(full, nees(err, cov))
+    np.testing.assert_array_equal(groups, group_nees(err, cov, GROUP_SLICES))
