@@ -51,10 +51,11 @@ bench: venv
 .PHONY: docs
 docs: venv
 	$(BIN)/mkdocs build --strict --site-dir site
-# Mutation testing of the statistical core ([tool.mutmut] in pyproject.toml; slow: tens
-# of minutes on 2 cores), then of the compiled kernels, which mutmut skips (the one-line
-# mutants of tests/mutants/kernels.py, on a copy of the tree). Prints the kill rates per
-# module; survivors: docs/theory/verdicts.md.
+# Mutation testing of the statistical core ([tool.mutmut] in pyproject.toml; slow: about
+# 5500 mutants, at some 30 a minute per worker: hours), then of the compiled kernels,
+# which mutmut skips (the one-line mutants of tests/mutants/kernels.py, on a copy of the
+# tree; about an hour). Prints the kill rates per module; survivors:
+# docs/theory/verdicts.md.
 mutate: venv
 	rm -rf mutants
 	$(BIN)/mutmut run --max-children 2 || true
