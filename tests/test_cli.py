@@ -277,6 +277,6 @@ def test_console_script_freezes_the_collector_only_after_the_command(monkeypatch
     assert cli_main.main(["analyze", str(tmp_path / "missing.toml")]) == 2
     assert gc.get_freeze_count() == frozen
     calls = []
-    monkeypatch.setattr(cli_main, "main", lambda: calls.append("main") or 7)
+    monkeypatch.setattr(cli_main, "main", lambda **kw: calls.append("main") or 7)
     monkeypatch.setattr(gc, "freeze", lambda: calls.append("freeze"))
     assert cli_main.console() == 7 and calls == ["main", "freeze"]

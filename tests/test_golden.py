@@ -121,7 +121,8 @@ def snapshot(out, study_frames):
     snap = {}
     for p in sorted(out.rglob("*")):
         rel = p.relative_to(out).as_posix()
-        if rel.startswith(".cache") or not p.is_file():
+        # the cache and the manifest of what mcstudy wrote (docs/guide/input-ranges.md)
+        if rel.startswith((".cache", ".mcstudy-")) or not p.is_file():
             continue
         if p.suffix == ".csv":
             snap[rel] = _mask_csv(p.name, p.read_text())
