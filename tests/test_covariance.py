@@ -32,6 +32,13 @@ def test_result_shapes_units_and_bounds(paper, paper_result):
     np.testing.assert_allclose(np.diag(r.correlation), 1.0, rtol=1e-12)
     assert r.min_eigenvalue > 0
     assert abs(np.degrees(r.max_tilt_rad) - 45.0) < 1e-6
+    # the paper's segments (0.75 h, 1.5 h, 0.75 h) and the health figures of the pass:
+    # the smallest eigenvalue of the normalized covariance over the checks is at most the
+    # final one's; an update's asymmetry before symmetrization is round-off
+    np.testing.assert_array_equal(r.segment_boundaries_s, [0.0, 2700.0, 8100.0, 10800.0])
+    final = np.linalg.eigvalsh(r.p_final / np.outer(r.prior_sd, r.prior_sd))[0]
+    assert isinstance(r.min_eigenvalue, float) and r.min_eigenvalue <= final * (1 + 1e-9)
+    assert isinstance(r.max_asymmetry, float) and 0.0 <= r.max_asymmetry < 1e-12
 
 
 def test_constant_parameters_never_lose_information(paper_result):
