@@ -13,8 +13,8 @@ import shutil
 from pathlib import Path
 
 import pytest
+from conftest import mcstudy_in_process
 
-from mcstudy.cli.main import main
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.outdir import MANIFEST, claim
 from mcstudy.io.scenario import load_scenario
@@ -40,13 +40,9 @@ def report(shared, out):
 
 
 def cli(argv, capsys):
-    """``mcstudy`` in-process: (exit status, stdout, stderr)."""
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as e:
-        code = e.code
-    got = capsys.readouterr()
-    return code, got.out, got.err
+    """``mcstudy`` in-process, in the current folder: (exit status, stdout, stderr)."""
+    proc = mcstudy_in_process(*argv, cwd=os.getcwd())
+    return proc.returncode, proc.stdout, proc.stderr
 
 
 def cli_report(shared, out, capsys, *extra):
