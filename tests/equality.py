@@ -112,7 +112,8 @@ def _walk(new, old, tol, where, out, limit):
             out.append(f"{where}: {new!r} instead of {old!r} "
                        f"({_relative(new, old):.2g} relative, tolerance {t.rtol:g})")
         return
-    if type(new) is not type(old) and not (_is_int(new) and _is_int(old)) or new != old:
+    same_kind = type(new) is type(old) or (_is_int(new) and _is_int(old))
+    if not same_kind or new != old:
         out.append(f"{where}: {new!r} instead of {old!r}")
 
 
@@ -147,7 +148,8 @@ def _last_digit(token):
 def text_differences(new, old, tol, where, limit=20):
     """Differences of two texts, token by token (see the module docstring).
 
-    A token that is an integer must be equal; a decimal number within ``tol`` or one unit
+    A token that is an integer must be equal; a decimal number within ``tol`` (a
+    :class:`Tolerance`) or one unit
     of its last printed digit; all text between numbers exactly. Returns ``where line N:
     ...`` lines.
     """
@@ -176,8 +178,7 @@ def _line_difference(new, old, tol):
         if "." not in o and "e" not in o.lower():
             return f"{n} instead of {o}"
         unit = max(_last_digit(o), _last_digit(n))
-        t = tol if isinstance(tol, Tolerance) else tol("")
-        if not (t.holds(float(n), float(o)) or abs(float(n) - float(o)) <= unit * (1 + 1e-9)):
+        if not (tol.holds(float(n), float(o)) or abs(float(n) - float(o)) <= unit * (1 + 1e-9)):
             return f"{n} instead of {o} ({_relative(float(n), float(o)):.2g} relative)"
     return ""
 
@@ -245,3 +246,24 @@ def max_relative(new, old):
                 best[:] = [r, where]
     walk(new, old, "$")
     return tuple(best)
+
+
+def csv_max_relative(new, old):
+    """The largest relative difference between two CSV texts' numeric cells, as
+    ``(relative, "row N column")``; ``(0.0, "")`` when the row counts differ."""
+    import csv
+    import io
+    a = list(csv.reader(io.StringIO(new)))
+    b = list(csv.reader(io.StringIO(old)))
+    best = (0.0, "")
+    if len(a) != len(b) or not b:
+        return best
+    for i, (x, y) in enumerate(zip(a[1:], b[1:])):
+        for col, p, q in zip(b[0], x, y):
+            try:
+                r = _relative(float(p), float(q))
+            except ValueError:
+                continue
+            if r > best[0]:
+                best = (r, f"row {i + 1} {col}")
+    return best

@@ -9,6 +9,7 @@ from equality import (
     Tolerance,
     assert_close,
     csv_differences,
+    csv_max_relative,
     differences,
     max_relative,
     text_differences,
@@ -99,3 +100,11 @@ def test_max_relative_names_the_largest_change():
     r, where = max_relative({"a": [1.0, 2.0 * (1 + 1e-9)], "b": 3.0},
                             {"a": [1.0, 2.0], "b": 3.0 * (1 + 1e-12)})
     assert where == "$.a[1]" and r == pytest.approx(1e-9, rel=1e-6)
+
+
+def test_csv_max_relative_names_the_largest_change():
+    old = "a,b\n1.0,x\n2.0,y\n"
+    assert csv_max_relative("a,b\n1.0,x\n2.000002,y\n", old) == (
+        pytest.approx(1e-6, rel=1e-6), "row 2 a")
+    assert csv_max_relative(old, old) == (0.0, "")
+    assert csv_max_relative("a,b\n1.0,x\n", old) == (0.0, "")

@@ -33,6 +33,7 @@ import pytest
 from equality import (
     Tolerance,
     csv_differences,
+    csv_max_relative,
     differences,
     max_relative,
     text_differences,
@@ -236,7 +237,7 @@ def _canonical_text(text, nulls):
 
 def _null_combinations(snap):
     doc = json.loads(snap["data/observability.json"])
-    return {d["combination"] for d in _null_lists(doc) for d in d}
+    return {d["combination"] for lst in _null_lists(doc) for d in lst}
 
 
 def _null_lists(doc):
@@ -349,8 +350,6 @@ def _null_space_differences(new, old):
 def summary(new, old):
     """Per file, the largest relative change of any number (for the regeneration
     command): ``[(relative path, relative change, where)]``."""
-    import csv
-    import io
     rows = []
     for rel in sorted(set(old) & set(new)):
         if new[rel] == old[rel]:
@@ -358,19 +357,7 @@ def summary(new, old):
         if rel.endswith(".json"):
             r, where = max_relative(json.loads(new[rel]), json.loads(old[rel]))
         elif rel.endswith(".csv"):
-            r, where = 0.0, ""
-            a = list(csv.reader(io.StringIO(new[rel])))
-            b = list(csv.reader(io.StringIO(old[rel])))
-            if len(a) == len(b):
-                for i, (x, y) in enumerate(zip(a[1:], b[1:])):
-                    for col, p, q in zip(b[0], x, y):
-                        try:
-                            p, q = float(p), float(q)
-                        except ValueError:
-                            continue
-                        d = abs(p - q) / abs(q) if q else (0.0 if p == q else float("inf"))
-                        if d > r:
-                            r, where = d, f"row {i + 1} {col}"
+            r, where = csv_max_relative(new[rel], old[rel])
         else:
             r, where = float("nan"), "text"
         rows.append((rel, r, where))
@@ -518,8 +505,10 @@ def test_the_contract_catches_a_changed_number(stored):
     obs["earth_rate_off"]["exact_null_directions"] = nulls
     assert "data/observability.json" in compare(
         dict(base, **{"data/observability.json": json.dumps(obs)}), stored)
-    assert np.allclose(null_projectors(json.loads(stored["data/observability.json"]))[0],
-                       null_projectors(json.loads(stored["data/observability.json"]))[0].T)
+    doc = json.loads(stored["data/observability.json"])
+    for p, lst in zip(null_projectors(doc), _null_lists(doc)):   # projectors of the spans
+        np.testing.assert_allclose(p @ p, p, atol=1e-12)
+        assert round(float(np.trace(p))) == len(lst)
 
 
 if __name__ == "__main__":
