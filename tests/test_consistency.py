@@ -292,3 +292,21 @@ def test_special_function_figures_are_scipy_stats_bit_for_bit():
                     stats.beta.ppf(0.025, np.maximum(k, 1), n - k + 1)), n
         assert same(c._beta_ppf(0.975, k + 1, np.maximum(n - k, 1)),
                     stats.beta.ppf(0.975, k + 1, np.maximum(n - k, 1))), n
+
+
+@pytest.mark.parametrize("distinct", [3, 10])
+def test_weighted_chi2_sf_counts_equal_weights(distinct):
+    """``sum_i w_i chi2_i(1)`` with every weight twice is ``sum_i w_i chi2_i(2)`` over the
+    distinct weights, whose tail is the closed form ``sum_i c_i exp(-x / (2 w_i))``,
+    ``c_i = prod_{j != i} w_i / (w_i - w_j)``: for a few weights (scalar arithmetic) and for
+    many (numpy's), each weight counted with its multiplicity."""
+    from mcstudy.estimation.consistency import weighted_chi2_sf
+    lam = np.linspace(1.0, 0.4, distinct) ** 2
+    mean = 2 * lam.sum()
+
+    def sf(x):
+        return sum(np.prod([a / (a - b) for b in lam if b != a]) * np.exp(-x / (2 * a))
+                   for a in lam)
+    for x in (0.3 * mean, mean, 3.0 * mean):
+        assert weighted_chi2_sf(x, np.repeat(lam, 2)[::-1], 1) == pytest.approx(sf(x),
+                                                                                abs=1e-9)

@@ -56,16 +56,30 @@ def weighted_chi2_sf(x, weights, dof):
     and 20 or 100 degrees of freedom, 1.5e-12 for one weight and 20, and below 4e-11
     for three weights of 2 degrees of freedom each (the integrand then falls as
     ``u^-4`` only)."""
+    import math
+
     from scipy.integrate import quad
     w = np.asarray(weights, dtype=float)
     w = w[w > 0]
     scale = w.max()                      # (on the scale of the largest weight, the
-    w, x = w / scale, x / scale          # integrand's mass is near u = 1 for quad)
-    half = 0.5 * dof
+    w, counts = np.unique(w / scale, return_counts=True)   # integrand's mass is near
+    x = x / scale                                             # u = 1 for quad)
+    half = 0.5 * dof                     # equal weights enter once, times their count
+    if len(w) <= 8:                      # a few terms: scalar math is ~10x numpy's cost
+        terms = [(float(a), float(m) * half) for a, m in zip(w, counts)]
 
-    def f(u):
-        theta = half * np.sum(np.arctan(w * u)) - 0.5 * x * u
-        return np.sin(theta) * np.exp(-0.5 * half * np.sum(np.log1p((w * u) ** 2))) / u
+        def f(u):
+            theta, log_rho = -0.5 * x * u, 0.0
+            for a, h in terms:
+                theta += h * math.atan(a * u)
+                log_rho += h * math.log1p((a * u) ** 2)
+            return math.sin(theta) * math.exp(-0.5 * log_rho) / u
+    else:
+        h = half * counts
+
+        def f(u):
+            theta = np.dot(h, np.arctan(w * u)) - 0.5 * x * u
+            return np.sin(theta) * np.exp(-0.5 * np.dot(h, np.log1p((w * u) ** 2))) / u
     value = quad(f, 0.0, np.inf, limit=1000, epsabs=1e-13, epsrel=1e-10, full_output=1)[0]
     return 0.5 + value / np.pi
 
