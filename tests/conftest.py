@@ -55,29 +55,21 @@ def fast_scenario_text(name, description, segments, rest=""):
     return head + program + (f"\n{rest}" if rest else "")
 
 
-#: the tiny scenario of the report tests (tests/test_report.py, tests/test_cli.py): three
-#: 200 s segments at 900 deg/h, 8 seeds, a quarter-hour flight, a 2 x 2 sweep
-TINY = fast_scenario_text("tiny", "three fast segments for report tests",
-                          [("x", 900, 200), ("z", 900, 200), ("y", 900, 200)], """\
-[montecarlo]
-seeds = 8
-
-[flight]
-duration_h = 0.25
-
-[report]
-sweep_tilt_deg = [10.0, 45.0]
-sweep_segments = [1, 3]
-flight_validate_draws = 1
-""")
+#: the scenario of the report tests (tests/test_report.py, tests/test_cli.py): the golden
+#: one (tests/data/golden.toml: three 200 s segments at 900 deg/h, 6 seeds, a
+#: quarter-hour flight, a 2 x 2 sweep), so that the console script's report of it
+#: (:func:`tiny_report`, ``--jobs 2``) is also the early-figures report that
+#: tests/test_report_speed.py compares with the serial one of tests/test_golden.py
+TINY = (ROOT / "tests" / "data" / "golden.toml").read_text()
 
 
 @pytest.fixture(scope="session")
 def tiny_report(tmp_path_factory):
     """One cold report of :data:`TINY` through the console script (``python -m mcstudy
-    report``, a subprocess), shared by the report tests of tests/test_report.py and
-    tests/test_cli.py (one xdist group: :func:`pytest_collection_modifyitems`): (process,
-    scenario file, output folder). The tests read it; none writes into it."""
+    report --jobs 2``, a subprocess: figures drawn on forked processes beside the study),
+    shared by the report tests of tests/test_report.py, tests/test_cli.py and
+    tests/test_report_speed.py (one xdist group: :func:`pytest_collection_modifyitems`):
+    (process, scenario file, output folder). The tests read it; none writes into it."""
     import subprocess
     import sys
     parent = tmp_path_factory.mktemp("report")
@@ -85,7 +77,7 @@ def tiny_report(tmp_path_factory):
     scenario.write_text(TINY)
     out = parent / "out"
     proc = subprocess.run([sys.executable, "-m", "mcstudy", "report", str(scenario), "--out",
-                           str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+                           str(out), "--jobs", "2"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     return proc, scenario, out
 
 
@@ -161,9 +153,10 @@ def mcstudy_in_process(*args, cwd=ROOT):
     return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
-#: session fixtures too costly to compute on both workers: the modules using one run on
-#: one worker
-SHARED_FIXTURES = {"tiny_report", "golden_serial_report"}
+#: session fixtures too costly to compute on both workers, and their xdist group: the
+#: modules using one run on one worker (both reports on the same: test_report_speed
+#: compares them)
+SHARED_FIXTURES = {"tiny_report": "reports", "golden_serial_report": "reports"}
 #: modules of many quick tests, scheduled last and in this order (only the order
 #: changes): the workers' last work units are short, so that they finish together
 QUICK_LAST = ("test_scenario", "test_consistency", "test_errormodel", "test_program",
@@ -183,7 +176,7 @@ def pytest_collection_modifyitems(config, items):
         for name, defs in (info.name2fixturedefs.items() if info else ()):
             for d in defs:
                 if name in SHARED_FIXTURES:
-                    group[item.module.__name__] = name
+                    group[item.module.__name__] = SHARED_FIXTURES[name]
                 elif d.scope in ("module", "class", "package") and \
                         Path(str(d.baseid).split("::")[0]).name.startswith("test_"):
                     group.setdefault(item.module.__name__, item.module.__name__)

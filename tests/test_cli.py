@@ -228,7 +228,7 @@ def test_report_csv(small_report):
 def test_report_markdown(small_report):
     _, _, out, scenario = small_report
     md = (out / "covariance.md").read_text()
-    assert md.startswith("# Covariance analysis: tiny")
+    assert md.startswith("# Covariance analysis: golden")
     assert load_scenario(scenario).hash in md
     assert "600 s (600 steps)" in md
     for label in LAYOUT.labels:

@@ -108,7 +108,7 @@ def _normalize_html(text, figures):
     return text[:start] + prov + text[end:]
 
 
-def snapshot(out, study_frames):
+def snapshot(out, study_frames, scenario=SCENARIO):
     """Everything compared, as ``{relative path: text}`` (masked, normalized).
 
     Parameters
@@ -117,6 +117,8 @@ def snapshot(out, study_frames):
         The report folder.
     study_frames : dict
         ``{step: {frame name: CSV text}}``.
+    scenario : path
+        The scenario file the report was made of (its path is masked).
     """
     out = Path(out)
     snap = {}
@@ -140,7 +142,7 @@ def snapshot(out, study_frames):
     for step, frames in study_frames.items():
         for name, text in frames.items():
             snap[f"study/{step}/{name}.csv"] = text
-    path = str(SCENARIO)
+    path = str(scenario)
     return {k: v.replace(path, "<scenario>") for k, v in snap.items()}
 
 

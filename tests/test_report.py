@@ -1,9 +1,9 @@
 """The full report (``mcstudy report``): its files, the HTML, the tables, the cache, the
 atomic write, bad input, and a real browser (headless Chromium).
 
-The default tests run a tiny scenario (three 200 s segments at 900 deg/h, 8 seeds, a
-quarter-hour flight, a 2 x 2 sweep) once, cold, through the console script, and reuse
-its output.
+The default tests run the golden scenario (three 200 s segments at 900 deg/h, 6 seeds, a
+quarter-hour flight, a 2 x 2 sweep) once, cold, through the console script with
+``--jobs 2``, and reuse its output.
 """
 
 import csv
@@ -153,7 +153,7 @@ def test_html_is_well_formed_html5(page):
     assert s.stack == []
     assert len(s.ids) == len(set(s.ids)), "ids must be unique"
     assert '<html lang="en">' in page and '<meta charset="utf-8">' in page
-    assert "<title>mcstudy report: tiny</title>" in page
+    assert "<title>mcstudy report: golden</title>" in page
 
 
 def test_html_is_self_contained(page):
@@ -209,7 +209,7 @@ def test_claims_quote_the_paper_and_give_our_computed_figures(cold):
 def test_tables_match_the_raw_results(cold):
     _, _, out = cold
     mc = json.loads((out / "data" / "montecarlo.json").read_text())
-    assert mc["seeds"] == 8 and set(mc["estimators"]) == {"linear", "iterated"}
+    assert mc["seeds"] == 6 and set(mc["estimators"]) == {"linear", "iterated"}
     anees = {r["estimator"]: r for r in read_csv(out / "tables" / "anees.csv")}
     for name, e in mc["estimators"].items():
         assert float(anees[name]["anees"]) == pytest.approx(e["anees"], rel=1e-12)
@@ -229,7 +229,7 @@ def test_provenance(cold):
     prov = {r["item"]: r["value"] for r in read_csv(out / "tables" / "provenance.csv")}
     sc = load_scenario(scenario)
     assert prov["scenario hash (physical content)"] == sc.hash
-    assert prov["master seed"] == "20091" and prov["seeds"] == "8"
+    assert prov["master seed"] == "20091" and prov["seeds"] == "6"
     assert prov["mcstudy version"] and prov["git revision"]
     assert prov["version of numpy"][0].isdigit()
     times = read_csv(out / "tables" / "step_times.csv")
@@ -264,12 +264,12 @@ def test_cache_key_follows_the_scenario_and_the_seeds(cold, tmp_path):
     a = load_scenario(scenario)
     b = load_scenario(write_scenario(tmp_path, TINY.replace(
         "latitude_deg = 50.0", "latitude_deg = 50.0    # a comment changes nothing"), "b.toml"))
-    c = load_scenario(write_scenario(tmp_path, TINY.replace("seeds = 8", "seeds = 9"), "c.toml"))
+    c = load_scenario(write_scenario(tmp_path, TINY.replace("seeds = 6", "seeds = 7"), "c.toml"))
     d = load_scenario(write_scenario(tmp_path, TINY.replace("latitude_deg = 50.0",
                                                             "latitude_deg = 51.0"), "d.toml"))
     assert cache_key(a) == cache_key(b)
     assert len({cache_key(x) for x in (a, c, d)}) == 3
-    assert "seeds9" in cache_key(c)
+    assert "seeds7" in cache_key(c)
 
 
 def test_an_interrupted_report_leaves_the_old_one_whole(cold, tmp_path, monkeypatch):

@@ -12,7 +12,6 @@ import pytest
 
 from mcstudy.io.scenario import load_scenario
 from mcstudy.report import figures
-from mcstudy.report.build import build_report_for_scenario
 from mcstudy.studies import pipeline
 
 GOLDEN_TOML = Path(__file__).resolve().parent / "data" / "golden.toml"
@@ -23,14 +22,16 @@ def _forks_two():
 
 
 @pytest.fixture(scope="module")
-def early_report(tmp_path_factory):
-    """The golden scenario's report with ``jobs=2`` (figures drawn beside the study)."""
-    out = tmp_path_factory.mktemp("early") / "out"
-    build_report_for_scenario(load_scenario(GOLDEN_TOML), out, jobs=2)
+def early_report(tiny_report):
+    """The golden scenario's report with ``--jobs 2`` (figures drawn beside the study), by
+    the console script (:func:`conftest.tiny_report`)."""
+    proc, _, out = tiny_report
+    assert proc.returncode == 0, proc.stderr[-2000:]
     return out
 
 
-def test_early_report_is_the_serial_report(early_report, golden_serial_report, monkeypatch):
+def test_early_report_is_the_serial_report(early_report, tiny_report, golden_serial_report,
+                                           monkeypatch):
     """Every CSV, JSON, figure and the page of the ``jobs=2`` report are those of the
     ``jobs=1`` report (drawn serially at the end), byte for byte once tests/test_golden.py
     masks timing, dates, versions and paths (and the provenance's worker count); all
@@ -42,7 +43,7 @@ def test_early_report_is_the_serial_report(early_report, golden_serial_report, m
     if not _forks_two():
         pytest.skip("needs 2 cores and the fork start method")
     serial = golden_serial_report[0]     # jobs=1, the report test_golden checks
-    a, b = snapshot(early_report, {}), snapshot(serial, {})
+    a, b = snapshot(early_report, {}, tiny_report[1]), snapshot(serial, {})
     assert sorted(a) == sorted(b)
     for rel in b:
         assert a[rel] == b[rel], rel
