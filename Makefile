@@ -6,7 +6,12 @@ STAMP := $(VENV)/.installed
 SCENARIO ?= scenarios/paper.toml
 JOBS ?= 2
 
-.PHONY: venv test test-slow test-portable report bench mutate clean
+.PHONY: venv test test-heavy test-slow test-portable report bench mutate clean
+
+# pytest's rewritten test modules and Python's bytecode are cached in __pycache__ even
+# where the environment says not to write bytecode: every test process (two workers and
+# the command lines they start) would otherwise compile them again.
+test test-heavy test-slow test-portable: export PYTHONDONTWRITEBYTECODE =
 
 venv: $(STAMP)
 
@@ -19,9 +24,15 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m mcstudy.cli.warmup
 	touch $(STAMP)
 
+# The fast tier (at most 90 s on 2 cores), then the CI consistency gate.
 test: venv
 	$(BIN)/python -m pytest
 	$(BIN)/mcstudy check scenarios/ci-consistency.toml --jobs 2
+
+# The heavy tier (tests/conftest.py HEAVY: whole reports, the examples, the manual's
+# build, killed and resumed processes, a Dask cluster); CI runs it after `make test`.
+test-heavy: venv
+	$(BIN)/python -m pytest -m heavy
 
 # Includes the long fuzz profile (tests/test_fuzz.py: 10,000 scenario documents and 1,000
 # command lines; FUZZ_LONG_EXAMPLES and FUZZ_LONG_CLI_EXAMPLES change the counts).
@@ -35,7 +46,7 @@ test-slow: venv
 PORTABLE_TESTS := golden kernels flight covariance observability consistency gate kalman \
 	truth estimators sweep mismatch
 test-portable: venv
-	MCSTUDY_PERTURB_ULPS=4 $(BIN)/python -m pytest $(PORTABLE_TESTS:%=tests/test_%.py) \
+	MCSTUDY_PERTURB_ULPS=4 $(BIN)/python -m pytest -m "not slow" $(PORTABLE_TESTS:%=tests/test_%.py) \
 		--deselect tests/test_mismatch.py::test_predicted_anees_interval_is_exact_in_its_two_limits \
 		--deselect tests/test_golden.py::test_the_contract_catches_a_changed_number
 

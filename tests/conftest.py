@@ -163,13 +163,75 @@ QUICK_LAST = ("test_scenario", "test_consistency", "test_errormodel", "test_prog
               "test_rng", "test_verdict_edges", "test_kalman_memo")
 
 
+#: the heavy tier (``-m heavy``, ``make test-heavy``; CI runs it): tests of more than about
+#: 2 s of CPU each on the 2-core machine (``pytest --durations=0``), so that ``make test``
+#: stays within 90 s. Every test that uses one of :data:`HEAVY_FIXTURES` is heavy too.
+HEAVY = (
+    "tests/test_design.py::test_search_respects_constraints_and_beats_the_paper",
+    "tests/test_plotting.py::test_multi_panel_figures_draw_into_the_given_figure",
+    "tests/test_plotting.py::test_imports_and_figures_leave_backend_rcparams_and_pyplot_alone",
+    "tests/test_plotting.py::test_titles_left_at_the_top_are_where_matplotlib_places_them",
+    "tests/test_reliability.py::test_dask_cluster_gives_the_local_result",
+    "tests/test_reliability.py::test_killed_run_resumes_to_identical_results",
+    "tests/test_sweep.py::test_sweep_json_contract",
+    "tests/test_sweep.py::test_cached_points_are_reused",
+    "tests/test_examples.py::test_example_runs",
+    "tests/test_truth.py::test_compiled_kernel_equals_numpy_reference",
+    "tests/test_hardening.py::test_3_sigkill_of_the_parent_leaves_no_process",
+    "tests/test_hardening.py::test_7_36_hour_program_covariance_at_a_tenth_of_the_noise_works",
+    "tests/test_hardening.py::test_1_sweep_out_keeps_the_users_files",
+    "tests/test_hardening.py::test_5_design_without_a_scenarios_folder",
+    "tests/test_docs.py::test_manual_builds_strict",
+    "tests/test_docs.py::test_python_blocks_of_the_manual_run",
+    "tests/test_montecarlo.py::test_paper_scenario_iterated_is_consistent_at_the_covariance_sigmas",
+    "tests/test_mismatch.py::test_estimating_a_gauss_markov_bias_restores_iterated_consistency",
+    "tests/test_flight.py::test_linear_model_agrees_with_nonlinear_navigation_for_small_errors",
+    "tests/test_closedloop.py::test_compare_schemes_with_a_shared_open_loop_is_the_same",
+    "tests/test_closedloop.py::"
+    "test_linear_filter_is_consistent_against_the_linear_closed_loop_truth",
+)
+#: fixtures of a whole report or more (a name, or ``module::name`` for a module's own)
+HEAVY_FIXTURES = {"tiny_report", "golden_serial_report", "test_report_detection.py::report"}
+
+
+def _heavy(item):
+    """Whether ``item`` belongs to the heavy tier (:data:`HEAVY`, :data:`HEAVY_FIXTURES`)."""
+    base = item.nodeid.split("[")[0]
+    if base in HEAVY:
+        return True
+    info = getattr(item, "_fixtureinfo", None)
+    for name, defs in (info.name2fixturedefs.items() if info else ()):
+        for d in defs:
+            module = Path(str(d.baseid).split("::")[0]).name
+            if name in HEAVY_FIXTURES or f"{module}::{name}" in HEAVY_FIXTURES:
+                return True
+    return False
+
+
+def _mark_heavy(items):
+    """Mark the heavy tier; a listed test that its module no longer has is an error."""
+    seen = set()
+    for item in items:
+        if _heavy(item):
+            item.add_marker(pytest.mark.heavy)
+            seen.add(item.nodeid.split("[")[0])
+    files = {item.nodeid.split("::")[0] for item in items}
+    stale = [t for t in HEAVY if t.split("::")[0] in files and t not in seen]
+    if stale:
+        raise pytest.UsageError(f"tests/conftest.py HEAVY lists tests that do not exist: "
+                                f"{', '.join(stale)}")
+
+
+@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     """Keep each module with a module-, class- or package-scoped fixture of its own on one
     xdist worker (``--dist loadgroup``: an ``xdist_group`` mark named after the module),
     so that such a fixture is computed once, and the modules that use one of
     :data:`SHARED_FIXTURES` together on one worker (a group named after the fixture);
     every other test is scheduled on its own, which lets the two workers finish
-    together (the modules of :data:`QUICK_LAST` at the end)."""
+    together (the modules of :data:`QUICK_LAST` at the end). Marks the heavy tier first
+    (:func:`_mark_heavy`), before ``-m`` selects."""
+    _mark_heavy(items)
     group = {}                      # module name -> its group's name
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
