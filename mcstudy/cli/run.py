@@ -68,8 +68,8 @@ def _run(scenario, args, flight, checkpoint=None, estimators=None, expect_consis
 
 def _resume_settings(checkpoint, scenario, cfg):
     """The settings to resume with: a saved partial run that differs from ``cfg`` only in
-    the chunk size is resumed with its own chunk size (results do not depend on it);
-    chunk files that cannot be read (a truncated write) are removed, to be recomputed."""
+    the chunk size is resumed with its own chunk size (results do not depend on it).
+    Each saved chunk proves what it holds or is recomputed (:mod:`mcstudy.studies.chunks`)."""
     from dataclasses import replace
     f = Path(checkpoint) / "manifest.json"
     if not f.is_file():
@@ -86,23 +86,7 @@ def _resume_settings(checkpoint, scenario, cfg):
         print(f"mcstudy: note: resuming {checkpoint} with its chunk size of {saved} seeds "
               "(results do not depend on it)", file=sys.stderr)
         cfg = replace(cfg, chunk_size=saved)
-    _drop_unreadable_chunks(checkpoint)
     return cfg
-
-
-def _drop_unreadable_chunks(checkpoint):
-    """Remove chunk files of a checkpoint that cannot be read whole (they are recomputed)."""
-    from mcstudy.studies.montecarlo import load_chunk
-    for p in sorted(Path(checkpoint).glob("chunk-*.npz")):
-        try:
-            chunk = load_chunk(p)
-            for d in chunk.per_estimator.values():
-                for v in d.values():
-                    v.sum()
-        except Exception:                  # noqa: BLE001 - any damage means recompute
-            print(f"mcstudy: note: {p} is damaged (a truncated write?); recomputing it",
-                  file=sys.stderr)
-            p.unlink()
 
 
 def cmd_run(args):

@@ -7,6 +7,10 @@ among workers or chunks (workers receive integer indices, never generators).
 
 import numpy as np
 
+#: Version of the random streams: the generator, the seeding and the draw order. Saved
+#: Monte Carlo chunks record it, so a chunk drawn from other streams is never reused.
+STREAM = "pcg64-seedsequence-spawn_key-1"
+
 
 def seed_generator(master_seed, index):
     """The generator of seed ``index`` under ``master_seed``."""

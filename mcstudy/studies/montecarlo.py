@@ -21,7 +21,6 @@ import threading
 import time
 from dataclasses import dataclass, field, replace
 from itertools import chain
-from pathlib import Path
 
 import numpy as np
 
@@ -45,9 +44,23 @@ from mcstudy.estimation.estimators import (
     run_iterated,
     run_linear,
 )
-from mcstudy.io.checkpoint import CheckpointMismatch, load_arrays, save_arrays  # noqa: F401 (re-exported)
+from mcstudy.io.checkpoint import (  # noqa: F401 (re-exported)
+    CheckpointMismatch,
+    Unproven,
+    load_arrays,
+    note_on_stderr,
+    save_arrays,
+)
 from mcstudy.io.checkpoint import open_checkpoint as _open_checkpoint
 from mcstudy.model.errormodel import LAYOUT
+from mcstudy.studies.chunks import (  # noqa: F401 (re-exported)
+    ChunkResult,
+    chunk_file,
+    proven_chunks,
+    chunk_identity,
+    load_chunk,
+    save_chunk,
+)
 from mcstudy.sim.processes import draw_truth_errors, scenario_processes
 from mcstudy.sim.rng import draw_batch
 from mcstudy.sim.truth import simulate_linear, simulate_nonlinear, truth_inputs
@@ -106,15 +119,6 @@ def _augmented(scenario, st):
     _AUGMENTED.clear()
     _AUGMENTED[key] = value
     return value
-
-
-@dataclass(frozen=True)
-class ChunkResult:
-    """Per-seed results of one chunk (normalized: divided by the prior sigma)."""
-
-    indices: np.ndarray
-    true_final: np.ndarray       # (S, 23), SI
-    per_estimator: dict          # name -> dict of arrays
 
 
 def run_chunk(scenario, config, indices):
@@ -349,30 +353,6 @@ def _guarded_group(scenario, config, group):
     return out
 
 
-def _chunk_file(folder, indices):
-    return Path(folder) / f"chunk-{int(indices[0]):07d}-{int(indices[-1]):07d}.npz"
-
-
-def save_chunk(path, chunk):
-    """Write a chunk result atomically (:func:`mcstudy.io.checkpoint.save_arrays`)."""
-    arrays = {"indices": chunk.indices, "true_final": chunk.true_final}
-    for name, d in chunk.per_estimator.items():
-        for k, v in d.items():
-            arrays[f"{name}/{k}"] = v
-    save_arrays(path, arrays)
-
-
-def load_chunk(path):
-    """Read a chunk written by :func:`save_chunk`."""
-    z = load_arrays(path)
-    per = {}
-    for key in z:
-        if "/" in key:
-            name, k = key.split("/", 1)
-            per.setdefault(name, {})[k] = z[key]
-    return ChunkResult(z["indices"], z["true_final"], per)
-
-
 def _manifest(scenario, config):
     return {"scenario": scenario.name, "scenario_hash": scenario.hash, "version": __version__,
             "config": json.loads(json.dumps(dataclasses.asdict(config)))}
@@ -396,7 +376,7 @@ def chunks(n_seeds, chunk_size):
 
 
 def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
-                   backend="local", scheduler=None, keep_prefix=None):
+                   backend="local", scheduler=None, keep_prefix=None, note=None):
     """Run a Monte Carlo study.
 
     Parameters
@@ -411,7 +391,10 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
     checkpoint : path or None
         Folder where each finished chunk is saved atomically as it completes; chunks
         already there (from an interrupted run of the same scenario and settings) are
-        loaded instead of recomputed. See :func:`open_checkpoint`.
+        loaded instead of recomputed when they prove what they hold (their seeds, the
+        scenario hash, the settings, the random streams and a checksum of their arrays:
+        :func:`chunk_identity`); any other is recomputed, with a note. See
+        :func:`open_checkpoint`.
     backend : {"local", "loky", "dask"}
         ``"local"`` runs the chunks on threads of this process, ``"loky"`` on joblib's
         worker processes (the engine before issue 17, kept for benchmarks); ``"dask"`` runs the chunks on the Dask cluster at ``scheduler`` through joblib's
@@ -421,6 +404,9 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
     keep_prefix : int, optional
         Also keep the result of the first ``keep_prefix`` seeds (``result.prefix``, the
         result of a run of ``keep_prefix`` seeds bit for bit: seeds are folded in order).
+    note : callable, optional
+        Called with one line naming a saved chunk that is recomputed and why (default:
+        ``mcstudy: note: ...`` on stderr).
 
     Returns
     -------
@@ -439,7 +425,9 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
     true_final = []
     work = chunks(config.seeds, config.chunk_size)
     folder = open_checkpoint(checkpoint, scenario, config) if checkpoint else None
-    done = {i for i, idx in enumerate(work) if folder and _chunk_file(folder, idx).is_file()}
+    note = note or note_on_stderr
+    ids = [chunk_identity(scenario, config, idx) for idx in work] if folder else None
+    done = proven_chunks(folder, work, ids, note) if folder else set()
     todo = [idx for i, idx in enumerate(work) if i not in done]
     failures = []
     prefix = None
@@ -449,12 +437,20 @@ def run_montecarlo(scenario, config, jobs=1, progress=None, checkpoint=None,
             parallel(_guarded_group, ((scenario, config, g) for g in groups)) if parallel
             else (_guarded_group(scenario, config, g) for g in groups))
         for i, idx in enumerate(work):
-            chunk = load_chunk(_chunk_file(folder, idx)) if i in done else next(computed)
+            fresh = i not in done
+            if fresh:
+                chunk = next(computed)
+            else:
+                try:
+                    chunk = load_chunk(chunk_file(folder, idx), ids[i], config.estimators)
+                except Unproven as e:    # changed since it was checked: computed here
+                    note(f"{chunk_file(folder, idx)}: {e}; recomputing it")
+                    chunk, fresh = _guarded_group(scenario, config, [idx])[0], True
             if isinstance(chunk, ChunkFailure):
                 failures.append((chunk.indices.tolist(), chunk.reason))
                 continue
-            if folder and i not in done:
-                save_chunk(_chunk_file(folder, idx), chunk)
+            if folder and fresh:
+                save_chunk(chunk_file(folder, idx), chunk, ids[i])
             if not failures:
                 for j in range(len(chunk.indices)):
                     for name, acc in accs.items():

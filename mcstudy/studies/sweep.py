@@ -7,7 +7,6 @@ its scenario (and the package version and Monte Carlo settings), written atomica
 an interrupted or extended sweep recomputes only what is missing.
 """
 
-import json
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -19,7 +18,7 @@ from scipy.optimize import brentq
 from mcstudy import __version__, units
 from mcstudy.config.scenario import Program, ScenarioError, Segment
 from mcstudy.estimation.covariance import analyze
-from mcstudy.io.atomic import write_atomic
+from mcstudy.io.checkpoint import Unproven, note_on_stderr, read_proven_json, write_proven_json
 from mcstudy.io.scenario import load_document, parse_scenario, set_value
 from mcstudy.model.errormodel import LAYOUT
 from mcstudy.model.program import max_tilt_rad
@@ -134,7 +133,13 @@ def cache_key(scenario, seeds):
     return f"{scenario.hash[:32]}-{__version__}-{seeds or 0}"
 
 
-def run_sweep(axes, points, seeds=None, jobs=1, cache_dir=None, progress=None):
+def _identity(scenario, seeds):
+    """What a cached point must prove it holds (:mod:`mcstudy.io.checkpoint`)."""
+    return {"kind": "sweep-point", "scenario_hash": scenario.hash, "version": __version__,
+            "seeds": int(seeds or 0)}
+
+
+def run_sweep(axes, points, seeds=None, jobs=1, cache_dir=None, progress=None, note=None):
     """Evaluate every point, reusing cached ones.
 
     Parameters
@@ -148,6 +153,10 @@ def run_sweep(axes, points, seeds=None, jobs=1, cache_dir=None, progress=None):
     cache_dir : path or None
     progress : callable or None
         Called with 1 after each point evaluated.
+    note : callable or None
+        Called with one line for each cached point that does not prove it is the point
+        wanted (another scenario, edited, damaged, older form) and is recomputed; default
+        ``mcstudy: note: ...`` on stderr.
     """
     cache = Path(cache_dir) if cache_dir else None
     if cache:
@@ -155,12 +164,12 @@ def run_sweep(axes, points, seeds=None, jobs=1, cache_dir=None, progress=None):
     results, todo = {}, []
     for i, p in enumerate(points):
         f = cache / f"{cache_key(p.scenario, seeds)}.json" if cache else None
-        if f is not None and f.is_file():
+        if f is not None and (f.exists() or f.is_symlink()):
             try:
-                results[i] = json.loads(f.read_text())
+                results[i] = read_proven_json(f, _identity(p.scenario, seeds))
                 continue
-            except ValueError:
-                pass                                  # a damaged entry is recomputed
+            except Unproven as e:
+                (note or note_on_stderr)(f"{f}: {e}; recomputing it")
         todo.append(i)
     gen = (Parallel(n_jobs=jobs, return_as="generator")(
         delayed(evaluate_point)(points[i].scenario, seeds) for i in todo) if jobs > 1 and todo
@@ -168,8 +177,8 @@ def run_sweep(axes, points, seeds=None, jobs=1, cache_dir=None, progress=None):
     for i, res in zip(todo, gen):
         results[i] = res
         if cache:
-            write_atomic(cache / f"{cache_key(points[i].scenario, seeds)}.json",
-                          json.dumps(res))
+            write_proven_json(cache / f"{cache_key(points[i].scenario, seeds)}.json", res,
+                              _identity(points[i].scenario, seeds))
         if progress:
             progress(1)
     out = [{**p.values, **results[i]} for i, p in enumerate(points)]
