@@ -88,18 +88,6 @@ def cmd_estimate(args):
     return 0
 
 
-def _write_atomic(path, data):
-    import os
-    import tempfile
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(tmp, 0o666 & ~mask)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
-
-
 def cmd_detection(args):
     import io
     from pathlib import Path
@@ -114,27 +102,31 @@ def cmd_detection(args):
         if bad:
             return _fail(f"--sources: unknown source {bad[0]!r} (one of "
                          f"{', '.join(SOURCES)})")
-    files = {}
+    files, folder = {}, None
     if args.out:
+        from mcstudy.config.scenario import ScenarioError
+        from mcstudy.io.outdir import claim
         out = Path(args.out)
         if out.exists() and not out.is_dir():
             return _fail(f"{out}: --out must be a folder, this is a file")
         files = {n: out / n for n in ("detection.json", "detection.csv", "detection.png")}
-        for f in files.values():
-            if f.exists() and not args.force:
-                return _fail(f"{f}: exists; refusing to overwrite (use --force)")
+        try:                       # refused before the work, through the one output layer
+            folder = claim(out, "detection", scenario.hash, force=args.force, names=files)
+        except ScenarioError as e:
+            return _fail(e)
     res = detection_power(scenario, sources=sources, records=args.records,
                           rate_hz=args.rate_hz, estimator=args.estimator, jobs=args.jobs)
     doc = res.to_dict()
     doc["sentences"] = res.sentences()
-    if files:
-        out.mkdir(parents=True, exist_ok=True)
-        _write_atomic(files["detection.json"], (json.dumps(doc, indent=1) + "\n").encode())
-        _write_atomic(files["detection.csv"], res.to_frame().drop(
-            columns=["rejected_by_test"]).to_csv(index=False).encode())
-        buf = io.BytesIO()
-        res.plot().savefig(buf, format="png", dpi=110, bbox_inches="tight")
-        _write_atomic(files["detection.png"], buf.getvalue())
+    if folder is not None:
+        def write(tmp):
+            (tmp / "detection.json").write_bytes((json.dumps(doc, indent=1) + "\n").encode())
+            (tmp / "detection.csv").write_bytes(res.to_frame().drop(
+                columns=["rejected_by_test"]).to_csv(index=False).encode())
+            buf = io.BytesIO()
+            res.plot().savefig(buf, format="png", dpi=110, bbox_inches="tight")
+            (tmp / "detection.png").write_bytes(buf.getvalue())
+        folder.commit(write)
     if args.json:
         print(json.dumps(doc))
         return 0
@@ -168,7 +160,8 @@ def register(sub):
     p.add_argument("--master-seed", type=int, default=None,
                    help="default: the scenario's [montecarlo] master_seed")
     p.add_argument("--out", required=True, help="record file, .csv or .parquet")
-    p.add_argument("--force", action="store_true", help="overwrite an existing record")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite a record mcstudy wrote (never a file it did not write)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("estimate", help="estimate the 23 parameters from a record and "
@@ -196,5 +189,7 @@ def register(sub):
     add_json(p)
     p.add_argument("--out", default=None, metavar="DIR",
                    help="write detection.json, detection.csv and detection.png there")
-    p.add_argument("--force", action="store_true", help="overwrite those files")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder holding other files, or replace its results "
+                        "of another scenario (files mcstudy did not write are kept)")
     p.set_defaults(func=cmd_detection)

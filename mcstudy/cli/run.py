@@ -19,10 +19,9 @@ from mcstudy.io.scenario import load_scenario
 def _run(scenario, args, flight, checkpoint=None, estimators=None, expect_consistent=None):
     """:func:`mcstudy.run_montecarlo` with the command line's overrides and progress bar,
     checkpointing to ``checkpoint``; failures become messages and exit statuses."""
-    import shutil
-
     from mcstudy.cli.errors import cap_jobs, check_scheduler
     from mcstudy.config.limits import check_budget
+    from mcstudy.io.outdir import remove_checkpoint
     from mcstudy.studies.montecarlo import CheckpointMismatch, MonteCarloIncomplete
     cfg = api.montecarlo_config(scenario, seeds=args.seeds,
                                 estimators=estimators or args.estimator, truth=args.truth,
@@ -36,7 +35,7 @@ def _run(scenario, args, flight, checkpoint=None, estimators=None, expect_consis
     if args.backend == "dask":
         check_scheduler(args.scheduler)
     if checkpoint is not None and getattr(args, "fresh", False):
-        shutil.rmtree(checkpoint, ignore_errors=True)
+        remove_checkpoint(checkpoint)            # only mcstudy's files in it
     if checkpoint is not None:
         cfg = _resume_settings(checkpoint, scenario, cfg)
     show = not getattr(args, "quiet", False) and sys.stderr.isatty()
@@ -90,25 +89,24 @@ def _resume_settings(checkpoint, scenario, cfg):
 
 
 def cmd_run(args):
-    import shutil
-
     from mcstudy.cli.errors import out_path
-    from mcstudy.io.outdir import check_writable, claim
-    from mcstudy.studies.tables import write_montecarlo
+    from mcstudy.io.outdir import check_writable, checkpoint_foreign, claim, remove_checkpoint
+    from mcstudy.studies.tables import MONTECARLO_NAMES, write_montecarlo
     scenario = load_scenario(args.scenario)
     out = out_path(args.out, Path("reports") / scenario.name / "montecarlo")
-    folder = claim(out, "run", scenario.hash, force=args.force)
+    folder = claim(out, "run", scenario.hash, force=args.force, names=MONTECARLO_NAMES)
     resolved = out.resolve()
     partial = resolved.parent / f"{resolved.name}.partial"
     check_writable(partial, "checkpoint folder")
-    if partial.exists() and (not partial.is_dir() or (
-            any(partial.iterdir()) and not (partial / "manifest.json").is_file())):
+    foreign = checkpoint_foreign(partial)
+    if foreign or (partial.is_dir() and any(partial.iterdir())
+                   and not (partial / "manifest.json").is_file()):
         raise ScenarioError(f"{partial}: exists and mcstudy did not write it (the checkpoint "
                             "of this --out would go there); rename it or choose another --out")
     mc = _run(scenario, args, flight=None, checkpoint=partial)
     result, cfg = mc.result, mc.result.config
     folder.commit(lambda tmp: write_montecarlo(result, tmp, mc.flight))
-    shutil.rmtree(partial, ignore_errors=True)
+    remove_checkpoint(partial)
     doc = mc.to_dict()
     if args.json:
         print(json.dumps(doc))

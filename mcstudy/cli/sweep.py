@@ -25,7 +25,8 @@ def cmd_sweep(args):
     from mcstudy.studies.sweep import sweep_grid
     scenario = load_scenario(args.scenario)
     out = out_path(args.out, Path("reports") / scenario.name / "sweep")
-    folder = claim(out, "sweep", scenario.hash, force=args.force)
+    folder = claim(out, "sweep", scenario.hash, force=args.force,
+                   names=("sweep.csv", "summary.json"))
     axes, points = sweep_grid(args.scenario, args.tilt_deg, args.segments, args.set or ())
     if len(points) > 10000:
         raise ScenarioError(f"{args.scenario}: sweep: {len(points)} points, more than 10000")

@@ -16,11 +16,17 @@ hash. The rules:
 - a symbolic link is never mcstudy's, even when the manifest lists its path;
 - a folder holding the results of another scenario hash, or of another command, is
   refused unless ``force`` (then those results, which mcstudy wrote, are replaced);
-- a command replaces only the files it owns, each atomically (``os.replace``), removes
-  its own files that the new results no longer have, and then only the folders that it
-  created and that became empty; the manifest is rewritten atomically before the files
-  move (listing the old and the new files, so that an interruption leaves no file of
-  mcstudy's unlisted) and again at the end.
+- when the folder holds only mcstudy's files (or does not exist yet), the new set of
+  results is staged in a sibling folder and replaces the old set at once, the cache
+  carried over; the working folder (``--out .``) and the folders above it are never
+  renamed;
+- otherwise a command replaces only the files it owns, each atomically (``os.replace``),
+  removes its own files that the new results no longer have, and then only the folders
+  that it created and that became empty; the manifest is rewritten atomically before the
+  files move (listing the old and the new files, so that an interruption leaves no file
+  of mcstudy's unlisted) and again at the end;
+- a folder (or a sub-folder the results go into) that cannot be written is refused in
+  :func:`claim`, before the work, with a plain message (never a temporary name).
 
 A manifest written before the manifest became file-level lists whole folders
 (``figures``, ``tables``, ``data``). Such a folder is taken to hold mcstudy's files only
@@ -206,28 +212,111 @@ class OutputFolder:
                                    "scenario_hash": self.scenario_hash,
                                    "files": sorted(files), "folders": sorted(folders)})
 
+    def _swappable(self):
+        """True when the whole folder can be replaced at once: it holds only files
+        mcstudy wrote (listed), folders it created, its manifest and its cache, and it
+        is not the working folder or one above it (which cannot be renamed)."""
+        p = self.path
+        if not p.exists():
+            return not p.is_symlink()
+        if p.is_symlink() or self.foreign or self.legacy:
+            return False
+        try:
+            here = Path.cwd().resolve()
+            real = p.resolve()
+            if real == here or real in here.parents or real.parent == real:
+                return False
+            files, dirs = _walk(p, p)
+            top = {e.name for e in os.scandir(p)}
+        except OSError:
+            return False
+        extra = top - {n.split("/")[0] for n in files | dirs} - {MANIFEST, *INTERNAL}
+        return files <= self.owned and dirs <= self.folders and not extra
+
     def commit(self, build):
-        """Call ``build(staging)`` to write the results into a staging folder inside the
-        output folder, then move each result file into place atomically, remove this
-        command's old files the new results lack (and the folders it created that are
-        then empty), and rewrite the manifest.
+        """Call ``build(staging)`` to write the results into a staging folder, then put
+        them in place and rewrite the manifest.
+
+        When the folder holds only mcstudy's files (or does not exist), the results are
+        staged in a sibling folder and the whole set replaces the old one at once (its
+        cache is carried over); otherwise each result file is moved into place
+        atomically, this command's old files the new results lack are removed (and the
+        folders it created that are then empty), and files mcstudy did not write stay
+        where they are.
 
         Returns
         -------
         list of str
             The relative paths written.
+
+        Raises
+        ------
+        ScenarioError
+            A result would replace a file mcstudy did not write, or the folder cannot
+            be written (one plain line naming the folder).
         """
+        try:
+            if self._swappable():
+                return self._commit_swap(build)
+            return self._commit_files(build)
+        except OSError as e:
+            where = e.filename if e.filename and STAGING_PREFIX not in str(e.filename) \
+                and ".mcstudy-" not in str(e.filename) else self.path
+            raise ScenarioError(f"{self.path}: cannot write the results into {where} "
+                                f"({e.strerror or e})") from None
+
+    def _build(self, inner, build):
+        inner.mkdir()
+        build(inner)
+        names, made = _walk(inner, inner) if inner.is_dir() else (set(), set())
+        names.discard(MANIFEST)
+        odd = [n for n in names if not _regular(inner / n)]
+        if odd:
+            raise RuntimeError(f"results are not regular files: {_short_list(odd)}")
+        return names, made
+
+    def _commit_swap(self, build):
+        parent = self.path.absolute().parent
+        parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{self.path.name}-",
+                                        dir=parent))
+        inner, old, moved = staging / "out", staging / "old", []
+        try:
+            names, made = self._build(inner, build)
+            existed = self.path.is_dir()
+            if existed and not self._swappable():       # the user added files meanwhile
+                shutil.rmtree(staging, ignore_errors=True)
+                return self._commit_files(build)
+            os.chmod(inner, stat.S_IMODE(os.stat(self.path).st_mode) if existed
+                     else 0o777 & ~_umask())
+            write_manifest(inner, {"command": self.command,
+                                   "scenario_hash": self.scenario_hash,
+                                   "files": sorted(names), "folders": sorted(made)})
+            if existed:
+                for name in INTERNAL:                   # the cache stays with the folder
+                    if (self.path / name).exists() or (self.path / name).is_symlink():
+                        os.replace(self.path / name, inner / name)
+                        moved.append(name)
+                os.replace(self.path, old)
+            os.replace(inner, self.path)
+        except BaseException:
+            if not self.path.exists() and old.exists():
+                os.replace(old, self.path)              # the old results back in place
+            for name in moved:
+                if inner.is_dir() and not (self.path / name).exists():
+                    os.replace(inner / name, self.path / name)
+            raise
+        finally:
+            if self.path.exists():
+                shutil.rmtree(staging, ignore_errors=True)
+        return sorted(names)
+
+    def _commit_files(self, build):
         self.path.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=self.path))
         try:
+            names, _ = self._build(staging / "out", build)
             inner = staging / "out"
-            inner.mkdir()
-            build(inner)
-            names, made = _walk(inner, inner) if inner.is_dir() else (set(), set())
-            names.discard(MANIFEST)
-            odd = [n for n in names if not _regular(inner / n)]
-            if odd:
-                raise RuntimeError(f"results are not regular files: {_short_list(odd)}")
             self.check_names(names)
             self._check_now(names)
             new_dirs = {p for n in names for p in _parents(n)
@@ -253,6 +342,12 @@ class OutputFolder:
         finally:
             shutil.rmtree(staging, ignore_errors=True)
         return sorted(names)
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_manifest(folder, doc):
@@ -355,7 +450,55 @@ def claim(path, command, scenario_hash, force=False, names=()):
                 f"{str(manifest.get('scenario_hash'))[:12]}, now {scenario_hash[:12]}); "
                 "choose another folder, or --force to replace them")
     folder.check_names(names)
+    _check_writable_inside(p, names)
     return folder
+
+
+def _check_writable_inside(root, names):
+    """Refuse, before the work, an existing folder or sub-folder that results named
+    ``names`` go into and that cannot be written."""
+    dirs = {"."} | {q for n in names for q in _parents(n.rstrip("/"))} | {
+        n.rstrip("/") for n in names if n.endswith("/")}
+    for d in sorted(dirs):
+        q = Path(root) / d
+        if q.is_dir() and not q.is_symlink() and not os.access(q, os.W_OK | os.X_OK):
+            raise ScenarioError(f"{root}: output folder {d} is not writable (permission "
+                                "denied)")
+
+
+#: Entries mcstudy writes in a checkpoint folder (``<out>.partial``): its manifest, the
+#: chunk files and their temporary names while they are written.
+CHECKPOINT_NAMES = ("manifest.json", "chunk-*.npz", ".chunk-*.npz.*", ".manifest.json.*")
+
+
+def checkpoint_foreign(folder):
+    """Names of the entries of the checkpoint folder ``folder`` that mcstudy did not
+    write (anything but :data:`CHECKPOINT_NAMES` as regular files), sorted; [] when the
+    folder does not exist."""
+    from fnmatch import fnmatchcase
+    p = Path(folder)
+    if not p.exists() and not p.is_symlink():
+        return []
+    if p.is_symlink() or not p.is_dir():
+        return [p.name]
+    return sorted(e.name for e in os.scandir(p) if e.is_symlink() or not e.is_file()
+                  or not any(fnmatchcase(e.name, pat) for pat in CHECKPOINT_NAMES))
+
+
+def remove_checkpoint(folder):
+    """Remove the files mcstudy wrote in a checkpoint folder, then the folder if that
+    left it empty; anything else stays where it is."""
+    p = Path(folder)
+    if p.is_symlink() or not p.is_dir():
+        return
+    foreign = set(checkpoint_foreign(p))
+    for e in os.scandir(p):
+        if e.name not in foreign:
+            Path(e.path).unlink(missing_ok=True)
+    try:
+        p.rmdir()
+    except OSError:
+        pass                                 # something of the user's is left there
 
 
 def claim_file(path, marker, force=False):

@@ -145,14 +145,51 @@ def _umask():
 
 
 def check_writable(path, force=False):
-    """Refuse (RecordError) to overwrite an existing record or sidecar unless ``force``."""
+    """Refuse (RecordError), before any work, a record that cannot be written: its
+    folder missing or not writable, or a record or sidecar there already (unless
+    ``force``; even then a file mcstudy did not write is never replaced:
+    :func:`written_by_mcstudy`)."""
+    from mcstudy.config.scenario import ScenarioError
+    from mcstudy.io.outdir import check_writable as check_folder
     record_format(path)
     path = Path(path)
     if not path.parent.is_dir():
         raise RecordError(f"{path}: folder {path.parent} does not exist")
+    try:
+        check_folder(path.parent, "record's folder")
+    except ScenarioError as e:
+        raise RecordError(str(e)) from None
     for p in (path, sidecar_path(path)):
-        if p.exists() and not force:
-            raise RecordError(f"{p}: exists; refusing to overwrite (use --force)")
+        if p.exists() or p.is_symlink():
+            if not force:
+                raise RecordError(f"{p}: exists; refusing to overwrite (use --force)")
+            if p.is_dir() or not written_by_mcstudy(path):
+                raise RecordError(f"{p}: exists and mcstudy did not write it (or it was "
+                                  "changed since); --force replaces only a record mcstudy "
+                                  "wrote: choose another file")
+
+
+def written_by_mcstudy(path):
+    """True when the record at ``path`` and its sidecar are as mcstudy wrote them: both
+    regular files (or the data file absent), the sidecar naming this data file and
+    holding its SHA-256."""
+    from mcstudy.io.checkpoint import file_digest
+    path, side = Path(path), sidecar_path(path)
+    if side.is_symlink() or not side.is_file() or path.is_symlink():
+        return False
+    try:
+        meta = json.loads(side.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get(
+            "data_file") != path.name or not isinstance(meta.get("data_sha256"), str):
+        return False
+    if not path.exists():
+        return True
+    try:
+        return path.is_file() and file_digest(path) == meta["data_sha256"]
+    except OSError:
+        return False
 
 
 def write_record(path, record, force=False):
@@ -185,6 +222,8 @@ def write_record(path, record, force=False):
     meta.update({"format": FORMAT, "format_version": FORMAT_VERSION, "kind": record.kind,
                  "units": {c: UNITS[c] for c in cols}, "data_file": Path(path).name})
     _atomic_write(path, write)
+    from mcstudy.io.checkpoint import file_digest
+    meta["data_sha256"] = file_digest(path)          # proves the data file is ours
     _atomic_write(sidecar_path(path),
                   lambda f: f.write((json.dumps(meta, indent=1) + "\n").encode()))
 

@@ -23,13 +23,24 @@ from mcstudy.model.errormodel import LAYOUT
 PAGE = "index.html"
 
 
+#: how every page :func:`page_html` writes begins (a page beginning otherwise is not ours)
+PAGE_MARKER = '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>mcstudy estimate: '
+
+
 def check_report_dir(folder, force=False):
     """Refuse (RecordError) a report folder that is a file or already has a page."""
     p = Path(folder)
     if p.exists() and not p.is_dir():
         raise RecordError(f"{p}: --report must be a folder, this is a file")
-    if (p / PAGE).exists() and not force:
-        raise RecordError(f"{p / PAGE}: exists; refusing to overwrite (use --force)")
+    if (p / PAGE).exists() or (p / PAGE).is_symlink():
+        if not force:
+            raise RecordError(f"{p / PAGE}: exists; refusing to overwrite (use --force)")
+        from mcstudy.config.scenario import ScenarioError
+        from mcstudy.io.outdir import claim_file
+        try:                            # --force replaces only a page mcstudy wrote
+            claim_file(p / PAGE, PAGE_MARKER)
+        except ScenarioError as e:
+            raise RecordError(str(e)) from None
     probe = p
     while not probe.exists():
         probe = probe.parent

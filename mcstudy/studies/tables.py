@@ -154,6 +154,12 @@ def montecarlo_tables(result):
     return {k: _frame(v) for k, v in _montecarlo_tables(result).items()}
 
 
+#: the files :func:`write_montecarlo` writes (``flight_seeds.csv`` with a flight), known
+#: before the run so that a file of the user's at one of them is refused before the work
+MONTECARLO_NAMES = ("summary.json", "parameters.csv", "timegrid.csv", "nees.csv",
+                    "seeds.csv", "nees_by_seed.csv", "flight_seeds.csv")
+
+
 def write_montecarlo(result, out_dir, flight=None):
     """Write a Monte Carlo result atomically into ``out_dir``: ``summary.json`` and the
     tables of :func:`montecarlo_tables` as CSV; with end-to-end
