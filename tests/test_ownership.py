@@ -305,3 +305,43 @@ def test_an_old_folder_level_manifest_is_read_safely(shared, tmp_path, capsys):
     names = listed(out)
     assert "figures/nees.png" in names and "figures" not in names
     assert "figures/retired.png" not in names          # kept, and not claimed as ours
+
+
+def test_a_folder_of_only_mcstudys_files_is_replaced_as_one_set(shared, tmp_path):
+    """The report's files appear together: staged beside and swapped in whole (a new
+    folder), the cache carried over, nothing left beside; with a file of the user's in
+    the folder the commit is file by file and that file is byte-identical."""
+    out = tmp_path / "r"
+    report(shared, out)
+    (out / ".cache").mkdir()
+    (out / ".cache" / "kept.bin").write_bytes(b"cache")
+    first = os.stat(out).st_ino
+    ours = {n: (out / n).read_bytes() for n in listed(out)}
+    report(shared, out)
+    assert os.stat(out).st_ino != first                           # swapped in whole
+    assert (out / ".cache" / "kept.bin").read_bytes() == b"cache"
+    assert listed(out) == set(ours)                  # (the page's timings differ)
+    assert {n: (out / n).read_bytes() for n in ours if n.startswith("figures/")} == {
+        n: b for n, b in ours.items() if n.startswith("figures/")}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
+    (out / "notes.md").write_text("mine\n")
+    before, ino = snapshot(out), os.stat(out).st_ino
+    report(shared, out)
+    assert os.stat(out).st_ino == ino and snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
+
+
+def test_a_failed_whole_set_commit_leaves_the_old_report(shared, tmp_path, monkeypatch):
+    out = tmp_path / "r"
+    report(shared, out)
+    ours = {n: (out / n).read_bytes() for n in listed(out)}
+    real = build.write_outputs
+
+    def half(folder, *a):
+        real(folder, *a)
+        raise OSError(28, "No space left on device", str(folder / "index.html"))
+    monkeypatch.setattr(build, "write_outputs", half)
+    with pytest.raises(ScenarioError, match="No space left on device"):
+        report(shared, out)
+    assert {n: (out / n).read_bytes() for n in listed(out)} == ours
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]

@@ -297,7 +297,14 @@ class OutputFolder:
                     if (self.path / name).exists() or (self.path / name).is_symlink():
                         os.replace(self.path / name, inner / name)
                         moved.append(name)
-                os.replace(self.path, old)
+                try:
+                    os.replace(self.path, old)
+                except OSError:              # cannot be renamed (a mount point, ...)
+                    for name in moved:
+                        os.replace(inner / name, self.path / name)
+                    moved = []
+                    shutil.rmtree(staging, ignore_errors=True)
+                    return self._commit_files(build)
             os.replace(inner, self.path)
         except BaseException:
             if not self.path.exists() and old.exists():
@@ -307,7 +314,7 @@ class OutputFolder:
                     os.replace(inner / name, self.path / name)
             raise
         finally:
-            if self.path.exists():
+            if self.path.exists() or not old.exists():   # (never the only old results)
                 shutil.rmtree(staging, ignore_errors=True)
         return sorted(names)
 
