@@ -265,3 +265,43 @@ def test_a_step_cache_entry_copied_from_another_key_is_recomputed(tmp_path, caps
     (root / "b" / "flight" / "doc.json").write_text('{"v": 3}')
     assert StepCache(root, "b").load("flight") is None
     assert "checksum" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("where", [".", ".."])
+def test_run_out_dot_and_dot_dot_keep_every_file_of_the_users(tmp_path, where):
+    top = tmp_path / "top"
+    (top / "work").mkdir(parents=True)
+    sc = short_ci(top / "work")
+    (top / "paper.tex").write_text("\\documentclass{article}\n")
+    (top / "work" / "notes.txt").write_text("notes\n")
+    here = top / "work"
+    out = here if where == "." else top
+    before, beside = snapshot(top), sorted(p.name for p in tmp_path.iterdir())
+    refused(*cli("run", sc, "--out", where, "--quiet", cwd=here), "--force")
+    assert snapshot(top) == before
+    code, _, err = cli("run", sc, "--out", where, "--quiet", "--force", cwd=here)
+    assert code == 0, err
+    ours = json.loads((out / outdir.MANIFEST).read_text())["files"]
+    assert "summary.json" in ours
+    prefix = "" if out == top else out.relative_to(top).as_posix() + "/"
+    owned = {prefix + n for n in ours} | {prefix + outdir.MANIFEST}
+    after = {k: v for k, v in snapshot(top).items() if k not in owned}
+    assert after == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == beside      # nothing left beside
+    assert not [p for p in top.rglob("*") if ".mcstudy-tmp" in p.name or
+                p.name.endswith(".partial")]
+
+
+def test_design_never_replaces_a_users_scenario_file(tmp_path, monkeypatch):
+    import mcstudy.studies.api as api
+
+    def boom(*a, **k):
+        raise AssertionError("computed before refusing")
+    monkeypatch.setattr(api, "design", boom)
+    sc = short_ci(tmp_path)
+    mine = tmp_path / "best.toml"
+    mine.write_text("# my scenario\n")
+    before = snapshot(tmp_path)
+    refused(*cli("design", sc, "--budget", "1", "--polish", "0", "--seeds", "0",
+                 "--out-scenario", mine, cwd=tmp_path), "best.toml", "did not write")
+    assert snapshot(tmp_path) == before

@@ -108,3 +108,26 @@ def test_sweep_json_contract(tmp_path):
     for f in ("sweep.csv", "summary.json", "ratios_heatmap.png", "flight.png",
               "flight_heatmap.png", "ratios_lines.png"):
         assert (out / f).is_file(), f
+
+
+def test_a_cached_point_that_does_not_prove_itself_is_recomputed(tmp_path, monkeypatch):
+    """A point's cache file copied over another's, or edited, or of the older form
+    without a proof: recomputed, one note each naming the file, the same results."""
+    import json
+    import shutil
+    axes, points = sweep_grid(PAPER, tilts=[20.0, 45.0])
+    first = run_sweep(axes, points, cache_dir=tmp_path)
+    a, b = (tmp_path / f"{sweep_mod.cache_key(p.scenario, None)}.json" for p in points)
+    def edit():
+        doc = json.loads(a.read_text())
+        doc["doc"]["max_tilt_deg"] += 1.0                # the proof kept as it was
+        a.write_text(json.dumps(doc))
+    for damage, why in ((lambda: shutil.copyfile(b, a), "another scenario"),
+                        (edit, "checksum"),
+                        (lambda: a.write_text(json.dumps(json.loads(a.read_text())["doc"])),
+                         "no proof")):
+        damage()
+        notes = []
+        again = run_sweep(axes, points, cache_dir=tmp_path, note=notes.append)
+        assert again.computed == 1 and again.points == first.points
+        assert len(notes) == 1 and a.name in notes[0] and why in notes[0], notes
