@@ -529,6 +529,6 @@ def claim_file(path, marker, force=False):
                 head = f.read(len(marker.encode()))
         except OSError:
             head = b""
-        if not p.is_file() or head != marker.encode():
+        if p.is_symlink() or not p.is_file() or head != marker.encode():
             raise ScenarioError(f"{path}: exists and mcstudy did not write it; choose "
                                 "another output file")
