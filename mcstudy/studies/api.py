@@ -183,7 +183,9 @@ def run_montecarlo(scenario: ScenarioLike, *, seeds: int | None = None, jobs: in
         Add each estimator's end-to-end flight figures; default: when the scenario has a
         ``[flight]`` section (as ``mcstudy run`` does).
     checkpoint : path, optional
-        Folder where finished chunks are saved; a rerun resumes from it.
+        Folder where finished chunks are saved; a rerun resumes from it, reusing only
+        the chunks that prove what they hold (seeds, scenario hash, settings, checksum;
+        :mod:`mcstudy.studies.chunks`): any other is recomputed, with a note on stderr.
     backend : {"local", "dask"}
         ``"dask"`` runs the chunks on the cluster at ``scheduler`` (``tcp://HOST:PORT``).
 
