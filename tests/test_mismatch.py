@@ -346,8 +346,8 @@ def test_sweep_sets_a_truth_level(tmp_path):
 
 
 def test_closed_loop_takes_truth():
-    """A closed-loop scenario runs with [truth] processes (both truths), and refuses
-    [filter] consider/estimate with a one-line error."""
+    """A closed-loop scenario runs with [truth] processes (both truths); with [filter]
+    consider/estimate it is refused when loaded, with a one-line error."""
     from dataclasses import replace
 
     from mcstudy.config.scenario import ScenarioError
@@ -360,10 +360,9 @@ def test_closed_loop_takes_truth():
         a, b = run_chunk(sc, cfg, np.arange(2)), run_chunk(base, cfg, np.arange(2))
         ea, eb = a.per_estimator["linear"]["err"], b.per_estimator["linear"]["err"]
         assert np.all(np.isfinite(ea)) and not np.allclose(ea, eb)
-    bad = scenario(cl + "[truth]\naccel_bias_instability_mgal = 5.0\n"
-                   "[filter]\nestimate = [\"accel_bias_instability_mgal\"]\n")
-    with pytest.raises(ScenarioError, match="closed-loop"):
-        run_chunk(bad, replace(bad.montecarlo, estimators=("linear",)), np.arange(1))
+    with pytest.raises(ScenarioError, match="closed-loop"):      # refused at load
+        scenario(cl + "[truth]\naccel_bias_instability_mgal = 5.0\n"
+                 "[filter]\nestimate = [\"accel_bias_instability_mgal\"]\n")
 
 
 def test_report_robustness_seeds_must_be_a_count(tmp_path):

@@ -48,6 +48,18 @@ def number_list(text, kind=float):
     return values
 
 
+def source_list(text):
+    """argparse type: ``KEY,KEY,...`` of ``[truth]`` source keys (at least one)."""
+    from mcstudy.config.mismatch import SOURCES
+    keys = [k.strip() for k in text.split(",") if k.strip()]
+    bad = [k for k in keys if k not in SOURCES]
+    if not keys or bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown source {bad[0]!r}; choose from {', '.join(SOURCES)}" if bad
+            else f"expected KEY,KEY,... (at least one source), got {text!r}")
+    return keys
+
+
 def set_arg(text):
     """argparse type: ``KEY=V1,V2,...`` (numbers: int where they parse as int)."""
     key, sep, vals = text.partition("=")

@@ -9,11 +9,16 @@ Every exception a command raises ends here and becomes one line on stderr:
 - anything else (a bug, a full disk, memory): exit 1 with the exception's kind.
 
 No traceback reaches the user unless ``--debug`` is given (anywhere on the command
-line) or ``MCSTUDY_DEBUG=1``.
+line) or ``MCSTUDY_DEBUG=1``. Warnings of the libraries (numpy, scipy, statsmodels,
+pandas) become one plain line each, once per message, and their deprecation notices,
+which are not the user's concern, are not shown (:func:`plain_warnings`); worker
+processes do the same and leave Ctrl-C to the main process (:func:`worker_init`).
 """
 
+import contextlib
 import os
 import sys
+import warnings
 
 from mcstudy.config.scenario import ScenarioError
 
@@ -51,12 +56,63 @@ def say(text):
         pass
 
 
+#: warnings about the libraries' own future, not about the user's input
+_NOT_SHOWN = (DeprecationWarning, PendingDeprecationWarning, FutureWarning)
+
+
+def _show_warning(seen):
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = one_line(message, 300)
+        if (category, text) in seen:
+            return
+        seen.add((category, text))
+        module = os.path.basename(os.path.dirname(filename)) if "site-packages" in str(
+            filename) else ""
+        origin = f" (from {module})" if module and module != "mcstudy" else ""
+        say(f"warning: {text}{origin}")
+    return show
+
+
+def _route_warnings():
+    """Install the plain warning line and the filters of :func:`plain_warnings` (the
+    caller saves and restores the previous state)."""
+    for category in _NOT_SHOWN:
+        warnings.filterwarnings("ignore", category=category)
+    warnings.showwarning = _show_warning(set())
+
+
+@contextlib.contextmanager
+def plain_warnings():
+    """Within: each warning is one line ``mcstudy: warning: MESSAGE (from LIBRARY)`` on
+    stderr, once per message; deprecation and future notices are not shown. Filters
+    that turn a warning into an error (a test's) stay in force."""
+    with warnings.catch_warnings():
+        _route_warnings()
+        yield
+
+
+def worker_init(parent=None):
+    """Initializer of worker processes: Ctrl-C is the main process's (the terminal sends
+    SIGINT to the whole process group; the worker ignores it and the main process shuts
+    the pool down), warnings are plain lines (:func:`plain_warnings`), and the worker
+    ends with its parent (:func:`mcstudy.config.limits.die_with_parent`)."""
+    import signal
+
+    from mcstudy.config.limits import die_with_parent
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _route_warnings()
+    die_with_parent(parent)
+
+
 def guarded(func, args, debug=False):
     """Run ``func(args)`` and turn every exception into one line and an exit status.
     (Nothing is imported before the ``try``: a Ctrl-C while the engines load is caught
     too.)"""
     try:
-        return func(args)
+        if debug:
+            return func(args)
+        with plain_warnings():
+            return func(args)
     except SystemExit:
         raise
     except ScenarioError as e:
@@ -74,12 +130,12 @@ def guarded(func, args, debug=False):
     except KeyboardInterrupt:
         if debug:
             raise
-        say("interrupted; nothing was written")
+        say("interrupted")
         return EXIT_INTERRUPTED
     except Interrupted as e:
         if debug:
             raise
-        say(f"interrupted{'; ' + e.where if e.where else '; nothing was written'}")
+        say(f"interrupted{'; ' + e.where if e.where else ''}")
         return EXIT_INTERRUPTED
     except (ArithmeticError, _linalg_error()) as e:
         if debug:

@@ -26,7 +26,7 @@ from mcstudy.cli import (
     tolerance,
 )
 from mcstudy.cli.common import EXIT_FAILED, EXIT_INPUT
-from mcstudy.cli.errors import EXIT_INTERRUPTED, debug_requested, guarded
+from mcstudy.cli.errors import EXIT_INTERRUPTED, debug_requested, guarded, worker_init
 
 __all__ = ["COMMANDS", "EXIT_FAILED", "EXIT_INPUT", "build_parser", "main"]
 
@@ -129,6 +129,8 @@ def _single_threaded_blas():
 _FRAGILE_FILES = ("<frozen importlib", "/numba/", "/llvmlite/")
 _REDELIVER_S = 0.05
 _PENDING = []                             # the timer of a signal delivered again
+_SEEN = []                                # a Ctrl-C was turned into KeyboardInterrupt
+_RELAYING = []                            # SIGINT is blocked and relayed (console only)
 
 
 def _fragile(frame):
@@ -144,7 +146,12 @@ def _fragile(frame):
 def _on_interrupt(signum, frame):
     """SIGINT: KeyboardInterrupt, unless it came inside an import or the engines' loading
     (:data:`_FRAGILE_FILES`); then the signal is sent again ``_REDELIVER_S`` later, so
-    that a Ctrl-C while the engines load is the same one line and exit 130 as any other."""
+    that a Ctrl-C while the engines load is the same one line and exit 130 as any other.
+    A Ctrl-C after the first is ignored: the command is already ending on the first, and
+    a second KeyboardInterrupt inside its clean-up (a thread pool's shutdown) would be a
+    traceback."""
+    if _SEEN:
+        return
     if _fragile(frame):
         import threading
         timer = threading.Timer(_REDELIVER_S, os.kill, (os.getpid(), signum))
@@ -152,6 +159,7 @@ def _on_interrupt(signum, frame):
         _PENDING[:] = [timer]
         timer.start()
         return
+    _SEEN.append(signum)
     raise KeyboardInterrupt
 
 
@@ -160,6 +168,7 @@ def main(argv=None, *, compile_first=False):
     :mod:`mcstudy.cli.errors`); ``--debug`` anywhere shows tracebacks instead.
     ``compile_first``: before the command, compile the numerical kernels if their cache
     is cold, saying so in one line (:func:`mcstudy.cli.warmup.ensure_compiled`)."""
+    _SEEN.clear()
     try:
         previous = signal.signal(signal.SIGINT, _on_interrupt)
     except ValueError:                    # not the main thread: as it is
@@ -187,10 +196,55 @@ def console():
     Before the command, a cold kernel cache is compiled, with one line on stderr
     (:func:`_compile_first`).
     """
+    _relay_interrupts()
     code = main(compile_first=_compile_first())
     import gc
     gc.freeze()
     return code
+
+
+#: the signal that carries a Ctrl-C to the main thread (see :func:`_relay_interrupts`)
+_RELAY_SIGNAL = getattr(signal, "SIGUSR2", None)
+
+
+def _relay_interrupts():
+    """Keep Ctrl-C away from every worker process, from its first instruction on.
+
+    The terminal sends SIGINT to the whole process group, workers included; a worker
+    still importing its modules would print a KeyboardInterrupt traceback before any
+    initializer of its own could ignore the signal. So SIGINT is blocked in this
+    process's main thread before any other thread or process exists: the block is
+    inherited by every thread and by every process started from here (through fork
+    and exec), and one thread of this process takes SIGINT with :func:`signal.sigwait`
+    and sends :data:`_RELAY_SIGNAL` to the main thread, whose handler is
+    :func:`_on_interrupt` (the signal interrupts a blocking wait there, as SIGINT
+    would). Only in the command-line process (POSIX); :func:`main` called in another
+    program leaves its signals alone."""
+    import threading
+    if _RELAY_SIGNAL is None or not hasattr(signal, "pthread_sigmask") or (
+            threading.current_thread() is not threading.main_thread()):
+        return
+    main_thread = threading.get_ident()
+    signal.signal(_RELAY_SIGNAL, lambda signum, frame: _on_interrupt(signal.SIGINT, frame))
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+    def relay():
+        while True:
+            signal.sigwait({signal.SIGINT})
+            signal.pthread_kill(main_thread, _RELAY_SIGNAL)
+    threading.Thread(target=relay, daemon=True, name="mcstudy-ctrl-c").start()
+    _RELAYING.append(True)
+
+
+def _keep_interrupts_relayed():
+    """Before the first worker process: start the standard library's resource tracker
+    (which unblocks SIGINT in the thread that starts it, once) and block SIGINT again, so
+    that the workers inherit the block of :func:`_relay_interrupts`."""
+    if not _RELAYING:
+        return
+    from multiprocessing import resource_tracker
+    resource_tracker.ensure_running()
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
 
 
 def _compile_first():
@@ -216,14 +270,14 @@ def _main(argv, compile_first=False):
         threads_only = _threads_only(args)
         if not threads_only:
             from joblib import parallel_config
+            _keep_interrupts_relayed()
 
-            from mcstudy.config.limits import die_with_parent
     except KeyboardInterrupt:
         print("mcstudy: interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED
     if threads_only:                        # no joblib worker process to configure
         return guarded(args.func, args, debug)
-    with parallel_config(backend="loky", initializer=die_with_parent,    # no orphan workers
+    with parallel_config(backend="loky", initializer=worker_init,    # no orphan workers
                          initargs=(os.getpid(),)):
         return guarded(args.func, args, debug)
 

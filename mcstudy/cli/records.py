@@ -5,7 +5,7 @@ that verdict rejects records of a mismatched truth)."""
 import json
 import sys
 
-from mcstudy.cli.common import EXIT_INPUT, add_json, add_scenario, positive_int
+from mcstudy.cli.common import EXIT_INPUT, add_json, add_scenario, positive_int, source_list
 from mcstudy.cli.errors import bounded_float, bounded_int
 from mcstudy.io.records import RecordError, check_writable, read_record, write_record
 from mcstudy.io.scenario import load_scenario
@@ -92,16 +92,9 @@ def cmd_detection(args):
     import io
     from pathlib import Path
 
-    from mcstudy.config.mismatch import SOURCES
     from mcstudy.studies.detection import detection_power
     scenario = load_scenario(args.scenario)
-    sources = None
-    if args.sources:
-        sources = [k.strip() for k in args.sources.split(",") if k.strip()]
-        bad = [k for k in sources if k not in SOURCES]
-        if bad:
-            return _fail(f"--sources: unknown source {bad[0]!r} (one of "
-                         f"{', '.join(SOURCES)})")
+    sources = args.sources
     files, folder = {}, None
     if args.out:
         from mcstudy.config.scenario import ScenarioError
@@ -157,7 +150,8 @@ def register(sub):
                    help="sample rate, a whole multiple of the filter rate (default: it)")
     p.add_argument("--increments", action="store_true",
                    help="velocity increments dv_*_m_per_s instead of samples")
-    p.add_argument("--master-seed", type=int, default=None,
+    p.add_argument("--master-seed", type=bounded_int(0, 2**128 - 1, what="a master seed"),
+                   default=None,
                    help="default: the scenario's [montecarlo] master_seed")
     p.add_argument("--out", required=True, help="record file, .csv or .parquet")
     p.add_argument("--force", action="store_true",
@@ -180,7 +174,7 @@ def register(sub):
     p = sub.add_parser("detection", help="how often the residual verdict rejects records "
                        "of a truth with each [truth] source, by level")
     add_scenario(p)
-    p.add_argument("--sources", default=None,
+    p.add_argument("--sources", type=source_list, default=None, metavar="KEY,...",
                    help="comma-separated [truth] source keys (default: all)")
     p.add_argument("--records", type=positive_int, default=40, help="records per level")
     p.add_argument("--rate-hz", type=_rate, default=None, help="record rate")

@@ -29,6 +29,8 @@ def _run(scenario, args, flight, checkpoint=None, estimators=None, expect_consis
                                 expect_consistent=expect_consistent)
     if args.backend == "dask" and not args.scheduler:
         raise ScenarioError("--backend dask needs --scheduler tcp://HOST:PORT")
+    if args.scheduler and args.backend != "dask":
+        raise ScenarioError("--scheduler is for --backend dask; give both, or neither")
     check_budget(scenario, seeds=cfg.seeds, chunk_size=cfg.chunk_size, jobs=args.jobs,
                  what=f"mcstudy {args.command}")
     cap_jobs(args, cfg.seeds, cfg.chunk_size)
@@ -51,18 +53,31 @@ def _run(scenario, args, flight, checkpoint=None, estimators=None, expect_consis
         for seeds, why in e.failures:
             print(f"mcstudy: seeds {seeds[0]}-{seeds[-1]} failed: {why}", file=sys.stderr)
         kept = f"; {e.saved} chunks are saved in {checkpoint}, rerun to retry only the " \
-               "failed ones" if checkpoint else ""
-        if all("NumericalHealthError" in why or "FloatingPointError" in why
-               for _, why in e.failures):
-            kept += " (numerical failures repeat on a rerun: the scenario is at the edge of " \
-                    "what the model handles)"
+               "failed ones" if _saved_chunks(checkpoint) else ""
+        if all(why.split(":")[0] in _REPEATING for _, why in e.failures):
+            kept = (f"; {e.saved} chunks are saved in {checkpoint}" if kept else "") + (
+                "; numerical failures repeat on a rerun: the scenario is at the edge of "
+                "what the model handles")
         print(f"mcstudy: error: {len(e.failures)} chunk(s) failed{kept}", file=sys.stderr)
         raise SystemExit(EXIT_FAILED) from None
     except KeyboardInterrupt:
-        kept = f"; finished chunks are saved in {checkpoint}, rerun the same command to " \
-               "resume" if checkpoint else ""
+        n = _saved_chunks(checkpoint)
+        kept = f"; {n} finished chunk(s) are saved in {checkpoint}, rerun the same command " \
+               "to resume" if n else "; no chunk had finished"
         print(f"mcstudy: interrupted{kept}", file=sys.stderr)
         raise SystemExit(130) from None
+
+
+#: failures of a chunk that a rerun repeats (the same seeds give the same numbers)
+_REPEATING = ("NumericalHealthError", "FloatingPointError", "OverflowError", "LinAlgError",
+              "ZeroDivisionError")
+
+
+def _saved_chunks(checkpoint):
+    """How many chunk files the checkpoint folder holds (0 when there is none)."""
+    if checkpoint is None or not Path(checkpoint).is_dir():
+        return 0
+    return sum(1 for _ in Path(checkpoint).glob("chunk-*.npz"))
 
 
 def _resume_settings(checkpoint, scenario, cfg):

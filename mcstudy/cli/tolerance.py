@@ -4,19 +4,8 @@ program and its estimator tolerate (and whether considering or estimating them h
 import argparse
 import json
 
-from mcstudy.cli.common import add_jobs, add_json, add_scenario
-from mcstudy.config.mismatch import SOURCES
+from mcstudy.cli.common import add_jobs, add_json, add_scenario, source_list
 from mcstudy.io.scenario import load_scenario
-
-
-def _sources(text):
-    keys = [k.strip() for k in text.split(",") if k.strip()]
-    bad = [k for k in keys if k not in SOURCES]
-    if not keys or bad:
-        raise argparse.ArgumentTypeError(
-            f"unknown source {bad[0]!r}; choose from {', '.join(SOURCES)}" if bad
-            else "expected KEY,KEY,...")
-    return keys
 
 
 def _factor(text):
@@ -77,7 +66,7 @@ def register(sub):
     add_scenario(p)
     add_json(p)
     add_jobs(p)
-    p.add_argument("--sources", type=_sources, default=None, metavar="KEY,...",
+    p.add_argument("--sources", type=source_list, default=None, metavar="KEY,...",
                    help="[truth] keys to examine (default: all)")
     p.add_argument("--payoff-factor", type=_factor, default=2.0, metavar="F",
                    help="the calibrated flight RMS may grow to F times its mismatch-free "

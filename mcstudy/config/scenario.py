@@ -304,6 +304,12 @@ class Scenario:
         Unmodeled errors of the real instrument (none unless ``[truth]`` says so).
     filter : mcstudy.config.mismatch.FilterConfig
         What the filter does with them (ignore, unless ``[filter]`` says otherwise).
+
+    Raises
+    ------
+    ScenarioError
+        When built or replaced with a field that a scenario file could not give (a
+        negative noise, an unknown estimator) or a configuration that cannot run.
     """
 
     name: str
@@ -319,6 +325,13 @@ class Scenario:
     source: str = ""
     truth: TruthConfig = TruthConfig()
     filter: FilterConfig = FilterConfig()
+
+    def __post_init__(self):
+        """Refuse fields that break a loaded scenario's invariants, whether the object is
+        built or changed with ``dataclasses.replace``
+        (:func:`mcstudy.config.validate.check_scenario`)."""
+        from mcstudy.config.validate import check_scenario
+        check_scenario(self)
 
     @property
     def hash(self):

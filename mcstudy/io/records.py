@@ -12,6 +12,7 @@ naming the file and the row or column. Writers refuse to overwrite unless told t
 write each file atomically (temporary file in the same folder, then rename).
 """
 
+import errno
 import json
 import math
 import os
@@ -21,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mcstudy.config.validate import path_arg
+from mcstudy.io.scenario import file_kind
 from mcstudy.model.errormodel import LAYOUT
 
 FORMAT = "mcstudy-record"
@@ -34,6 +37,9 @@ UNITS = {"time_s": "s", "accel_1_m_per_s2": "m/s^2", "accel_2_m_per_s2": "m/s^2"
 SIDECAR_KEYS = ("format", "format_version", "scenario", "scenario_hash", "kind",
                 "sample_interval_s", "start_time_s", "units")
 SUFFIXES = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
+#: largest specific force a record may hold, m/s^2 (100 g); beyond it the column is in
+#: another unit (mGal, g) or not a specific force
+MAX_SPECIFIC_FORCE_M_PER_S2 = 1000.0
 
 
 class RecordError(ValueError):
@@ -113,7 +119,22 @@ def _state_from_labels(d, where):
     if not isinstance(d, dict) or set(d) != set(LAYOUT.labels):
         raise RecordError(f"{where}: truth must give all 23 labels {LAYOUT.labels[0]}.."
                           f"{LAYOUT.labels[-1]}")
+    bad = [k for k in LAYOUT.labels if isinstance(d[k], bool) or not isinstance(
+        d[k], (int, float)) or not math.isfinite(d[k])]
+    if bad:
+        raise RecordError(f"{where}: {bad[0]} must be a finite number, got "
+                          f"{_shown(d[bad[0]])}")
     return np.array([float(d[k]) for k in LAYOUT.labels])
+
+
+def _num(x):
+    """A number as a message shows it: ``600.5``, never ``np.float64(600.5)``."""
+    return repr(float(x))
+
+
+def _shown(value, limit=60):
+    text = json.dumps(value) if isinstance(value, (str, int, float)) else type(value).__name__
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def state_to_labels(x_si):
@@ -246,14 +267,27 @@ def read_sidecar(path):
         if key not in meta:
             raise RecordError(f"{sc}: key '{key}' missing")
     if meta["format"] != FORMAT:
-        raise RecordError(f"{sc}: key 'format' must be {FORMAT!r}, got {meta['format']!r}")
-    if meta["kind"] not in KINDS:
+        raise RecordError(f"{sc}: key 'format' must be {FORMAT!r}, got "
+                          f"{_shown(meta['format'])}")
+    version = meta["format_version"]
+    if type(version) is not int or version != FORMAT_VERSION:
+        raise RecordError(f"{sc}: key 'format_version': this mcstudy reads version "
+                          f"{FORMAT_VERSION} (a whole number), got {_shown(version)}")
+    # a record renamed with its sidecar keeps its old data_file; a sidecar copied from a
+    # record still beside it is that record's
+    data_file = meta.get("data_file", Path(path).name)
+    if not isinstance(data_file, str) or data_file != Path(path).name and (
+            "/" in data_file or (Path(path).parent / data_file).exists()):
+        raise RecordError(f"{sc}: key 'data_file' names {_shown(data_file)}, another record "
+                          f"than {Path(path).name}, which it sits beside (copied from that "
+                          "record's sidecar?)")
+    if not isinstance(meta["kind"], str) or meta["kind"] not in KINDS:
         raise RecordError(f"{sc}: key 'kind' must be one of {', '.join(KINDS)}, got "
-                          f"{meta['kind']!r}")
+                          f"{_shown(meta['kind'])}")
     for key in ("sample_interval_s", "start_time_s"):
         v = meta[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise RecordError(f"{sc}: key '{key}' must be a number, got {v!r}")
+            raise RecordError(f"{sc}: key '{key}' must be a finite number, got {_shown(v)}")
     if meta["sample_interval_s"] <= 0:
         raise RecordError(f"{sc}: key 'sample_interval_s' must be > 0")
     want = {c: UNITS[c] for c in ("time_s",) + KINDS[meta["kind"]]}
@@ -273,8 +307,8 @@ def _read_table(path, fmt):
     """Header and columns of a data file as (list of names, list of raw columns)."""
     if fmt == "csv":
         import pandas as pd
-        try:
-            df = pd.read_csv(path, dtype=str,
+        try:                            # (lines starting with '#' are comments)
+            df = pd.read_csv(path, dtype=str, comment="#",
                              keep_default_na=False, skip_blank_lines=True)
         except pd.errors.EmptyDataError:
             raise RecordError(f"{path}: empty file") from None
@@ -332,10 +366,16 @@ def read_record(path):
         Missing or extra columns, non-numeric cells, empty file, NaN or non-increasing
         (unsorted or duplicate) times, a bad sidecar.
     """
-    path = Path(path)
+    path = Path(path_arg("record", path))
     fmt = record_format(path)
-    if not path.is_file():
-        raise RecordError(f"{path}: no such file")
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        raise RecordError(f"{path}: no such file" if e.errno == errno.ENOENT
+                          else f"{path}: cannot read ({e.strerror})") from None
+    kind = file_kind(st.st_mode)
+    if kind:
+        raise RecordError(f"{path}: is {kind}, not a record file")
     if path.stat().st_size == 0:
         raise RecordError(f"{path}: empty file")
     meta = read_sidecar(path)
@@ -370,13 +410,22 @@ def read_record(path):
     if np.any(d <= 0):
         i = int(np.flatnonzero(d <= 0)[0]) + 1
         what = "duplicate time" if d[i - 1] == 0 else "time goes backwards (unsorted)"
-        raise RecordError(f"{path}: row {i + 1}, column 'time_s': {what}: {t[i]!r} s after "
-                          f"{t[i - 1]!r} s")
+        raise RecordError(f"{path}: row {i + 1}, column 'time_s': {what}: {_num(t[i])} s "
+                          f"after {_num(t[i - 1])} s")
     values = np.stack(cols[1:], axis=1)
     bad = ~np.isfinite(values) & ~np.isnan(values)
     if np.any(bad):
         i, j = np.argwhere(bad)[0]
         raise RecordError(f"{path}: row {i + 1}, column '{want[j + 1]}': infinite value")
+    limit = MAX_SPECIFIC_FORCE_M_PER_S2 * (meta["sample_interval_s"] if kind == "increments"
+                                           else 1.0)
+    big = np.abs(np.nan_to_num(values)) > limit
+    if np.any(big):
+        i, j = np.argwhere(big)[0]
+        raise RecordError(f"{path}: row {i + 1}, column '{want[j + 1]}': {_num(values[i, j])} "
+                          f"{UNITS[want[j + 1]]} is beyond {limit:g} {UNITS[want[j + 1]]} (100 "
+                          f"g{' over the interval' if kind == 'increments' else ''}); is the "
+                          f"column in another unit than {UNITS[want[j + 1]]}?")
     return Record(times_s=t, values=values, kind=kind, meta=meta, path=str(path))
 
 
@@ -405,24 +454,24 @@ def check_against(record, scenario_name, scenario_hash, duration_s, step_s, forc
     dt = record.sample_interval_s
     m = step_s / dt
     if abs(m - round(m)) > 1e-9 * m or round(m) < 1:
-        raise RecordError(f"{sc}: key 'sample_interval_s' {dt!r} s does not divide the "
-                          f"filter step {step_s!r} s")
+        raise RecordError(f"{sc}: key 'sample_interval_s' {_num(dt)} s does not divide the "
+                          f"filter step {_num(step_s)} s")
     total = int(round(duration_s / dt))
     j = (record.times_s - record.start_time_s) / dt
     ji = np.rint(j)
     off = np.abs(j - ji) > 1e-6
     if np.any(off):
         i = int(np.flatnonzero(off)[0])
-        raise RecordError(f"{where}: row {i + 1}, column 'time_s': {record.times_s[i]!r} s is "
-                          f"not on the sample grid start + k * {dt!r} s")
+        raise RecordError(f"{where}: row {i + 1}, column 'time_s': {_num(record.times_s[i])} s "
+                          f"is not on the sample grid start + k * {_num(dt)} s")
     ji = ji.astype(np.int64)
     if ji[0] < 1:
-        raise RecordError(f"{where}: row 1, column 'time_s': {record.times_s[0]!r} s is "
+        raise RecordError(f"{where}: row 1, column 'time_s': {_num(record.times_s[0])} s is "
                           f"before the end of the first sample interval (start "
-                          f"{record.start_time_s!r} s + {dt!r} s)")
+                          f"{_num(record.start_time_s)} s + {_num(dt)} s)")
     if ji[-1] != total:
         raise RecordError(
             f"{where}: row {len(ji)}, column 'time_s': the record ends at "
-            f"{record.times_s[-1] - record.start_time_s!r} s after the start, the program "
-            f"lasts {duration_s!r} s (time grid does not match the program's duration)")
+            f"{_num(record.times_s[-1] - record.start_time_s)} s after the start, the program "
+            f"lasts {_num(duration_s)} s (time grid does not match the program's duration)")
     return ji

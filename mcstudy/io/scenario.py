@@ -26,6 +26,7 @@ from mcstudy.config.mismatch import (
     TruthConfig,
 )
 from mcstudy.config import limits
+from mcstudy.config.validate import check_runnable, path_arg, scenario_name
 from mcstudy.config.scenario import (
     ATTITUDES_CAL,
     ATTITUDES_UNCAL,
@@ -150,11 +151,17 @@ class _Reader:
         return _roundoff(section, key, value)
 
     def vector(self, section, key, value, size, **kw):
-        """A scalar (same for all axes) or a list of ``size`` numbers (nested lists ok)."""
+        """A scalar (same for all axes) or a list of ``size`` numbers (9 numbers may also
+        be given as a matrix, 3 rows of 3; ragged rows are refused)."""
         if isinstance(value, list):
             flat = [v for row in value for v in (row if isinstance(row, list) else [row])]
             if len(flat) != size:
                 self.fail(section, key, f"expected a number or {size} numbers, got {len(flat)}")
+            rows = [len(r) if isinstance(r, list) else None for r in value]
+            if any(n is not None for n in rows) and (size != 9 or rows != [3, 3, 3]):
+                self.fail(section, key, f"expected a number or a list of {size} numbers"
+                          f"{' (or 3 rows of 3)' if size == 9 else ''}, got rows of "
+                          f"{', '.join('a number' if n is None else str(n) for n in rows)}")
             return [self.number(section, key, v, **kw) for v in flat]
         return [self.number(section, key, value, **kw)] * size
 
@@ -206,6 +213,7 @@ def _open_regular(path):
     """Open ``path`` for reading only if it is a regular file; refuse anything else
     (FIFO, device, folder, socket) before reading from it, with a message that says
     what it is."""
+    path_arg("scenario", path)
     shown = _one_line(str(path))
     if str(path) == "":
         raise ScenarioError("(empty path): no scenario file given")
@@ -227,22 +235,22 @@ def _open_regular(path):
         if e.errno == errno.ENAMETOOLONG:
             raise ScenarioError(f"{_short(shown)}: file name too long") from None
         raise ScenarioError(f"{shown}: cannot read ({e.strerror})") from None
-    kind = _file_kind(st.st_mode)
+    kind = file_kind(st.st_mode)
     if kind:
         raise ScenarioError(f"{shown}: is {kind}, not a scenario file")
     try:                                # O_NONBLOCK: a FIFO swapped in meanwhile won't block
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except OSError as e:
         raise ScenarioError(f"{shown}: cannot read ({e.strerror})") from None
-    kind = _file_kind(os.fstat(fd).st_mode)
+    kind = file_kind(os.fstat(fd).st_mode)
     if kind:
         os.close(fd)
         raise ScenarioError(f"{shown}: is {kind}, not a scenario file")
     return fd
 
 
-def _file_kind(mode):
-    """'' for a regular file, else what it is."""
+def file_kind(mode):
+    """'' for a regular file, else what it is (``st_mode`` of :func:`os.stat`)."""
     if stat.S_ISREG(mode):
         return ""
     return ("a directory" if stat.S_ISDIR(mode) else "a FIFO (named pipe)"
@@ -504,15 +512,9 @@ def parse_scenario(doc, path="<scenario>"):
         rd.fail("", "schema_version", f"this mcstudy reads schema_version = {SCHEMA_VERSION} "
                 f"(a whole number), got {_short(version)}")
     name = doc.get("name", Path(path).stem)
-    if not isinstance(name, str) or not name or "/" in name or name.startswith("."):
-        rd.fail("", "name", f"expected a non-empty file-name-safe string, got {_short(name)}")
-    if any(unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp", "Cs") for c in name) or (
-            "\\" in name):
-        rd.fail("", "name", f"must not contain control characters or backslashes, got "
-                f"{_short(name)}")
-    if len(name) > limits.NAME_MAX_CHARS or len(name.encode("utf-8", "replace")) > 200:
-        rd.fail("", "name", f"at most {limits.NAME_MAX_CHARS} characters (200 bytes in UTF-8), "
-                f"got {len(name)}")
+    why = scenario_name(name)
+    if why:
+        rd.fail("", "name", why)
     description = doc.get("description", "")
     if not isinstance(description, str):
         rd.fail("", "description", f"expected a string, got {type(description).__name__}")
@@ -575,8 +577,11 @@ def parse_scenario(doc, path="<scenario>"):
             rd.fail("", k, f"expected a table [{k}], got {type(v).__name__}")
     truth = _truth(rd, rd.table(doc, "truth"))
     filt = _filter(rd, rd.table(doc, "filter"))
-    return Scenario(name, description, site, sensors, prior, program, montecarlo, flight,
-                    calibration, sections, str(path), truth, filt)
+    sc = Scenario(name, description, site, sensors, prior, program, montecarlo, flight,
+                  calibration, sections, str(path), truth, filt)
+    if "estimators" in rd.table(doc, "montecarlo"):
+        check_runnable(sc, montecarlo.estimators)
+    return sc
 
 
 def load_scenario(path):

@@ -9,7 +9,10 @@ twice. ``study`` and ``build_report``, which sit in the pipeline and report modu
 re-exported by :mod:`mcstudy` directly.
 
 Every function takes a :class:`~mcstudy.config.scenario.Scenario` or the path of a
-scenario file. Results convert to the command line's JSON with ``to_dict()``, to tidy
+scenario file. Every argument is checked where it enters, types included
+(:mod:`mcstudy.config.validate`): a wrong one raises
+:class:`~mcstudy.config.scenario.ScenarioError` (a ``ValueError``) naming it, before any
+work. Results convert to the command line's JSON with ``to_dict()``, to tidy
 tables in scenario-file units with ``to_frame()``, and draw with ``plot(ax=None)``.
 """
 
@@ -22,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mcstudy.config import validate as check
 from mcstudy.config.scenario import Scenario, ScenarioError
 from mcstudy.studies.results import (
     AnalysisStudy,
@@ -72,6 +76,21 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
 
 def _scenario(scenario: ScenarioLike) -> Scenario:
     return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+
+
+#: most workers an API call may ask for (they are capped at the cores after this)
+MAX_JOBS = 10**6
+
+
+def _jobs(jobs) -> int:
+    return check.whole("jobs", jobs, 1, MAX_JOBS)
+
+
+def _progress(progress: Progress) -> Progress:
+    if progress is not None and not isinstance(progress, bool) and not callable(progress):
+        raise ScenarioError(f"progress: expected True, False, None or a callable, got "
+                            f"{type(progress).__name__}")
+    return progress
 
 
 def _source_document(scenario: Scenario, what: str) -> dict:
@@ -133,29 +152,24 @@ def montecarlo_config(scenario: Scenario, *, seeds: int | None = None,
     >>> cfg = montecarlo_config(sc, seeds=20, estimators=["linear"])   # doctest: +SKIP
     """
     from mcstudy.config.scenario import ESTIMATORS, TRUTHS
-    for name, value in (("seeds", seeds), ("chunk_size", chunk_size)):
-        if value is not None and (int(value) != value or value < 1):
-            raise ValueError(f"{name} must be a positive whole number, got {value!r}")
     over = {}
-    if seeds:
-        over["seeds"] = int(seeds)
-    if estimators:
-        est = tuple(dict.fromkeys(estimators))
-        bad = [e for e in est if e not in ESTIMATORS]
-        if bad:
-            raise ValueError(f"unknown estimator {bad[0]!r}; expected one of {ESTIMATORS}")
-        over["estimators"] = est
-    if truth:
-        if truth not in TRUTHS:
-            raise ValueError(f"unknown truth {truth!r}; expected one of {TRUTHS}")
-        over["truth"] = truth
-    if chunk_size:
-        over["chunk_size"] = int(chunk_size)
-    if master_seed is not None:
-        over["master_seed"] = int(master_seed)
+    seeds = check.whole("seeds", seeds, 1, optional=True)
+    chunk_size = check.whole("chunk_size", chunk_size, 1, 10**6, optional=True)
+    master_seed = check.whole("master_seed", master_seed, 0, 2**128 - 1, optional=True)
+    estimators = check.names("estimators", estimators, ESTIMATORS)
+    if truth is not None:
+        over["truth"] = check.choice("truth", truth, TRUTHS)
     if expect_consistent is not None:
-        over["expect_consistent"] = tuple(dict.fromkeys(expect_consistent))
-    return replace(scenario.montecarlo, **over)
+        over["expect_consistent"] = () if isinstance(expect_consistent, (list, tuple)) and (
+            not expect_consistent) else check.names("expect_consistent", expect_consistent,
+                                                    ESTIMATORS)
+    for key, value in (("seeds", seeds), ("chunk_size", chunk_size),
+                       ("master_seed", master_seed), ("estimators", estimators)):
+        if value is not None:
+            over[key] = value
+    cfg = replace(scenario.montecarlo, **over)
+    check.check_runnable(scenario, cfg.estimators)
+    return cfg
 
 
 def run_montecarlo(scenario: ScenarioLike, *, seeds: int | None = None, jobs: int = 1,
@@ -210,12 +224,20 @@ def run_montecarlo(scenario: ScenarioLike, *, seeds: int | None = None, jobs: in
     """
     from mcstudy.studies.flight import scenario_end_to_end
     from mcstudy.studies.montecarlo import run_montecarlo as _run
+    jobs, progress = _jobs(jobs), _progress(progress)
+    check.choice("backend", backend, ("local", "dask"))
+    if backend == "dask" and not scheduler:
+        raise ScenarioError("backend='dask' needs a scheduler address tcp://HOST:PORT")
+    if scheduler is not None and (backend != "dask" or not isinstance(scheduler, str)):
+        raise ScenarioError("scheduler: an address (str) for backend='dask' only, got "
+                            f"{type(scheduler).__name__} with backend={backend!r}")
+    if flight is not None and not isinstance(flight, bool):
+        raise ScenarioError(f"flight: expected True, False or None, got {flight!r}")
+    check.path_arg("checkpoint", checkpoint, optional=True)
     sc = _scenario(scenario)
     cfg = montecarlo_config(sc, seeds=seeds, estimators=estimators, truth=truth,
                             chunk_size=chunk_size, master_seed=master_seed,
                             expect_consistent=expect_consistent)
-    if backend == "dask" and not scheduler:
-        raise ValueError("backend='dask' needs a scheduler address tcp://HOST:PORT")
     with_flight = bool(sc.flight) if flight is None else flight
     if with_flight:                     # its flight model computes beside the seeds
         from mcstudy.studies.flight import prefetch_scenario_flight
@@ -296,6 +318,7 @@ def observability(scenario: ScenarioLike, *,
         earth_rate_off,
         montecarlo_ratios,
     )
+    seeds, jobs = check.whole("seeds", seeds, 0, optional=True), _jobs(jobs)
     sc = _scenario(scenario)
     notes = ()
     if seeds:
@@ -337,8 +360,10 @@ def flight(scenario: ScenarioLike, *, validate: int = 3) -> FlightStudy:
     >>> fl = mcstudy.flight("scenarios/paper.toml", validate=0)     # doctest: +SKIP
     >>> fl.to_dict()["rms_position_km"]                             # doctest: +SKIP
     """
+    from mcstudy.config.limits import MAX_VALIDATE_DRAWS
     from mcstudy.studies.flight import scenario_flight
     from mcstudy.studies.flight import validate as _validate
+    validate = check.whole("validate", validate, 0, MAX_VALIDATE_DRAWS)
     sc = _scenario(scenario)
     res, L_end = scenario_flight(sc)
     val = (_validate(res.config, sc.site, res.model, sc.prior.sd_si, draws=validate)
@@ -349,8 +374,18 @@ def flight(scenario: ScenarioLike, *, validate: int = 3) -> FlightStudy:
 def _set_pairs(set) -> list:
     if set is None:
         return []
-    items = set.items() if isinstance(set, Mapping) else set
-    return [(str(k), list(v)) for k, v in items]
+    items = list(set.items() if isinstance(set, Mapping) else set)
+    pairs = []
+    for item in items:
+        if not isinstance(item, (tuple, list)) or len(item) != 2 or not isinstance(item[0], str) or (
+                isinstance(item[1], (str, bytes)) or not isinstance(item[1], Iterable)):
+            raise ScenarioError(f"set: expected KEY: [V1, V2, ...] pairs, got {item!r:.60}")
+        key, values = item[0], list(item[1])
+        if not values:
+            raise ScenarioError(f"set {key}: expected at least one value")
+        pairs.append((key, [v if isinstance(v, int) and not isinstance(v, bool)
+                            else check.number(f"set {key}", v) for v in values]))
+    return pairs
 
 
 def sweep(scenario: ScenarioLike, *, tilt_deg: Iterable[float] | None = None,
@@ -392,6 +427,19 @@ def sweep(scenario: ScenarioLike, *, tilt_deg: Iterable[float] | None = None,
     >>> sw.plot()                                                      # doctest: +SKIP
     """
     from mcstudy.studies.sweep import sweep_grid
+    seeds = check.whole("seeds", seeds, 1, optional=True)
+    jobs, progress = _jobs(jobs), _progress(progress)
+    check.path_arg("cache_dir", cache_dir, optional=True)
+    for what, values, low, high in (("tilt_deg", tilt_deg, 0.0, 90.0),
+                                    ("segments", segments, 1, 1000)):
+        if values is not None and (isinstance(values, (str, bytes)) or not isinstance(
+                values, Iterable)):
+            raise ScenarioError(f"{what}: expected a list of numbers, got "
+                                f"{type(values).__name__}")
+    if tilt_deg is not None:
+        tilt_deg = [check.number("tilt_deg", t, 0.0, 90.0, low_open=True) for t in tilt_deg]
+    if segments is not None:
+        segments = [check.whole("segments", k, 1, 1000) for k in segments]
     sc = _scenario(scenario)
     if isinstance(scenario, Scenario):
         _source_document(sc, "sweep")
@@ -449,6 +497,12 @@ def design_constraints(scenario: Scenario, *, max_tilt_deg: float | None = None,
     from mcstudy import units
     from mcstudy.model.program import max_tilt_rad
     from mcstudy.studies.design import Constraints
+    max_tilt_deg = check.number("max_tilt_deg", max_tilt_deg, 0.0, 90.0, low_open=True,
+                                optional=True)
+    duration_h = check.number("duration_h", duration_h, 0.0, 240.0, low_open=True,
+                              optional=True)
+    max_rate_deg_per_h = check.number("max_rate_deg_per_h", max_rate_deg_per_h, 0.0, 3.6e5,
+                                      low_open=True, optional=True)
     prog = scenario.program
     c = Constraints(
         duration_s=(duration_h * units.HOUR if duration_h else prog.duration_s),
@@ -500,6 +554,10 @@ def design(scenario: ScenarioLike, *, max_tilt_deg: float | None = None,
     from mcstudy.io.scenario import parse_text, variant_text, write_variant
     from mcstudy.studies.design import constraints_tag, search
     from mcstudy.studies.sweep import evaluate_point
+    budget = check.whole("budget", budget, 1, 10000)
+    polish = check.whole("polish", polish, 0, 10000)
+    seeds, jobs = check.whole("seeds", seeds, 0, 10**7), _jobs(jobs)
+    check.path_arg("out_scenario", out_scenario, optional=True)
     sc = _scenario(scenario)
     c = design_constraints(sc, max_tilt_deg=max_tilt_deg, duration_h=duration_h,
                            max_rate_deg_per_h=max_rate_deg_per_h)
@@ -557,5 +615,6 @@ def compare_schemes(scenario: ScenarioLike, *, seeds: int = 100, jobs: int = 1) 
     >>> cs.to_frame()[["label", "relative_difference"]]                 # doctest: +SKIP
     """
     from mcstudy.studies.schemes import compare_schemes as _compare
+    seeds, jobs = check.whole("seeds", seeds, 1, 10**7), _jobs(jobs)
     sc = _scenario(scenario)
     return SchemesStudy(sc, _compare(sc, seeds=seeds, jobs=jobs))

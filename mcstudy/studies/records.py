@@ -63,6 +63,11 @@ _GL3 = (0.5 * (1.0 + np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])),
         np.array([5.0, 8.0, 5.0]) / 18.0)
 
 
+#: fewest complete filter steps a record is judged on: the verdict's Allan test averages
+#: up to a tenth of the record, and its whiteness test needs more steps than lags
+MIN_STEPS = 10
+
+
 def _open_loop(scenario):
     if scenario.calibration.closed:
         raise ScenarioError(f"{scenario.source or scenario.name}: [calibration] scheme: "
@@ -595,9 +600,10 @@ def estimate_record(scenario, record, estimator="iterated", force=False, window_
     if estimator not in ("iterated", "linear"):
         raise ValueError(f"unknown estimator {estimator!r}")
     red = reduce_record(scenario, record, force)
-    if not red.valid.any():
-        raise RecordError(f"{record.path or 'record'}: no complete filter step (every step "
-                          "has a missing or NaN row)")
+    if red.valid.sum() < MIN_STEPS:
+        raise RecordError(f"{record.path or 'record'}: {int(red.valid.sum())} complete filter "
+                          f"steps (the others have a missing or NaN row); the residual "
+                          f"verdict needs at least {MIN_STEPS}")
     sd = scenario.prior.sd_si
     if estimator == "linear":
         xn, pn, res, it, conv = _linear(scenario, red, record.sample_interval_s)

@@ -5,6 +5,7 @@ import difflib
 import math
 from dataclasses import dataclass
 
+from mcstudy.config.limits import MAX_VALIDATE_DRAWS
 from mcstudy.config.scenario import ScenarioError
 
 REPORT_KEYS = ("sweep_tilt_deg", "sweep_segments", "flight_validate_draws", "robustness_seeds",
@@ -104,9 +105,11 @@ def report_settings(scenario):
         if n < 2:
             notes.append("segment sweep left out: the program has a single segment")
     draws = table.get("flight_validate_draws", DEFAULT_VALIDATE_DRAWS)
-    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 0:
+    if isinstance(draws, bool) or not isinstance(draws, int) or not (
+            0 <= draws <= MAX_VALIDATE_DRAWS):
         raise _report_error(scenario, "flight_validate_draws",
-                            f"expected a whole number >= 0, got {draws!r}")
+                            f"expected a whole number in 0..{MAX_VALIDATE_DRAWS} (as flight "
+                            f"--validate), got {draws!r}")
     user = "sweep_tilt_deg" in table or "sweep_segments" in table
     robustness_seeds(scenario)
     robustness_detail(scenario)

@@ -226,6 +226,9 @@ def sweep_grid(path, tilts=None, segments=None, sets=()):
     doc = load_document(path)
     axes = {}
     for key, values in sets:
+        if key in axes:
+            raise ScenarioError(f"--set {key}: given twice; give all its values in one "
+                                f"--set {key}=V1,V2,...")
         axes[key] = values
     if tilts:
         axes["tilt_deg"] = tilts
