@@ -25,6 +25,9 @@ from mcstudy.config.scenario import ScenarioError
 EXIT_INPUT = 2
 EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130
+#: the Ctrl-C of the running command, once it has been turned into KeyboardInterrupt
+#: (by :func:`mcstudy.cli.main._on_interrupt`): what fails after it is its consequence
+INTERRUPTS = []
 
 
 class Interrupted(Exception):
@@ -166,6 +169,9 @@ def guarded(func, args, debug=False):
     except Exception as e:                # noqa: BLE001 - the last line of defence
         if debug:
             raise
+        if INTERRUPTS:                    # (a thread pool stopped halfway by the Ctrl-C)
+            say("interrupted")
+            return EXIT_INTERRUPTED
         say(f"error: internal error: {type(e).__name__}: {e} (rerun with --debug for the "
             "traceback and please report it)")
         return EXIT_FAILED

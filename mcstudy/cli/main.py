@@ -26,7 +26,13 @@ from mcstudy.cli import (
     tolerance,
 )
 from mcstudy.cli.common import EXIT_FAILED, EXIT_INPUT
-from mcstudy.cli.errors import EXIT_INTERRUPTED, debug_requested, guarded, worker_init
+from mcstudy.cli.errors import (
+    EXIT_INTERRUPTED,
+    INTERRUPTS,
+    debug_requested,
+    guarded,
+    worker_init,
+)
 
 __all__ = ["COMMANDS", "EXIT_FAILED", "EXIT_INPUT", "build_parser", "main"]
 
@@ -129,7 +135,6 @@ def _single_threaded_blas():
 _FRAGILE_FILES = ("<frozen importlib", "/numba/", "/llvmlite/")
 _REDELIVER_S = 0.05
 _PENDING = []                             # the timer of a signal delivered again
-_SEEN = []                                # a Ctrl-C was turned into KeyboardInterrupt
 _RELAYING = []                            # SIGINT is blocked and relayed (console only)
 
 
@@ -150,7 +155,7 @@ def _on_interrupt(signum, frame):
     A Ctrl-C after the first is ignored: the command is already ending on the first, and
     a second KeyboardInterrupt inside its clean-up (a thread pool's shutdown) would be a
     traceback."""
-    if _SEEN:
+    if INTERRUPTS:
         return
     if _fragile(frame):
         import threading
@@ -159,7 +164,7 @@ def _on_interrupt(signum, frame):
         _PENDING[:] = [timer]
         timer.start()
         return
-    _SEEN.append(signum)
+    INTERRUPTS.append(signum)
     raise KeyboardInterrupt
 
 
@@ -168,7 +173,7 @@ def main(argv=None, *, compile_first=False):
     :mod:`mcstudy.cli.errors`); ``--debug`` anywhere shows tracebacks instead.
     ``compile_first``: before the command, compile the numerical kernels if their cache
     is cold, saying so in one line (:func:`mcstudy.cli.warmup.ensure_compiled`)."""
-    _SEEN.clear()
+    INTERRUPTS.clear()
     try:
         previous = signal.signal(signal.SIGINT, _on_interrupt)
     except ValueError:                    # not the main thread: as it is

@@ -550,14 +550,14 @@ def design(scenario: ScenarioLike, *, max_tilt_deg: float | None = None,
     ...                    seeds=0)                                    # doctest: +SKIP
     >>> d.to_frame()                                                   # doctest: +SKIP
     """
-    from mcstudy import __version__, units
-    from mcstudy.io.scenario import parse_text, variant_text, write_variant
-    from mcstudy.studies.design import constraints_tag, search
-    from mcstudy.studies.sweep import evaluate_point
     budget = check.whole("budget", budget, 1, 10000)
     polish = check.whole("polish", polish, 0, 10000)
     seeds, jobs = check.whole("seeds", seeds, 0, 10**7), _jobs(jobs)
     check.path_arg("out_scenario", out_scenario, optional=True)
+    from mcstudy import __version__, units
+    from mcstudy.io.scenario import parse_text, variant_text, write_variant
+    from mcstudy.studies.design import constraints_tag, search
+    from mcstudy.studies.sweep import evaluate_point
     sc = _scenario(scenario)
     c = design_constraints(sc, max_tilt_deg=max_tilt_deg, duration_h=duration_h,
                            max_rate_deg_per_h=max_rate_deg_per_h)
