@@ -15,7 +15,7 @@ import warnings
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, TINY, fast_scenario_text, mcstudy_in_process
+from conftest import ROOT, fast_scenario_text, mcstudy_in_process
 
 import mcstudy
 from mcstudy.cli.errors import guarded
@@ -23,6 +23,20 @@ from mcstudy.config.scenario import ScenarioError
 from mcstudy.studies import api
 
 PY = sys.executable
+#: three 200 s segments at 900 deg/h, 8 seeds, a quarter-hour flight, a 2 x 2 sweep
+TINY = fast_scenario_text("tiny", "three fast segments", [("x", 900, 200), ("z", 900, 200),
+                                                          ("y", 900, 200)], """\
+[montecarlo]
+seeds = 8
+
+[flight]
+duration_h = 0.25
+
+[report]
+sweep_tilt_deg = [10.0, 45.0]
+sweep_segments = [1, 3]
+flight_validate_draws = 1
+""")
 
 
 def refused(result, *words):
@@ -385,12 +399,11 @@ def _children(pid):
     return [int(c) for c in text.split()]
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 def test_ctrl_c_to_detection_with_workers_is_one_line(tmp_path):
     """The workers hold SIGINT blocked from their start (so a Ctrl-C to the whole
     process group, as a terminal sends it, cannot make them print tracebacks even while
-    they import); the main process says one line and exits 130. (Slow: 5-8 s, the
+    they import); the main process says one line and exits 130. (Heavy tier: 5-8 s, the
     command's start, the tolerance limits, then the workers' start.)"""
     f = with_text(tmp_path, TINY)
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MCSTUDY_COMPILE_FIRST": "0"}

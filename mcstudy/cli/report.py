@@ -8,11 +8,11 @@ from mcstudy.io.scenario import load_scenario
 
 
 def cmd_report(args):
-    from mcstudy.report.build import build_report_for_scenario as build_report
-    from mcstudy.report.build import claim_report
     from mcstudy.studies.settings import report_settings
     scenario = load_scenario(args.scenario)
-    settings = report_settings(scenario)
+    settings = report_settings(scenario)           # (before the report's modules load)
+    from mcstudy.report.build import build_report_for_scenario as build_report
+    from mcstudy.report.build import claim_report
     from mcstudy.config.limits import check_budget
     check_budget(scenario, seeds=scenario.montecarlo.seeds, jobs=args.jobs,
                  what="mcstudy report")

@@ -426,7 +426,6 @@ def sweep(scenario: ScenarioLike, *, tilt_deg: Iterable[float] | None = None,
     >>> sw = mcstudy.sweep("scenarios/paper.toml", tilt_deg=[10, 45])  # doctest: +SKIP
     >>> sw.plot()                                                      # doctest: +SKIP
     """
-    from mcstudy.studies.sweep import sweep_grid
     seeds = check.whole("seeds", seeds, 1, optional=True)
     jobs, progress = _jobs(jobs), _progress(progress)
     check.path_arg("cache_dir", cache_dir, optional=True)
@@ -440,6 +439,7 @@ def sweep(scenario: ScenarioLike, *, tilt_deg: Iterable[float] | None = None,
         tilt_deg = [check.number("tilt_deg", t, 0.0, 90.0, low_open=True) for t in tilt_deg]
     if segments is not None:
         segments = [check.whole("segments", k, 1, 1000) for k in segments]
+    from mcstudy.studies.sweep import sweep_grid
     sc = _scenario(scenario)
     if isinstance(scenario, Scenario):
         _source_document(sc, "sweep")
@@ -474,6 +474,16 @@ def sweep_over(scenario: Scenario, axes: Mapping, points: Sequence, *,
     return SweepStudy(scenario, res)
 
 
+def _constraint_args(max_tilt_deg, duration_h, max_rate_deg_per_h):
+    """The design constraints as given, checked (None: the scenario's own)."""
+    return (check.number("max_tilt_deg", max_tilt_deg, 0.0, 90.0, low_open=True,
+                         optional=True),
+            check.number("duration_h", duration_h, 0.0, 240.0, low_open=True,
+                         optional=True),
+            check.number("max_rate_deg_per_h", max_rate_deg_per_h, 0.0, 3.6e5,
+                         low_open=True, optional=True))
+
+
 def design_constraints(scenario: Scenario, *, max_tilt_deg: float | None = None,
                        duration_h: float | None = None,
                        max_rate_deg_per_h: float | None = None):
@@ -497,12 +507,8 @@ def design_constraints(scenario: Scenario, *, max_tilt_deg: float | None = None,
     from mcstudy import units
     from mcstudy.model.program import max_tilt_rad
     from mcstudy.studies.design import Constraints
-    max_tilt_deg = check.number("max_tilt_deg", max_tilt_deg, 0.0, 90.0, low_open=True,
-                                optional=True)
-    duration_h = check.number("duration_h", duration_h, 0.0, 240.0, low_open=True,
-                              optional=True)
-    max_rate_deg_per_h = check.number("max_rate_deg_per_h", max_rate_deg_per_h, 0.0, 3.6e5,
-                                      low_open=True, optional=True)
+    max_tilt_deg, duration_h, max_rate_deg_per_h = _constraint_args(
+        max_tilt_deg, duration_h, max_rate_deg_per_h)
     prog = scenario.program
     c = Constraints(
         duration_s=(duration_h * units.HOUR if duration_h else prog.duration_s),
@@ -554,6 +560,7 @@ def design(scenario: ScenarioLike, *, max_tilt_deg: float | None = None,
     polish = check.whole("polish", polish, 0, 10000)
     seeds, jobs = check.whole("seeds", seeds, 0, 10**7), _jobs(jobs)
     check.path_arg("out_scenario", out_scenario, optional=True)
+    _constraint_args(max_tilt_deg, duration_h, max_rate_deg_per_h)
     from mcstudy import __version__, units
     from mcstudy.io.scenario import parse_text, variant_text, write_variant
     from mcstudy.studies.design import constraints_tag, search
