@@ -163,10 +163,11 @@ def test_configuration_that_cannot_run_refused_before_work(tmp_path, text, args,
     assert not out.exists() and not (tmp_path / "out.partial").exists()
 
 
-def test_gyro_source_with_the_linear_estimator_still_runs(tmp_path):
-    f = with_text(tmp_path, GYRO.replace("seeds = 8", "seeds = 2\nchunk_size = 1"))
-    r = mcstudy_in_process("run", f, "--estimator", "linear", "--out", tmp_path / "o")
-    assert r.returncode == 0, r.stderr
+def test_gyro_source_is_refused_for_the_iterated_estimator_only(tmp_path):
+    sc = mcstudy.load_scenario(with_text(tmp_path, GYRO))
+    assert api.montecarlo_config(sc, estimators="linear").estimators == ("linear",)
+    with pytest.raises(ScenarioError, match="iterated"):
+        api.montecarlo_config(sc, estimators=["linear", "iterated"])
 
 
 # --- scenario files: silently accepted before, refused now ------------------------------

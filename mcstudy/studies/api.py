@@ -439,13 +439,14 @@ def sweep(scenario: ScenarioLike, *, tilt_deg: Iterable[float] | None = None,
         tilt_deg = [check.number("tilt_deg", t, 0.0, 90.0, low_open=True) for t in tilt_deg]
     if segments is not None:
         segments = [check.whole("segments", k, 1, 1000) for k in segments]
+    pairs = _set_pairs(set)
     from mcstudy.studies.sweep import sweep_grid
     sc = _scenario(scenario)
     if isinstance(scenario, Scenario):
         _source_document(sc, "sweep")
     tilts = list(tilt_deg) if tilt_deg is not None else None
     segs = list(segments) if segments is not None else None
-    axes, points = sweep_grid(sc.source, tilts, segs, _set_pairs(set))
+    axes, points = sweep_grid(sc.source, tilts, segs, pairs)
     return sweep_over(sc, axes, points, seeds=seeds, jobs=jobs, cache_dir=cache_dir,
                       progress=progress)
 
