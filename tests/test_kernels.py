@@ -86,7 +86,7 @@ def test_threads_and_processes_give_the_same_bits():
 
 
 def test_workers_are_capped_at_chunks_and_cores():
-    from mcstudy.studies.montecarlo import _cores
+    from mcstudy.config.limits import cores as _cores
     cores = _cores()
     assert _workers(8, 3) == min(3, cores)
     assert _workers(1, 50) == 1

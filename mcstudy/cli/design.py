@@ -29,7 +29,10 @@ def cmd_design(args):
         raise ScenarioError(f"--duration-h {args.duration_h}: shorter than one step of "
                             f"{c.step_s:g} s")
     check_budget(replace(scenario, program=Program((Segment((0.0, 0.0, 0.0), c.duration_s),))),
-                 seeds=args.seeds, jobs=args.jobs, passes=args.budget, what="mcstudy design")
+                 seeds=args.seeds, jobs=args.jobs, passes=args.budget, what="mcstudy design",
+                 seeds_key="--seeds")
+    api.design_budget(scenario, c, args.budget, args.polish, args.seeds, args.jobs,
+                      "mcstudy design")
     cap_jobs(args, points=args.budget)
     if c.max_rate_rad_per_s <= 0 or c.max_tilt_rad <= 0:
         raise ScenarioError(f"{args.scenario}: design: the constraints leave no motion "

@@ -56,6 +56,8 @@ def guarded(func, args, debug=False):
     (Nothing is imported before the ``try``: a Ctrl-C while the engines load is caught
     too.)"""
     try:
+        from mcstudy.config import budget
+        budget.forget()
         return func(args)
     except SystemExit:
         raise
@@ -93,8 +95,8 @@ def guarded(func, args, debug=False):
     except MemoryError:
         if debug:
             raise
-        say("error: out of memory; lower the seeds, --jobs or the program's steps "
-            "(MCSTUDY_MAX_MEMORY_GB sets the budget checked before the work)")
+        from mcstudy.config.budget import CHECKED
+        say(out_of_memory(CHECKED))
         return EXIT_FAILED
     except RecursionError:
         if debug:
@@ -113,6 +115,20 @@ def guarded(func, args, debug=False):
         say(f"error: internal error: {type(e).__name__}: {e} (rerun with --debug for the "
             "traceback and please report it)")
         return EXIT_FAILED
+
+
+def out_of_memory(checked):
+    """The out-of-memory message: it names the memory budget only when one was checked
+    before this command's work (``checked``: :data:`mcstudy.config.budget.CHECKED`)."""
+    if not checked:
+        return "error: out of memory; use a smaller input"
+    est = max(checked, key=lambda e: e.memory_bytes)
+    top = max(est.parts, key=lambda p: p.memory, default=None)
+    key = f" (mostly {top.key})" if top is not None and top.memory > 0 else ""
+    return (f"error: out of memory, though the work was estimated at "
+            f"{est.memory_bytes / 2**30:.2g} GiB{key}; lower that size or --jobs, or "
+            "lower MCSTUDY_MAX_MEMORY_GB (the budget checked before the work) to what this "
+            "machine has free")
 
 
 def _linalg_error():
@@ -182,11 +198,12 @@ def bounded_list(low, high, kind=float, *, low_open=False, what="values"):
 
 def cap_jobs(args, seeds=0, chunk_size=1, points=None):
     """Cap ``args.jobs`` at the chunks (or ``points``) and the cores, in place."""
-    from mcstudy.config.limits import capped_jobs, cores
+    from mcstudy.config.budget import workers
+    from mcstudy.config.limits import capped_jobs
     if not hasattr(args, "jobs"):
         return 1
     if points is not None:
-        args.jobs = max(1, min(args.jobs, points, cores()))
+        args.jobs = workers(args.jobs, max(1, points))
     else:
         args.jobs = capped_jobs(args.jobs, seeds, chunk_size)
     return args.jobs

@@ -12,10 +12,12 @@ from mcstudy.cli.common import (
 
 
 def cmd_flight(args):
+    from mcstudy.config import budget
     from mcstudy.config.limits import check_budget
     from mcstudy.io.scenario import load_scenario
     scenario = load_scenario(args.scenario)
-    check_budget(scenario, what="mcstudy flight")
+    check_budget(scenario, what="mcstudy flight", parts=[
+        budget.flight(scenario), budget.validation(scenario, args.validate)])
     res = api.flight(scenario, validate=args.validate)
     scenario, val, doc = res.scenario, res.validation, res.to_dict()
     if args.json:

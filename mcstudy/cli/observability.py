@@ -18,7 +18,8 @@ def cmd_observability(args):
     from mcstudy.cli.errors import cap_jobs
     from mcstudy.config.limits import check_budget
     scenario = load_scenario(args.scenario)
-    check_budget(scenario, seeds=args.seeds or 0, jobs=args.jobs, what="mcstudy observability")
+    check_budget(scenario, seeds=args.seeds or 0, jobs=args.jobs, what="mcstudy observability",
+                 seeds_key="--seeds")
     if args.seeds:
         cap_jobs(args, args.seeds, scenario.montecarlo.chunk_size)
     saved = Path(args.montecarlo) if args.montecarlo else (

@@ -22,8 +22,12 @@ _seed = bounded_int(0, 10**12, what="a seed index")
 
 
 def cmd_simulate(args):
+    from mcstudy.config import budget
+    from mcstudy.config.limits import check_budget
     from mcstudy.studies.records import simulate_record
     scenario = load_scenario(args.scenario)
+    check_budget(scenario, what="mcstudy simulate",
+                 parts=budget.records(scenario, 1, args.rate_hz, key="--seed"))
     try:
         check_writable(args.out, args.force)
         rec = simulate_record(scenario, args.seed, rate_hz=args.rate_hz,
@@ -93,7 +97,7 @@ def cmd_detection(args):
     from pathlib import Path
 
     from mcstudy.config.mismatch import SOURCES
-    from mcstudy.studies.detection import detection_power
+    from mcstudy.studies.detection import N_LEVELS, detection_power
     scenario = load_scenario(args.scenario)
     sources = None
     if args.sources:
@@ -102,6 +106,12 @@ def cmd_detection(args):
         if bad:
             return _fail(f"--sources: unknown source {bad[0]!r} (one of "
                          f"{', '.join(SOURCES)})")
+    from mcstudy.config import budget
+    from mcstudy.config.limits import check_budget
+    n = len(SOURCES) if sources is None else len(sources)
+    check_budget(scenario, what="mcstudy detection", parts=[
+        budget.tolerance(scenario, n, "limits"),
+        budget.records(scenario, args.records, args.rate_hz, 1 + N_LEVELS * n, args.jobs)])
     files, folder = {}, None
     if args.out:
         from mcstudy.config.scenario import ScenarioError

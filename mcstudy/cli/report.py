@@ -8,15 +8,14 @@ from mcstudy.io.scenario import load_scenario
 
 
 def cmd_report(args):
-    from mcstudy.report.build import build_report_for_scenario as build_report
-    from mcstudy.report.build import claim_report
     from mcstudy.studies.settings import report_settings
     scenario = load_scenario(args.scenario)
     settings = report_settings(scenario)
-    from mcstudy.config.limits import check_budget
-    check_budget(scenario, seeds=scenario.montecarlo.seeds, jobs=args.jobs,
-                 what="mcstudy report")
+    from mcstudy.studies.settings import check_report_budget
+    check_report_budget(scenario, settings, args.jobs)
     from mcstudy.cli.errors import out_path
+    from mcstudy.report.build import build_report_for_scenario as build_report
+    from mcstudy.report.build import claim_report
     out = out_path(args.out, Path("reports") / scenario.name)
     # refused here, before any work, when the folder holds files mcstudy did not write
     # (unless --force) or one at a path the report writes (even with --force)

@@ -29,8 +29,11 @@ def _run(scenario, args, flight, checkpoint=None, estimators=None, expect_consis
                                 expect_consistent=expect_consistent)
     if args.backend == "dask" and not args.scheduler:
         raise ScenarioError("--backend dask needs --scheduler tcp://HOST:PORT")
+    from mcstudy.config import budget
+    with_flight = bool(scenario.flight) if flight is None else flight
     check_budget(scenario, seeds=cfg.seeds, chunk_size=cfg.chunk_size, jobs=args.jobs,
-                 what=f"mcstudy {args.command}")
+                 what=f"mcstudy {args.command}", estimators=cfg.estimators,
+                 parts=[budget.flight(scenario)] if with_flight else ())
     cap_jobs(args, cfg.seeds, cfg.chunk_size)
     if args.backend == "dask":
         check_scheduler(args.scheduler)

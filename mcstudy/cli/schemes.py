@@ -16,7 +16,8 @@ def cmd_compare_schemes(args):
     from mcstudy.config.limits import check_budget
     from mcstudy.io.scenario import load_scenario
     scenario = load_scenario(args.scenario)
-    check_budget(scenario, seeds=4 * args.seeds, jobs=args.jobs, what="mcstudy compare-schemes")
+    check_budget(scenario, seeds=4 * args.seeds, jobs=args.jobs, what="mcstudy compare-schemes",
+                 seeds_key="--seeds")
     cap_jobs(args, 4 * args.seeds, scenario.montecarlo.chunk_size)
     res = api.compare_schemes(scenario, seeds=args.seeds, jobs=args.jobs)
     scenario, doc = res.scenario, res.to_dict()

@@ -32,7 +32,13 @@ def cmd_sweep(args):
         raise ScenarioError(f"{args.scenario}: sweep: {len(points)} points, more than 10000")
     for pt in points:
         check_budget(pt.scenario, seeds=args.seeds or 0, jobs=args.jobs, passes=len(points),
+                     seeds_key="--seeds",
                      what="mcstudy sweep")
+    from mcstudy.config import budget
+    from mcstudy.config.limits import program_steps
+    big = max(points, key=lambda p: program_steps(p.scenario))     # the costliest point
+    check_budget(big.scenario, what="mcstudy sweep", parts=budget.points(
+        big.scenario, len(points), args.jobs, args.seeds or 0, key="the sweep's grid points"))
     cap_jobs(args, points=len(points))
     # the cache of a sweep into its own --out folder stays inside that folder
     cache = (out / ".cache" / "sweep" if args.out is not None

@@ -45,7 +45,13 @@ def _fmt(v):
 
 def cmd_tolerance(args):
     from mcstudy.studies.tolerance import tolerance
+    from mcstudy.config import budget
+    from mcstudy.config.limits import check_budget
     scenario = load_scenario(args.scenario)
+    check_budget(scenario, what="mcstudy tolerance", parts=budget.tolerance(
+        scenario, len(args.sources or SOURCES), "full",
+        scenario.montecarlo.seeds if args.confirm_seeds is None else args.confirm_seeds,
+        args.jobs))
     res = tolerance(scenario, args.sources, args.payoff_factor, args.confirm_seeds, args.jobs)
     doc = res.to_dict()
     if args.json:

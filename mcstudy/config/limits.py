@@ -5,8 +5,11 @@ any work starts.
 Everything here is documented in ``docs/guide/input-ranges.md``; a value outside a range
 is refused with one line naming the file, section and key (:class:`ScenarioError`). The
 budgets can be raised through environment variables (``MCSTUDY_MAX_STEPS``,
-``MCSTUDY_MAX_MEMORY_GB``, ``MCSTUDY_MAX_SEED_STEPS``) when a machine really has the
-resources; the input ranges cannot, since outside them the results are not meaningful.
+``MCSTUDY_MAX_MEMORY_GB``, ``MCSTUDY_MAX_SEED_STEPS``, ``MCSTUDY_MAX_HOURS``) when a
+machine really has the resources; the input ranges cannot, since outside them the results
+are not meaningful. :func:`check_budget` is the one check every command and API call
+makes before it starts; the estimates of each kind of work are in
+:mod:`mcstudy.config.budget`.
 """
 
 import math
@@ -65,6 +68,7 @@ MAX_NESTING = 32
 DEFAULT_MAX_STEPS = 2_000_000
 DEFAULT_MAX_SEED_STEPS = 1e10
 DEFAULT_MAX_MEMORY_GB = 8.0
+DEFAULT_MAX_HOURS = 24.0
 
 #: Bytes per program step held by one covariance pass (discretization, gains,
 #: variances; measured with tracemalloc: 3.3 kB), with margin.
@@ -76,12 +80,14 @@ BYTES_PER_SEED_STEP = 400
 
 @dataclass(frozen=True)
 class Limits:
-    """The budgets in force: program steps, seeds x steps of a Monte Carlo, memory."""
+    """The budgets in force: program steps, seeds x steps of a Monte Carlo, memory
+    (bytes), estimated wall time (h), and the cores."""
 
     max_steps: int
     max_seed_steps: float
     max_memory_bytes: float
     cores: int
+    max_hours: float = DEFAULT_MAX_HOURS
 
 
 def _env_number(name, default):
@@ -115,8 +121,9 @@ def cores():
 
 def limits():
     """The budgets: defaults, or the environment's ``MCSTUDY_MAX_STEPS``,
-    ``MCSTUDY_MAX_SEED_STEPS`` and ``MCSTUDY_MAX_MEMORY_GB``. The memory budget is at
-    most half the machine's RAM unless ``MCSTUDY_MAX_MEMORY_GB`` says otherwise."""
+    ``MCSTUDY_MAX_SEED_STEPS``, ``MCSTUDY_MAX_MEMORY_GB`` and ``MCSTUDY_MAX_HOURS``. The
+    memory budget is at most half the machine's RAM unless ``MCSTUDY_MAX_MEMORY_GB``
+    says otherwise."""
     ram = physical_memory_bytes()
     default_mem = DEFAULT_MAX_MEMORY_GB * 2**30
     if ram:
@@ -124,7 +131,8 @@ def limits():
     mem = _env_number("MCSTUDY_MAX_MEMORY_GB", None)
     return Limits(max_steps=int(_env_number("MCSTUDY_MAX_STEPS", DEFAULT_MAX_STEPS)),
                   max_seed_steps=_env_number("MCSTUDY_MAX_SEED_STEPS", DEFAULT_MAX_SEED_STEPS),
-                  max_memory_bytes=mem * 2**30 if mem else default_mem, cores=cores())
+                  max_memory_bytes=mem * 2**30 if mem else default_mem, cores=cores(),
+                  max_hours=_env_number("MCSTUDY_MAX_HOURS", DEFAULT_MAX_HOURS))
 
 
 def program_steps(scenario):
@@ -174,13 +182,31 @@ def estimate(scenario, seeds=0, chunk_size=None, jobs=1, passes=1):
 
 
 def capped_jobs(jobs, seeds, chunk_size):
-    """``jobs`` capped at the number of chunks and at the cores."""
+    """``jobs`` capped at the number of chunks and at the cores
+    (:func:`mcstudy.config.budget.workers`)."""
+    from mcstudy.config.budget import workers
     n_chunks = max(1, math.ceil(seeds / max(1, chunk_size))) if seeds else 1
-    return max(1, min(int(jobs), n_chunks, cores()))
+    return workers(jobs, n_chunks)
 
 
-def check_budget(scenario, seeds=0, chunk_size=None, jobs=1, passes=1, what="this command"):
-    """Refuse, with one line naming the key, a command whose budget exceeds the limits.
+def check_budget(scenario, seeds=0, chunk_size=None, jobs=1, passes=1, what="this command",
+                 parts=(), estimators=None, seeds_key="[montecarlo] seeds"):
+    """The one check before work: refuse, with one line naming the key, the limit and
+    what to change, a command whose steps, seed-steps, memory or wall time exceed the
+    limits.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    seeds, chunk_size, jobs, passes, estimators
+        The Monte Carlo run (``seeds`` 0: none) and the covariance passes that may run
+        at once.
+    what : str
+        The command or function, for the message.
+    parts : iterable of mcstudy.config.budget.Part
+        The command's other work (flight, records, tolerance, grid points, ...).
+    seeds_key : str
+        The key or flag that sets ``seeds``.
 
     Returns
     -------
@@ -188,28 +214,29 @@ def check_budget(scenario, seeds=0, chunk_size=None, jobs=1, passes=1, what="thi
 
     Raises
     ------
-    ScenarioError
+    mcstudy.config.budget.BudgetError
+        A :class:`ScenarioError` (exit status 2).
     """
+    from mcstudy.config import budget
     lim = limits()
     b = estimate(scenario, seeds, chunk_size, jobs, passes)
     src = scenario.source or "<scenario>"
     if b.steps > lim.max_steps:
-        raise ScenarioError(
+        raise budget.BudgetError(
             f"{src}: [sensors] step_s: a program of {scenario.program.duration_s:g} s in steps "
             f"of {scenario.sensors.step_s:g} s is {b.steps:.3g} steps, above the limit of "
             f"{lim.max_steps:.3g} (raise it with MCSTUDY_MAX_STEPS)")
     if b.seed_steps > lim.max_seed_steps:
-        raise ScenarioError(
-            f"{src}: [montecarlo] seeds: {seeds:.6g} seeds of {b.steps} steps is "
+        raise budget.BudgetError(
+            f"{src}: {seeds_key}: {seeds:.6g} seeds of {b.steps} steps is "
             f"{b.seed_steps:.3g} seed-steps, above the limit of {lim.max_seed_steps:.3g} "
             "(raise it with MCSTUDY_MAX_SEED_STEPS)")
-    if b.memory_bytes > lim.max_memory_bytes:
-        key = max((b.memory_steps, "[sensors] step_s"), (b.memory_chunks,
-                  "[montecarlo] chunk_size"), (b.memory_seeds, "[montecarlo] seeds"))[1]
-        raise ScenarioError(
-            f"{src}: {key}: {what} would need about {b.memory_bytes / 2**30:.3g} GiB, above "
-            f"the limit of {lim.max_memory_bytes / 2**30:.3g} GiB (raise it with "
-            "MCSTUDY_MAX_MEMORY_GB)")
+    prog = budget.program(scenario, passes=max(1, passes))
+    prog = budget.Part(prog.key, prog.value, memory=b.memory_steps, seconds=prog.seconds,
+                       parallel=b.workers if passes > 1 else 1, inverse=True, unit="s",
+                       alternative=prog.alternative)
+    budget.check(scenario, [prog, budget.montecarlo(scenario, seeds, jobs, chunk_size,
+                                                    estimators, key=seeds_key), parts], what)
     return b
 
 

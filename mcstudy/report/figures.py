@@ -170,14 +170,11 @@ def _pool_workers(jobs, n_specs):
     """Drawing processes worth starting (0: draw here): forked ones only, so that a
     worker inherits the imported libraries and the steps instead of loading them."""
     import multiprocessing
-    import os
-    if "fork" not in multiprocessing.get_all_start_methods():
+
+    from mcstudy.config.budget import workers
+    if "fork" not in multiprocessing.get_all_start_methods() or n_specs < 1:
         return 0
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:
-        cores = os.cpu_count() or 1
-    n = min(int(jobs), n_specs, cores)
+    n = workers(jobs, n_specs)
     return n if n > 1 else 0
 
 
@@ -232,8 +229,10 @@ class EarlyFigures:
     they fill the cores the study leaves idle; :func:`render_figures` collects them.
     Each figure is still drawn alone on a fresh process: its PNG bytes are those drawn
     at the end, or serially. Nothing is started where the figures would be drawn
-    serially (``jobs`` 1, one core, no fork). Use as a context manager (the processes
-    are shut down on leaving).
+    serially (``jobs`` 1, one core, no fork). At most :func:`_pool_workers` processes
+    are alive at once over all steps (a pool whose figures are drawn is shut down; when
+    no slot is free, the step's figures are left to :func:`render_figures`). Use as a
+    context manager (the processes are shut down on leaving).
 
     Parameters
     ----------
@@ -250,16 +249,23 @@ class EarlyFigures:
         new = [s for s, _ in figure_specs(steps) if s not in self.seen]
         self.seen.update(new)
         todo = [s for s in new if self.cache.load_figures(s) is None]
-        workers = _pool_workers(self.jobs, len(todo))
-        if not todo or not _pool_workers(self.jobs, 2):
+        cap = _pool_workers(self.jobs, max(2, len(todo)))
+        if not todo or not cap:
             return
-        pool, futures = _start_pool(dict(steps), todo, max(workers, 1), EARLY_NICENESS)
-        self.pools.append(pool)
+        for entry in [e for e in self.pools if all(f.done() for f in e[2])]:
+            entry[0].shutdown(wait=True)         # its figures are drawn: free its slots
+            self.pools.remove(entry)
+        free = cap - sum(n for _, n, _ in self.pools)
+        if free < 1:
+            return                               # drawn by render_figures
+        n = min(free, len(todo))
+        pool, futures = _start_pool(dict(steps), todo, n, EARLY_NICENESS)
+        self.pools.append((pool, n, list(futures.values())))
         self.futures.update(futures)
 
     def close(self):
         """Shut the processes down (the figures not yet drawn are dropped)."""
-        for pool in self.pools:
+        for pool, _, _ in self.pools:
             pool.shutdown(wait=True, cancel_futures=True)
         self.pools, self.futures = [], {}
 

@@ -74,6 +74,14 @@ def _scenario(scenario: ScenarioLike) -> Scenario:
     return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
 
 
+def _budget(scenario: Scenario, what: str, **sizes):
+    """The one check before work (:func:`mcstudy.config.limits.check_budget`): raises
+    :class:`mcstudy.config.budget.BudgetError`, a ScenarioError, when the work does not
+    fit the memory and time budgets."""
+    from mcstudy.config.limits import check_budget
+    return check_budget(scenario, what=f"mcstudy.{what}()", **sizes)
+
+
 def _source_document(scenario: Scenario, what: str) -> dict:
     """The TOML document ``scenario`` was loaded from, checked to still describe it."""
     from mcstudy.io.scenario import load_document, parse_scenario
@@ -114,6 +122,7 @@ def analyze(scenario: ScenarioLike) -> AnalysisStudy:
     """
     from mcstudy.estimation.suboptimal import analyze_mismatch
     sc = _scenario(scenario)
+    _budget(sc, "analyze")
     mis = analyze_mismatch(sc)         # without [truth]: the plain pass, true_sd = posterior_sd
     return AnalysisStudy(sc, mis.covariance, mis)
 
@@ -217,6 +226,10 @@ def run_montecarlo(scenario: ScenarioLike, *, seeds: int | None = None, jobs: in
     if backend == "dask" and not scheduler:
         raise ValueError("backend='dask' needs a scheduler address tcp://HOST:PORT")
     with_flight = bool(sc.flight) if flight is None else flight
+    from mcstudy.config import budget
+    _budget(sc, "run_montecarlo", seeds=cfg.seeds, chunk_size=cfg.chunk_size, jobs=jobs,
+            estimators=cfg.estimators, seeds_key="seeds" if seeds else "[montecarlo] seeds",
+            parts=[budget.flight(sc)] if with_flight else ())
     if with_flight:                     # its flight model computes beside the seeds
         from mcstudy.studies.flight import prefetch_scenario_flight
         prefetch_scenario_flight(sc)
@@ -297,6 +310,8 @@ def observability(scenario: ScenarioLike, *,
         montecarlo_ratios,
     )
     sc = _scenario(scenario)
+    _budget(sc, "observability", seeds=seeds or 0, jobs=jobs, seeds_key="seeds",
+            estimators=(sc.montecarlo.expected() or ("iterated",))[:1])
     notes = ()
     if seeds:
         name = (sc.montecarlo.expected() or ("iterated",))[0]
@@ -339,7 +354,10 @@ def flight(scenario: ScenarioLike, *, validate: int = 3) -> FlightStudy:
     """
     from mcstudy.studies.flight import scenario_flight
     from mcstudy.studies.flight import validate as _validate
+    from mcstudy.config import budget
     sc = _scenario(scenario)
+    _budget(sc, "flight", parts=[budget.flight(sc),
+                                 budget.validation(sc, validate, key="validate")])
     res, L_end = scenario_flight(sc)
     val = (_validate(res.config, sc.site, res.model, sc.prior.sd_si, draws=validate)
            if validate else None)
@@ -419,7 +437,14 @@ def sweep_over(scenario: Scenario, axes: Mapping, points: Sequence, *,
     >>> axes, points = sweep_grid(sc.source, tilts=[10, 45])           # doctest: +SKIP
     >>> sweep_over(sc, axes, points).to_frame()                        # doctest: +SKIP
     """
+    from mcstudy.config import budget
+    from mcstudy.config.limits import program_steps
     from mcstudy.studies.sweep import run_sweep
+    if points:                      # the costliest point stands for them all
+        big = max(points, key=lambda p: program_steps(p.scenario) + budget.flight(
+            p.scenario).memory / budget.BYTES_PER_STEP).scenario
+        _budget(big, "sweep", parts=budget.points(big, len(points), jobs, seeds or 0,
+                                                  seeds_key="seeds"))
     res = _with_progress(progress, len(points), "point", f"sweep {scenario.name}",
                          lambda cb: run_sweep(axes, points, seeds=seeds, jobs=jobs,
                                               cache_dir=cache_dir, progress=cb))
@@ -460,6 +485,26 @@ def design_constraints(scenario: Scenario, *, max_tilt_deg: float | None = None,
         raise ScenarioError(f"{scenario.source}: design: the constraints leave no motion "
                             "(maximum rate or tilt is zero)")
     return c
+
+
+def design_budget(scenario: Scenario, c, budget: int, polish: int, seeds: int, jobs: int,
+                  what: str, keys=("--budget + --polish", "--seeds")):
+    """The budget check of a program search under constraints ``c``: ``budget + polish``
+    evaluations of a program of ``c.duration_s`` and the confirming Monte Carlo run
+    (``keys``: the names of the budget and the seeds, for the message).
+
+    Raises
+    ------
+    mcstudy.config.budget.BudgetError
+    """
+    from mcstudy.config import budget as _b
+    from mcstudy.config.limits import check_budget
+    from mcstudy.config.scenario import Program, Segment
+    like = replace(scenario, program=Program((Segment((0.0, 0.0, 0.0), c.duration_s),)))
+    return check_budget(like, seeds=seeds, jobs=jobs, what=what, seeds_key=keys[1],
+                        estimators=("iterated",),
+                        parts=_b.points(like, budget + max(0, polish), jobs, key=keys[0],
+                                        extra=2))
 
 
 def design(scenario: ScenarioLike, *, max_tilt_deg: float | None = None,
@@ -509,6 +554,8 @@ def design(scenario: ScenarioLike, *, max_tilt_deg: float | None = None,
         from mcstudy.io.scenario import load_document
         base_doc = load_document(sc.source)
     tag = constraints_tag(c)
+    design_budget(sc, c, budget, polish, seeds, jobs, "mcstudy.design()",
+                  ("budget + polish", "seeds"))
     res = search(sc, c, budget=budget, polish=polish, jobs=jobs)
     header = (f"Found by `mcstudy design {sc.source}` (mcstudy {__version__}): the best of "
               f"{res.evaluated} programs\nunder: duration {c.duration_s / 3600:g} h, rate <= "
@@ -558,4 +605,5 @@ def compare_schemes(scenario: ScenarioLike, *, seeds: int = 100, jobs: int = 1) 
     """
     from mcstudy.studies.schemes import compare_schemes as _compare
     sc = _scenario(scenario)
+    _budget(sc, "compare_schemes", seeds=4 * seeds, jobs=jobs, seeds_key="seeds")
     return SchemesStudy(sc, _compare(sc, seeds=seeds, jobs=jobs))

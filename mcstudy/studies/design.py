@@ -19,6 +19,7 @@ from joblib import Parallel, delayed
 from scipy.optimize import minimize
 
 from mcstudy import units
+from mcstudy.config.budget import workers
 from mcstudy.config.scenario import Program, Segment
 from mcstudy.model.program import max_tilt_rad, model_attitude, tilt_rad
 
@@ -174,7 +175,8 @@ def search(scenario, c, budget=60, polish=20, jobs=1, seed=0, max_wall_s=MAX_WAL
             cands.append((blocks, prog))
     base_ok = not c.violations(scenario.program)
     progs = [p for _, p in cands] + ([scenario.program] if base_ok else [])
-    scores = (Parallel(n_jobs=jobs)(delayed(_score)(scenario, p) for p in progs) if jobs > 1
+    n_jobs = workers(jobs, max(1, len(progs)))
+    scores = (Parallel(n_jobs=n_jobs)(delayed(_score)(scenario, p) for p in progs) if n_jobs > 1
               else [_score(scenario, p) for p in progs])
     history = [(s, b) for s, (b, _) in zip(scores, cands)]
     baseline_km = scores[-1] if base_ok else _score(scenario, scenario.program)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from mcstudy.config.budget import workers
 from mcstudy.config.mismatch import SOURCES, FilterConfig
 from mcstudy.estimation.consistency import binomial_interval
 from mcstudy.studies.records import estimate_record, simulate_record
@@ -198,10 +199,19 @@ def detection_power(scenario, sources=None, levels=None, records=40, rate_hz=Non
     DetectionResult
     """
     from joblib import Parallel, delayed
+
+    from mcstudy.config import budget
+    from mcstudy.config.limits import check_budget
     sources = tuple(SOURCES) if sources is None else tuple(sources)
     need = [k for k in sources if not (levels and k in levels)]
     given, limits = dict(limits or {}), {}
     need = [k for k in need if k not in given]
+    tasks = 1 + sum(len((levels or {}).get(k) or ()) if (levels or {}).get(k) is not None
+                    else N_LEVELS for k in sources)
+    check_budget(scenario, what="mcstudy detection", parts=[
+        budget.tolerance(scenario, len(need), "limits", key="sources"),
+        budget.records(scenario, records, rate_hz, tasks, jobs, key="records",
+                       rate_key="rate_hz")])
     limits = source_limits(scenario, need, payoff_factor) if need else {}
     limits.update({k: given[k] for k in sources if k in given})
     limits.update({k: {"consistency": None, "payoff": None} for k in sources
@@ -212,8 +222,9 @@ def detection_power(scenario, sources=None, levels=None, records=40, rate_hz=Non
         for v in (default_levels(limits[key]) if lv is None else lv):
             plan.append((key, float(v)))
     run = delayed(_task)
-    out = (Parallel(n_jobs=jobs, prefer="threads")(         # the kernels release the GIL
-        run(scenario, k, v, records, rate_hz, estimator, alpha) for k, v in plan) if jobs > 1 else
+    n_jobs = workers(jobs, len(plan))
+    out = (Parallel(n_jobs=n_jobs, prefer="threads")(       # the kernels release the GIL
+        run(scenario, k, v, records, rate_hz, estimator, alpha) for k, v in plan) if n_jobs > 1 else
            [_task(scenario, k, v, records, rate_hz, estimator, alpha) for k, v in plan])
     rows = []
     for (key, level), (rej, per) in zip(plan, out):

@@ -16,7 +16,6 @@ number of seeds.
 
 import dataclasses
 import json
-import os
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -25,6 +24,7 @@ from itertools import chain
 import numpy as np
 
 from mcstudy import __version__
+from mcstudy.config.budget import workers
 from mcstudy.config.scenario import MonteCarloConfig
 from mcstudy.estimation.consistency import (
     anees_band,
@@ -487,17 +487,10 @@ def _result(scenario, config, st, accs, true_final, wall_time_s):
                             scenario.calibration.scheme)
 
 
-def _cores():
-    """Cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:                    # not on Linux
-        return os.cpu_count() or 1
-
-
 def _workers(jobs, n_chunks):
-    """Threads worth starting: at most ``jobs``, the chunks and the cores."""
-    return max(1, min(int(jobs), n_chunks, _cores()))
+    """Threads worth starting: at most ``jobs``, the chunks and the cores
+    (:func:`mcstudy.config.budget.workers`)."""
+    return workers(jobs, max(1, n_chunks))
 
 
 def _in_order(pool, fn, args, window):
@@ -543,9 +536,9 @@ class _executor:
             par = Parallel(n_jobs=-1, return_as="generator")
             return lambda fn, args: par(delayed(fn)(*a) for a in args)
         if self.backend == "loky":
-            if self.jobs <= 1:
+            if _workers(self.jobs, self.n_chunks) <= 1:
                 return None
-            par = Parallel(n_jobs=self.jobs, return_as="generator")
+            par = Parallel(n_jobs=_workers(self.jobs, self.n_chunks), return_as="generator")
             return lambda fn, args: par(delayed(fn)(*a) for a in args)
         # the parallelism is ours: BLAS threads on 3 x 3 and 23 x 23 products only contend
         # with the workers (results do not depend on them)

@@ -17,7 +17,13 @@ import pandas as pd
 
 from mcstudy import __version__, units
 from mcstudy.studies.cache import NoCache, StepCache, cache_key, git_revision
-from mcstudy.studies.settings import ReportSettings, plan_sweep, report_settings
+from mcstudy.studies.settings import (
+    CLOSED_LOOP_SEEDS,
+    ReportSettings,
+    check_report_budget,
+    plan_sweep,
+    report_settings,
+)
 from mcstudy.studies.tables import (
     flight_seeds_frame,
     montecarlo_tables,
@@ -25,7 +31,6 @@ from mcstudy.studies.tables import (
     segment_frame,
 )
 
-CLOSED_LOOP_SEEDS = 100  #: seeds per scheme and prior case of the closed-loop comparison
 STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closedloop",
          "robustness", "detection")
 
@@ -364,6 +369,7 @@ def study(scenario, *, settings: ReportSettings | None = None, jobs: int = 1,
     True
     """
     settings = settings or report_settings(scenario)
+    check_report_budget(scenario, settings, jobs, "mcstudy.study()")
     key = cache_key(scenario)
     if cache_dir is None:
         cache, sweep_cache = NoCache(), None

@@ -169,6 +169,10 @@ def simulate_record(scenario, seed, rate_hz=None, increments=False, master_seed=
     -------
     mcstudy.io.records.Record
     """
+    from mcstudy.config import budget
+    from mcstudy.config.limits import check_budget
+    check_budget(scenario, what="mcstudy simulate",
+                 parts=budget.records(scenario, 1, rate_hz, key="seed", rate_key="rate_hz"))
     _open_loop(scenario)
     master = scenario.montecarlo.master_seed if master_seed is None else int(master_seed)
     h = scenario.sensors.step_s

@@ -24,6 +24,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from mcstudy.config.budget import workers
 from mcstudy.config.mismatch import SOURCES, FilterConfig
 from mcstudy.estimation.suboptimal import analyze_mismatch
 from mcstudy.model.errormodel import DF, LAYOUT, NU
@@ -136,7 +137,7 @@ def robustness_study(scenario, confirm_seeds=None, jobs=1, sources=None, detail=
     if detail == "limits":
         done = [(s, [], [], []) for s in tol.sources]
     else:
-        with ThreadPoolExecutor(max(1, int(jobs))) as pool:
+        with ThreadPoolExecutor(workers(jobs, max(1, len(tol.sources)))) as pool:
             done = list(pool.map(lambda s: _source_tables(clean, s, model, flight, rms0,
                                                           tol.payoff_factor), tol.sources))
     tol = replace(tol, sources=tuple(d[0] for d in done))

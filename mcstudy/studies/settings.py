@@ -13,6 +13,7 @@ DEFAULT_TILTS_DEG = (5.0, 10.0, 20.0, 30.0, 45.0, 60.0)
 DEFAULT_MAX_SEGMENTS = 3
 DEFAULT_VALIDATE_DRAWS = 3
 ROBUSTNESS_DETAILS = ("full", "limits")  #: values of ``[report] robustness_detail``
+CLOSED_LOOP_SEEDS = 100  #: seeds per scheme and prior case of the closed-loop comparison
 
 
 @dataclass(frozen=True)
@@ -197,3 +198,45 @@ def plan_sweep(scenario, settings):
             raise
         return None, f"the default sweep cannot be built for this program: {e}"
     return grid, None
+
+
+def check_report_budget(scenario, settings, jobs=1, what="mcstudy report"):
+    """The budget check of the whole study (every step computed, none from the cache):
+    the covariance and observability passes, the Monte Carlo run, the flight analyses
+    and their nonlinear check (``[report] flight_validate_draws``), the sweep's grid
+    points, the closed-loop comparison, the robustness section (``[report]
+    robustness_seeds``) and the detection section (``[report] detection_records``).
+
+    Raises
+    ------
+    mcstudy.config.budget.BudgetError
+        A ScenarioError naming the ``[report]`` (or other) key that drives the refusal.
+    """
+    from mcstudy.config import budget
+    from mcstudy.config.limits import check_budget
+    from mcstudy.config.mismatch import SOURCES
+    n_points = (max(1, len(settings.tilts_deg)) * max(1, len(settings.segments))
+                if settings.tilts_deg or settings.segments else 0)
+    sweep_key = "[report] sweep_tilt_deg" if len(settings.tilts_deg) >= len(
+        settings.segments) else "[report] sweep_segments"
+    seeds = scenario.montecarlo.seeds
+    closed = min(seeds, CLOSED_LOOP_SEEDS)
+    robust, records = robustness_seeds(scenario), detection_records(scenario)
+    parts = [budget.program(scenario, passes=4),
+             budget.flight(scenario, analyses=3),
+             budget.validation(scenario, settings.validate_draws,
+                               key="[report] flight_validate_draws"),
+             budget.points(scenario, n_points, jobs, key=sweep_key),
+             budget.montecarlo(scenario, 3 * closed, jobs, phase="closed loop")]
+    if robust is not None:
+        parts.append(budget.tolerance(scenario, len(SOURCES), robustness_detail(scenario),
+                                      robust, jobs, key="[report] robustness_detail",
+                                      seeds_key="[report] robustness_seeds"))
+    if records:
+        if robust is None:
+            parts.append(budget.tolerance(scenario, len(SOURCES), "limits",
+                                          key="[report] detection_records"))
+        parts.append(budget.records(scenario, records, None, len(SOURCES) + 1, jobs,
+                                    key="[report] detection_records",
+                                    rate_key="[report] detection_records"))
+    return check_budget(scenario, seeds=seeds, jobs=jobs, what=what, parts=parts)

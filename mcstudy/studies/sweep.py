@@ -16,6 +16,7 @@ from joblib import Parallel, delayed
 from scipy.optimize import brentq
 
 from mcstudy import __version__, units
+from mcstudy.config.budget import workers
 from mcstudy.config.scenario import Program, ScenarioError, Segment
 from mcstudy.estimation.covariance import analyze
 from mcstudy.io.checkpoint import Unproven, note_on_stderr, read_proven_json, write_proven_json
@@ -171,8 +172,9 @@ def run_sweep(axes, points, seeds=None, jobs=1, cache_dir=None, progress=None, n
             except Unproven as e:
                 (note or note_on_stderr)(f"{f}: {e}; recomputing it")
         todo.append(i)
-    gen = (Parallel(n_jobs=jobs, return_as="generator")(
-        delayed(evaluate_point)(points[i].scenario, seeds) for i in todo) if jobs > 1 and todo
+    n_jobs = workers(jobs, max(1, len(todo)))
+    gen = (Parallel(n_jobs=n_jobs, return_as="generator")(
+        delayed(evaluate_point)(points[i].scenario, seeds) for i in todo) if n_jobs > 1
         else (evaluate_point(points[i].scenario, seeds) for i in todo))
     for i, res in zip(todo, gen):
         results[i] = res

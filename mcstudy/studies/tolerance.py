@@ -183,7 +183,13 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
     -------
     ToleranceResult
     """
+    from mcstudy.config import budget
+    from mcstudy.config.limits import check_budget
     sources = tuple(SOURCES) if sources is None else tuple(sources)
+    check_budget(scenario, what="mcstudy tolerance", parts=budget.tolerance(
+        scenario, len(sources), "full" if roles else "limits",
+        scenario.montecarlo.seeds if confirm_seeds is None else confirm_seeds, jobs,
+        key="sources", seeds_key="confirm_seeds"))
     mc = scenario.montecarlo
     band = anees_band(mc.seeds, 23)
     expected = mc.expected()
