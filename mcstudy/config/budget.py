@@ -24,6 +24,7 @@ forecast. Measured with ``resource.getrusage`` (peak RSS) and ``time.perf_counte
 """
 
 import math
+import numbers
 from dataclasses import dataclass
 
 from mcstudy.config import limits as _limits
@@ -105,8 +106,8 @@ def workers(jobs, tasks=None):
     BudgetError
         ``jobs`` is not a whole number >= 1.
     """
-    if isinstance(jobs, bool) or not isinstance(jobs, int | float) or \
-            not (isinstance(jobs, int) or float(jobs).is_integer()) or jobs < 1:
+    if isinstance(jobs, bool) or not isinstance(jobs, numbers.Real) or \
+            not math.isfinite(jobs) or not float(jobs).is_integer() or jobs < 1:
         raise BudgetError(f"jobs: expected a whole number >= 1, got {jobs!r}")
     n = min(int(jobs), _limits.cores())
     if tasks is not None:
@@ -133,6 +134,7 @@ class Part:
     inverse: bool = False
     unit: str = ""
     alternative: str = ""
+    hint: str = ""
 
     @property
     def wall_s(self):
@@ -224,21 +226,27 @@ def records(scenario, count, rate_hz=None, tasks=1, jobs=1, key="--records",
     rows = n * max(1.0, rate * scenario.sensors.step_s)
     w = workers(jobs, tasks * count)
     per_record = rows * RECORD_SECONDS_PER_ROW + n * ESTIMATE_SECONDS_PER_STEP
-    mem = Part(rate_key, rate, memory=w * (rows * RECORD_BYTES_PER_ROW + 2 * n * BYTES_PER_STEP),
-               phase=phase, unit="Hz")
+    memory = w * (rows * RECORD_BYTES_PER_ROW + 2 * n * BYTES_PER_STEP)
+    if rate_hz:
+        mem = Part(rate_key, rate, memory=memory, phase=phase, unit="Hz")
+    else:                            # at the filter rate: the program's steps drive it
+        prog = program(scenario, phase=phase)
+        mem = Part(prog.key, prog.value, memory=memory, phase=phase, inverse=True, unit="s",
+                   alternative=prog.alternative)
     time = Part(key, count, seconds=tasks * count * per_record, parallel=w, phase=phase)
     return mem, time
 
 
 def tolerance(scenario, sources, detail="full", confirm_seeds=0, jobs=1,
-              key="--sources", seeds_key="--confirm-seeds", phase="tolerance"):
+              key="--sources", seeds_key="--confirm-seeds", phase="tolerance", hint=""):
     """The tolerance search over ``sources`` [truth] sources (``detail`` ``"full"``: with
     the considered and estimated limits), its flight model and its confirming Monte
     Carlo runs."""
     n = program_steps(scenario)
     parts = [Part(key, sources, memory=float(n) * BYTES_PER_STEP * 4,
                   seconds=sources * n * TOLERANCE_SECONDS_PER_STEP[detail],
-                  parallel=workers(jobs, sources) if detail == "full" else 1, phase=phase),
+                  parallel=workers(jobs, sources) if detail == "full" else 1, phase=phase,
+                  unit="sources", hint=hint),
              flight(scenario, phase=phase)]
     expected = scenario.montecarlo.expected()
     if confirm_seeds and expected and sources:
@@ -299,6 +307,8 @@ def _fitting(part, share):
 
 
 def _advice(part, share):
+    if part.hint:
+        return f"; what fits: {part.hint}"
     fit = _fitting(part, share)
     if fit is None or (not part.inverse and fit >= part.value):
         return ""

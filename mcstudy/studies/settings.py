@@ -229,13 +229,18 @@ def check_report_budget(scenario, settings, jobs=1, what="mcstudy report"):
              budget.points(scenario, n_points, jobs, key=sweep_key),
              budget.montecarlo(scenario, 3 * closed, jobs, phase="closed loop")]
     if robust is not None:
-        parts.append(budget.tolerance(scenario, len(SOURCES), robustness_detail(scenario),
-                                      robust, jobs, key="[report] robustness_detail",
-                                      seeds_key="[report] robustness_seeds"))
+        detail = robustness_detail(scenario)
+        parts.append(budget.tolerance(
+            scenario, len(SOURCES), detail, robust, jobs, key="[report] robustness_detail",
+            seeds_key="[report] robustness_seeds",
+            hint=('[report] robustness_detail = "limits", or no robustness_seeds'
+                  if detail == "full" else "no [report] robustness_seeds (no robustness "
+                  "section)")))
     if records:
         if robust is None:
             parts.append(budget.tolerance(scenario, len(SOURCES), "limits",
-                                          key="[report] detection_records"))
+                                          key="[report] detection_records",
+                                          hint="no [report] detection_records"))
         parts.append(budget.records(scenario, records, None, len(SOURCES) + 1, jobs,
                                     key="[report] detection_records",
                                     rate_key="[report] detection_records"))
