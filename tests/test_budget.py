@@ -116,6 +116,14 @@ def test_each_command_refuses_an_oversize_flag(tmp_path, argv, words):
     refused_quickly(tmp_path, argv, *words)
 
 
+def test_estimate_refuses_a_huge_record_before_reading_it(tmp_path):
+    big = tmp_path / "big.csv"
+    with open(big, "wb") as f:                 # sparse: 2 GiB that take no disk
+        f.truncate(2 * 2**30)
+    refused_quickly(tmp_path, ["estimate", PAPER, big], "big.csv (its size)", "GiB",
+                    "MCSTUDY_MAX_MEMORY_GB", "bytes")
+
+
 @pytest.mark.parametrize("key, value", [
     ("detection_records = 10", "detection_records = 1000000"),
     ("robustness_seeds = 20", "robustness_seeds = 100000000"),

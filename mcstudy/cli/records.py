@@ -68,8 +68,17 @@ def print_estimate(doc):
 
 
 def cmd_estimate(args):
+    from pathlib import Path
+
+    from mcstudy.config import budget
+    from mcstudy.config.limits import check_budget
     from mcstudy.studies.records import estimate_record
     scenario = load_scenario(args.scenario)
+    path = Path(args.record)
+    size = path.stat().st_size if path.is_file() else 0    # (read_record names the others)
+    check_budget(scenario, what="mcstudy estimate", parts=[
+        budget.program(scenario, phase="records"),
+        budget.record_file(size, path.suffix, key=f"{args.record} (its size)")])
     try:
         if args.report:
             from mcstudy.report.record_page import check_report_dir

@@ -63,6 +63,11 @@ NAV_MIN_EVALUATIONS = 10000
 RECORD_BYTES_PER_ROW = 1_500
 #: s per row of simulating a record and writing it as CSV (measured 20-25 us; x1.3)
 RECORD_SECONDS_PER_ROW = 30e-6
+#: bytes of memory per byte of a record file read, CSV and Parquet (measured: 7.5 B per
+#: byte of CSV between records of 54,000 and 216,000 rows, and the same rows as Parquet in
+#: half the bytes; x1.6), and s per byte (measured 1 us per byte of CSV; x1.5)
+RECORD_FILE_BYTES_PER_BYTE = {"csv": 12.0, "parquet": 25.0}
+RECORD_FILE_SECONDS_PER_BYTE = {"csv": 1.5e-6, "parquet": 3e-6}
 #: s per filter step of estimating a record and its residual tests (measured 80-105 us,
 #: iterated and linear; x2)
 ESTIMATE_SECONDS_PER_STEP = 200e-6
@@ -235,6 +240,15 @@ def records(scenario, count, rate_hz=None, tasks=1, jobs=1, key="--records",
                    alternative=prog.alternative)
     time = Part(key, count, seconds=tasks * count * per_record, parallel=w, phase=phase)
     return mem, time
+
+
+def record_file(size_bytes, suffix, key="the record file", phase="records"):
+    """Reading and estimating a record file of ``size_bytes`` (``suffix`` ``.csv`` or
+    ``.parquet``)."""
+    kind = "parquet" if str(suffix).lower() == ".parquet" else "csv"
+    return Part(key, float(size_bytes), memory=size_bytes * RECORD_FILE_BYTES_PER_BYTE[kind],
+                seconds=size_bytes * RECORD_FILE_SECONDS_PER_BYTE[kind], phase=phase,
+                unit="bytes")
 
 
 def tolerance(scenario, sources, detail="full", confirm_seeds=0, jobs=1,
