@@ -107,6 +107,7 @@ def test_fast_snake_without_the_check_is_fine(tmp_path):
     (["tolerance", PAPER, "--confirm-seeds", "100000000"],
      ["--confirm-seeds", "MCSTUDY_MAX_MEMORY_GB"]),
     (["run", PAPER, "--seeds", "100000000", "--out", "o"], ["[montecarlo] seeds"]),
+    (["check", PAPER, "--seeds", "100000000"], ["[montecarlo] seeds"]),
     (["compare-schemes", PAPER, "--seeds", "100000000"], ["--seeds"]),
     (["observability", PAPER, "--seeds", "100000000"], ["--seeds"]),
     (["design", PAPER, "--budget", "10000", "--polish", "10000", "--seeds", "0",
@@ -304,3 +305,13 @@ def test_estimates_stay_below_their_limits_for_the_shipped_scenarios():
         sc = mcstudy.load_scenario(f)
         b = check_report_budget(sc, report_settings(sc), jobs=2)
         assert b.steps > 0
+
+
+@pytest.mark.parametrize("jobs", [0, -1, 1.5, True])
+def test_api_jobs_that_are_not_a_positive_whole_number_refused(jobs):
+    sc = mcstudy.load_scenario(PAPER)
+    for call in (lambda: mcstudy.run_montecarlo(sc, seeds=2, jobs=jobs),
+                 lambda: mcstudy.compare_schemes(sc, seeds=2, jobs=jobs),
+                 lambda: mcstudy.observability(sc, seeds=2, jobs=jobs)):
+        with pytest.raises(ScenarioError, match="jobs: expected a whole number >= 1"):
+            call()
