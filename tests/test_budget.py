@@ -60,6 +60,7 @@ FAST_SNAKE = ("heading_period_s = 900.0", "heading_period_s = 1.0")
 @pytest.fixture(scope="module", autouse=True)
 def warm():
     """The imports the commands make (so that the timings measure the check alone)."""
+    import mcstudy.report.figures  # noqa: F401
     import mcstudy.studies.api  # noqa: F401
     import mcstudy.studies.detection  # noqa: F401
     import mcstudy.studies.pipeline  # noqa: F401
