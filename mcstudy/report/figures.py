@@ -263,6 +263,10 @@ class EarlyFigures:
         self.pools.append((pool, n, list(futures.values())))
         self.futures.update(futures)
 
+    def busy(self):
+        """Processes of the pools whose figures are not all drawn yet."""
+        return sum(n for _, n, futures in self.pools if not all(f.done() for f in futures))
+
     def close(self):
         """Shut the processes down (the figures not yet drawn are dropped)."""
         for pool, _, _ in self.pools:
@@ -292,6 +296,9 @@ def render_figures(steps, cache, ctx=None, early=None):
     found = {spec: None if spec in pending else cache.load_figures(spec) for spec in specs}
     todo = [spec for spec in specs if found[spec] is None and spec not in pending]
     workers = _pool_workers(ctx.jobs, len(todo))
+    if workers and early is not None:      # the early pools still drawing hold their slots
+        workers = max(0, workers - early.busy())
+        workers = workers if workers > 1 else 0
     with progress_bar(ctx, len(specs), "figure", "figures") as bar:
         bar.update(len(specs) - len(todo) - len(pending))
         drawn = (_draw_on_pool(steps, todo, workers) if workers else
