@@ -9,7 +9,9 @@ twice. ``study`` and ``build_report``, which sit in the pipeline and report modu
 re-exported by :mod:`mcstudy` directly.
 
 Every function takes a :class:`~mcstudy.config.scenario.Scenario` or the path of a
-scenario file. Results convert to the command line's JSON with ``to_dict()``, to tidy
+scenario file, and checks the budgets of what it is asked for before any work
+(:func:`mcstudy.config.limits.check_budget`; :class:`mcstudy.config.budget.BudgetError`,
+a ScenarioError, names the argument or key, the limit and what fits). Results convert to the command line's JSON with ``to_dict()``, to tidy
 tables in scenario-file units with ``to_frame()``, and draw with ``plot(ax=None)``.
 """
 
