@@ -212,13 +212,12 @@ def _heavy(item):
 
 def _mark_heavy(items):
     """Mark the heavy tier; a listed test that its module no longer has is an error."""
-    seen = set()
     for item in items:
         if _heavy(item):
             item.add_marker(pytest.mark.heavy)
-            seen.add(item.nodeid.split("[")[0])
-    files = {item.nodeid.split("::")[0] for item in items}
-    stale = [t for t in HEAVY if t.split("::")[0] in files and t not in seen]
+    modules = {item.nodeid.split("::")[0]: getattr(item, "module", None) for item in items}
+    stale = [t for t in HEAVY if t.split("::")[0] in modules and not hasattr(
+        modules[t.split("::")[0]], t.split("::")[-1])]
     if stale:
         raise pytest.UsageError(f"tests/conftest.py HEAVY lists tests that do not exist: "
                                 f"{', '.join(stale)}")

@@ -26,7 +26,6 @@ from pathlib import Path
 
 import pytest
 import tomli_w
-from conftest import ROOT
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

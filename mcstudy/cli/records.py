@@ -22,8 +22,12 @@ _seed = bounded_int(0, 10**12, what="a seed index")
 
 
 def cmd_simulate(args):
+    from mcstudy.config import budget
+    from mcstudy.config.limits import check_budget
     from mcstudy.studies.records import simulate_record
     scenario = load_scenario(args.scenario)
+    check_budget(scenario, what="mcstudy simulate",
+                 parts=budget.records(scenario, 1, args.rate_hz, key="--seed"))
     try:
         check_writable(args.out, args.force)
         rec = simulate_record(scenario, args.seed, rate_hz=args.rate_hz,
@@ -64,8 +68,17 @@ def print_estimate(doc):
 
 
 def cmd_estimate(args):
+    from pathlib import Path
+
+    from mcstudy.config import budget
+    from mcstudy.config.limits import check_budget
     from mcstudy.studies.records import estimate_record
     scenario = load_scenario(args.scenario)
+    path = Path(args.record)
+    size = path.stat().st_size if path.is_file() else 0    # (read_record names the others)
+    check_budget(scenario, what="mcstudy estimate", parts=[
+        budget.program(scenario, phase="records"),
+        budget.record_file(size, path.suffix, key=f"{args.record} (its size)")])
     try:
         if args.report:
             from mcstudy.report.record_page import check_report_dir
@@ -92,9 +105,16 @@ def cmd_detection(args):
     import io
     from pathlib import Path
 
-    from mcstudy.studies.detection import detection_power
+    from mcstudy.config import budget
+    from mcstudy.config.mismatch import SOURCES
+    from mcstudy.studies.detection import N_LEVELS, detection_power
     scenario = load_scenario(args.scenario)
     sources = args.sources
+    from mcstudy.config.limits import check_budget
+    n = len(SOURCES) if sources is None else len(sources)
+    check_budget(scenario, what="mcstudy detection", parts=[
+        budget.tolerance(scenario, n, "limits"),
+        budget.records(scenario, args.records, args.rate_hz, 1 + N_LEVELS * n, args.jobs)])
     files, folder = {}, None
     if args.out:
         from mcstudy.config.scenario import ScenarioError

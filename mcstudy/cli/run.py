@@ -31,8 +31,11 @@ def _run(scenario, args, flight, checkpoint=None, estimators=None, expect_consis
         raise ScenarioError("--backend dask needs --scheduler tcp://HOST:PORT")
     if args.scheduler and args.backend != "dask":
         raise ScenarioError("--scheduler is for --backend dask; give both, or neither")
+    from mcstudy.config import budget
+    with_flight = bool(scenario.flight) if flight is None else flight
     check_budget(scenario, seeds=cfg.seeds, chunk_size=cfg.chunk_size, jobs=args.jobs,
-                 what=f"mcstudy {args.command}")
+                 what=f"mcstudy {args.command}", estimators=cfg.estimators,
+                 parts=[budget.flight(scenario)] if with_flight else ())
     cap_jobs(args, cfg.seeds, cfg.chunk_size)
     if args.backend == "dask":
         check_scheduler(args.scheduler)
