@@ -9,8 +9,8 @@ folder. The oracles, for every case:
 
 - every file of the user's (all that existed before, and every link's target) is
   byte-identical after, and still there;
-- the child processes alive at any moment never exceed the cores (plus one helper,
-  such as a resource tracker);
+- the child processes alive at any moment never exceed the cores, plus the two
+  resource trackers a pool may start (multiprocessing's and loky's), which do no work;
 - the peak resident memory of this process and its children grows by at most the
   memory budget in force (``MCSTUDY_MAX_MEMORY_GB``, lowered here);
 - the wall time stays under :data:`TIME_LIMIT_S`;
@@ -52,8 +52,9 @@ LONG_API_EXAMPLES = int(os.environ.get("FUZZ_API_LONG_EXAMPLES", "1000"))
 TIME_LIMIT_S = 90.0
 #: the memory budget of the fuzzed commands, GB (every accepted case is far below it)
 MEMORY_GB = 2.0
-#: processes besides the workers that a pool may start (a resource tracker)
-HELPERS = 1
+#: processes besides the workers that pools may start: the resource trackers of
+#: multiprocessing and of loky (joblib), one each
+HELPERS = 2
 
 #: every command and the flags it takes (test_fuzz's, and those it does not fuzz)
 ALL_COMMANDS = dict(COMMANDS, **{
