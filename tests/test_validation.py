@@ -447,3 +447,23 @@ def test_repeated_ctrl_c_on_run_is_one_line(tmp_path):
     assert "Traceback" not in err and "Exception ignored" not in err, err
     assert p.returncode == 130, (p.returncode, err)
     assert len(err.strip().splitlines()) == 1 and "interrupted" in err, err
+
+
+def test_ctrl_c_while_the_console_sets_up_is_one_line():
+    """A Ctrl-C that reaches the console script before :func:`mcstudy.cli.main.main`
+    has installed its own handling (here: while the cold-cache check runs) is the same
+    one line and exit 130, not a KeyboardInterrupt traceback."""
+    code = ("import os, signal, sys, time\n"
+            "import importlib\n"
+            "m = importlib.import_module('mcstudy.cli.main')\n"
+            "def first():\n"
+            "    os.kill(os.getpid(), signal.SIGINT)\n"
+            "    time.sleep(0.5)\n"
+            "    return False\n"
+            "m._compile_first = first\n"
+            "sys.argv = ['mcstudy', '--version']\n"
+            "sys.exit(m.console())\n")
+    p = subprocess.run([PY, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 130, (p.returncode, p.stderr)
+    assert p.stderr.strip() == "mcstudy: interrupted", p.stderr

@@ -199,12 +199,20 @@ def console():
     itself, as the tests call it in their own process, leaves the collector alone.
 
     Before the command, a cold kernel cache is compiled, with one line on stderr
-    (:func:`_compile_first`).
+    (:func:`_compile_first`). A Ctrl-C that comes while this process sets up or ends,
+    outside :func:`main`, is the same one line and exit 130.
     """
-    _relay_interrupts()
-    code = main(compile_first=_compile_first())
-    import gc
-    gc.freeze()
+    from mcstudy.cli.errors import EXIT_INTERRUPTED, debug_requested, say
+    try:
+        _relay_interrupts()
+        code = main(compile_first=_compile_first())
+        import gc
+        gc.freeze()
+    except KeyboardInterrupt:     # a Ctrl-C before main's own handling, or after it
+        if debug_requested(sys.argv[1:]):
+            raise
+        say("interrupted")
+        return EXIT_INTERRUPTED
     return code
 
 
