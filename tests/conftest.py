@@ -193,7 +193,8 @@ HEAVY = (
     "tests/test_validation.py::test_ctrl_c_to_detection_with_workers_is_one_line",
 )
 #: fixtures of a whole report or more (a name, or ``module::name`` for a module's own)
-HEAVY_FIXTURES = {"tiny_report", "golden_serial_report", "test_report_detection.py::report"}
+HEAVY_FIXTURES = {"tiny_report", "golden_serial_report", "test_report_detection.py::report",
+                  "test_api.py::results"}
 
 
 def _heavy(item):
