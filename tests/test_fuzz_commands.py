@@ -28,7 +28,6 @@ exception.
 
 import contextlib
 import hashlib
-import io
 import os
 import tempfile
 import threading
@@ -40,9 +39,8 @@ import pytest
 import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_fuzz import BAD_ARG, BASE, BUDGET_ENV, COMMANDS, FLAGS_WITHOUT_VALUE, SMALL
+from test_fuzz import BAD_ARG, BASE, BUDGET_ENV, COMMANDS, FLAGS_WITHOUT_VALUE, SMALL, _call
 
-from mcstudy.cli.main import main
 from mcstudy.config.limits import cores
 
 SHORT_EXAMPLES = int(os.environ.get("FUZZ_FS_SHORT_EXAMPLES", "4"))
@@ -197,17 +195,6 @@ class _Watch:
         self._thread.join()
 
 
-def _call(argv):
-    stdout, stderr = io.StringIO(), io.StringIO()
-    t0 = time.perf_counter()
-    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
-        try:
-            code = main(argv)
-        except SystemExit as e:
-            code = e.code
-    return code, stdout.getvalue(), stderr.getvalue(), time.perf_counter() - t0
-
-
 def check_command(argv, situation):
     """Run one case and assert every oracle of the module docstring."""
     with tempfile.TemporaryDirectory(prefix="mcstudy-fuzz-fs-") as tmp:
@@ -290,7 +277,8 @@ def test_the_oracles_catch_a_command_that_writes_into_a_users_file(monkeypatch):
     def clobber(argv):
         Path("notes.txt").write_text("overwritten\n")
         return 0
-    monkeypatch.setitem(globals(), "main", clobber)
+    import test_fuzz
+    monkeypatch.setattr(test_fuzz, "main", clobber)
     with pytest.raises(AssertionError, match="changed"):
         check_command(["analyze", "scenario.toml"], [])
 

@@ -63,12 +63,14 @@ def refused(code, out, err, *words):
         assert w in err, (w, err)
 
 
+def _must_not_run(*a, **k):
+    raise AssertionError("computed before refusing")
+
+
 @pytest.fixture
 def no_work(monkeypatch):
     """Fail the test if a Monte Carlo chunk is computed (a refusal must come first)."""
-    def boom(*a):
-        raise AssertionError("computed before refusing")
-    monkeypatch.setattr(mc, "run_chunk", boom)
+    monkeypatch.setattr(mc, "run_chunk", _must_not_run)
 
 
 # --- run ------------------------------------------------------------------------------
@@ -215,10 +217,7 @@ def test_estimate_report_force_never_replaces_a_users_page(tmp_path):
 
 def test_detection_out_refuses_before_the_work(tmp_path, monkeypatch):
     import mcstudy.studies.detection as det
-
-    def boom(*a, **k):
-        raise AssertionError("computed before refusing")
-    monkeypatch.setattr(det, "detection_power", boom)
+    monkeypatch.setattr(det, "detection_power", _must_not_run)
     sc = short_ci(tmp_path)
     out = tmp_path / "d"
     out.mkdir()
@@ -294,10 +293,7 @@ def test_run_out_dot_and_dot_dot_keep_every_file_of_the_users(tmp_path, where):
 
 def test_design_never_replaces_a_users_scenario_file(tmp_path, monkeypatch):
     import mcstudy.studies.api as api
-
-    def boom(*a, **k):
-        raise AssertionError("computed before refusing")
-    monkeypatch.setattr(api, "design", boom)
+    monkeypatch.setattr(api, "design", _must_not_run)
     sc = short_ci(tmp_path)
     mine = tmp_path / "best.toml"
     mine.write_text("# my scenario\n")
