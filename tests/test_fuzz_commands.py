@@ -18,7 +18,8 @@ folder. The oracles, for every case:
   at 2, nothing on stdout and one line on stderr.
 
 The Python API gets the same treatment (:func:`test_fuzz_api_arguments`): hostile
-arguments give a result or one :class:`mcstudy.config.scenario.ScenarioError`,
+arguments (the scenario too: a number, None, an empty or missing path, a folder) give a
+result or one :class:`mcstudy.config.scenario.ScenarioError`,
 ``ValueError`` or ``TypeError`` whose text is one line naming the argument, never another
 exception.
 
@@ -302,18 +303,21 @@ def api_calls(draw):
     keys = draw(st.lists(st.sampled_from(API_CALLS[name]), unique=True, max_size=3)) \
         if API_CALLS[name] else []
     kwargs = {k: draw(HOSTILE) for k in keys}
-    return name, kwargs
+    scenario = draw(st.sampled_from(["scenario"] * 6 + [123, None, "", "missing.toml", ".",
+                                                        b"scenario.toml", 1.5]))
+    return name, kwargs, scenario
 
 
 def _api_case(call):
     import mcstudy
     from mcstudy.config.scenario import ScenarioError
-    name, kwargs = call
+    name, kwargs, given_scenario = call
     func = getattr(mcstudy, name)
     with tempfile.TemporaryDirectory(prefix="mcstudy-fuzz-api-") as tmp:
         path = Path(tmp) / "scenario.toml"
         path.write_text(tomli_w.dumps(BASE))
-        scenario = mcstudy.load_scenario(path)
+        scenario = (mcstudy.load_scenario(path) if given_scenario == "scenario" else
+                    given_scenario)
         cheap = {"run_montecarlo": {"seeds": 2}, "compare_schemes": {"seeds": 2},
                  "sweep": {"tilt_deg": [10.0]}, "flight": {"validate": 0},
                  "design": {"budget": 1, "polish": 0, "seeds": 0, "duration_h": 0.1,
@@ -327,7 +331,9 @@ def _api_case(call):
                 text = str(e)
                 assert text and "\n" not in text.strip(), f"{name}({args!r}): {text!r}"
                 assert "np.float64" not in text, f"{name}({args!r}): {text!r}"
-                assert any(k in text for k in args), f"{name}({args!r}) names none: {text!r}"
+                named = list(args) + ([] if given_scenario == "scenario" else [
+                    "scenario", str(given_scenario) or "empty path"])
+                assert any(k in text for k in named), f"{name}({args!r}) names none: {text!r}"
         elapsed = time.perf_counter() - t0
     assert elapsed < TIME_LIMIT_S, f"{name}({args!r}) took {elapsed:.1f} s"
     assert watch.most_children <= cores() + HELPERS, f"{name}({args!r})"
