@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from mcstudy.estimation.covariance import analyze, normalized_model
-from mcstudy.estimation.kalman import information_posterior
+from mcstudy.estimation.covariance import analyze, analyze_model, normalized_model
+from mcstudy.estimation.kalman import covariance_pass, information_posterior
 from mcstudy.model.errormodel import LAYOUT
 
 
@@ -53,3 +53,35 @@ def test_level_tilts_are_seen_at_once(paper_result):
     i1, i2, i3 = (LAYOUT.index(lbl) for lbl in ("beta_1", "beta_2", "beta_3"))
     assert r[i1] < 0.1 and r[i2] < 0.1          # horizontal tilts: from gravity at once
     assert r[i3] > 0.99                           # azimuth: not from one sample
+
+
+@pytest.mark.parametrize("call, every", [
+    (lambda m, s, prog: analyze(*s, prog), 60),                   # analyze's default
+    (lambda m, s, prog: analyze(*s, prog, grid_every_s=30.0), 30),
+    (lambda m, s, prog: analyze_model(m, prog, 1.0), 60),         # analyze_model's default
+    (lambda m, s, prog: analyze_model(m, prog, 1.0, 59.6), 60),   # rounded, not truncated
+    (lambda m, s, prog: analyze_model(m, prog, 2.0, 150.0), 75),  # the interval over the step
+    (lambda m, s, prog: analyze_model(m, prog, 1.0, 0.2), 1),     # at least every step
+])
+def test_the_kept_grid_is_every_interval_and_the_result_is_the_pass(
+        monkeypatch, site, sensors, prior, short_program, call, every):
+    """The pass keeps the covariance at steps every, 2 every, ... N (every = the grid
+    interval over the filter step, rounded, at least 1), and the result carries the
+    pass's own figures and the program's segment boundaries."""
+    from mcstudy.estimation import covariance
+    seen = []
+
+    def spy(*args, **kwargs):
+        seen.append((list(kwargs["grid_steps"]), covariance_pass(*args, **kwargs)))
+        return seen[-1][1]
+
+    m = normalized_model(site, sensors, prior, short_program)
+    monkeypatch.setattr(covariance, "covariance_pass", spy)
+    r = call(m, (site, sensors, prior), short_program)
+    n = m.disc.steps
+    assert n == 1200 and len(seen) == 1
+    grid, cp = seen[0]
+    assert grid == list(range(every, n + 1, every))
+    assert r.min_eigenvalue == cp.min_eigenvalue and r.max_asymmetry == cp.max_asymmetry
+    assert r.gains_normalized is cp.gains
+    np.testing.assert_array_equal(r.segment_boundaries_s, short_program.boundaries_s)
