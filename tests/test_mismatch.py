@@ -214,6 +214,75 @@ def test_consider_is_never_optimistic(key):
         assert np.all(res.posterior_sd >= ign.posterior_sd * (1 - 1e-9))
 
 
+def test_estimating_a_source_is_honest_and_claims_more_than_ignoring_it():
+    """A filter estimating the source (augmented states): its sigmas are the real error
+    sd (expected ANEES 23), and larger than those of the filter that ignores it, which
+    are the plain covariance analysis' (the caller's, reused); the roles are
+    reported."""
+    from mcstudy.estimation.covariance import analyze
+    from mcstudy.estimation.suboptimal import analyze_mismatch
+    key = "accel_bias_instability_mgal"
+    sc = scenario(f"\n[truth]\n{key} = 10.0\n[filter]\nestimate = [\"{key}\"]\n")
+    res = analyze_mismatch(sc)
+    assert res.roles == {key: "estimate"}
+    assert res.expected_anees == pytest.approx(23.0, rel=1e-6)
+    np.testing.assert_allclose(res.true_sd, res.posterior_sd, rtol=1e-6)
+    cov = analyze(sc.site, sc.sensors, sc.prior, sc.program)
+    plain = cov.posterior_sd
+    assert np.all(res.posterior_sd >= plain * (1 - 1e-9))
+    assert np.max(res.posterior_sd / plain) > 1.01
+    # the filter that ignores it is the plain one: the caller's covariance analysis is
+    # reused, not recomputed
+    ign = analyze_mismatch(sc, filt=type(sc.filter)(), covariance=cov)
+    assert ign.roles == {key: "ignore"} and ign.covariance is cov
+    assert ign.expected_anees > 30
+    # the augmented filter's own health figures: the smallest eigenvalue of its whole
+    # normalized covariance (at most that of the 23 parameters' block, by interlacing);
+    # no asymmetry is measured by the generic pass
+    c = res.covariance
+    block = np.linalg.eigvalsh(c.p_final / np.outer(c.prior_sd, c.prior_sd))[0]
+    assert type(c.min_eigenvalue) is float and 0.0 < c.min_eigenvalue <= block * (1 + 1e-9)
+    assert type(c.max_asymmetry) is float and c.max_asymmetry == 0.0
+
+
+def test_ignore_decomposition_is_the_mismatch_analysis_at_every_level():
+    """The ignoring filter's real covariance as a quadratic in the levels and the noise
+    ratio equals the suboptimal analysis of the scenario at those levels (computed
+    without the caller's covariance analysis: its own is the plain one)."""
+    from mcstudy.config.mismatch import SOURCES
+    from mcstudy.estimation.covariance import analyze
+    from mcstudy.estimation.suboptimal import analyze_mismatch, ignore_decomposition
+    a, b = "accel_bias_instability_mgal", "gyro_drift_instability_deg_per_h"
+    sc = scenario(f"\n[truth]\n{a} = 1.0\n{b} = 1.0\n")
+    dec = ignore_decomposition(sc, [a, b])
+    plain = analyze(sc.site, sc.sensors, sc.prior, sc.program)
+    np.testing.assert_array_equal(dec.covariance.p_final, plain.p_final)
+    noise0 = sc.sensors.accel_noise_m_per_s2_per_rthz / SOURCES["accel_noise_mgal_per_rthz"][1]
+    s2 = np.outer(plain.prior_sd, plain.prior_sd)
+    np.testing.assert_allclose(dec.p_true() / s2, plain.p_final / s2, rtol=0, atol=1e-9)
+    for text, levels, ratio in [(f"{a} = 10.0\n", {a: 10.0}, 1.0),
+                                (f"{a} = 3.0\n{b} = 0.05\n", {a: 3.0, b: 0.05}, 1.0),
+                                (f"{b} = 0.05\naccel_noise_mgal_per_rthz = 16.0\n", {b: 0.05},
+                                 16.0 / noise0)]:
+        want = analyze_mismatch(scenario(f"\n[truth]\n{text}")).p_true
+        got = dec.p_true(levels, noise_ratio=ratio)
+        s2 = np.outer(plain.prior_sd, plain.prior_sd)       # (prior-normalized: order 1)
+        np.testing.assert_allclose(got / s2, want / s2, rtol=0, atol=1e-8)  # round-off
+
+
+def test_the_analyze_document_has_the_mismatch_when_only_the_noise_differs():
+    """``mismatch`` is added when the truth differs from the filter's model, here by its
+    noise alone (no source has a role), with the truth's settings and the noise ratio."""
+    from mcstudy.estimation.suboptimal import analyze_mismatch, with_truth
+    sc = scenario("\n[truth]\naccel_noise_mgal_per_rthz = 16.0\n")
+    mis = analyze_mismatch(sc)
+    doc = with_truth({"parameters": [{} for _ in range(23)]}, sc, mis)
+    assert doc["mismatch"] == {"roles": {}, "truth_noise_ratio": mis.truth_noise_ratio,
+                               "truth": sc.truth.to_dict()}
+    assert mis.truth_noise_ratio == pytest.approx(1.6, rel=1e-12)
+    assert doc["expected_anees"] == mis.expected_anees > 23.0
+
+
 def test_estimating_a_gauss_markov_bias_restores_iterated_consistency():
     """Nonlinear truth with a Gauss-Markov accelerometer bias (10 mGal, 600 s): the
     iterated estimator that ignores it is inconsistent, the one that estimates it is
