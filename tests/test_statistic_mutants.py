@@ -209,6 +209,30 @@ def test_residual_verdict_figures_are_their_definitions(case):
         assert wt["lags"] == 12
 
 
+def test_residual_verdict_texts_are_the_documented_ones():
+    """The descriptions of the five tests in the ``residuals`` documents, word for word
+    (a figure in a text is the record's: the dof, the window, the lags)."""
+    res = _residuals(3000, np.random.default_rng(1))
+    by = {t.name: t for t in residual_verdict(res, _scenario(3000.0), window_s=700.0)}
+    assert by["nis_overall"].description == f"sum of NIS ~ chi2({res.dof})"
+    assert by["nis_windows"].description == "NIS per 700 s window ~ chi2(2 steps)"
+    assert by["nis_windows"].detail["statistic_is"] == (
+        "largest |z-score| of a window (Wilson-Hilferty; the decision uses the exact "
+        "chi-square band)")
+    assert by["whiteness"].description == (
+        "Ljung-Box Q at 20 lags, each accelerometer: rejected when both its chi2(20) "
+        "p-value and its exact randomization p-value are below the rate")
+    assert by["noise_level"].description == (
+        "root-PSD of each accelerometer from the residuals over the scenario's (1 under "
+        "the model)")
+    assert by["noise_level"].detail["statistic_is"] == "ratio of the accelerometer farthest from 1"
+    assert by["allan"].description == (
+        "Allan deviation of the whitened residuals below the white-noise line tau^-1/2 "
+        "(times its chi-square limit) at every octave tau; an excess is rejected when the "
+        "exact circulant bound on its probability is below the rate too")
+    assert by["allan"].detail["statistic_is"] == "largest adev / white line"
+
+
 def test_each_verdict_decides_at_its_own_bounds():
     """A statistic on either side of each band's ends flips the decision: the overall
     NIS at its two quantiles (inclusive), the noise ratio just inside and outside."""
@@ -238,6 +262,111 @@ def test_ljung_box_is_statsmodels():
         ref = acorr_ljungbox(x, lags=[lags])
         assert q == float(ref["lb_stat"].iloc[0])          # bit for bit, as documented
         assert p == float(ref["lb_pvalue"].iloc[0])
+
+
+# (the randomization, circulant and Chernoff tests of the residual verdict)
+
+def test_ljung_box_rows_is_ljung_box():
+    """Exact: the row-wise statistic of the randomization is :func:`ljung_box`'s."""
+    from mcstudy.studies.residuals import ljung_box, ljung_box_rows
+    x = np.random.default_rng(3).standard_normal((4, 300))
+    x[:, 1:] += 0.2 * x[:, :-1]
+    for lags in (1, 20):
+        np.testing.assert_allclose(ljung_box_rows(x, lags),
+                                   [ljung_box(r, lags)[0] for r in x], rtol=1e-12)
+
+
+def test_randomization_pvalue_counts_its_draws():
+    """Exact: a strongly correlated series exceeds every permutation (p = 1 / (B + 1),
+    all 999 draws at level 0.005); a white one stops after the batch in which 5
+    permutations reach its Q, the answer above the level, (1 + count) / (1 + draws) as
+    counted with statsmodels; the same seed gives the same answer."""
+    from mcstudy.studies.residuals import randomization_pvalue
+    rng = np.random.default_rng(4)
+    x = np.cumsum(rng.standard_normal(200))
+    assert randomization_pvalue(x, 20, 0.005) == (1 / 1000, 999, True)
+    w = rng.standard_normal(200)
+    p, draws, complete = randomization_pvalue(w, 20, 0.005)
+    assert not complete and p > 0.005 and draws < 999
+    assert randomization_pvalue(w, 20, 0.005) == (p, draws, complete)
+    # the count by statsmodels' Ljung-Box of each permuted series, in batches of 200: the
+    # draws stop after the batch in which the fifth permutation reaches the record's Q
+    from mcstudy.studies.residuals import RANDOMIZATION_SEED, _permutations
+    q0 = float(acorr_ljungbox(w, lags=[20])["lb_stat"].iloc[0])
+    perms = _permutations(200, 999, RANDOMIZATION_SEED)
+    count = 0
+    for i, r in enumerate(perms):
+        count += float(acorr_ljungbox(w[r], lags=[20])["lb_stat"].iloc[0]) >= q0
+        if count == 5:
+            break
+    stop = 200 * (i // 200 + 1)                  # the end of the fifth one's batch
+    count += sum(float(acorr_ljungbox(w[r], lags=[20])["lb_stat"].iloc[0]) >= q0
+                 for r in perms[i + 1: stop])
+    assert (p, draws) == ((1 + count) / (1 + stop), stop)
+
+
+def test_allan_variance_is_bounded_by_its_circulant_form():
+    """Exact, on a 40-sample series at m = 4: the Allan sum Q over the 33 windows is at
+    most the circular sum (the same windows and 7 more); the circular sum's matrix has
+    the eigenvalues |DFT(kernel)|^2 the bound uses; the bound lies above the exact tail
+    of Q (Imhof on the eigenvalues of Q's own matrix) and is itself the circulant's tail."""
+    import allantools
+
+    from mcstudy.estimation.consistency import weighted_chi2_sf
+    from mcstudy.studies.residuals import circulant_allan_sf
+    n, m = 40, 4
+    kernel = np.r_[-np.ones(m), np.ones(m), np.zeros(n - 2 * m)]
+    kc = np.stack([np.roll(kernel, j) for j in range(n)])          # circular windows
+    k = kc[: n + 1 - 2 * m]                                         # the valid ones
+    x = np.random.default_rng(5).standard_normal(n)
+    adev = allantools.oadev(x, rate=1.0, data_type="freq", taus=[float(m)])[1][0]
+    q = float(np.sum((k @ x) ** 2))
+    assert adev ** 2 == pytest.approx(q / (2 * m * m * len(k)), rel=1e-12)
+    assert q <= float(np.sum((kc @ x) ** 2))
+    np.testing.assert_allclose(np.sort(np.linalg.eigvalsh(kc.T @ kc)),
+                               np.sort(np.abs(np.fft.fft(kernel)) ** 2), atol=1e-9)
+    exact = np.linalg.eigvalsh(k @ k.T)
+    for ratio in (1.0, 1.5, 2.5):
+        a = ratio / np.sqrt(m)
+        qa = 2 * m * m * len(k) * a ** 2
+        bound = circulant_allan_sf(a, m, n)
+        assert weighted_chi2_sf(qa, exact, 1) <= bound
+        assert bound >= weighted_chi2_sf(qa, np.abs(np.fft.fft(kernel)) ** 2, 1) - 1e-12
+
+
+def test_chernoff_bound_lies_above_the_tail_and_settles_the_same_verdicts():
+    """Exact: Chernoff's bound is at least the chi-square tail where that is closed form
+    (equal weights: chi2 of the summed dof) and at least Imhof's value of the circulant
+    Allan tail; where it settles a verdict (at most the rate) Imhof's value does too, so
+    the cheap bound changes no verdict of the Allan test."""
+    from mcstudy.studies.residuals import chernoff_chi2_sf, circulant_allan_sf
+    for dof, k in ((1, 1), (1, 23), (2, 10), (2, 100)):
+        for x in (0.5 * dof * k, 2.0 * dof * k, 4.0 * dof * k + 20):
+            exact = stats.chi2.sf(x, dof * k)
+            assert chernoff_chi2_sf(x, np.full(k, 3.0), dof) >= stats.chi2.sf(x / 3.0, dof * k)
+            assert chernoff_chi2_sf(x, np.ones(k), dof) >= exact
+    assert chernoff_chi2_sf(1.0, np.ones(5), 2) == 1.0          # below the mean: no bound
+    rate = 0.05 / 5 / 8
+    for n, m in ((180, 4), (3600, 16), (3600, 256)):
+        for ratio in (1.05, 1.2, 1.4, 1.8):
+            adev = ratio / np.sqrt(m)
+            imhof = circulant_allan_sf(adev, m, n)
+            cheap = circulant_allan_sf(adev, m, n, settle_below=rate)
+            assert cheap >= imhof - 1e-12, (n, m, ratio)
+            assert (cheap <= rate) == (imhof <= rate) or cheap == imhof, (n, m, ratio)
+
+
+def test_permutations_are_the_same_kept_or_drawn_in_batches(monkeypatch):
+    """Exact: a table too large to keep is drawn batch by batch from the same stream, so
+    the randomization p-value does not depend on the memory limit."""
+    from mcstudy.studies import residuals
+    kept = np.vstack(list(residuals._permutation_batches(300, 999, 7, 200)))
+    monkeypatch.setattr(residuals, "KEEP_PERMUTATIONS", 10)
+    drawn = np.vstack(list(residuals._permutation_batches(300, 999, 7, 200)))
+    assert kept.shape == (999, 300) and np.array_equal(kept, drawn)
+    assert np.array_equal(np.sort(drawn, axis=1), np.broadcast_to(np.arange(300), (999, 300)))
+    x = np.cumsum(np.random.default_rng(8).standard_normal(300))
+    assert residuals.randomization_pvalue(x, 20, 0.005) == (1 / 1000, 999, True)
 
 
 def _e2e(n=60, seed=3):
@@ -298,6 +427,56 @@ def test_end_to_end_figures_are_their_definitions():
     np.testing.assert_allclose(d["ecdf"]["probability"], np.arange(1, n + 1) / n, rtol=1e-14)
 
 
+@pytest.mark.parametrize("attitude", ["calibration", "prior", "level-azimuth-prior"])
+def test_end_to_end_flies_each_seed_with_its_residual_errors(attitude, site):
+    """Each seed's horizontal error at the end is ``|P T (truth - estimate)|`` (``P`` the
+    position rows at the end, ``T`` the take-off map of the calibrated attitude, built
+    with the prior's misalignment sigmas and ``L_end^T``); the prediction is the
+    covariance flight's final RMS, its covariance ``P p0 P^T``; the threshold in m."""
+    from mcstudy.config.scenario import FlightConfig
+    from mcstudy.model.flight import initial_covariance, position_rows
+    from mcstudy.studies.flight import end_to_end
+    rng = np.random.default_rng(7)
+    g, n = 3, 5
+    model = SimpleNamespace(times_s=60.0 * np.arange(g), lat=np.full(g, 0.8),
+                            phi0=rng.standard_normal((g, 27, 27)), c_pn=np.eye(3))
+    a = rng.standard_normal((23, 23))
+    cov = a @ a.T
+    l_end = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+    prior_sd = 1.0 + rng.random(23)
+    result = SimpleNamespace(
+        config=FlightConfig(calibrated_attitude=attitude, reliability_threshold_km=1.5),
+        posterior_cov=cov, model=model,
+        calibrated=SimpleNamespace(rms_position_m=np.array([1.0, 2.0, 3.5])))
+    true, est = rng.standard_normal((n, 23)), rng.standard_normal((n, 23))
+    e = end_to_end(result, list(true), list(est), list(prior_sd), l_end, site)
+    p0, t = initial_covariance(attitude, cov, site, np.eye(3), beta_sd=prior_sd[:3],
+                               beta_to_nav=l_end.T)
+    pos = position_rows(model)[-1]
+    want = [np.hypot(*(pos @ t @ (true[i] - est[i]))) for i in range(n)]
+    np.testing.assert_allclose(e.errors_m, want, rtol=1e-12)
+    assert type(e.predicted_m) is float and e.predicted_m == 3.5
+    np.testing.assert_allclose(e.predicted_cov_m2, pos @ p0 @ pos.T, rtol=1e-12)
+    assert e.threshold_m == 1500.0
+
+
+def test_end_to_end_ends_are_inclusive_and_the_threshold_is_strict():
+    """``prediction_inside_ci`` holds with the prediction at either end of the RMS
+    interval and not one ulp outside; a seed whose error equals the threshold is not
+    reliable (the fraction counts errors strictly below it, in both the fraction and its
+    interval)."""
+    from dataclasses import replace
+    e = _e2e()
+    lo, hi = e.rms_interval_m()
+    for pred, inside in [(lo, True), (hi, True), (np.nextafter(lo, 0.0), False),
+                         (np.nextafter(hi, np.inf), False)]:
+        assert end_to_end_dict(replace(e, predicted_m=pred))["prediction_inside_ci"] is inside
+    at = replace(e, threshold_m=float(np.sort(e.errors_m)[20]))     # 20 strictly below
+    assert at.reliability == 20 / 60
+    ci = stats.binomtest(20, 60).proportion_ci(0.95, method="exact")
+    np.testing.assert_allclose(at.reliability_interval(), [ci.low, ci.high], rtol=1e-9)
+
+
 def test_reliability_power_is_the_binomial_power():
     """The reliability interval's power: the smaller of the probabilities that the
     Clopper-Pearson interval excludes the fraction 0.1 below and 0.1 above the true one,
@@ -319,8 +498,10 @@ def test_upper_root_is_the_largest_level_within_the_limit():
     """The bracket doubles from ``start`` and brentq finds the root to 1e-10; a function
     still below 0 when the bracket passes the limit gives None; a root at the first
     bracket end is found."""
+    # (a root of 3.7e-14: the tolerance is relative to the bracket, not brentq's default
+    # absolute 2e-12)
     for root, start in [(3.7, 1.0), (3.7, 0.01), (1e-6, 1.0), (123.0, 0.5), (1.0, 1.0),
-                        (1e-6, 1e-7)]:
+                        (1e-6, 1e-7), (3.7e-14, 1e-14)]:
         got = _upper_root(lambda x: x - root, start)
         assert got == pytest.approx(root, rel=1e-9)
     # the bracket doubles, and the limit bounds its upper end: a root at 50 is inside the
@@ -330,6 +511,32 @@ def test_upper_root_is_the_largest_level_within_the_limit():
     assert _upper_root(lambda x: x - 1e9, 1.0) is None
     assert _upper_root(lambda x: x - 60.0, 1.0, limit_factor=100.0) == pytest.approx(60.0)
     assert _upper_root(lambda x: x - 130.0, 1.0, limit_factor=100.0) is None
+
+
+@pytest.mark.parametrize("scale, start_factor", [(1e-3, 3.0), (100.0, 1.0 / 3.0)])
+def test_predicted_anees_interval_does_not_depend_on_its_start(monkeypatch, scale,
+                                                                start_factor):
+    """The interval's ends are the quantiles of ``sum_i lam_i chi2_i(seeds) / seeds``
+    whatever the Satterthwaite start: with the start 3 times too large (the lower
+    bracket end is halved until it holds the root) or 3 times too small (the upper end
+    is doubled), 23 equal eigenvalues ``scale`` give the exact
+    scaled chi-square quantiles of 23 x 20 degrees of freedom. The scales keep the
+    quantiles below 0.5 and above 2, away from any fixed bracket end."""
+    from mcstudy.studies import tolerance
+    real = tolerance.satterthwaite
+    monkeypatch.setattr(tolerance, "satterthwaite",
+                        lambda s, s2, n: (real(s, s2, n)[0] * start_factor, real(s, s2, n)[1]))
+    lo, hi = tolerance.predicted_anees_interval(scale * np.eye(23), 20)
+    np.testing.assert_allclose([lo, hi], scale * stats.chi2.ppf([5e-4, 1 - 5e-4], 460) / 20,
+                               rtol=1e-11)
+
+
+def test_trace_nees_is_the_trace_of_the_product():
+    """The expected NEES ``trace(P_filter^-1 P_true)`` as a float."""
+    from mcstudy.studies.tolerance import _trace_nees
+    a, b = np.array([[2.0, 1.0], [0.5, 3.0]]), np.array([[1.0, 4.0], [2.0, 7.0]])
+    got = _trace_nees(a, b)
+    assert type(got) is float and got == 2.0 + 2.0 + 2.0 + 21.0
 
 
 # --- the Monte Carlo reduction ----------------------------------------------------------
@@ -408,6 +615,51 @@ def test_the_fold_is_the_mean_over_seeds_of_the_chunk():
             assert gate_summary(s, **kw).to_dict() == want
         assert doc["estimators"][name]["gate"] == gate_summary(s).to_dict()
     assert np.all(res.estimators["linear"].mean_sd[0] == sd0)
+
+
+def test_the_result_carries_its_scenario_and_the_means_over_the_seeds():
+    """``_result`` of seeds folded one at a time: the scenario's name, hash and
+    calibration scheme (here closed-loop, not the default), the configuration, the grid
+    times, the true finals and the wall time as given, and the means over the seeds."""
+    from mcstudy import __version__
+    from mcstudy.studies.montecarlo import GROUP_SLICES, _Accumulator, _result
+    rng = np.random.default_rng(5)
+    k, g, n = 4, 3, 23
+    r = {"err": rng.standard_normal((k, g, n)), "sd": 1.0 + rng.random((k, g, n)),
+         "nees": 30.0 * rng.random((k, g)), "group_nees": rng.random((k, g, len(GROUP_SLICES))),
+         "estimate_final": rng.standard_normal((k, n)), "iterations": np.arange(k) + 2,
+         "converged": np.array([True, False, True, True]),
+         "finite": np.array([True, True, False, True])}
+    acc = _Accumulator((g, n))
+    for i in range(k):
+        acc.add(r, i)
+    sd = 1.0 + rng.random(n)
+    st = SimpleNamespace(model=SimpleNamespace(prior_sd=sd, disc=SimpleNamespace(
+        times_s=2.0 * np.arange(10.0))), steps=np.array([0, 4, 9]))
+    sc = SimpleNamespace(name="s", hash="h1", calibration=SimpleNamespace(scheme="closed-loop"))
+    res = _result(sc, "the config", st, {"linear": acc}, [[1.0, 2.0]], 12.5)
+    assert (res.scenario, res.scenario_hash, res.version, res.config, res.scheme,
+            res.wall_time_s) == ("s", "h1", __version__, "the config", "closed-loop", 12.5)
+    np.testing.assert_array_equal(res.times_s, [0.0, 8.0, 18.0])
+    assert isinstance(res.true_final, np.ndarray)
+    np.testing.assert_array_equal(res.true_final, [[1.0, 2.0]])
+    s = res.estimators["linear"]
+    assert s.name == "linear" and s.n_seeds == k
+    np.testing.assert_allclose(s.mean_error, r["err"].mean(0) * sd, rtol=1e-14)
+    np.testing.assert_allclose(s.rms_error, np.sqrt((r["err"] ** 2).mean(0)) * sd, rtol=1e-14)
+    np.testing.assert_allclose(s.mean_sd, r["sd"].mean(0) * sd, rtol=1e-14)
+    np.testing.assert_allclose(s.rms_over_sd, np.sqrt(((r["err"] / r["sd"]) ** 2).mean(0)),
+                               rtol=1e-14)
+    np.testing.assert_allclose(s.anees, r["nees"].mean(0), rtol=1e-14)
+    np.testing.assert_allclose(s.group_anees, r["group_nees"].mean(0), rtol=1e-14)
+    for key, want in (("nees_final", r["nees"][:, -1]),
+                      ("group_nees_final", r["group_nees"][:, -1]),
+                      ("nees_grid", r["nees"].astype(np.float32)),
+                      ("estimate_final", r["estimate_final"]), ("iterations", r["iterations"]),
+                      ("converged", r["converged"]), ("finite", r["finite"])):
+        got = getattr(s, key)
+        assert got.dtype == want.dtype, key
+        np.testing.assert_array_equal(got, want)
 
 
 def test_divergence_counts_each_cause():
