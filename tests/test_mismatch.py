@@ -281,6 +281,10 @@ def test_the_analyze_document_has_the_mismatch_when_only_the_noise_differs():
                                "truth": sc.truth.to_dict()}
     assert mis.truth_noise_ratio == pytest.approx(1.6, rel=1e-12)
     assert doc["expected_anees"] == mis.expected_anees > 23.0
+    same = analyze_mismatch(scenario())                # the filter's model: ratio 1
+    assert type(same.truth_noise_ratio) is float and same.truth_noise_ratio == 1.0
+    assert "mismatch" not in with_truth({"parameters": [{} for _ in range(23)]}, scenario(),
+                                        same)
 
 
 def test_estimating_a_gauss_markov_bias_restores_iterated_consistency():
