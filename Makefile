@@ -69,7 +69,7 @@ docs: venv
 # docs/theory/verdicts.md.
 mutate: venv
 	rm -rf mutants
-	$(BIN)/mutmut run --max-children 2 || true
+	$(BIN)/python -m tests.mutants.scope | xargs -d '\n' $(BIN)/mutmut run --max-children 2 || true
 	$(BIN)/mutmut results --all true > mutants/results.txt || true
 	$(BIN)/python -m tests.mutants.mutmut_table mutants/results.txt
 	$(BIN)/python -m tests.mutants.kernels --json mutants/kernels.json
