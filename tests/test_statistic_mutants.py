@@ -503,7 +503,7 @@ def test_upper_root_is_the_largest_level_within_the_limit():
     for root, start in [(3.7, 1.0), (3.7, 0.01), (1e-6, 1.0), (123.0, 0.5), (1.0, 1.0),
                         (1e-6, 1e-7), (3.7e-14, 1e-14)]:
         got = _upper_root(lambda x: x - root, start)
-        assert got == pytest.approx(root, rel=1e-9)
+        assert got == pytest.approx(root, rel=1e-9, abs=0)
     # the bracket doubles, and the limit bounds its upper end: a root at 50 is inside the
     # last bracket (32, 64] of the limit 64; at 70 the bracket (64, 128] passes 100
     assert _upper_root(lambda x: x - 50.0, 1.0, limit_factor=64.0) == pytest.approx(50.0)
