@@ -356,6 +356,35 @@ def test_chernoff_bound_lies_above_the_tail_and_settles_the_same_verdicts():
             assert (cheap <= rate) == (imhof <= rate) or cheap == imhof, (n, m, ratio)
 
 
+def test_chernoff_bound_is_the_closed_form_minimum_for_equal_weights():
+    """Exact: for ``k`` unit weights the bound's minimum over ``t`` is closed form,
+    ``exp(-(x - k d) / 2) (x / (k d))^(k d / 2)`` for ``x`` above the mean ``k d``; the
+    minimizer finds it to round-off (its default tolerance would leave 1e-11)."""
+    from mcstudy.studies.residuals import chernoff_chi2_sf
+    for k, dof, x in ((1, 1, 5.0), (23, 1, 60.0), (10, 2, 80.0), (100, 2, 300.0)):
+        kd = k * dof
+        want = np.exp(-(x - kd) / 2) * (x / kd) ** (kd / 2)
+        assert chernoff_chi2_sf(x, np.ones(k), dof) == pytest.approx(want, rel=1e-13, abs=0)
+
+
+def test_whiteness_rejects_at_a_randomization_p_value_equal_to_the_rate(monkeypatch):
+    """A channel whose chi-square p-value rejects is rejected when its randomization
+    p-value is at most the rate (equal included) and accepted just above it."""
+    from mcstudy.studies import residuals
+    rng = np.random.default_rng(6)
+    res = _residuals(3000, rng)
+    e = res.e.copy()
+    e[1:, 0] += 0.5 * e[:-1, 0]                       # channel 0 correlated: chi2 rejects
+    res = Residuals(e, res.nis, res.times_s, res.u2, res.overall, res.dof, res.kind)
+    sc = _scenario(3000.0)
+    for bump, white in [(0, False), (1, True)]:
+        monkeypatch.setattr(residuals, "randomization_pvalue", lambda x, lags, level, b=bump: (
+            float(np.nextafter(level, 1.0)) if b else level, 999, True))
+        t = residual_verdict(res, sc)[2]
+        assert t.detail["p_values"][0] < FALSE_ALARM / 10 and t.passed is white
+        assert t.detail["randomization_draws"] == [999, 0]
+
+
 def test_permutations_are_the_same_kept_or_drawn_in_batches(monkeypatch):
     """Exact: a table too large to keep is drawn batch by batch from the same stream, so
     the randomization p-value does not depend on the memory limit."""
