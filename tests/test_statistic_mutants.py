@@ -691,6 +691,22 @@ def test_the_result_carries_its_scenario_and_the_means_over_the_seeds():
         np.testing.assert_array_equal(got, want)
 
 
+def test_the_gate_document_states_its_method_and_uses_the_gate_margin(monkeypatch):
+    """The ``gate`` object's ``method`` text, word for word, and the equivalence margin
+    is the gate module's :data:`EQUIVALENCE_MARGIN` (replaced here to see it used)."""
+    from mcstudy.estimation import gate as gate_module
+    from mcstudy.model.errormodel import LAYOUT
+    from mcstudy.studies.montecarlo import GROUP_DOFS
+    args = (np.full(4, 23.0), np.tile(np.asarray(GROUP_DOFS, dtype=float), (4, 1)), 50,
+            LAYOUT.n, GROUP_DOFS, LAYOUT.groups)
+    d = gate_module.gate(*args).to_dict()
+    assert d["method"] == ("weighted Bonferroni: overall alpha/2, each group alpha/2/7; "
+                           "time-averaged NEES, chi2(N dof)/N band")
+    assert d["equivalence"]["margin"] == [0.9025, 1.1025]
+    monkeypatch.setattr(gate_module, "EQUIVALENCE_MARGIN", (0.5, 2.0))
+    assert gate_module.gate(*args).to_dict()["equivalence"]["margin"] == [0.5, 2.0]
+
+
 def test_divergence_counts_each_cause():
     """Diverged seeds: non-finite, not converged, or a final NEES beyond the chi-square
     quantile of probability 1 - 1e-12 (23 dof); NaN counts as beyond; each listed once."""
