@@ -737,7 +737,7 @@ def test_fast_nees_takes_the_compiled_kernel_for_contiguous_groups(monkeypatch):
     from mcstudy.estimation import fastnees
     from mcstudy.estimation.consistency import group_nees, nees
     from mcstudy.studies.montecarlo import GROUP_SLICES
-    monkeypatch.delitem(fastnees._STATE, "kernel", raising=False)   # found and checked anew
+    monkeypatch.setattr(fastnees, "_STATE", {})       # found and checked anew, then restored
     k = fastnees._kernel()
     assert k is not None and fastnees._kernel() is k
     calls = []
@@ -804,7 +804,7 @@ def test_fast_nees_without_the_library_is_numpy(monkeypatch):
     from mcstudy.estimation import fastnees
     from mcstudy.estimation.consistency import group_nees, nees
     from mcstudy.studies.montecarlo import GROUP_SLICES
-    monkeypatch.delitem(fastnees._STATE, "kernel", raising=False)
+    monkeypatch.setattr(fastnees, "_STATE", {})       # (the module's own kept for later tests)
     monkeypatch.setattr(fastnees, "_lapack", lambda: None)
     assert fastnees._kernel() is None
     assert fastnees._STATE["kernel"] is None
