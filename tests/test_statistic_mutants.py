@@ -542,7 +542,7 @@ def test_upper_root_is_the_largest_level_within_the_limit():
     assert _upper_root(lambda x: x - 130.0, 1.0, limit_factor=100.0) is None
 
 
-@pytest.mark.parametrize("scale, start_factor", [(1e-3, 3.0), (100.0, 1.0 / 3.0)])
+@pytest.mark.parametrize("scale, start_factor", [(1e-3, 3.0), (100.0, 1.0 / 3.0), (1e-8, 1.0)])
 def test_predicted_anees_interval_does_not_depend_on_its_start(monkeypatch, scale,
                                                                 start_factor):
     """The interval's ends are the quantiles of ``sum_i lam_i chi2_i(seeds) / seeds``
@@ -550,7 +550,8 @@ def test_predicted_anees_interval_does_not_depend_on_its_start(monkeypatch, scal
     bracket end is halved until it holds the root) or 3 times too small (the upper end
     is doubled), 23 equal eigenvalues ``scale`` give the exact
     scaled chi-square quantiles of 23 x 20 degrees of freedom. The scales keep the
-    quantiles below 0.5 and above 2, away from any fixed bracket end."""
+    quantiles below 0.5 and above 2, away from any fixed bracket end; at 1e-8 the
+    root's tolerance must be relative to the quantile's size."""
     from mcstudy.studies import tolerance
     real = tolerance.satterthwaite
     monkeypatch.setattr(tolerance, "satterthwaite",
