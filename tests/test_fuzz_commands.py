@@ -13,7 +13,8 @@ folder. The oracles, for every case:
   resource trackers a pool may start (multiprocessing's and loky's), which do no work;
 - the peak resident memory of this process and its children grows by at most the
   memory budget in force (``MCSTUDY_MAX_MEMORY_GB``, lowered here);
-- the wall time stays under :data:`TIME_LIMIT_S`;
+- the wall time stays under :data:`TIME_LIMIT_S`, with the time budget
+  (``MCSTUDY_MAX_HOURS``) lowered to 7.2 s: what the budget lets through ends in time;
 - the exit status is 0, 1 (only ``check``: a failed verdict) or 2, with no traceback;
   at 2, nothing on stdout and one line on stderr.
 
@@ -229,9 +230,16 @@ def check_command(argv, situation):
         assert len(err.strip().splitlines()) == 1, f"stderr: {err!r} {where}"
 
 
+#: the time budget of the fuzzed commands, hours (7.2 s): a case over it is refused
+#: (exit 2, the budget path being fuzzed), so every accepted case is quick, and the time
+#: oracle checks the estimate: an accepted case ends within :data:`TIME_LIMIT_S`
+TIME_BUDGET_H = 0.002
+
+
 @pytest.fixture(autouse=True)
 def _budgets(monkeypatch):
-    for k, v in dict(BUDGET_ENV, MCSTUDY_MAX_MEMORY_GB=str(MEMORY_GB)).items():
+    for k, v in dict(BUDGET_ENV, MCSTUDY_MAX_MEMORY_GB=str(MEMORY_GB),
+                     MCSTUDY_MAX_HOURS=str(TIME_BUDGET_H)).items():
         monkeypatch.setenv(k, v)
 
 
