@@ -310,3 +310,12 @@ def test_weighted_chi2_sf_counts_equal_weights(distinct):
     for x in (0.3 * mean, mean, 3.0 * mean):
         assert weighted_chi2_sf(x, np.repeat(lam, 2)[::-1], 1) == pytest.approx(sf(x),
                                                                                 abs=1e-9)
+
+
+def test_weighted_chi2_sf_is_a_probability_far_in_the_tails():
+    """Far in the upper tail quad's error exceeds the tail itself (three weights of 2
+    dof at x = 45000: -2e-3 unclipped); the result stays in [0, 1], and it is 1 at 0."""
+    from mcstudy.estimation.consistency import weighted_chi2_sf
+    for x in (200.0, 1000.0, 5000.0, 45000.0):
+        assert 0.0 <= weighted_chi2_sf(x, [3.0, 1.0, 0.5], 2) < 1e-6
+    assert weighted_chi2_sf(0.0, [3.0, 1.0, 0.5], 2) == 1.0

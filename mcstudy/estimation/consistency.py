@@ -55,7 +55,9 @@ def weighted_chi2_sf(x, weights, dof):
     Measured against closed forms: an absolute error below 1e-15 for 23 equal weights
     and 20 or 100 degrees of freedom, 1.5e-12 for one weight and 20, and below 4e-11
     for three weights of 2 degrees of freedom each (the integrand then falls as
-    ``u^-4`` only)."""
+    ``u^-4`` only). Far in the upper tail the oscillation outruns ``quad`` (three weights
+    of 2 dof: 1e-9 at ``x`` = 70 times the largest weight, 2e-3 at 15,000 times, where
+    the tail is below 1e-100), so the result is clipped to ``[0, 1]``."""
     import math
 
     from scipy.integrate import quad
@@ -81,7 +83,7 @@ def weighted_chi2_sf(x, weights, dof):
             theta = np.dot(h, np.arctan(w * u)) - 0.5 * x * u
             return np.sin(theta) * np.exp(-0.5 * np.dot(h, np.log1p((w * u) ** 2))) / u
     value = quad(f, 0.0, np.inf, limit=1000, epsabs=1e-13, epsrel=1e-10, full_output=1)[0]
-    return 0.5 + value / np.pi
+    return min(1.0, max(0.0, 0.5 + value / np.pi))
 
 
 def _beta_ppf(q, a, b):
