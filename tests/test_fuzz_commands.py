@@ -228,6 +228,7 @@ def check_command(argv, situation):
     if code == 2:
         assert out == "", f"stdout on exit 2: {out[:500]} {where}"
         assert len(err.strip().splitlines()) == 1, f"stderr: {err!r} {where}"
+    return code
 
 
 #: the time budget of the fuzzed commands, hours (7.2 s): a case over it is refused
@@ -250,7 +251,9 @@ COMMON = dict(deadline=None, derandomize=True, database=None,
 
 
 def _command_case(case):
-    check_command(*case)
+    from hypothesis import event
+    code = check_command(*case)
+    event(f"{case[0][0]}: exit {code}")     # (shown by --hypothesis-show-statistics)
 
 
 test_fuzz_commands_on_disk = settings(max_examples=SHORT_EXAMPLES, **COMMON)(
