@@ -190,7 +190,7 @@ HEAVY = (
     "tests/test_closedloop.py::"
     "test_linear_filter_is_consistent_against_the_linear_closed_loop_truth",
     "tests/test_ownership_commands.py::test_run_fresh_removes_only_its_own_checkpoint",
-    "tests/test_validation.py::test_ctrl_c_to_detection_with_workers_is_one_line",
+    "tests/test_validation.py::test_ctrl_c_to_a_command_with_worker_processes_is_one_line",
 )
 #: fixtures of a whole report or more (a name, or ``module::name`` for a module's own)
 HEAVY_FIXTURES = {"tiny_report", "golden_serial_report", "test_report_detection.py::report",

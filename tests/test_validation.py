@@ -401,15 +401,17 @@ def _children(pid):
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
-def test_ctrl_c_to_detection_with_workers_is_one_line(tmp_path):
+def test_ctrl_c_to_a_command_with_worker_processes_is_one_line(tmp_path):
     """The workers hold SIGINT blocked from their start (so a Ctrl-C to the whole
     process group, as a terminal sends it, cannot make them print tracebacks even while
-    they import); the main process says one line and exits 130. (Heavy tier: 5-8 s, the
-    command's start, the tolerance limits, then the workers' start.)"""
+    they import); the main process says one line and exits 130. The design search runs
+    its candidates on joblib's worker processes (heavy tier: the command's start, then
+    the workers')."""
     f = with_text(tmp_path, TINY)
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MCSTUDY_COMPILE_FIRST": "0"}
-    p = subprocess.Popen([PY, "-m", "mcstudy", "detection", str(f), "--jobs", "2",
-                          "--records", "40", "--sources", "accel_bias_instability_mgal"], cwd=tmp_path, env=env, text=True,
+    p = subprocess.Popen([PY, "-m", "mcstudy", "design", str(f), "--jobs", "2",
+                          "--budget", "200", "--polish", "0", "--seeds", "0"],
+                         cwd=tmp_path, env=env, text=True,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          start_new_session=True)
     workers, deadline = [], time.monotonic() + 60

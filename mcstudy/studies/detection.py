@@ -223,7 +223,7 @@ def detection_power(scenario, sources=None, levels=None, records=40, rate_hz=Non
             plan.append((key, float(v)))
     run = delayed(_task)
     n_jobs = workers(jobs, len(plan))
-    out = (Parallel(n_jobs=n_jobs, prefer="threads")(       # the kernels release the GIL
+    out = (Parallel(n_jobs=n_jobs, backend="threading")(    # the kernels release the GIL
         run(scenario, k, v, records, rate_hz, estimator, alpha) for k, v in plan) if n_jobs > 1 else
            [_task(scenario, k, v, records, rate_hz, estimator, alpha) for k, v in plan])
     rows = []
