@@ -191,6 +191,16 @@ HEAVY = (
     "test_linear_filter_is_consistent_against_the_linear_closed_loop_truth",
     "tests/test_ownership_commands.py::test_run_fresh_removes_only_its_own_checkpoint",
     "tests/test_validation.py::test_ctrl_c_to_a_command_with_worker_processes_is_one_line",
+    "tests/test_golden.py::test_the_contract_catches_a_changed_number",
+    "tests/test_kernels.py::test_threads_and_processes_give_the_same_bits",
+    "tests/test_sweep.py::test_grid_of_two_axes_and_set",
+    "tests/test_sweep.py::test_a_cached_point_that_does_not_prove_itself_is_recomputed",
+    "tests/test_gate.py::test_check_fails_when_the_truth_noise_is_10_percent_off",
+    "tests/test_consistency.py::test_joint_verdict_family_wise_rate_by_simulation",
+    "tests/test_records.py::test_false_alarm_rate_fast",
+    "tests/test_kernel_mutants.py::test_every_kernel_mutant_applies_to_the_tree",
+    "tests/test_truth.py::test_nonlinear_truth_matches_solve_ivp",
+    "tests/test_api.py::test_import_and_use_keep_the_matplotlib_backend",
 )
 #: fixtures of a whole report or more (a name, or ``module::name`` for a module's own)
 HEAVY_FIXTURES = {"tiny_report", "golden_serial_report", "test_report_detection.py::report",
