@@ -31,7 +31,7 @@ def files(folder):
     return sorted(str(p.relative_to(folder)) for p in Path(folder).rglob("*"))
 
 
-def refused_quickly(tmp_path, argv, *words, limit_s=1.0):
+def assert_refused_quickly(tmp_path, argv, *words, limit_s=1.0):
     """``mcstudy ARGV`` in ``tmp_path``: exit 2, one line naming ``words``, nothing on
     stdout, no file written, within ``limit_s``."""
     before = files(tmp_path)
@@ -78,7 +78,7 @@ def warm():
 ])
 def test_flight_step_refused_by_every_command_that_flies(tmp_path, argv, words):
     f = scenario_file(tmp_path, *TINY_FLIGHT_STEP)
-    refused_quickly(tmp_path, [f if a == "S" else a for a in argv], *words)
+    assert_refused_quickly(tmp_path, [f if a == "S" else a for a in argv], *words)
 
 
 @pytest.mark.parametrize("argv, words", [
@@ -89,7 +89,7 @@ def test_flight_step_refused_by_every_command_that_flies(tmp_path, argv, words):
 ])
 def test_fast_snake_refused_before_the_nonlinear_check(tmp_path, argv, words):
     f = scenario_file(tmp_path, *FAST_SNAKE)
-    refused_quickly(tmp_path, [f if a == "S" else a for a in argv], *words)
+    assert_refused_quickly(tmp_path, [f if a == "S" else a for a in argv], *words)
 
 
 def test_fast_snake_without_the_check_is_fine(tmp_path):
@@ -115,14 +115,14 @@ def test_fast_snake_without_the_check_is_fine(tmp_path):
       "--out-scenario", "b.toml"], ["--budget + --polish", "MCSTUDY_MAX_HOURS"]),
 ])
 def test_each_command_refuses_an_oversize_flag(tmp_path, argv, words):
-    refused_quickly(tmp_path, argv, *words)
+    assert_refused_quickly(tmp_path, argv, *words)
 
 
 def test_estimate_refuses_a_huge_record_before_reading_it(tmp_path):
     big = tmp_path / "big.csv"
     with open(big, "wb") as f:                 # sparse: 2 GiB that take no disk
         f.truncate(2 * 2**30)
-    refused_quickly(tmp_path, ["estimate", PAPER, big], "big.csv (its size)", "GiB",
+    assert_refused_quickly(tmp_path, ["estimate", PAPER, big], "big.csv (its size)", "GiB",
                     "MCSTUDY_MAX_MEMORY_GB", "bytes")
 
 
@@ -132,7 +132,7 @@ def test_estimate_refuses_a_huge_record_before_reading_it(tmp_path):
 ])
 def test_report_section_sizes_refused(tmp_path, key, value):
     f = scenario_file(tmp_path, key, value)
-    refused_quickly(tmp_path, ["report", f, "--out", "o"], f"[report] {value.split()[0]}")
+    assert_refused_quickly(tmp_path, ["report", f, "--out", "o"], f"[report] {value.split()[0]}")
 
 
 def test_api_calls_refuse_with_the_same_error(tmp_path, monkeypatch):

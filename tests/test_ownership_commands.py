@@ -55,7 +55,7 @@ def cli(*argv, cwd):
     return proc.returncode, proc.stdout, proc.stderr
 
 
-def refused(code, out, err, *words):
+def assert_refused(code, out, err, *words):
     assert code == 2, (code, err)
     assert out == "" and len(err.strip().splitlines()) == 1, err
     assert "Traceback" not in err and ".mcstudy-" not in err, err
@@ -83,7 +83,7 @@ def test_run_force_refuses_a_users_summary_before_the_work(tmp_path, no_work):
     (out / "notes.txt").write_text("notes\n")
     before = snapshot(tmp_path)
     t0 = time.perf_counter()
-    refused(*cli("run", sc, "--out", out, "--force", cwd=tmp_path), "summary.json",
+    assert_refused(*cli("run", sc, "--out", out, "--force", cwd=tmp_path), "summary.json",
             "did not write")
     assert time.perf_counter() - t0 < 5.0
     assert snapshot(tmp_path) == before
@@ -106,7 +106,7 @@ def test_run_into_an_unwritable_place_fails_before_the_work(tmp_path, monkeypatc
     monkeypatch.setattr(outdir.tempfile, "mkdtemp", mkdtemp)
     for target in (ro / "new" / "o", ro):
         code, out, err = cli("run", sc, "--out", target, cwd=tmp_path)
-        refused(code, out, err, "not writable", "Read-only file system")
+        assert_refused(code, out, err, "not writable", "Read-only file system")
     assert snapshot(ro) == {}
 
 
@@ -117,7 +117,7 @@ def test_run_into_a_read_only_folder_fails_before_the_work(tmp_path, no_work):
     ro.mkdir()
     ro.chmod(0o555)
     try:
-        refused(*cli("run", sc, "--out", ro / "o", cwd=tmp_path), "not writable")
+        assert_refused(*cli("run", sc, "--out", ro / "o", cwd=tmp_path), "not writable")
     finally:
         ro.chmod(0o755)
 
@@ -146,7 +146,7 @@ def test_fresh_and_cleanup_never_delete_a_users_file_in_the_partial_folder(tmp_p
     (partial / "manifest.json").write_text("{}")
     (partial / "mine.txt").write_text("mine\n")
     before = snapshot(tmp_path)
-    refused(*cli("run", sc, "--out", tmp_path / "o", "--fresh", cwd=tmp_path),
+    assert_refused(*cli("run", sc, "--out", tmp_path / "o", "--fresh", cwd=tmp_path),
             "o.partial", "did not write")
     assert snapshot(tmp_path) == before
     outdir.remove_checkpoint(partial)           # (as after a run): only mcstudy's files
@@ -180,7 +180,7 @@ def test_simulate_force_never_replaces_a_users_file(tmp_path, which):
     target.write_text("time_s,mine\n1,2\n" if which == "data" else '{"mine": 1}\n')
     before = snapshot(tmp_path)
     t0 = time.perf_counter()
-    refused(*cli("simulate", sc, *TINY_ARGS, "--out", rec, "--force", cwd=tmp_path),
+    assert_refused(*cli("simulate", sc, *TINY_ARGS, "--out", rec, "--force", cwd=tmp_path),
             target.name, "did not write")
     assert time.perf_counter() - t0 < 5.0
     assert snapshot(tmp_path) == before
@@ -197,7 +197,7 @@ def test_simulate_force_replaces_its_own_record_but_not_an_edited_one(tmp_path):
     with open(rec, "a") as f:
         f.write("# my edit\n")                           # the user's edit of our record
     before = snapshot(tmp_path)
-    refused(*cli("simulate", sc, *TINY_ARGS, "--out", rec, "--force", cwd=tmp_path),
+    assert_refused(*cli("simulate", sc, *TINY_ARGS, "--out", rec, "--force", cwd=tmp_path),
             "changed since")
     assert snapshot(tmp_path) == before
 
@@ -210,7 +210,7 @@ def test_estimate_report_force_never_replaces_a_users_page(tmp_path):
     page.mkdir()
     (page / "index.html").write_text("<!DOCTYPE html>\n<p>my page</p>\n")
     before = snapshot(tmp_path)
-    refused(*cli("estimate", sc, rec, "--estimator", "linear", "--report", page, "--force",
+    assert_refused(*cli("estimate", sc, rec, "--estimator", "linear", "--report", page, "--force",
                  cwd=tmp_path), "index.html", "did not write")
     assert snapshot(tmp_path) == before
 
@@ -223,10 +223,10 @@ def test_detection_out_refuses_before_the_work(tmp_path, monkeypatch):
     out.mkdir()
     (out / "notes.md").write_text("mine\n")
     before = snapshot(tmp_path)
-    refused(*cli("detection", sc, "--out", out, cwd=tmp_path), "notes.md", "--force")
+    assert_refused(*cli("detection", sc, "--out", out, cwd=tmp_path), "notes.md", "--force")
     (out / "detection.json").write_text('{"mine": 1}\n')
     before = snapshot(tmp_path)
-    refused(*cli("detection", sc, "--out", out, "--force", cwd=tmp_path), "detection.json",
+    assert_refused(*cli("detection", sc, "--out", out, "--force", cwd=tmp_path), "detection.json",
             "did not write")
     assert snapshot(tmp_path) == before
 
@@ -276,7 +276,7 @@ def test_run_out_dot_and_dot_dot_keep_every_file_of_the_users(tmp_path, where):
     here = top / "work"
     out = here if where == "." else top
     before, beside = snapshot(top), sorted(p.name for p in tmp_path.iterdir())
-    refused(*cli("run", sc, "--out", where, "--quiet", cwd=here), "--force")
+    assert_refused(*cli("run", sc, "--out", where, "--quiet", cwd=here), "--force")
     assert snapshot(top) == before
     code, _, err = cli("run", sc, "--out", where, "--quiet", "--force", cwd=here)
     assert code == 0, err
@@ -298,6 +298,6 @@ def test_design_never_replaces_a_users_scenario_file(tmp_path, monkeypatch):
     mine = tmp_path / "best.toml"
     mine.write_text("# my scenario\n")
     before = snapshot(tmp_path)
-    refused(*cli("design", sc, "--budget", "1", "--polish", "0", "--seeds", "0",
+    assert_refused(*cli("design", sc, "--budget", "1", "--polish", "0", "--seeds", "0",
                  "--out-scenario", mine, cwd=tmp_path), "best.toml", "did not write")
     assert snapshot(tmp_path) == before
