@@ -205,13 +205,14 @@ def test_batched_iterations_are_the_per_seed_iterations(setup, max_iter):
 
 
 def test_fast_nees_is_numpy_nees():
-    """NEES with one factorization per grid time (numpy's LAPACK called directly) equals
-    consistency.nees and group_nees bit for bit, shared or per-seed covariances; a
-    singular covariance falls back to numpy (which raises as before)."""
+    """NEES with one Cholesky factor per covariance and block equals consistency.nees and
+    group_nees to round-off, shared or per-seed covariances, with states scaled over eight
+    decades (the relative difference is of order the correlation matrix's condition
+    number times the epsilon: 1e-9 bounds it here); a singular covariance raises as
+    ``nees`` does."""
     from mcstudy.estimation import fastnees
     from mcstudy.estimation.consistency import group_nees, nees
     from mcstudy.studies.montecarlo import GROUP_SLICES
-    assert fastnees._kernel() is not None       # numpy's OpenBLAS found and self-checked
     rng = np.random.default_rng(23)
     S, G, n = 7, 9, 23
     for lead in (1, S):
@@ -221,8 +222,10 @@ def test_fast_nees_is_numpy_nees():
         err = rng.standard_normal((S, G, n)) * np.sqrt(scale)
         err[3, 2, 5] = np.nan
         got = fastnees.nees_and_groups(err, cov, GROUP_SLICES)
-        np.testing.assert_array_equal(got[0], nees(err, cov))
-        np.testing.assert_array_equal(got[1], group_nees(err, cov, GROUP_SLICES))
+        for g, ref in zip(got, (nees(err, cov), group_nees(err, cov, GROUP_SLICES))):
+            assert g.shape == ref.shape
+            np.testing.assert_array_equal(np.isnan(g), np.isnan(ref))
+            np.testing.assert_allclose(g, ref, rtol=1e-9)
     cov[0, 0] = 0.0
     with pytest.raises(np.linalg.LinAlgError):
         fastnees.nees_and_groups(err, cov, GROUP_SLICES)

@@ -743,21 +743,18 @@ def test_divergence_counts_each_cause():
 # --- NEES of many seeds -------------------------------------------------------------------
 
 def test_fast_nees_takes_the_compiled_kernel_for_contiguous_groups(monkeypatch):
-    """``nees_and_groups`` calls the self-checked kernel twice (full state, groups) for
-    shared and per-seed covariances and returns its bits; groups that do not tile the
-    state, or a covariance of another seed count, go to numpy without calling it."""
+    """``nees_and_groups`` calls the kernel twice (the whole state, then the groups) for
+    shared and per-seed covariances; groups that do not tile the state, or a covariance
+    of another seed count, go to numpy without calling it."""
     from mcstudy.estimation import fastnees
     from mcstudy.estimation.consistency import group_nees, nees
     from mcstudy.studies.montecarlo import GROUP_SLICES
-    monkeypatch.setattr(fastnees, "_STATE", {})       # found and checked anew, then restored
-    k = fastnees._kernel()
-    assert k is not None and fastnees._kernel() is k
-    calls = []
+    kernel, calls = fastnees._nees_kernel, []
 
-    def spy(err, cov, bounds, out):
-        calls.append(bounds.tolist())
-        return k(err, cov, bounds, out)
-    monkeypatch.setitem(fastnees._STATE, "kernel", spy)
+    def spy(err, cov, bounds, out, ok):
+        calls.append((bounds.tolist(), cov.shape[0]))
+        return kernel(err, cov, bounds, out, ok)
+    monkeypatch.setattr(fastnees, "_nees_kernel", spy)
     rng = np.random.default_rng(8)
     S, G, n = 4, 3, 23
     bounds = [s.start for s in GROUP_SLICES] + [GROUP_SLICES[-1].stop]
@@ -767,14 +764,16 @@ def test_fast_nees_takes_the_compiled_kernel_for_contiguous_groups(monkeypatch):
         err = rng.standard_normal((S, G, n))
         calls.clear()
         full, groups = fastnees.nees_and_groups(err, cov, GROUP_SLICES)
-        assert calls == [[0, n], bounds]
-        np.testing.assert_array_equal(full, nees(err, cov))
-        np.testing.assert_array_equal(groups, group_nees(err, cov, GROUP_SLICES))
+        assert calls == [([0, n], lead), (bounds, lead)]
+        np.testing.assert_allclose(full, nees(err, cov), rtol=1e-12)
+        np.testing.assert_allclose(groups, group_nees(err, cov, GROUP_SLICES), rtol=1e-12)
         assert full.shape == (S, G) and groups.shape == (S, G, len(GROUP_SLICES))
-    for gapped in ((slice(0, 3), slice(5, 23)), (slice(0, 3), slice(3, 12), slice(14, 23))):
+    for gapped in ((slice(0, 3), slice(5, 23)), (slice(0, 3), slice(3, 12), slice(14, 23)),
+                   (slice(3, 12), slice(12, 23)), (slice(0, 3), slice(3, 22))):
         calls.clear()
         full, groups = fastnees.nees_and_groups(err, cov, gapped)
         assert calls == []
+        np.testing.assert_array_equal(full, nees(err, cov))
         np.testing.assert_array_equal(groups, group_nees(err, cov, gapped))
     calls.clear()
     with pytest.raises(ValueError):
@@ -782,48 +781,55 @@ def test_fast_nees_takes_the_compiled_kernel_for_contiguous_groups(monkeypatch):
     assert calls == []
 
 
-
-def test_fast_nees_self_check_rejects_a_wrong_kernel():
-    """The self-check passes the compiled kernel and fails one that writes wrong NEES,
-    one that reports a failed factorization, and one right only for shared covariances
-    (so the kernel is used only when it gives numpy's bits for both layouts)."""
+def test_fast_nees_kernels_are_the_numpy_factor_and_solve():
+    """The Cholesky factor of a block is numpy's, the whitened norm is that of scipy's
+    triangular solve, both to round-off; a matrix with a pivot that is zero, negative or
+    not a number has no factor."""
+    from scipy.linalg import solve_triangular
     from mcstudy.estimation import fastnees
-    k = fastnees._kernel()
-    assert fastnees._self_check(k) is True
+    rng = np.random.default_rng(5)
+    n = 9
+    a = rng.standard_normal((n, n))
+    cov = a @ a.T + 0.5 * np.eye(n)
+    for lo, m in ((0, n), (2, 4), (8, 1)):
+        L = np.full((n, n), np.nan)
+        assert fastnees._cholesky_into(cov, lo, m, L) is True
+        ref = np.linalg.cholesky(cov[lo:lo + m, lo:lo + m])
+        np.testing.assert_allclose(np.tril(L[:m, :m]), ref, rtol=1e-13, atol=1e-14)
+        e = rng.standard_normal(n)
+        y = np.empty(n)
+        got = fastnees._whitened_norm2(np.tril(ref), e, lo, m, y)
+        want = solve_triangular(ref, e[lo:lo + m], lower=True)
+        np.testing.assert_allclose(y[:m], want, rtol=1e-13)
+        np.testing.assert_allclose(got, want @ want, rtol=1e-13)
+    L = np.empty((3, 3))
+    for bad in (np.diag([1.0, 0.0, 1.0]), np.diag([1.0, 1.0, -1.0]),
+                np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+                np.diag([1.0, np.nan, 1.0])):
+        assert fastnees._cholesky_into(bad, 0, 3, L) is False
 
-    def zeros(err, cov, bounds, out):
-        k(err, cov, bounds, out)
-        out[0, 0, 0] = 0.0
-        return 0
 
-    def failing(err, cov, bounds, out):
-        return 1
-
-    def shared_only(err, cov, bounds, out):
-        return k(err, np.ascontiguousarray(cov[:1]), bounds, out)
-
-    def last_group_wrong(err, cov, bounds, out):
-        r = k(err, cov, bounds, out)
-        out[-1, -1, -1] += 1e-300 if out.shape[-1] == 1 else 1.0
-        return r
-    for bad in (zeros, failing, shared_only, last_group_wrong):
-        assert fastnees._self_check(bad) is False, bad.__name__
-
-
-def test_fast_nees_without_the_library_is_numpy(monkeypatch):
-    """Where numpy's LAPACK is not found there is no kernel (None, remembered) and
-    ``nees_and_groups`` gives numpy's NEES."""
+def test_fast_nees_leaves_a_matrix_without_a_factor_to_numpy():
+    """Where one grid time's covariance (shared) or one seed's (per seed) is indefinite,
+    or one group block of it is, those entries are numpy's ``nees`` to the bit and the
+    others are the kernel's."""
     from mcstudy.estimation import fastnees
     from mcstudy.estimation.consistency import group_nees, nees
     from mcstudy.studies.montecarlo import GROUP_SLICES
-    monkeypatch.setattr(fastnees, "_STATE", {})       # (the module's own kept for later tests)
-    monkeypatch.setattr(fastnees, "_lapack", lambda: None)
-    assert fastnees._kernel() is None
-    assert fastnees._STATE["kernel"] is None
     rng = np.random.default_rng(21)
-    a = rng.standard_normal((1, 2, 23, 23))
-    cov = a @ np.swapaxes(a, -1, -2) + np.eye(23)
-    err = rng.standard_normal((3, 2, 23))
-    full, groups = fastnees.nees_and_groups(err, cov, GROUP_SLICES)
-    np.testing.assert_array_equal(full, nees(err, cov))
-    np.testing.assert_array_equal(groups, group_nees(err, cov, GROUP_SLICES))
+    S, G, n = 3, 4, 23
+    for lead in (1, S):
+        a = rng.standard_normal((lead, G, n, n))
+        cov = a @ np.swapaxes(a, -1, -2) + np.eye(n)
+        err = rng.standard_normal((S, G, n))
+        c = lead - 1
+        cov[c, 2, 4, 4] = -50.0                       # the block 3:12 and the whole state
+        full, groups = fastnees.nees_and_groups(err, cov, GROUP_SLICES)
+        ref_full, ref_groups = nees(err, cov), group_nees(err, cov, GROUP_SLICES)
+        bad = np.zeros((S, G), dtype=bool)
+        bad[(slice(None) if lead == 1 else c), 2] = True
+        np.testing.assert_array_equal(full[bad], ref_full[bad])
+        np.testing.assert_array_equal(groups[bad, 1], ref_groups[bad, 1])
+        np.testing.assert_allclose(full, ref_full, rtol=1e-10)
+        np.testing.assert_allclose(groups, ref_groups, rtol=1e-10)
+        assert not np.array_equal(full[~bad], ref_full[~bad])     # the kernel's own bits

@@ -26,10 +26,8 @@ WHOLE = ["mcstudy.estimation.consistency", "mcstudy.estimation.gate",
 
 #: The statistics of the other modules, by function.
 FUNCTIONS = {
-    # the fast NEES; _call_codegen runs only when numba compiles (the kernel mutants of
-    # tests/mutants/kernels.py stand in for it)
-    "mcstudy.estimation.fastnees": ["x__lapack", "x__kernel", "x__self_check", "x__numpy",
-                                    "x__run", "x_nees_and_groups"],
+    # the fast NEES: the driver of its kernels (tests/mutants/kernels.py mutates those)
+    "mcstudy.estimation.fastnees": ["x__blocks", "x_nees_and_groups"],
     # the Monte Carlo reduction: the fold of the chunks, the summary, the effect sizes
     # and the gate
     "mcstudy.studies.montecarlo": ["xǁ_Accumulatorǁadd", "x__result", "x_effect_fields",
