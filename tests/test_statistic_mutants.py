@@ -786,6 +786,7 @@ def test_fast_nees_kernels_are_the_numpy_factor_and_solve():
     triangular solve, both to round-off; a matrix with a pivot that is zero, negative or
     not a number has no factor."""
     from scipy.linalg import solve_triangular
+
     from mcstudy.estimation import fastnees
     rng = np.random.default_rng(5)
     n = 9

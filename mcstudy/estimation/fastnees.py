@@ -14,6 +14,8 @@ and grid times that use it: numpy's LU solve then gives its number, or raises
 ``numpy.linalg.LinAlgError`` for an exactly singular matrix, as ``nees`` does.
 """
 
+from itertools import pairwise
+
 import numba
 import numpy as np
 
@@ -115,7 +117,7 @@ def nees_and_groups(err, cov, slices):
     from mcstudy.estimation.consistency import group_nees, nees
     slices = tuple(slices)
     tiles = (len(slices) > 0 and slices[0].start == 0
-             and all(a.stop == b.start for a, b in zip(slices[:-1], slices[1:])))
+             and all(a.stop == b.start for a, b in pairwise(slices)))
     if not (tiles and err.ndim == 3 and cov.ndim == 4 and cov.shape[0] in (1, err.shape[0])
             and cov.shape[1:] == err.shape[1:] + err.shape[-1:]
             and slices[-1].stop == err.shape[-1]):
