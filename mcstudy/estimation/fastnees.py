@@ -19,6 +19,8 @@ from itertools import pairwise
 import numba
 import numpy as np
 
+from mcstudy.estimation.consistency import group_nees, nees
+
 
 @numba.njit(cache=True, nogil=True)
 def _cholesky_into(cov, lo, m, L):
@@ -81,7 +83,6 @@ def _nees_kernel(err, cov, bounds, out, ok):
 def _blocks(err, cov, bounds):
     """NEES of the blocks ``bounds`` of every seed and grid time, (S, G, len(bounds) - 1):
     the kernel's, and ``nees``'s where a block has no Cholesky factor."""
-    from mcstudy.estimation.consistency import nees
     S, G, _ = err.shape
     out = np.empty((S, G, len(bounds) - 1))
     ok = np.empty((cov.shape[0], G, len(bounds) - 1), dtype=np.bool_)
@@ -114,7 +115,6 @@ def nees_and_groups(err, cov, slices):
         round-off (a relative difference of order the covariance's condition number
         times the machine epsilon).
     """
-    from mcstudy.estimation.consistency import group_nees, nees
     slices = tuple(slices)
     tiles = (len(slices) > 0 and slices[0].start == 0
              and all(a.stop == b.start for a, b in pairwise(slices)))
