@@ -129,8 +129,7 @@ def cmd_detection(args):
             return _fail(e)
     res = detection_power(scenario, sources=sources, records=args.records,
                           rate_hz=args.rate_hz, estimator=args.estimator, jobs=args.jobs)
-    doc = res.to_dict()
-    doc["sentences"] = res.sentences()
+    doc = res.to_dict()             # the one document: detection.json and --json
     if folder is not None:
         def write(tmp):
             (tmp / "detection.json").write_bytes((json.dumps(doc, indent=1) + "\n").encode())

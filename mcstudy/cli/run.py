@@ -123,9 +123,9 @@ def cmd_run(args):
                             "of this --out would go there); rename it or choose another --out")
     mc = _run(scenario, args, flight=None, checkpoint=partial)
     result, cfg = mc.result, mc.result.config
-    folder.commit(lambda tmp: write_montecarlo(result, tmp, mc.flight))
+    doc = mc.to_dict()              # the one document: summary.json and --json
+    folder.commit(lambda tmp: write_montecarlo(mc, tmp, doc))
     remove_checkpoint(partial)
-    doc = mc.to_dict()
     if args.json:
         print(json.dumps(doc))
         return 0

@@ -52,10 +52,12 @@ class DetectionResult:
     payoff_factor: float = 2.0
 
     def to_dict(self):
+        """The ``mcstudy detection`` document, ``--json`` and ``detection.json`` alike:
+        the settings, ``limits``, ``rows`` and ``sentences`` (:meth:`sentences`)."""
         return {"scenario": self.scenario, "estimator": self.estimator,
                 "records_per_level": self.records, "rate_hz": self.rate_hz,
                 "family_false_alarm_rate": self.alpha, "payoff_factor": self.payoff_factor,
-                "limits": self.limits, "rows": self.rows}
+                "limits": self.limits, "rows": self.rows, "sentences": self.sentences()}
 
     def to_frame(self):
         import pandas as pd

@@ -564,7 +564,12 @@ class _executor:
 
 
 def summary_dict(result, flight=None):
-    """The ``mcstudy run --json`` object (errors and sds in scenario-file units).
+    """The part of the ``mcstudy run`` document that the result alone gives (errors and
+    sds in scenario-file units).
+
+    The document itself (``summary.json`` and ``run --json``) is
+    :meth:`mcstudy.studies.results.MonteCarloStudy.to_dict`: this, and ``mismatch`` when
+    the scenario's truth differs from the filter's model.
 
     ``flight``, when given, maps estimator names to their end-to-end flight figures,
     added to each estimator as ``"flight"``.

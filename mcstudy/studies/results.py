@@ -113,9 +113,10 @@ class MonteCarloStudy:
     flight: dict | None = None
 
     def to_dict(self) -> dict:
-        """The ``mcstudy run --json`` document (with ``mismatch`` when the scenario's
-        truth differs from the filter's model: the ``[truth]`` and ``[filter]`` settings
-        and the expected ANEES of the suboptimal-filter analysis)."""
+        """The ``mcstudy run`` document, ``summary.json`` and ``--json`` alike (with
+        ``mismatch`` when the scenario's truth differs from the filter's model: the
+        ``[truth]`` and ``[filter]`` settings and the expected ANEES of the
+        suboptimal-filter analysis)."""
         from mcstudy.studies.montecarlo import summary_dict
         doc = summary_dict(self.result, self.flight)
         sc = self.scenario

@@ -108,11 +108,13 @@ def _nees_tables(name, s, t):
     return out
 
 
-def _montecarlo_tables(result):
-    """:func:`montecarlo_tables` as column tables (:func:`_table`)."""
-    from mcstudy.studies.montecarlo import summary_dict
-
-    parameters = _parameter_table(summary_dict(result))
+def _montecarlo_tables(result, doc=None):
+    """:func:`montecarlo_tables` as column tables (:func:`_table`); ``doc`` is the run's
+    document when it is built already (its ``estimators`` give the parameter table)."""
+    if doc is None:
+        from mcstudy.studies.montecarlo import summary_dict
+        doc = summary_dict(result)
+    parameters = _parameter_table(doc)
     grid, nees_rows, seed_tables, by_seed = [], [], [], []
     t = result.times_s
     for name, s in result.estimators.items():
@@ -160,18 +162,26 @@ MONTECARLO_NAMES = ("summary.json", "parameters.csv", "timegrid.csv", "nees.csv"
                     "seeds.csv", "nees_by_seed.csv", "flight_seeds.csv")
 
 
-def write_montecarlo(result, out_dir, flight=None):
-    """Write a Monte Carlo result atomically into ``out_dir``: ``summary.json`` and the
-    tables of :func:`montecarlo_tables` as CSV; with end-to-end
-    ``flight`` figures also ``flight_seeds.csv`` (each seed's error, per estimator)."""
-    from mcstudy.studies.montecarlo import summary_dict
+def write_montecarlo(study, out_dir, doc=None):
+    """Write a Monte Carlo run atomically into ``out_dir``: ``summary.json`` and the
+    tables of :func:`montecarlo_tables` as CSV; with end-to-end flight figures also
+    ``flight_seeds.csv`` (each seed's error, per estimator).
 
-    tables = _montecarlo_tables(result)
-    if flight is not None:
-        tables["flight_seeds"] = _flight_seeds_table(flight)
+    Parameters
+    ----------
+    study : mcstudy.studies.results.MonteCarloStudy
+    out_dir : path
+    doc : dict, optional
+        ``study.to_dict()`` when the caller has built it already (``mcstudy run`` prints
+        the same object with ``--json``); built here otherwise. ``summary.json`` is this
+        document, the one builder of which is :meth:`MonteCarloStudy.to_dict`.
+    """
+    doc = study.to_dict() if doc is None else doc
+    tables = _montecarlo_tables(study.result, doc)
+    if study.flight is not None:
+        tables["flight_seeds"] = _flight_seeds_table(study.flight)
     with atomic_directory(out_dir) as tmp:
-        (tmp / "summary.json").write_text(json.dumps(summary_dict(result, flight), indent=1)
-                                          + "\n")
+        (tmp / "summary.json").write_text(json.dumps(doc, indent=1) + "\n")
         for name, table in tables.items():
             _write_csv(tmp / f"{name}.csv", table)
 
