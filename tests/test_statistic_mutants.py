@@ -332,6 +332,8 @@ def test_allan_variance_is_bounded_by_its_circulant_form():
         bound = circulant_allan_sf(a, m, n)
         assert weighted_chi2_sf(qa, exact, 1) <= bound
         assert bound >= weighted_chi2_sf(qa, np.abs(np.fft.fft(kernel)) ** 2, 1) - 1e-12
+        pairs = np.abs(np.fft.rfft(kernel))[1:] ** 2          # f_k = f_{n-k}: chi2(2) each
+        assert bound == pytest.approx(weighted_chi2_sf(qa, pairs, 2), rel=1e-12)
 
 
 def test_chernoff_bound_lies_above_the_tail_and_settles_the_same_verdicts():
@@ -383,6 +385,64 @@ def test_whiteness_rejects_at_a_randomization_p_value_equal_to_the_rate(monkeypa
         t = residual_verdict(res, sc)[2]
         assert t.detail["p_values"][0] < FALSE_ALARM / 10 and t.passed is white
         assert t.detail["randomization_draws"] == [999, 0]
+
+
+def test_whiteness_randomizes_only_below_the_rate_smallest_p_value_first(monkeypatch):
+    """Exact, with Ljung-Box p-values set: a channel is randomized only where its
+    chi-square p-value is strictly below the test's rate, the smallest first, and none
+    after a rejection."""
+    from mcstudy.studies import residuals
+    res, sc = _residuals(600, np.random.default_rng(2)), _scenario(600.0)
+    rate = FALSE_ALARM / 5 / 2
+    for ps, randomized, draws, white in [
+            ((0.8 * rate, 1.2 * rate), [0.9, None], [999, 0], True),
+            ((rate, 0.9), [None, None], [0, 0], True),
+            ((0.5 * rate, 0.2 * rate), [None, 0.0], [0, 999], False),
+            ((0.2 * rate, 0.5 * rate), [0.9, 0.9], [999, 999], True)]:
+        calls = iter(ps)
+        monkeypatch.setattr(residuals, "ljung_box", lambda x, lags, c=calls: (1.0, next(c)))
+        answers = iter([0.0] if white is False else [0.9, 0.9])
+        monkeypatch.setattr(residuals, "randomization_pvalue",
+                            lambda x, lags, level, a=answers: (next(a), 999, True))
+        t = residual_verdict(res, sc)[2]
+        assert t.name == "whiteness"
+        assert t.detail["p_values"] == list(ps)
+        assert t.detail["randomization_p_values"] == randomized
+        assert t.detail["randomization_draws"] == draws and t.passed is white
+
+
+def test_allan_excess_bounded_largest_first_until_one_is_confirmed(monkeypatch):
+    """Where several taus exceed Greenhall's limit, the exact bound is computed for the
+    largest excess (adev over its limit) first and the search stops at the first bound
+    at most the rate; the document has every field."""
+    from mcstudy.studies import residuals
+    rng = np.random.default_rng(4)
+    res = _residuals(4000, rng)
+    e = res.e.copy()
+    e[:, 0] += 0.04 * np.cumsum(rng.standard_normal(4000))
+    e[:, 1] += 0.02 * np.cumsum(rng.standard_normal(4000))
+    res = Residuals(e, res.nis, res.times_s, res.u2, res.overall, res.dof, res.kind)
+    for confirm in (True, False):
+        calls = []
+
+        def spy(adev, m, n, settle_below=None, c=calls, ok=confirm):
+            c.append((adev, m))
+            return 0.0 if ok else 1.0
+        monkeypatch.setattr(residuals, "circulant_allan_sf", spy)
+        t = residual_verdict(res, _scenario(4000.0))[4]
+        d = t.detail
+        assert t.name == "allan" and set(d) == {"statistic_is", "tau_s", "adev", "limit",
+                                                 "white", "bound_p_values", "rate_per_tau"}
+        assert d["rate_per_tau"] == FALSE_ALARM / 5 / (2 * len(d["tau_s"]))
+        excess = sorted(((d["adev"][c][q] / d["limit"][q], q, c)
+                         for q in range(len(d["tau_s"])) for c in range(2)
+                         if d["adev"][c][q] > d["limit"][q]), reverse=True)
+        assert len(excess) >= 3 and len({q for _, q, _ in excess}) >= 2
+        expect = excess[:1] if confirm else excess
+        assert calls == [(d["adev"][c][q], round(d["tau_s"][q])) for _, q, c in expect]
+        got = {(q, c) for q in range(len(d["tau_s"])) for c in range(2)
+               if d["bound_p_values"][q][c] is not None}
+        assert got == {(q, c) for _, q, c in expect} and t.passed is not confirm
 
 
 def test_permutations_are_the_same_kept_or_drawn_in_batches(monkeypatch):
