@@ -511,17 +511,12 @@ def _reference_errors(model, master_seed, indices):
 
 
 def test_compiled_process_streams_are_numpys_to_the_bit():
-    """draw_truth_errors draws numpy's PCG64 / ziggurat numbers and seeds them as
-    SeedSequence does (compiled): the errors equal the per-source numpy reference to the
-    last bit, for every source at once, for any chunk of seeds and master seeds of one
-    and of several 32-bit words."""
+    """draw_truth_errors draws each stream with its numpy Generator in compiled code: the
+    errors equal the per-source numpy reference to the last bit, for every source at
+    once, for any chunk of seeds, for seed indices of one to three 32-bit words and
+    master seeds of one to three."""
     from mcstudy.config.mismatch import PROCESS_KEYS
-    from mcstudy.sim.processes import (
-        _pcg_states,
-        _pcg_states_numpy,
-        draw_truth_errors,
-        process_model,
-    )
+    from mcstudy.sim.processes import draw_truth_errors, process_model
     levels = {"accel_bias_instability_mgal": 3.0, "accel_bias_random_walk_mgal_per_rth": 2.0,
               "accel_bias_trend_mgal_per_h": 5.0, "accel_scale_nonlinearity_per_g": 1e-5,
               "gyro_drift_instability_deg_per_h": 1e-2,
@@ -534,37 +529,27 @@ def test_compiled_process_streams_are_numpys_to_the_bit():
         truth = truth.with_level(k, v)
     m = process_model(truth, sc.site, sc.program, 1.0)
     assert m.sources == PROCESS_KEYS[:len(m.sources)] and len(m.sources) == 9
-    for master in (7, 2**40 + 3):
-        a_ref, r_ref = _reference_errors(m, master, [0, 3, 2**33])
-        a, r = draw_truth_errors(m, master, [0, 3, 2**33])
+    for master, idx in ((7, [0, 3, 2**33]), (2**40 + 3, [3, 2**32 - 1, 2**64 + 5]),
+                        (2**70 + 1, [2**40, 3])):
+        a_ref, r_ref = _reference_errors(m, master, idx)
+        a, r = draw_truth_errors(m, master, idx)
         assert np.array_equal(a, a_ref) and np.array_equal(r, r_ref)
         a1, r1 = draw_truth_errors(m, master, [3])       # a chunk of one: the same seed
-        assert np.array_equal(a1[0], a[1]) and np.array_equal(r1[0], r[1])
-    idx = [0, 1, 999, 2**32 - 1, 2**32, 2**64 + 5]
-    for master in (0, 12345, 2**32, 2**70 + 1):
-        assert np.array_equal(_pcg_states(master, idx, PROCESS_KEYS),
-                              _pcg_states_numpy(master, idx, PROCESS_KEYS))
+        assert np.array_equal(a1[0], a[idx.index(3)]) and np.array_equal(r1[0], r[idx.index(3)])
 
 
 def test_compiled_normals_cover_numpys_rare_branches():
-    """The compiled ziggurat takes numpy's slow branches (the wedges and the tail beyond
-    3.65) as numpy does: a million normals of one stream, bit for bit."""
-    import numba
-
-    from mcstudy.sim.processes import _pcg_states, _standard_normal, process_generator
-
-    @numba.njit
-    def draw(st, n):
-        out = np.empty(n)
-        hi, lo = st[0], st[1]
-        for i in range(n):
-            out[i], hi, lo = _standard_normal(hi, lo, st[2], st[3])
-        return out
-
+    """The compiled loop's normals are numpy's also on the ziggurat's slow branches (the
+    wedges and the tail beyond 3.65): a million of one stream, bit for bit (a white
+    rate state, s_k = w_k, read back from the rate)."""
+    from mcstudy.sim.processes import _RATE, _add_source, process_generator
+    n = 1_000_000
     key = "gyro_angle_random_walk_deg_per_rth"
-    ours = draw(_pcg_states(11, [4], [key])[0, 0], 1_000_000)
-    ref = process_generator(11, 4, key).standard_normal(1_000_000)
-    assert np.array_equal(ours, ref)
+    accel, rate = np.zeros((n, 2)), np.zeros((n, 3))
+    _add_source(process_generator(11, 4, key), 0.0, 1.0, 1.0, False, _RATE,
+                np.zeros((n, 2, 1)), np.zeros(1, dtype=np.intp), accel, rate)
+    ref = process_generator(11, 4, key).standard_normal(n)
+    assert np.array_equal(rate[:, 0], ref) and not rate[:, 1:].any() and not accel.any()
     assert np.sum(np.abs(ref) > 3.6541528853610088) > 100     # the tail was drawn
 
 
