@@ -324,6 +324,43 @@ def bench_mismatch(scenario, repeats=5, seeds=1000, jobs=2, mc_repeats=5):
             "mc_cpu_every_s": cpu["every source"], "mc_cpu_ratio": r_cpu}
 
 
+def bench_process_draws(scenario, seeds=100, repeats=7):
+    """The ``[truth]`` processes' draws, every source on: the compiled loop
+    (:func:`mcstudy.sim.processes.draw_truth_errors`: each stream's numpy Generator
+    drawn in compiled code, the errors summed as they are drawn) against numpy drawing
+    the same numbers in Python (each stream's ``standard_normal((rows, n_states))``,
+    nothing summed), alternating, best of ``repeats``."""
+    from mcstudy.sim.processes import (
+        draw_truth_errors,
+        process_generator,
+        scenario_processes,
+    )
+    model = scenario_processes(_with_sources(scenario, ALL_SOURCES))
+    n, master = model.d.shape[0], scenario.montecarlo.master_seed
+    shapes = [(src, (1 if model.q[model.indices((src,))[0]] == 0.0 else n + 1,
+                     len(model.indices((src,))))) for src in model.sources]
+
+    def numpy_draws():
+        for i in range(seeds):
+            for src, shape in shapes:
+                process_generator(master, i, src).standard_normal(shape)
+    draw_truth_errors(model, master, range(2))                 # compile / load
+    cpu = {}
+    t = _interleaved_best({"compiled": lambda: draw_truth_errors(model, master, range(seeds)),
+                           "numpy": numpy_draws}, repeats, cpu)
+    normals = seeds * sum(r * c for _, (r, c) in shapes)
+    print(f"[truth] process draws, {scenario.name}, every source, {seeds} seeds x "
+          f"{len(shapes)} streams, {normals / 1e6:.1f} M normals:")
+    for k, label in (("compiled", "compiled loop, errors summed"),
+                     ("numpy", "numpy in Python, draws only")):
+        print(f"  {label:<34}{t[k] * 1e3:8.1f} ms  ({t[k] / normals * 1e9:5.2f} ns per "
+              f"normal; CPU {cpu[k] * 1e3:6.0f} ms)")
+    print(f"  ratio compiled / numpy             {t['compiled'] / t['numpy']:8.2f} x   "
+          f"(best of {repeats}, alternating)")
+    return {"compiled_s": t["compiled"], "numpy_s": t["numpy"], "normals": normals,
+            "compiled_cpu_s": cpu["compiled"], "numpy_cpu_s": cpu["numpy"]}
+
+
 # --- issue 17: time to first result ----------------------------------------------------
 
 #: commit whose code path is "today's figure" in the side-by-side table (main before
@@ -615,7 +652,7 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, default=1000)
     parser.add_argument("--only", choices=("covariance", "montecarlo", "sweep", "report",
                                            "kernels", "first-result", "mismatch",
-                                           "records"))
+                                           "records", "process-draws"))
     parser.add_argument("--suite", action="store_true",
                         help="also time the test suite, today's and the pre-issue-17 one")
     args = parser.parse_args(argv)
@@ -636,6 +673,8 @@ def main(argv=None):
         bench_records(scenario)
     if args.only in (None, "mismatch"):
         bench_mismatch(scenario, seeds=args.seeds)
+    if args.only in (None, "process-draws"):
+        bench_process_draws(scenario)
 
 
 if __name__ == "__main__":
