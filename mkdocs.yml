@@ -83,5 +83,7 @@ nav:
       - Verdicts, rates and power: theory/verdicts.md
       - The equality contract: theory/equality.md
   - Reading of the paper: paper.md
-  - Developers: developer.md
+  - Developers:
+      - The developers' guide: developer.md
+      - Adding a report section: developer/add-section.md
   - API reference: api.md

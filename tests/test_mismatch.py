@@ -386,7 +386,7 @@ def test_robustness_section_renders():
     """The report section's data on the short program (two sources, no Monte Carlo) and
     its HTML: the tables, the least-tolerated sentence."""
     from mcstudy.report.html import HtmlPage
-    from mcstudy.report.robustness import robustness_section
+    from mcstudy.report.sections import ReportContext, section_html
     from mcstudy.studies.pipeline import StepData
     from mcstudy.studies.robustness import robustness_study
     sc = scenario("\n[flight]\nduration_h = 0.25\n")
@@ -401,7 +401,8 @@ def test_robustness_section_renders():
     ign = roles[roles["filter"] == "ignore"]
     np.testing.assert_allclose(ign["flight_rms_km"], 2 * doc["mismatch_free_flight_rms_km"],
                                rtol=1e-6)
-    html = robustness_section(HtmlPage({}), sc, {"robustness": StepData(doc, frames)})
+    html = section_html("robustness", ReportContext(HtmlPage({}), sc,
+                                                   {"robustness": StepData(doc, frames)}))
     assert "Robustness to unmodeled instrument errors" in html
     assert "accel_bias_instability_mgal" in html
 

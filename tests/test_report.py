@@ -24,7 +24,8 @@ from mcstudy.model.errormodel import LAYOUT
 from mcstudy.report import build
 from mcstudy.report.cache import cache_key
 from mcstudy.report.claims import labels_text
-from mcstudy.report.html import CLOSED_LOOP_NOTE, closed_loop_section
+from mcstudy.report.html import CLOSED_LOOP_NOTE
+from mcstudy.report.sections import ReportContext, section_html
 from mcstudy.studies import settings
 
 SECTION_IDS = ["summary", "claims", "observability", "consistency", "flight", "sensitivity",
@@ -177,7 +178,7 @@ def test_closed_loop_section_compares_the_schemes(page):
 
 
 def test_closed_loop_section_without_its_step_is_a_note():
-    html = closed_loop_section(None, None, {})
+    html = section_html("closed-loop", ReportContext(None, None, {}))
     assert CLOSED_LOOP_NOTE in html and 'class="note"' in html
 
 

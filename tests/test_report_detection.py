@@ -99,6 +99,39 @@ def test_each_sentence_states_the_tables_number(report, page):
         assert (text[0].upper() + text[1:]).replace("'", "&#x27;") in page
 
 
+def test_the_registry_gives_the_pages_order_numbers_and_navigation(report, page):
+    from mcstudy.report.sections import ReportContext, applicable, headings
+    secs = applicable(ReportContext(None, report[2].scenario, report[2].steps))
+    ids = [s.id for s in secs]
+    assert ids[-2:] == ["provenance", "detection"]    # no robustness section here
+    assert re.findall(r'<nav><ul>(.*?)</ul></nav>', page) == ["".join(
+        f'<li><a href="#{s.id}">{s.nav}</a></li>' for s in secs)]
+    assert re.findall(r'<section id="([\w-]+)">\n<h2>([^<]+)</h2>', page) == [
+        (i, h.replace("'", "&#x27;")) for i, h in headings(secs).items()]
+
+
+def test_a_section_added_to_the_registry_is_on_the_page(report, tmp_path, monkeypatch):
+    """One Section more in the registry (nothing else changed): in the navigation, in
+    the body with the next number, and its headline among the summary's findings."""
+    from mcstudy.report import build_report, sections
+    from mcstudy.report.html import note
+    from mcstudy.report.sections import Section
+    out, _, st = report
+    extra = Section("extra", "Extra check", "Extra",
+                    lambda ctx: [note(f"{len(ctx.steps)} steps ran.")],
+                    headlines=lambda ctx: ["Extra: one headline more."])
+    monkeypatch.setattr(sections, "SECTIONS", (*sections.SECTIONS, extra))
+    build_report(st, tmp_path / "out", cache_dir=out / ".cache")
+    html = (tmp_path / "out" / "index.html").read_text(encoding="utf-8")
+    assert html.index('<li><a href="#detection">Detection</a></li><li><a href="#extra">'
+                      'Extra</a></li></ul></nav>') > 0
+    assert html.endswith(f'<section id="extra">\n<h2>9. Extra check</h2>\n<p class="note">'
+                         f'{len(st.steps)} steps ran.</p>\n</section>\n</main>\n</body>\n'
+                         '</html>\n')
+    summary = html[html.index('<section id="summary">'):html.index('<section id="claims">')]
+    assert "<li>Extra: one headline more.</li></ul>" in summary
+
+
 def test_a_warm_report_loads_the_detection_step_from_the_cache(report):
     from mcstudy.studies.pipeline import study
     out, path, cold = report
@@ -178,7 +211,7 @@ def test_robustness_limits_only():
     2-seed confirmation is read back, not judged (no statistical claim, no false-alarm
     rate)."""
     from mcstudy.report.html import HtmlPage
-    from mcstudy.report.robustness import robustness_section
+    from mcstudy.report.sections import ReportContext, section_html
     from mcstudy.studies.pipeline import StepData
     from mcstudy.studies.robustness import robustness_study
     from mcstudy.studies.tolerance import tolerance
@@ -194,7 +227,8 @@ def test_robustness_limits_only():
                                             for s in ref.sources]
     assert t["considered_payoff_limit"].isna().all() and list(t["mc_seeds"]) == [2, 2]
     page = HtmlPage({})
-    html = robustness_section(page, sc, {"robustness": StepData(doc, frames)})
+    html = section_html("robustness",
+                        ReportContext(page, sc, {"robustness": StepData(doc, frames)}))
     assert "robustness_detail = &quot;limits&quot;" in html and "tolerates" in html
     assert "confirmed by a Monte Carlo run of 2 seeds" in html
     assert set(page.tables) == {"robustness_tolerance"}

@@ -2,8 +2,9 @@
 self-contained HTML page with its figures, tables and raw results.
 
 Modules: :mod:`~mcstudy.report.build` (:func:`build_report`), :mod:`~mcstudy.report.claims`
-(the paper against ours), :mod:`~mcstudy.report.tables`, :mod:`~mcstudy.report.html`
-(Jinja2 templates), :mod:`~mcstudy.report.figures`, :mod:`~mcstudy.report.cache`,
+(the paper against ours), :mod:`~mcstudy.report.sections` (the sections, in page
+order), :mod:`~mcstudy.report.tables`, :mod:`~mcstudy.report.html` (Jinja2 templates),
+:mod:`~mcstudy.report.figures`, :mod:`~mcstudy.report.cache`,
 :mod:`~mcstudy.report.provenance`, and :mod:`~mcstudy.report.files` (the output folders
 of ``run`` and ``sweep``).
 """

@@ -12,7 +12,7 @@ the study's steps and the figures (:mod:`mcstudy.report.cache`).
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import pandas as pd
@@ -22,20 +22,9 @@ from mcstudy.report.cache import ReportCache, cache_key
 from mcstudy.report.claims import claims_frame
 from mcstudy.report.figures import EarlyFigures, figure_specs, render_figures
 from mcstudy.report.files import write_legacy_files
-from mcstudy.report.html import (
-    SECTIONS,
-    HtmlPage,
-    claims_section,
-    closed_loop_section,
-    consistency_section,
-    flight_section,
-    html_document,
-    observability_section,
-    section,
-    sensitivity_section,
-    summary_section,
-)
-from mcstudy.report.provenance import provenance_frames, provenance_section
+from mcstudy.report.html import HtmlPage, html_document
+from mcstudy.report.provenance import provenance_frames
+from mcstudy.report.sections import ReportContext, render
 from mcstudy.studies import pipeline
 from mcstudy.studies.pipeline import RunContext, Study
 from mcstudy.studies.settings import ReportSettings
@@ -175,27 +164,18 @@ def build_report(study: Study, out_dir: str | Path, *, cache_dir: str | Path | N
     claims = claims_frame(scenario, steps)
     sweep_note = study.sweep_note
     notes = list(settings.notes) + ([f"sweeps: {sweep_note}"] if sweep_note else [])
-    body = [summary_section(page, scenario, steps, claims, notes),
-            claims_section(page, claims), observability_section(page, steps),
-            consistency_section(page, steps), flight_section(page, steps),
-            sensitivity_section(page, steps, sweep_note),
-            section("closed-loop", "Closed-loop against open-loop calibration",
-                    [closed_loop_section(page, scenario, steps)])]
-    dt = time.perf_counter() - t2
-    timing.append({"step": "page", "source": "computed", "compute_wall_s": dt,
-                   "this_run_s": dt, "computed_at": "-"})
-    prov, times = provenance_frames(scenario, timing, study.cache_key, study.jobs)
-    body.append(provenance_section(page, prov, times))
-    nav = SECTIONS
-    if "robustness" in steps:                        # issue 15, after the provenance
-        from mcstudy.report.robustness import robustness_section
-        body.append(robustness_section(page, scenario, steps))
-        nav = SECTIONS + (("robustness", "Robustness"),)
-    if "detection" in steps:                         # issue 16, next to the robustness
-        from mcstudy.report.detection import detection_section
-        body.append(detection_section(page, scenario, steps,
-                                      "9" if "robustness" in steps else "8"))
-        nav = nav + (("detection", "Detection"),)
+    ctx = ReportContext(page, scenario, steps, claims, tuple(notes), sweep_note)
+
+    def after_page(ctx):
+        # the page's wall time: every section but the provenance, which reports it
+        dt = time.perf_counter() - t2
+        timing.append({"step": "page", "source": "computed", "compute_wall_s": dt,
+                       "this_run_s": dt, "computed_at": "-"})
+        prov, times = provenance_frames(scenario, timing, study.cache_key, study.jobs)
+        return replace(ctx, provenance=prov, step_times=times)
+
+    nav, body, done = render(ctx, after_page)
+    prov, times = done.provenance, done.step_times
     html_text = html_document(scenario, body, nav)
     extra = {"settings": asdict(settings), "sweep_note": sweep_note,
              "provenance": dict(zip(prov["item"], prov["value"])), "steps": timing,

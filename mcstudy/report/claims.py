@@ -307,15 +307,14 @@ def divergence_text(e):
     return f"{e['diverged']} seeds counted as diverged ({', '.join(causes)})"
 
 
-def headline_findings(scenario, steps, claims):
-    """A few sentences: consistency, observability, flight payoff, sensitivity."""
-    from mcstudy.studies.observability import VERDICTS
-    mc = steps["montecarlo"].doc
+def consistency_headlines(ctx):
+    """The summary's sentence per estimator: its effect size and band verdict."""
+    mc = ctx.steps["montecarlo"].doc
     out = []
     for n, e in mc["estimators"].items():
         lo, hi = e["anees_band"]
         lead = ""
-        if "inflation" in e:                              # issue 14: the effect size first
+        if "inflation" in e:                              # the effect size first
             c_lo, c_hi = e["inflation_ci"]
             lead = (f"NEES inflation {e['inflation']:.3g} (95% interval {c_lo:.3g}-{c_hi:.3g}; "
                     f"sigmas right within 5%: {'shown' if e['equivalent'] else 'not shown'}); "
@@ -324,21 +323,32 @@ def headline_findings(scenario, steps, claims):
                    f"{'consistent' if e['consistent'] else 'INCONSISTENT'} over {mc['seeds']} "
                    f"seeds (ANEES {e['anees']:.4g} against the 95% band [{lo:.2f}, {hi:.2f}])"
                    + (f"; {divergence_text(e)}." if e["diverged"] else "."))
-    obs = steps["observability"].doc["parameters"]
-    by = {v: [p["label"] for p in obs if p["verdict"] == v] for v in VERDICTS}
-    out.append(f"Observability: {len(by['estimated'])} of {LAYOUT.n} parameters estimated, "
-               f"{len(by['partly'])} partly, {len(by['not estimated'])} not estimated "
-               f"({labels_text(by['not estimated'])}).")
-    fl = steps["flight"].doc
-    best = min(mc["estimators"].items(), key=lambda kv: kv[1]["flight"]["rms_position_km"])
-    out.append(f"Flight: calibration cuts the {fl['duration_h']:g}-h RMS position error from "
-               f"{fl['rms_position_km']['uncalibrated']:.3g} km to "
-               f"{fl['rms_position_km']['calibrated']:.3g} km ({fl['improvement']:.1f}x); end "
-               f"to end the {best[0]} estimator's seeds fly to "
-               f"{best[1]['flight']['rms_position_km']:.3g} km.")
-    for _, row in claims.iterrows():
-        if row["topic"].startswith("Effect"):
-            out.append(f"{row['topic']} (paper: \"{row['paper']}\"): {row['verdict']}.")
     return out
 
 
+def observability_headlines(ctx):
+    """The summary's sentence on how many parameters are estimated."""
+    from mcstudy.studies.observability import VERDICTS
+    obs = ctx.steps["observability"].doc["parameters"]
+    by = {v: [p["label"] for p in obs if p["verdict"] == v] for v in VERDICTS}
+    return [(f"Observability: {len(by['estimated'])} of {LAYOUT.n} parameters estimated, "
+             f"{len(by['partly'])} partly, {len(by['not estimated'])} not estimated "
+             f"({labels_text(by['not estimated'])}).")]
+
+
+def flight_headlines(ctx):
+    """The summary's sentence on the flight payoff, covariance and end to end."""
+    mc = ctx.steps["montecarlo"].doc
+    fl = ctx.steps["flight"].doc
+    best = min(mc["estimators"].items(), key=lambda kv: kv[1]["flight"]["rms_position_km"])
+    return [(f"Flight: calibration cuts the {fl['duration_h']:g}-h RMS position error from "
+             f"{fl['rms_position_km']['uncalibrated']:.3g} km to "
+             f"{fl['rms_position_km']['calibrated']:.3g} km ({fl['improvement']:.1f}x); end "
+             f"to end the {best[0]} estimator's seeds fly to "
+             f"{best[1]['flight']['rms_position_km']:.3g} km.")]
+
+
+def claims_headlines(ctx):
+    """The summary's sentence per claim on an effect (tilt, segment count): its verdict."""
+    return [f"{row['topic']} (paper: \"{row['paper']}\"): {row['verdict']}."
+            for _, row in ctx.claims.iterrows() if row["topic"].startswith("Effect")]

@@ -1,16 +1,16 @@
-"""The report's section "Detection power of the residual verdict" (issue 16 item 5): for
-each unmodeled source of the ``[truth]`` section, at the level that costs half the flight
-payoff, the fraction of simulated records whose residual verdict (``mcstudy estimate``:
-no truth known, innovations only) rejects the model; the data come from
+"""The report's section "Detection power of the residual verdict": for each unmodeled
+source of the ``[truth]`` section, at the level that costs half the flight payoff, the
+fraction of simulated records whose residual verdict (``mcstudy estimate``: no truth
+known, innovations only) rejects the model; the data come from
 :func:`mcstudy.studies.detection.detection_power` through the pipeline's ``detection``
 step (``[report] detection_records``)."""
 
-from mcstudy.report.html import _p, _ul, section
+from mcstudy.report.html import _p, _ul
 
 
-def detection_section(page, scenario, steps, number="9"):
-    """The section as HTML (``steps["detection"]`` from the pipeline)."""
-    d = steps["detection"]
+def detection_parts(ctx):
+    """The section's parts (``ctx.steps["detection"]`` from the pipeline)."""
+    page, d = ctx.page, ctx.steps["detection"]
     doc, table = d.doc, d.frames["detection"]
     ctrl = table[table["source"] == "none"]
     fa = ""
@@ -42,4 +42,4 @@ def detection_section(page, scenario, steps, number="9"):
                                  "limit, with 95% intervals; dotted: the mismatch-free "
                                  "false-alarm rate."),
     ]
-    return section("detection", f"{number}. Detection power of the residual verdict", parts)
+    return parts

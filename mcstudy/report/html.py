@@ -14,7 +14,7 @@ import pandas as pd
 from markupsafe import Markup
 
 from mcstudy import __version__
-from mcstudy.report.claims import divergence_text, headline_findings
+from mcstudy.report.claims import divergence_text
 from mcstudy.report.tables import (
     closed_loop_frame,
     consistency_tables,
@@ -31,10 +31,6 @@ from mcstudy.report.tables import (
 
 TEMPLATES = Path(__file__).resolve().with_name("templates")
 CLOSED_LOOP_NOTE = "Closed-loop comparison left out of this report."
-SECTIONS = (("summary", "Summary"), ("claims", "Paper vs ours"),
-            ("observability", "Observability"), ("consistency", "Consistency"),
-            ("flight", "Flight"), ("sensitivity", "Sensitivity"),
-            ("closed-loop", "Closed loop"), ("provenance", "Provenance"))
 
 
 def _escape(value):
@@ -119,36 +115,42 @@ class HtmlPage:
                 "height": h}
 
 
-def html_document(scenario, sections, nav=SECTIONS):
-    """The HTML5 page around the rendered sections (``nav``: ``(id, title)`` pairs)."""
+def html_document(scenario, sections, nav):
+    """The HTML5 page around the rendered sections (``nav``: ``(id, label)`` pairs,
+    :func:`mcstudy.report.sections.navigation`)."""
     return environment().get_template("report.html.j2").render(
         name=scenario.name, version=__version__, nav=nav, sections=sections)
 
 
-def summary_section(page, scenario, steps, claims, notes):
+def summary_parts(ctx):
+    """The summary: the scenario, the headline findings (``ctx.headlines``), what was left
+    out, the scenario and program tables and the program's figure."""
+    page, scenario, steps = ctx.page, ctx.scenario, ctx.steps
     parts = [_p(f"{scenario.name}: {scenario.description}"),
-             _h3("Headline findings"), _ul(headline_findings(scenario, steps, claims))]
-    if notes:
-        parts += [_h3("Left out"), _ul(notes)]
+             _h3("Headline findings"), _ul(ctx.headlines)]
+    if ctx.notes:
+        parts += [_h3("Left out"), _ul(ctx.notes)]
     parts += [page.table("scenario", facts_frame(scenario, steps), "The scenario"),
               page.table("program", steps["covariance"].frames["segments"],
                          "Program segments (rates of the model frame in its own axes)"),
               page.figure("program", "Platform tilt over time, and the gravity vector's "
                                      "direction and path in platform axes.")]
-    return section("summary", "1. Summary", parts)
+    return parts
 
 
-def claims_section(page, claims):
-    parts = [_p("Each row quotes the paper, gives what this run computes, the assumptions our "
-                "figure rests on, whether the two agree, and our measured explanation where "
-                "they differ."),
-             page.table("claims", claims, "The paper's claims against ours",
-                        classes="data claims")]
-    return section("claims", "2. The paper's claims against ours", parts)
+def claims_parts(ctx):
+    """The paper's claims against ours, one table row each."""
+    return [_p("Each row quotes the paper, gives what this run computes, the assumptions "
+               "our figure rests on, whether the two agree, and our measured explanation "
+               "where they differ."),
+            ctx.page.table("claims", ctx.claims, "The paper's claims against ours",
+                           classes="data claims")]
 
 
-def observability_section(page, steps):
-    obs = steps["observability"].doc
+def observability_parts(ctx):
+    """The three views per parameter, the weak and null directions, the correlations and
+    the variance budget."""
+    page, obs = ctx.page, ctx.steps["observability"].doc
     thr = obs["rules"]["thresholds"]
     mc = (f"the Monte Carlo RMS error over prior sigma of {obs['mc_estimator']} "
           f"({obs['mc_seeds']} seeds, 95% interval)" if obs["mc_estimator"] else
@@ -183,7 +185,7 @@ def observability_section(page, steps):
              page.table("observability_budget", observability_budget_frame(obs),
                  "Posterior variance budget: share from each group's prior and from the noise "
                  "[1]", digits=2)]
-    return section("observability", "3. Observability", parts)
+    return parts
 
 
 def effect_sentence(name, e, seeds):
@@ -212,7 +214,9 @@ def effect_sentence(name, e, seeds):
             f"{j['false_alarm']:g}): {'consistent' if j['consistent'] else 'INCONSISTENT'}")
 
 
-def consistency_section(page, steps):
+def consistency_parts(ctx):
+    """Each estimator's effect size and verdicts, with the NEES over time."""
+    page, steps = ctx.page, ctx.steps
     mc = steps["montecarlo"].doc
     anees, groups, params = consistency_tables(steps)
     sentences = []
@@ -252,10 +256,12 @@ def consistency_section(page, steps):
                          "error / filter sigma with its 95% interval (1 = consistent), and the "
                          "estimator's mean sigma over the covariance analysis' sigma",
                          digits=3)]
-    return section("consistency", "4. Consistency", parts)
+    return parts
 
 
-def flight_section(page, steps):
+def flight_parts(ctx):
+    """The flight: RMS error uncalibrated and calibrated, variants, budget, end to end."""
+    page, steps = ctx.page, ctx.steps
     fl = steps["flight"].doc
     a = fl["assumptions"]
     cases, budget, e2e = flight_tables(steps)
@@ -282,13 +288,14 @@ def flight_section(page, steps):
         parts.append(_p(f"Error model check: against {v['draws']} nonlinear navigation runs "
                         f"(prior draws), the largest relative difference of the position error "
                         f"is {100 * v['max_relative_difference']:.2f}%."))
-    return section("flight", "5. Flight", parts)
+    return parts
 
 
-def sensitivity_section(page, steps, sweep_note):
+def sensitivity_parts(ctx):
+    """The sweep over the ``[report]`` axes, or a note saying why it was left out."""
+    page, steps = ctx.page, ctx.steps
     if "sweep" not in steps:
-        return section("sensitivity", "6. Sensitivity",
-                        [note(f"Sweeps left out: {sweep_note}.")])
+        return [note(f"Sweeps left out: {ctx.sweep_note}.")]
     axes = steps["sweep"].doc["axes"]
     frame = steps["sweep"].frames["sweep"]
     names = list(axes)
@@ -307,13 +314,15 @@ def sensitivity_section(page, steps, sweep_note):
     if len(names) == 2:
         parts.append(page.figure("sweep_flight_heatmap", "Calibrated flight RMS over the "
                                                          "two-axis grid."))
-    return section("sensitivity", "6. Sensitivity", parts)
+    return parts
 
 
-def closed_loop_section(page, scenario, steps):
-    """The comparison of the two schemes, with a recommendation computed from it."""
+def closed_loop_parts(ctx):
+    """The comparison of the two schemes, with a recommendation computed from it, or a
+    note when the comparison was left out."""
+    page, steps = ctx.page, ctx.steps
     if "closedloop" not in steps:
-        return render_parts([note(CLOSED_LOOP_NOTE)])
+        return [note(CLOSED_LOOP_NOTE)]
     doc = steps["closedloop"].doc
     o, c = doc["schemes"]["open-loop"], doc["schemes"]["closed-loop"]
     info = doc["information"]
@@ -334,7 +343,7 @@ def closed_loop_section(page, scenario, steps):
               "linearization problem: use the relinearizing estimator in either scheme."
               if better and info["max_relative_difference"] < 0.1 else
               "Recommendation: prefer the open-loop scheme with these loop settings."))
-    return render_parts([
+    return [
         _p(f"The paper calls its closed-loop variant informationally equivalent. Here both "
            f"schemes ran on the same program, noise and {doc['seeds']} seeds, with a "
            f"leveling loop of period {loop['leveling_period_s']:g} s (damping "
@@ -349,5 +358,5 @@ def closed_loop_section(page, scenario, steps):
         page.table("closed_loop_ratios", steps["closedloop"].frames["ratios"],
                    "Posterior/prior sigma of the linear filter at the end, open against "
                    "closed loop", digits=4),
-        _p(rec)])
+        _p(rec)]
 

@@ -10,11 +10,10 @@ from pathlib import Path
 import pandas as pd
 
 from mcstudy import __version__
-from mcstudy.report.html import section
 from mcstudy.studies.cache import git_revision
 
 __all__ = ["dependency_versions", "file_sha256", "git_revision", "provenance_frames",
-           "provenance_section"]
+           "provenance_parts"]
 
 
 def dependency_versions():
@@ -54,12 +53,13 @@ def provenance_frames(scenario, timing, key, jobs):
     return prov, pd.DataFrame(timing)
 
 
-def provenance_section(page, prov, times):
-    parts = [page.table("provenance", prov, "Provenance"),
-             page.table("step_times", times, "Wall time of each step: 'compute_wall_s' is the "
-                                             "time the result took to compute (in this run or "
-                                             "when it was cached), 'this_run_s' the time in "
-                                             "this run", digits=3)]
-    return section("provenance", "7. Provenance", parts)
+def provenance_parts(ctx):
+    """The provenance table and the wall time of each step (``ctx.provenance``,
+    ``ctx.step_times``: :func:`provenance_frames`)."""
+    return [ctx.page.table("provenance", ctx.provenance, "Provenance"),
+            ctx.page.table("step_times", ctx.step_times,
+                           "Wall time of each step: 'compute_wall_s' is the time the result "
+                           "took to compute (in this run or when it was cached), "
+                           "'this_run_s' the time in this run", digits=3)]
 
 

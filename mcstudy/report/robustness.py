@@ -1,14 +1,14 @@
-"""The report's section "Robustness to unmodeled instrument errors" (issue 15): the
-tolerance table, the optimism of the sigmas per parameter at a stated level, the flight
-payoff against level per source, and ignore / consider / estimate side by side; the data
-come from :func:`mcstudy.studies.robustness.robustness_study`."""
+"""The report's section "Robustness to unmodeled instrument errors": the tolerance table,
+the optimism of the sigmas per parameter at a stated level, the flight payoff against
+level per source, and ignore / consider / estimate side by side; the data come from
+:func:`mcstudy.studies.robustness.robustness_study`."""
 
-from mcstudy.report.html import _p, _ul, note, section
+from mcstudy.report.html import _p, _ul, note
 
 
-def robustness_section(page, scenario, steps):
-    """The section as HTML (``steps["robustness"]`` from the pipeline)."""
-    rb = steps["robustness"]
+def robustness_parts(ctx):
+    """The section's parts (``ctx.steps["robustness"]`` from the pipeline)."""
+    page, rb = ctx.page, ctx.steps["robustness"]
     doc, fr = rb.doc, rb.frames
     lo, hi = doc["anees_band"]
     est = doc["consistent_estimator"]
@@ -42,7 +42,7 @@ def robustness_section(page, scenario, steps):
             "consider / estimate side by side and the optimism per parameter are left out "
             "([report] robustness_detail = \"limits\"; \"full\" computes them: about 60 CPU "
             "seconds more of covariance analysis for the paper's 3-h program)."))
-        return section("robustness", "8. Robustness to unmodeled instrument errors", parts)
+        return parts
     parts += [
         page.figure("robustness_payoff", "Calibrated flight RMS against the level of each "
                                          "source, for the filter that ignores, considers "
@@ -57,7 +57,7 @@ def robustness_section(page, scenario, steps):
     ]
     page.tables["robustness_optimism"] = fr["optimism"]
     page.tables["robustness_payoff_curves"] = fr["payoff_curves"]
-    return section("robustness", "8. Robustness to unmodeled instrument errors", parts)
+    return parts
 
 
 def _precision(doc, table):
