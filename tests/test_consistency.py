@@ -264,9 +264,10 @@ def test_holm_threshold_is_inclusive_and_power_statements_exact():
 
 
 def test_special_function_figures_are_scipy_stats_bit_for_bit():
-    """The chi-square, beta and binomial figures computed from scipy.special (so that a
-    Monte Carlo run does not import scipy.stats, issue 17) are scipy.stats' own, to the
-    last bit: quantiles, tails, Clopper-Pearson limits and binomial probabilities."""
+    """The chi-square and Clopper-Pearson figures computed from scipy.special (so that a
+    Monte Carlo run does not import scipy.stats) are scipy.stats' own: the chi-square
+    quantiles and tails and the lower Clopper-Pearson limit to the last bit, the upper
+    limit (its binomial tail by ``betaincc``, in extended precision) within 3e-16."""
     from mcstudy.estimation import consistency as c
 
     def same(a, b):
@@ -282,16 +283,30 @@ def test_special_function_figures_are_scipy_stats_bit_for_bit():
         assert same(c.chi2_sf(x, k), stats.chi2.sf(x, k)), k
         assert same(c.chi2_cdf(float(x[0]), k), stats.chi2.cdf(float(x[0]), k)), k
     for n in (1, 2, 7, 40, 200, 1000):
-        k = np.arange(n + 1)
         for s in sorted({0, 1, n // 3, n // 2, n - 1, n}):
             ci = stats.binomtest(s, n).proportion_ci(confidence_level=0.95, method="exact")
-            assert c.binomial_interval(s, n) == (float(ci.low), float(ci.high)), (s, n)
-        for p in (0.0, 0.1, 0.5, 0.93, 1.0):
-            assert same(c._binom_pmf(k, n, p), stats.binom.pmf(k, n, p)), (n, p)
-        assert same(c._beta_ppf(0.025, np.maximum(k, 1), n - k + 1),
-                    stats.beta.ppf(0.025, np.maximum(k, 1), n - k + 1)), n
-        assert same(c._beta_ppf(0.975, k + 1, np.maximum(n - k, 1)),
-                    stats.beta.ppf(0.975, k + 1, np.maximum(n - k, 1))), n
+            lo, hi = c.binomial_interval(s, n)
+            assert lo == float(ci.low) and type(lo) is float, (s, n)
+            assert abs(hi - ci.high) <= 3e-16 and type(hi) is float, (s, n)
+            assert (hi == 1.0) == (s == n)
+
+
+@pytest.mark.parametrize("n,p", [(0, 0.5), (1, 0.3), (7, 0.0), (7, 1.0), (40, 0.5),
+                                 (200, 0.07), (1000, 0.93)])
+def test_binomial_mass_is_the_sum_of_the_pmf_over_any_counts(n, p):
+    """``_binomial_mass`` (runs of counts as tail differences) is the sum of scipy.stats'
+    binomial pmf over the counts, for the two tails, one run inside and random sets with
+    many runs on either side of the mean, to 1e-12 relative (or 1e-15 absolute)."""
+    from mcstudy.estimation.consistency import _binomial_mass
+    k = np.arange(n + 1)
+    pmf = stats.binom.pmf(k, n, p)
+    rng = np.random.default_rng(n)
+    masks = [k <= n // 3, k >= n - n // 4, (k <= n // 5) | (k > n // 2),
+             (k > n // 4) & (k < n // 2), np.ones(n + 1, bool), np.zeros(n + 1, bool)]
+    masks += [rng.random(n + 1) < 0.3 for _ in range(5)]
+    for mask in masks:
+        assert _binomial_mass(mask, n, p) == pytest.approx(pmf[mask].sum(), rel=1e-12,
+                                                            abs=1e-15)
 
 
 @pytest.mark.parametrize("distinct", [3, 10])

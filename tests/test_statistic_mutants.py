@@ -621,17 +621,6 @@ def test_predicted_anees_interval_does_not_depend_on_its_start(monkeypatch, scal
                                rtol=1e-11)
 
 
-def test_brentq_port_refuses_a_bracket_without_a_sign_change_in_scipys_words():
-    """The port of scipy's brentq raises scipy's error, word for word, when the ends
-    have the same sign."""
-    from scipy.optimize import brentq
-
-    from mcstudy.estimation.consistency import _brentq
-    for solver in (brentq, _brentq):
-        with pytest.raises(ValueError, match=r"^f\(a\) and f\(b\) must have different signs$"):
-            solver(lambda x: x * x + 1.0, -1.0, 1.0)
-
-
 def test_trace_nees_is_the_trace_of_the_product():
     """The expected NEES ``trace(P_filter^-1 P_true)`` as a float."""
     from mcstudy.studies.tolerance import _trace_nees

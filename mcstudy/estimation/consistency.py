@@ -8,8 +8,6 @@ Navigation", sec. 5.4). The same holds per parameter group with the group's marg
 covariance, and per parameter for the normalized error ``e_i / sigma_i``.
 """
 
-import math
-
 import numpy as np
 
 LEVEL = 0.95  #: two-sided probability of the bands and intervals
@@ -17,8 +15,8 @@ LEVEL = 0.95  #: two-sided probability of the bands and intervals
 
 # The chi-square quantiles and tails come from scipy.special, exactly as scipy.stats.chi2
 # computes them (``ppf = 2 gammaincinv(k / 2, q)``, ``cdf = chdtr``, ``sf = chdtrc``; the
-# same bits, tests/test_consistency.py), so a Monte Carlo run does not import
-# scipy.stats (most of a command's start-up otherwise, issue 17).
+# same bits, tests/test_consistency.py), and so do the binomial figures below, so a Monte
+# Carlo run does not import scipy.stats (most of a command's start-up otherwise).
 def chi2_ppf(q, k):
     """``scipy.stats.chi2.ppf(q, k)`` for ``0 < q < 1``, ``k > 0``."""
     from scipy.special import gammaincinv
@@ -86,19 +84,6 @@ def weighted_chi2_sf(x, weights, dof):
     return min(1.0, max(0.0, 0.5 + value / np.pi))
 
 
-def _beta_ppf(q, a, b):
-    """``scipy.stats.beta.ppf(q, a, b)`` for ``0 < q < 1``, ``a, b > 0`` (its ufunc)."""
-    from scipy.special._ufuncs import _beta_ppf as ppf
-    return ppf(np.asarray(q, dtype=float), np.asarray(a), np.asarray(b))
-
-
-def _binom_pmf(k, n, p):
-    """``scipy._binom_pmf(k, n, p)`` for ``0 <= k <= n`` (its ufunc, clipped to [0, 1]
-    as scipy.stats does)."""
-    from scipy.special._ufuncs import _binom_pmf as pmf
-    return np.clip(pmf(np.asarray(k), np.asarray(n), np.asarray(p, dtype=float)), 0, 1)
-
-
 def nees(err, cov):
     """Normalized estimation error squared.
 
@@ -144,70 +129,48 @@ def rms_ratio_interval(rms_ratio, n_seeds, level=LEVEL):
     return r * np.sqrt(n_seeds / lo), r * np.sqrt(n_seeds / hi)
 
 
-_BRENTQ_RTOL = 4 * np.finfo(float).eps     #: scipy.optimize.brentq's default rtol
-
-
-def _brentq(f, xa, xb, xtol=2e-12, rtol=_BRENTQ_RTOL, maxiter=100):
-    """``scipy.optimize.brentq(f, xa, xb)`` with its defaults: a line-by-line port of
-    scipy's ``brentq.c`` (Charles Harris; BSD-3-Clause), the same floating-point
-    operations in the same order, so the same root to the bit
-    (tests/test_verdict_edges.py), without importing scipy.optimize (0.1 s of every
-    ``mcstudy run``). Raises RuntimeError where scipy does (no sign change, no
-    convergence)."""
-    xpre, xcur = float(xa), float(xb)
-    xblk = fblk = spre = scur = 0.0
-    fpre, fcur = float(f(xpre)), float(f(xcur))
-    if fpre == 0:
-        return xpre
-    if fcur == 0:
-        return xcur
-    if math.copysign(1.0, fpre) == math.copysign(1.0, fcur):
-        raise ValueError("f(a) and f(b) must have different signs")
-    for _ in range(maxiter):
-        if fpre != 0 and fcur != 0 and math.copysign(1.0, fpre) != math.copysign(1.0, fcur):
-            xblk, fblk = xpre, fpre
-            spre = scur = xcur - xpre
-        if abs(fblk) < abs(fcur):
-            xpre, xcur, xblk = xcur, xblk, xcur
-            fpre, fcur, fblk = fcur, fblk, fcur
-        delta = (xtol + rtol * abs(xcur)) / 2
-        sbis = (xblk - xcur) / 2
-        if fcur == 0 or abs(sbis) < delta:
-            return xcur
-        if abs(spre) > delta and abs(fcur) < abs(fpre):
-            if xpre == xblk:                                    # interpolate
-                stry = -fcur * (xcur - xpre) / (fcur - fpre)
-            else:                                               # extrapolate
-                dpre = (fpre - fcur) / (xpre - xcur)
-                dblk = (fblk - fcur) / (xblk - xcur)
-                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre))
-            if 2 * abs(stry) < min(abs(spre), 3 * abs(sbis) - delta):
-                spre, scur = scur, stry                         # good short step
-            else:
-                spre = scur = sbis                              # bisect
-        else:
-            spre = scur = sbis                                  # bisect
-        xpre, fpre = xcur, fcur
-        xcur += scur if abs(scur) > delta else (delta if sbis > 0 else -delta)
-        fcur = float(f(xcur))
-    raise RuntimeError(f"brentq: no convergence in {maxiter} iterations")
-
-
 def binomial_interval(successes, n, level=LEVEL):
     """Clopper-Pearson interval of a proportion (exact, conservative: it misses the true
-    proportion with probability at most ``1 - level``, its false-alarm rate)."""
-    # scipy.stats.binomtest(k, n).proportion_ci(level, method="exact"), step by step
-    # (its _binom_exact_conf_int: Brent roots of the binomial tails, the same bits)
-    # without importing scipy.stats or scipy.optimize (brentq: :func:`_brentq`)
-    from scipy.special._ufuncs import _binom_cdf, _binom_sf
-    brentq = _brentq
+    proportion with probability at most ``1 - level``, its false-alarm rate).
+
+    The limits are the roots in ``[0, 1]`` of the binomial tails ``P(X >= k; p) = a`` and
+    ``P(X <= k; p) = a``, ``a = (1 - level) / 2``, by ``scipy.optimize.brentq``: the
+    recipe of ``scipy.stats.binomtest(k, n).proportion_ci(level, method="exact")``, with
+    the tails as regularized incomplete beta functions: ``P(X >= k) = I_p(k, n - k + 1)``
+    by ``betainc`` (scipy.stats' own, so the lower limit is its bit for bit) and
+    ``P(X <= k) = 1 - I_p(k + 1, n - k)`` by ``betaincc``, which evaluates in extended
+    precision (the upper limit then differs from scipy.stats' by at most 3e-16).
+    """
+    from scipy.optimize import brentq
+    from scipy.special import betainc, betaincc
     k, n = int(successes), int(n)
     alpha = (1 - level) / 2
-    low = 0.0 if k == 0 else brentq(
-        lambda p: np.clip(_binom_sf(k - 1, n, p), 0, 1) - alpha, 0, 1)
-    high = 1.0 if k == n else brentq(
-        lambda p: np.clip(_binom_cdf(k, n, p), 0, 1) - alpha, 0, 1)
+    low = 0.0 if k == 0 else brentq(lambda p: betainc(k, n - k + 1, p) - alpha, 0, 1)
+    high = 1.0 if k == n else brentq(lambda p: betaincc(k + 1, n - k, p) - alpha, 0, 1)
     return float(low), float(high)
+
+
+def _binomial_mass(counts, n, p):
+    """``P(X in counts)`` for ``X`` binomial of ``n`` trials and success probability
+    ``p``, ``counts`` a bool array over ``0..n``: each run of consecutive counts as a
+    difference of the tails on its side of the mean (a run that reaches 0 or ``n`` is
+    one tail), the tails by ``betaincc`` and ``betainc``."""
+    from scipy.special import betainc, betaincc
+
+    def at_most(j):                      # P(X <= j)
+        return 1.0 if j >= n else 0.0 if j < 0 else float(betaincc(j + 1, n - j, p))
+
+    def at_least(j):                     # P(X >= j)
+        return 1.0 if j <= 0 else 0.0 if j > n else float(betainc(j, n - j + 1, p))
+
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], counts.astype(np.int8), [0]))))
+    total = 0.0
+    for first, last in zip(edges[::2].tolist(), (edges[1::2] - 1).tolist()):
+        if first == 0 or (last < n and first + last < 2 * n * p):
+            total += at_most(last) - at_most(first - 1)
+        else:
+            total += at_least(first) - at_least(last + 1)
+    return total
 
 
 def verdict(anees, band):
@@ -356,15 +319,16 @@ def binomial_power(n, p, shift=0.1, level=LEVEL):
     """Probability that the Clopper-Pearson interval of ``n`` trials of true proportion
     ``p`` excludes ``p - shift`` and ``p + shift`` (whichever lies in [0, 1]; the smaller
     probability of the two): the interval's power to tell a proportion ``shift`` away.
-    Exact (a sum over the binomial distribution)."""
+    Exact: the binomial probability of the counts whose interval excludes it (the
+    intervals' limits are beta quantiles, ``betaincinv``)."""
+    from scipy.special import betaincinv
     n = int(n)
     k = np.arange(n + 1)
     a = (1.0 - level) / 2.0
-    lo = np.where(k == 0, 0.0, _beta_ppf(a, np.maximum(k, 1), n - k + 1))
-    hi = np.where(k == n, 1.0, _beta_ppf(1.0 - a, k + 1, np.maximum(n - k, 1)))
-    pmf = _binom_pmf(k, n, p)
+    lo = np.where(k == 0, 0.0, betaincinv(np.maximum(k, 1), n - k + 1, a))
+    hi = np.where(k == n, 1.0, betaincinv(k + 1, np.maximum(n - k, 1), 1.0 - a))
     out = []
     for q in (p - shift, p + shift):
         if 0.0 <= q <= 1.0:
-            out.append(float(np.sum(pmf[(q < lo) | (q > hi)])))
+            out.append(_binomial_mass((q < lo) | (q > hi), n, p))
     return min(out) if out else 0.0
