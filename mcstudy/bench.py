@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mcstudy.config import mismatch
 from mcstudy.estimation.covariance import analyze, normalized_model
 from mcstudy.estimation.kalman import covariance_pass, joseph_loop_dense
 from mcstudy.io.scenario import load_scenario
@@ -204,12 +205,8 @@ def bench_records(scenario, rate_hz=10.0, repeats=2):
     return out
 
 
-ALL_SOURCES = {"accel_bias_instability_mgal": 1.0, "accel_bias_random_walk_mgal_per_rth": 1.0,
-               "accel_bias_trend_mgal_per_h": 1.0, "accel_scale_nonlinearity_per_g": 1e-6,
-               "gyro_drift_instability_deg_per_h": 1e-3,
-               "gyro_rate_random_walk_deg_per_h_per_rth": 1e-3,
-               "gyro_angle_random_walk_deg_per_rth": 1e-4,
-               "base_tilt_random_walk_arcsec_per_rth": 1.0, "base_sway_arcsec": 1.0}
+#: Every process source at the level its tolerance search starts from.
+ALL_SOURCES = {s.key: s.start for s in mismatch.REGISTRY if s.kind != "noise"}
 
 
 def _with_sources(scenario, sources):

@@ -16,6 +16,7 @@ import math
 import os
 from dataclasses import dataclass
 
+from mcstudy.config import mismatch
 from mcstudy.config.scenario import ScenarioError
 
 #: default family-wise false-alarm rate of the CI gate (:mod:`mcstudy.estimation.gate`)
@@ -50,21 +51,7 @@ RANGES = {
     ("calibration", "damping"): (1e-3, 10.0, "leveling loop damping ratio"),
     ("calibration", "azimuth_time_constant_s"): (10.0, 1e6, "azimuth loop time constant"),
     ("calibration", "gain_scale"): (0.0, 10.0, "multiplier of the loop gains"),
-    ("truth", "accel_noise_mgal_per_rthz"): (0.0, 1e5, "at most 100 mg/rtHz, as [sensors]"),
-    ("truth", "accel_bias_instability_mgal"): (0.0, 1e5, "a bias of at most 0.1 g"),
-    ("truth", "accel_bias_random_walk_mgal_per_rth"): (0.0, 1e5, "at most 0.1 g in an hour"),
-    ("truth", "accel_bias_trend_mgal_per_h"): (0.0, 1e5, "at most 0.1 g in an hour"),
-    ("truth", "accel_scale_nonlinearity_per_g"): (0.0, 0.1, "at most 10 % of 1 g at 1 g"),
-    ("truth", "gyro_drift_instability_deg_per_h"): (0.0, 100.0, "a drift of at most 100 deg/h"),
-    ("truth", "gyro_rate_random_walk_deg_per_h_per_rth"): (0.0, 100.0,
-                                                           "at most 100 deg/h in an hour"),
-    ("truth", "gyro_angle_random_walk_deg_per_rth"): (0.0, 10.0, "at most 10 deg in an hour"),
-    ("truth", "base_tilt_random_walk_arcsec_per_rth"): (0.0, 3600.0,
-                                                        "at most 1 deg in an hour"),
-    ("truth", "base_sway_arcsec"): (0.0, 3600.0, "a sway of at most 1 deg (small-angle model)"),
-    ("truth", "accel_bias_correlation_time_s"): (1e-3, 1e7, "correlation time"),
-    ("truth", "gyro_drift_correlation_time_s"): (1e-3, 1e7, "correlation time"),
-    ("truth", "base_sway_period_s"): (1e-3, 1e7, "sway period"),
+    **mismatch.TRUTH_RANGES,        # each source's and shape's valid_range (REGISTRY)
 }
 
 #: |latitude| up to which the flight error model (ENU frame, latitude and longitude,
@@ -257,7 +244,8 @@ def check_budget(scenario, seeds=0, chunk_size=None, jobs=1, passes=1, what="thi
 
 def check_range(fail, section, key, value, unit=""):
     """Call ``fail(section, key, what)`` when ``value`` lies outside :data:`RANGES`."""
-    rng = RANGES.get((section.split(" #")[0], key))
+    sec = section.split(" #")[0]
+    rng = (mismatch.TRUTH_RANGES if sec == "truth" else RANGES).get((sec, key))
     if rng is None:
         return value
     lo, hi, why = rng

@@ -14,21 +14,22 @@ one of two ways:
 
 The discrete model is the definition: the simulation draws exactly it, and the
 covariance analysis (:mod:`mcstudy.estimation.suboptimal`) propagates exactly it, so the
-linear control case matches to sampling error. Per source:
+linear control case matches to sampling error. Each source's declaration
+(:data:`mcstudy.config.mismatch.REGISTRY`) names its process and its coupling:
 
-==========================================  ======  =============  ============  ==========
-key                                          states  a              q             p0
-==========================================  ======  =============  ============  ==========
-accel_bias_instability_mgal (sd, tau)        2       exp(-h/tau)    sd^2(1-a^2)   sd^2
-accel_bias_random_walk_mgal_per_rth (c)      2       1              c^2 h         0
-accel_bias_trend_mgal_per_h (sd)             2       1 (D_k = t_k)  0             sd^2
-accel_scale_nonlinearity_per_g (sd)          2       1 (D = f_y^2)  0             sd^2
-gyro_drift_instability_deg_per_h (sd, tau)   3       exp(-h/tau)    sd^2(1-a^2)   sd^2
-gyro_rate_random_walk_deg_per_h_per_rth (c)  3       1              c^2 h         0
-gyro_angle_random_walk_deg_per_rth (c)       3       0              c^2 / h       c^2 / h
-base_tilt_random_walk_arcsec_per_rth (c)     2       1              c^2 h         0
-base_sway_arcsec (sd, T)                     4       1 (cos, sin)   0             sd^2
-==========================================  ======  =============  ============  ==========
+============  ===========  ============  ==========
+process       a            q             p0
+============  ===========  ============  ==========
+gauss_markov  exp(-h/tau)  sd^2(1-a^2)   sd^2
+random_walk   1            c^2 h         0
+white         0            c^2 / h       c^2 / h
+constant      1            0             sd^2
+============  ===========  ============  ==========
+
+(``sd`` or ``c`` the level, ``tau`` the source's first shape parameter, ``h`` the step)
+and ``D_k``: ``bias`` I, ``trend`` t_k I, ``quadratic`` diag(f_y^2), ``tilt`` the tilt
+map below, ``sway`` the tilt map times cos and sin of ``2 pi t_k / T`` (``T`` its first
+shape parameter), ``rate`` 0 (state j adds to the rate of gyro axis j).
 
 A base tilt ``eps`` (east, north, rad) tilts the platform from the local vertical as the
 filter does not know: ``z_k += ([f_y x] L_k)[:2, :2] eps`` (first order in ``eps``).
@@ -50,7 +51,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from mcstudy.config.mismatch import PROCESS_KEYS, SOURCES
+from mcstudy.config import mismatch
 from mcstudy.model.errormodel import step_times
 from mcstudy.model.program import commanded
 from mcstudy.physics.rotation import skew
@@ -104,40 +105,52 @@ class ProcessModel:
                             self.scale[idx])
 
 
-def _source_states(key, truth, h, t, f_y, tilt_map):
-    """(a, q, p0, d (N, 2, n), rate_axis) of one source."""
-    level = truth.level_si(key)
-    n_t = len(t)
-    kind = SOURCES[key][4]
-    n = SOURCES[key][3]
-    d = np.zeros((n_t, 2, n))
+def _recursion(process, level, h, tau):
+    """(a, q, p0) of a source's states: its :attr:`~mcstudy.config.mismatch.Source.process`
+    at SI ``level``, step ``h`` (s) and correlation time ``tau`` (s, Gauss-Markov only)."""
+    if process == "gauss_markov":
+        return np.exp(-h / tau), level ** 2 * -np.expm1(-2.0 * h / tau), level ** 2
+    if process == "random_walk":
+        return 1.0, level ** 2 * h, 0.0
+    if process == "white":
+        q = level ** 2 / h
+        return 0.0, q, q
+    if process == "constant":                 # a per-seed draw: trend, nonlinearity, sway
+        return 1.0, 0.0, level ** 2
+    raise ValueError(f"unknown process {process!r}")
+
+
+def _coupling(src, truth, t, f_y, tilt_map):
+    """(d (N, 2, n), rate_axis (n,)) of a source: its
+    :attr:`~mcstudy.config.mismatch.Source.coupling`."""
+    n, how = src.n_states, src.coupling
+    d = np.zeros((len(t), 2, n))
     axis = -np.ones(n, dtype=int)
-    if kind == "accel":
+    if how in ("bias", "trend", "quadratic"):
         for c in range(2):
-            d[:, c, c] = (t if key == "accel_bias_trend_mgal_per_h" else
-                          f_y[:, c] ** 2 if key == "accel_scale_nonlinearity_per_g" else 1.0)
-    if key in ("accel_bias_instability_mgal", "gyro_drift_instability_deg_per_h"):
-        tau = (truth.accel_bias_correlation_time_s if kind == "accel"
-               else truth.gyro_drift_correlation_time_s)
-        a = np.exp(-h / tau)
-        q, p0 = level ** 2 * -np.expm1(-2.0 * h / tau), level ** 2
-    elif key in ("accel_bias_random_walk_mgal_per_rth", "gyro_rate_random_walk_deg_per_h_per_rth",
-                 "base_tilt_random_walk_arcsec_per_rth"):
-        a, q, p0 = 1.0, level ** 2 * h, 0.0
-    elif key == "gyro_angle_random_walk_deg_per_rth":
-        a, q = 0.0, level ** 2 / h
-        p0 = q
-    else:                                   # per-seed constants: trend, nonlinearity, sway
-        a, q, p0 = 1.0, 0.0, level ** 2
-    if kind == "gyro":
-        axis = np.arange(3)
-    if key == "base_tilt_random_walk_arcsec_per_rth":
+            d[:, c, c] = t if how == "trend" else f_y[:, c] ** 2 if how == "quadratic" else 1.0
+    elif how == "rate":
+        axis = np.arange(n)
+    elif how == "tilt":
         d[:] = tilt_map
-    if key == "base_sway_arcsec":
-        w = 2.0 * np.pi * t / truth.base_sway_period_s
+    elif how == "sway":
+        w = 2.0 * np.pi * t / getattr(truth, src.shapes[0].key)
         for ax in range(2):
             d[:, :, 2 * ax] = tilt_map[:, :, ax] * np.cos(w)[:, None]
             d[:, :, 2 * ax + 1] = tilt_map[:, :, ax] * np.sin(w)[:, None]
+    else:
+        raise ValueError(f"unknown coupling {how!r}")
+    return d, axis
+
+
+def _source_states(key, truth, h, t, f_y, tilt_map):
+    """(a, q, p0, d (N, 2, n), rate_axis) of one source, from its
+    :class:`~mcstudy.config.mismatch.Source` declaration."""
+    src = mismatch.source(key)
+    tau = getattr(truth, src.shapes[0].key) if src.process == "gauss_markov" else None
+    a, q, p0 = _recursion(src.process, truth.level_si(key), h, tau)
+    d, axis = _coupling(src, truth, t, f_y, tilt_map)
+    n = src.n_states
     return (np.full(n, a), np.full(n, q), np.full(n, p0), d, axis)
 
 
@@ -154,12 +167,12 @@ def process_model(truth, site, program, step_s, sources=None):
         Source keys to include (default: every process with a level above zero).
     """
     sources = truth.active_processes if sources is None else tuple(
-        k for k in PROCESS_KEYS if k in sources and truth.level_si(k) > 0.0)
+        k for k in mismatch.PROCESS_KEYS if k in sources and truth.level_si(k) > 0.0)
     t = step_times(program, step_s)[1:]
     L, _, f_y = commanded(program, site, t)
     tilt_map = (skew(f_y) @ L)[:, :2, :2]              # (N, 2 accelerometers, 2 axes)
     parts = [_source_states(k, truth, float(step_s), t, f_y, tilt_map) for k in sources]
-    keys = tuple(k for k in sources for _ in range(SOURCES[k][3]))
+    keys = tuple(k for k in sources for _ in range(mismatch.source(k).n_states))
     if not parts:
         z = np.zeros(0)
         return ProcessModel((), (), z, z, z, np.zeros((len(t), 2, 0)), np.zeros(0, int), z)
@@ -171,7 +184,7 @@ def process_model(truth, site, program, step_s, sources=None):
 def process_generator(master_seed, index, source):
     """The generator of ``source`` (a process key) for seed ``index``."""
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(
-        int(master_seed), spawn_key=(int(index), STREAM, PROCESS_KEYS.index(source)))))
+        int(master_seed), spawn_key=(int(index), STREAM, mismatch.PROCESS_KEYS.index(source)))))
 
 
 def draw_states(model, master_seed, indices):

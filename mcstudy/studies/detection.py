@@ -20,8 +20,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from mcstudy.config import mismatch
 from mcstudy.config.budget import workers
-from mcstudy.config.mismatch import SOURCES, FilterConfig
+from mcstudy.config.mismatch import FilterConfig
 from mcstudy.estimation.consistency import binomial_interval
 from mcstudy.studies.records import estimate_record, simulate_record
 from mcstudy.studies.residuals import FALSE_ALARM, TESTS
@@ -76,7 +77,7 @@ class DetectionResult:
         out = []
         for src, (rate, ci) in self.at_payoff_limit().items():
             lim = self.limits[src]["payoff"]
-            out.append(f"{src} = {lim:.3g} {SOURCES[src][2]} (enough to multiply the "
+            out.append(f"{src} = {lim:.3g} {mismatch.source(src).unit} (enough to multiply the "
                        f"calibrated flight's RMS error by {self.payoff_factor:g}) is "
                        f"detected in {100 * rate:.0f}% of records (95% CI "
                        f"{100 * ci[0]:.0f}-{100 * ci[1]:.0f}%)")
@@ -96,7 +97,7 @@ class DetectionResult:
             lim = self.limits[src]["payoff"]
             article = "an" if src[0] in "aeiou" else "a"
             out.append(f"{article} {src} large enough to cost {half} the flight payoff "
-                       f"({lim:.3g} {SOURCES[src][2]}, at which the calibrated flight's RMS "
+                       f"({lim:.3g} {mismatch.source(src).unit}, at which the calibrated flight's RMS "
                        f"position error {grows}) is detected in {100 * rate:.0f}% of records "
                        f"(95% interval {100 * ci[0]:.0f}-{100 * ci[1]:.0f}%)")
         return out
@@ -204,7 +205,7 @@ def detection_power(scenario, sources=None, levels=None, records=40, rate_hz=Non
 
     from mcstudy.config import budget
     from mcstudy.config.limits import check_budget
-    sources = tuple(SOURCES) if sources is None else tuple(sources)
+    sources = tuple(mismatch.SOURCES) if sources is None else tuple(sources)
     need = [k for k in sources if not (levels and k in levels)]
     given, limits = dict(limits or {}), {}
     need = [k for k in need if k not in given]
@@ -231,7 +232,7 @@ def detection_power(scenario, sources=None, levels=None, records=40, rate_hz=Non
     rows = []
     for (key, level), (rej, per) in zip(plan, out):
         pay = limits.get(key, {}).get("payoff") if key else None
-        rows.append({"source": key or "none", "unit": SOURCES[key][2] if key else "",
+        rows.append({"source": key or "none", "unit": mismatch.source(key).unit if key else "",
                      "level": level, "of_payoff_limit": level / pay if pay else None,
                      "records": records, "rejected": int(rej), "rate": rej / records,
                      "rate_ci": list(binomial_interval(rej, records)),

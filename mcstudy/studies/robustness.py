@@ -14,18 +14,19 @@ for it, over that constant's prior sigma (our choice, stated in the report):
   prior (``gyro_drift_deg_per_h``);
 - the noise level: its excess over the ``[sensors]`` level, as a fraction.
 
+(each source's ``resembles`` and ``change`` in :data:`mcstudy.config.mismatch.REGISTRY`).
+
 ``T`` is the program's duration. The least tolerated source is the one whose
 consistency limit is the smallest such fraction (and the payoff is lost first to the one
 whose payoff limit is).
 """
 
-import math
-
 import numpy as np
 import pandas as pd
 
+from mcstudy.config import mismatch
 from mcstudy.config.budget import workers
-from mcstudy.config.mismatch import SOURCES, FilterConfig
+from mcstudy.config.mismatch import FilterConfig
 from mcstudy.estimation.suboptimal import analyze_mismatch
 from mcstudy.model.errormodel import DF, LAYOUT, NU
 from mcstudy.studies.tolerance import shapes_only, tolerance
@@ -37,24 +38,15 @@ def prior_fraction(scenario, key, level):
     """A source level as a fraction of the prior of the constant it resembles (module)."""
     if level is None:
         return None
-    T = scenario.program.duration_s
-    si = level * SOURCES[key][1]
+    src = mismatch.source(key)
+    if src.kind == "noise":
+        return float(level / (scenario.sensors.accel_noise_m_per_s2_per_rthz / src.factor)
+                     - 1.0)
     sd = scenario.prior.sd_si
-    g = scenario.site.gravity_m_per_s2
-    df, nu = sd[DF][0], sd[NU][0]
-    return float({
-        "accel_noise_mgal_per_rthz": lambda: level / (
-            scenario.sensors.accel_noise_m_per_s2_per_rthz / SOURCES[key][1]) - 1.0,
-        "accel_bias_instability_mgal": lambda: si / df,
-        "accel_bias_random_walk_mgal_per_rth": lambda: si * math.sqrt(T) / df,
-        "accel_bias_trend_mgal_per_h": lambda: si * T / df,
-        "accel_scale_nonlinearity_per_g": lambda: si * g * g / df,
-        "gyro_drift_instability_deg_per_h": lambda: si / nu,
-        "gyro_rate_random_walk_deg_per_h_per_rth": lambda: si * math.sqrt(T) / nu,
-        "gyro_angle_random_walk_deg_per_rth": lambda: si / math.sqrt(T) / nu,
-        "base_tilt_random_walk_arcsec_per_rth": lambda: si * math.sqrt(T) * g / df,
-        "base_sway_arcsec": lambda: si * g / df,
-    }[key]())
+    prior = {"accel_bias": sd[DF][0], "gyro_drift": sd[NU][0]}[src.resembles]
+    si = level * src.factor
+    return float(src.change(si, scenario.program.duration_s, scenario.site.gravity_m_per_s2)
+                 / prior)
 
 
 def _role_result(clean, key, role, level, model=None):
@@ -70,10 +62,10 @@ def _source_tables(clean, s, model, flight, rms0, payoff_factor):
     through the payoff limit)."""
     from dataclasses import replace
 
-    from mcstudy.studies.tolerance import START, _role_limits
+    from mcstudy.studies.tolerance import _role_limits
     if s.key != "accel_noise_mgal_per_rthz":
         s = replace(s, **{name: _role_limits(clean, s.key, role, flight, rms0, payoff_factor,
-                                             START[s.key], model)
+                                             mismatch.source(s.key).start, model)
                           for name, role in (("considered", "consider"),
                                              ("estimated", "estimate"))})
     opt, curves, roles = [], [], []

@@ -33,7 +33,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import brentq
 
-from mcstudy.config.mismatch import PROCESS_KEYS, SOURCES, FilterConfig
+from mcstudy.config import mismatch
+from mcstudy.config.mismatch import FilterConfig
 from mcstudy.config.scenario import FlightConfig
 from mcstudy.estimation.consistency import (
     anees_band,
@@ -47,13 +48,10 @@ from mcstudy.model.errormodel import N_DYN
 from mcstudy.model.flight import beta_to_nav, initial_covariance, position_rows
 from mcstudy.studies.flight import scenario_flight
 
-#: Starting level of the bracket search per source (scenario-file units).
-START = {"accel_noise_mgal_per_rthz": None, "accel_bias_instability_mgal": 1.0,
-         "accel_bias_random_walk_mgal_per_rth": 1.0, "accel_bias_trend_mgal_per_h": 1.0,
-         "accel_scale_nonlinearity_per_g": 1e-6, "gyro_drift_instability_deg_per_h": 1e-3,
-         "gyro_rate_random_walk_deg_per_h_per_rth": 1e-3,
-         "gyro_angle_random_walk_deg_per_rth": 1e-4,
-         "base_tilt_random_walk_arcsec_per_rth": 1.0, "base_sway_arcsec": 1.0}
+#: Starting level of the bracket search per source (scenario-file units; None: the
+#: ``[sensors]`` noise level): each source's ``start`` in
+#: :data:`mcstudy.config.mismatch.REGISTRY`.
+START = {s.key: s.start for s in mismatch.REGISTRY}
 SEARCH_DECADES = 8  #: the bracket grows by 2x up to START * 10**SEARCH_DECADES
 PAYOFF_FACTOR = 2.0
 
@@ -132,8 +130,7 @@ class ToleranceResult:
 
 def shapes_only(truth):
     """``truth`` with every level off and its shape parameters kept."""
-    from mcstudy.config.mismatch import SHAPES, TruthConfig
-    return TruthConfig(**{f: getattr(truth, f) for f, _ in SHAPES.values()})
+    return type(truth)(**{f: getattr(truth, f) for f, _ in mismatch.SHAPES.values()})
 
 
 def _trace_nees(pf_inv, p):
@@ -166,7 +163,7 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
     ----------
     scenario : Scenario
     sources : sequence of str, optional
-        Source keys (default: all of :data:`mcstudy.config.mismatch.SOURCES`).
+        Source keys (default: all of :data:`mcstudy.config.mismatch.REGISTRY`).
     payoff_factor : float
         The flight RMS may grow to this multiple of its mismatch-free value.
     confirm_seeds : int, optional
@@ -185,7 +182,7 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
     """
     from mcstudy.config import budget
     from mcstudy.config.limits import check_budget
-    sources = tuple(SOURCES) if sources is None else tuple(sources)
+    sources = tuple(mismatch.SOURCES) if sources is None else tuple(sources)
     check_budget(scenario, what="mcstudy tolerance", parts=budget.tolerance(
         scenario, len(sources), "full" if roles else "limits",
         scenario.montecarlo.seeds if confirm_seeds is None else confirm_seeds, jobs,
@@ -203,14 +200,15 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
     pf = cov.p_final / np.outer(cov.prior_sd, cov.prior_sd)
     pf_inv = np.linalg.inv(pf)
     s2 = np.outer(cov.prior_sd, cov.prior_sd)
-    procs = [k for k in sources if k in PROCESS_KEYS]
+    procs = [k for k in sources if k in mismatch.PROCESS_KEYS]
     dec = ignore_decomposition(clean, procs, truth=base_truth, covariance=cov)
-    noise0 = scenario.sensors.accel_noise_m_per_s2_per_rthz / SOURCES[
-        "accel_noise_mgal_per_rthz"][1]
+    noise0 = scenario.sensors.accel_noise_m_per_s2_per_rthz / mismatch.source(
+        "accel_noise_mgal_per_rthz").factor
     out = []
     for key in sources:
-        is_noise = key == "accel_noise_mgal_per_rthz"
-        start = noise0 if is_noise else START[key]
+        src = mismatch.source(key)
+        is_noise = src.kind == "noise"
+        start = noise0 if is_noise else src.start
 
         def p_true(level, key=key, is_noise=is_noise):
             if is_noise:
@@ -238,7 +236,7 @@ def tolerance(scenario, sources=None, payoff_factor=PAYOFF_FACTOR, confirm_seeds
                                        start, model) if "considered" in roles else None)
             estimated = (_role_limits(clean, key, "estimate", flight, rms0, payoff_factor,
                                       start, model) if "estimated" in roles else None)
-        out.append(SourceTolerance(key, SOURCES[key][2], cons, payoff, considered,
+        out.append(SourceTolerance(key, src.unit, cons, payoff, considered,
                                    estimated, confirm, lower))
     return ToleranceResult(scenario.name, band, mc.seeds, float(payoff_factor),
                            rms0 / 1000.0, estimator, tuple(out))
