@@ -86,4 +86,5 @@ nav:
   - Developers:
       - The developers' guide: developer.md
       - Adding a report section: developer/add-section.md
+      - Adding a mismatch source: developer/add-source.md
   - API reference: api.md
