@@ -17,7 +17,7 @@ from mcstudy.config.mismatch import REGISTRY, Source
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 #: The process keys in stream order: source j draws from spawn_key (seed, 15, j), so this
-#: order is part of every result with a process on.
+#: order is part of every result with a process on (a new source goes after them).
 STREAM_ORDER = (
     "accel_bias_instability_mgal", "accel_bias_random_walk_mgal_per_rth",
     "accel_bias_trend_mgal_per_h", "accel_scale_nonlinearity_per_g",
@@ -56,7 +56,7 @@ def test_every_source_table_is_the_registrys():
     assert list(mismatch.SHAPES.values()) == [(h.key, h.default) for s in REGISTRY
                                               for h in s.shapes]
     assert mismatch.TRUTH_KEYS == keys + shapes
-    assert mismatch.PROCESS_KEYS == STREAM_ORDER
+    assert mismatch.PROCESS_KEYS[:len(STREAM_ORDER)] == STREAM_ORDER
     assert mismatch.PROCESS_KEYS == tuple(s.key for s in REGISTRY if s.kind != "noise")
     truth_ranges = {k: v for k, v in limits.RANGES.items() if k[0] == "truth"}
     assert list(truth_ranges) == [("truth", k) for k in keys + shapes]
@@ -68,7 +68,7 @@ def test_every_source_table_is_the_registrys():
     # TruthConfig: each source's field, then its shapes', in registry order
     assert [f.name for f in dataclasses.fields(mismatch.TruthConfig)] == [
         x for s in REGISTRY for x in (s.field, *(h.key for h in s.shapes))]
-    assert [mismatch.TruthConfig().level(k) for k in keys] == [None] + [0.0] * 9
+    assert [mismatch.TruthConfig().level(k) for k in keys] == [None] + [0.0] * (len(keys) - 1)
     assert list(mismatch.TruthConfig().to_dict()) == list(mismatch.TRUTH_KEYS[1:])
 
 
@@ -155,7 +155,8 @@ def test_a_source_added_to_the_registry_reaches_validation(flicker):
     from mcstudy.config.limits import check_range
     from mcstudy.config.scenario import ScenarioError
     flicker, sc = flicker
-    assert mismatch.PROCESS_KEYS == STREAM_ORDER + (FLICKER.key,)   # the others keep j
+    assert mismatch.PROCESS_KEYS[:-1] == tuple(s.key for s in REGISTRY if s.kind != "noise")
+    assert mismatch.PROCESS_KEYS[-1] == FLICKER.key                 # the others keep j
     on = dataclasses.replace(sc, truth=flicker().with_level(FLICKER.key, 2.0),
                              filter=mismatch.FilterConfig(estimate=(FLICKER.key,)))
     assert on.truth.active_processes == (FLICKER.key,)
@@ -181,8 +182,9 @@ def test_a_source_added_to_the_registry_reaches_the_processes_and_tolerance(
     h = sc.sensors.step_s
     assert np.all(m.a == 1.0) and np.all(m.q == (2.0 * units.MGAL) ** 2 * h)
     assert np.all(m.d[:, [0, 1], [0, 1]] == 1.0) and np.all(m.rate_axis == -1)
-    # its own stream: j = 9, after the registry's nine process sources
-    ss = np.random.SeedSequence(5, spawn_key=(3, 15, 9))
+    # its own stream: j after the registry's process sources
+    j = sum(s.kind != "noise" for s in REGISTRY)
+    ss = np.random.SeedSequence(5, spawn_key=(3, 15, j))
     w = np.random.Generator(np.random.PCG64(ss)).standard_normal((m.d.shape[0] + 1, 2))
     w[0] = 0.0
     s = draw_states(m, 5, [3])[0]
