@@ -222,7 +222,8 @@ FILTER_KEYS = ("consider", "estimate")
 
 @dataclass(frozen=True)
 class TruthConfig:
-    """The ``[truth]`` section in SI (None / 0: the source is off).
+    """The ``[truth]`` section in SI (None / 0: the source is off): one field per source
+    of :data:`REGISTRY`, its level then its shapes, in its order.
 
     Attributes
     ----------
