@@ -261,22 +261,21 @@ def test_report_out_inside_a_regular_file(small, tmp_path, inside):
     assert [p.name for p in tmp_path.iterdir()] == ["afile"]
 
 
-def test_console_script_freezes_the_collector_only_after_the_command(monkeypatch, tmp_path):
-    """``mcstudy`` and ``python -m mcstudy`` run :func:`mcstudy.cli.main.console`: the
-    command first, then :func:`gc.freeze` (a quick interpreter shutdown); ``main()``, as
-    called in process, leaves the collector alone."""
+def test_console_script_returns_the_commands_exit_status(monkeypatch, tmp_path):
+    """``mcstudy`` and ``python -m mcstudy`` run :func:`mcstudy.cli.main.console`, which
+    returns the exit status of :func:`mcstudy.cli.main.main` (2 for an input error) and
+    leaves the garbage collector as it was."""
     import gc
+    import importlib
     import tomllib
 
-    import importlib
     cli_main = importlib.import_module("mcstudy.cli.main")
     project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
     assert project["project"]["scripts"]["mcstudy"] == "mcstudy.cli.main:console"
     assert "console()" in (Path(cli_main.__file__).parent.parent / "__main__.py").read_text()
     frozen = gc.get_freeze_count()
     assert cli_main.main(["analyze", str(tmp_path / "missing.toml")]) == 2
-    assert gc.get_freeze_count() == frozen
     calls = []
-    monkeypatch.setattr(cli_main, "main", lambda **kw: calls.append("main") or 7)
-    monkeypatch.setattr(gc, "freeze", lambda: calls.append("freeze"))
-    assert cli_main.console() == 7 and calls == ["main", "freeze"]
+    monkeypatch.setattr(cli_main, "main", lambda **kw: calls.append(sorted(kw)) or 7)
+    assert cli_main.console() == 7 and calls == [["compile_first"]]
+    assert gc.get_freeze_count() == frozen

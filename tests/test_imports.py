@@ -25,8 +25,7 @@ HEAVY = ("matplotlib", "seaborn", "mcstudy.report")
 #: was these imports); numba, scipy.special and the engine they do use
 NOT_FOR_RUN = ("scipy.stats", "pandas", "matplotlib", "seaborn", "statsmodels", "allantools",
                "mcstudy.report", "mcstudy.plotting", "mcstudy.estimation.augmented",
-               "scipy.optimize", "scipy.integrate", "joblib",
-               "coverage")      # (numba's import of coverage.py: cli.main._CoverageHidden...)
+               "scipy.optimize", "scipy.integrate", "joblib")
 
 #: run each ``mcstudy ARGV`` of a list ``[key, argv, names]`` in process, one after the
 #: other, in one fresh interpreter; print each one's exit status and the modules of
@@ -121,65 +120,9 @@ def test_run_check_analyze_load_no_statistics_frames_or_plotting(case, probes):
     analyze, one after the other in one interpreter, each one's imports told apart) and
     on the paper's (whose flight section adds the end-to-end figures): none of
     scipy.stats, pandas, matplotlib, seaborn, statsmodels, allantools, the report, the
-    augmented filter, scipy.optimize, scipy.integrate, joblib or coverage.py (which numba
-    imports wherever it is installed, as it is here) is imported."""
+    augmented filter, scipy.optimize, scipy.integrate or joblib is imported."""
     got = probes[case]
     assert len(got) == len(LEAN[case][1])
     for g in got:
         assert g["code"] in (0, 1), g              # check: 1 = some verdict failed
         assert g["loaded"] == [], g
-
-
-def test_cli_defers_numpy_modules_no_command_uses(tmp_path):
-    """The command line makes numpy.f2py and numpy.testing lazy before scipy loads
-    (scipy's array-API layer touches every numpy attribute): after ``run`` they are still
-    unloaded, and the first use of an attribute loads the real module."""
-    probe = """
-import sys
-from mcstudy.cli.main import main
-main(sys.argv[1:])
-lazy = {n: type(sys.modules[n]).__name__ for n in ("numpy.f2py", "numpy.testing")}
-import numpy
-from numpy.testing import assert_array_equal
-assert_array_equal(numpy.arange(3), [0, 1, 2])
-print(lazy, 'scipy.linalg' in sys.modules, callable(numpy.f2py.run_main),
-      type(sys.modules["numpy.testing"]).__name__)
-"""
-    src = CI.read_text().replace("duration_s = 1800", "duration_s = 60").replace(
-        "duration_s = 900", "duration_s = 30")
-    path = tmp_path / "tiny.toml"
-    path.write_text(src)
-    proc = subprocess.run([sys.executable, "-c", probe, "run", str(path), "--seeds", "2",
-                           "--quiet", "--json", "--out", str(tmp_path / "mc")],
-                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    last = proc.stdout.strip().splitlines()[-1]
-    assert last == ("{'numpy.f2py': '_LazyModule', 'numpy.testing': '_LazyModule'} True True "
-                    "module"), last
-
-
-def test_cli_hides_coverage_from_numbas_import_only(monkeypatch):
-    """The command line's finder answers numba's own ``import coverage`` with
-    ModuleNotFoundError and removes itself; any other importer, or any other module, is
-    left to the other finders. It is installed only while neither numba nor coverage is
-    loaded (a coverage run has imported coverage, and numba then finds it as usual)."""
-    import importlib
-    cli_main = importlib.import_module("mcstudy.cli.main")   # (not the function main)
-    finder = cli_main._CoverageHiddenFromNumba
-    monkeypatch.setattr(sys, "meta_path", [finder, *sys.meta_path])
-    assert finder.find_spec("coverage") is None              # asked from here
-    numba_site = {"__name__": "numba.misc.coverage_support", "finder": finder}
-    exec("assert finder.find_spec('numpy') is None", numba_site)   # noqa: S102
-    assert finder in sys.meta_path
-    with pytest.raises(ModuleNotFoundError):
-        exec("finder.find_spec('coverage')", numba_site)           # noqa: S102
-    assert finder not in sys.meta_path                        # asked once: gone
-    monkeypatch.setattr(sys, "meta_path", [f for f in sys.meta_path if f is not finder])
-    monkeypatch.delitem(sys.modules, "numba", raising=False)
-    monkeypatch.delitem(sys.modules, "coverage", raising=False)
-    cli_main._hide_coverage_from_numba()
-    assert sys.meta_path[0] is finder
-    sys.meta_path.remove(finder)
-    monkeypatch.setitem(sys.modules, "coverage", object())    # a coverage run
-    cli_main._hide_coverage_from_numba()
-    assert finder not in sys.meta_path

@@ -57,64 +57,6 @@ def build_parser():
     return parser
 
 
-#: numpy submodules no command uses, which scipy's array-API layer would import at its
-#: own import (it touches every numpy attribute): numpy.f2py (the Fortran wrapper
-#: generator, with its regular expressions) and numpy.testing (with importlib.metadata
-#: and json), 0.1-0.2 s of every command that imports scipy
-_DEFERRED_NUMPY = ("numpy.f2py", "numpy.testing")
-
-
-def _defer_unused_numpy_modules():
-    """Make :data:`_DEFERRED_NUMPY` lazy modules (``importlib.util.LazyLoader``): the
-    first use of one of their attributes loads them as usual; touching the name loads
-    nothing. Only in the command-line process, before scipy is imported."""
-    import importlib.util
-
-    import numpy
-    for name in _DEFERRED_NUMPY:
-        if name in sys.modules:
-            continue
-        spec = importlib.util.find_spec(name)
-        if spec is None or spec.loader is None:
-            continue
-        spec.loader = importlib.util.LazyLoader(spec.loader)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-        setattr(numpy, name.rsplit(".", 1)[1], module)
-
-
-class _CoverageHiddenFromNumba:
-    """A finder on ``sys.meta_path`` that answers numba's own ``import coverage`` (in
-    ``numba.misc.coverage_support``, at numba's import) with ModuleNotFoundError, and no
-    other import. numba imports coverage.py wherever it is installed (a developer's
-    environment has it: mutmut needs it), 0.05-0.1 s of every command, for its support of
-    measuring compiled lines, which only a coverage run uses; a coverage run has imported
-    coverage before the command starts, and then finds it as usual (no finder is asked).
-    Only in the command-line process; it removes itself once numba has asked."""
-
-    @classmethod
-    def find_spec(cls, name, path=None, target=None):
-        if name != "coverage":
-            return
-        frame = sys._getframe(1)
-        while frame is not None and frame.f_code.co_filename.startswith("<frozen"):
-            frame = frame.f_back                 # (importlib's own frames)
-        if frame is None or frame.f_globals.get("__name__") != "numba.misc.coverage_support":
-            return
-        if cls in sys.meta_path:
-            sys.meta_path.remove(cls)
-        raise ModuleNotFoundError("coverage is not imported for numba by mcstudy's command line",
-                                  name=name)
-
-
-def _hide_coverage_from_numba():
-    """Install :class:`_CoverageHiddenFromNumba`, unless numba or coverage is loaded."""
-    if not ({"numba", "coverage"} & set(sys.modules)) and (
-            _CoverageHiddenFromNumba not in sys.meta_path):
-        sys.meta_path.insert(0, _CoverageHiddenFromNumba)
-
-
 def _single_threaded_blas():
     """--jobs is the parallelism: unless OPENBLAS_NUM_THREADS says otherwise, BLAS runs
     on one thread (its threads on the small matrices here only contend, ten times slower
@@ -191,13 +133,6 @@ def console():
     """The ``mcstudy`` console script and ``python -m mcstudy``: :func:`main` on the
     process's arguments, whose exit status it returns to end the process.
 
-    By then the command has written, closed and flushed everything it made. The objects
-    alive are moved to the garbage collector's permanent generation
-    (:func:`gc.freeze`), so that the interpreter's shutdown does not search the ~120,000
-    objects that numba and scipy leave for reference cycles once more (0.15-0.2 s of
-    every command; module teardown and ``atexit`` handlers run as before). :func:`main`
-    itself, as the tests call it in their own process, leaves the collector alone.
-
     Before the command, a cold kernel cache is compiled, with one line on stderr
     (:func:`_compile_first`). A Ctrl-C that comes while this process sets up or ends,
     outside :func:`main`, is the same one line and exit 130.
@@ -206,8 +141,6 @@ def console():
     try:
         _relay_interrupts()
         code = main(compile_first=_compile_first())
-        import gc
-        gc.freeze()
     except KeyboardInterrupt:     # a Ctrl-C before main's own handling, or after it
         if debug_requested(sys.argv[1:]):
             raise
@@ -275,9 +208,6 @@ def _main(argv, compile_first=False):
     try:                                  # a Ctrl-C while the parser or joblib loads
         args = build_parser().parse_args(argv)
         _single_threaded_blas()
-        if "scipy" not in sys.modules:
-            _defer_unused_numpy_modules()
-        _hide_coverage_from_numba()
         if compile_first:
             _compile_if_cold(debug)
         threads_only = _threads_only(args)
