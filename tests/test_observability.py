@@ -44,10 +44,11 @@ def test_hand_made_system_with_a_sum_null_space():
     assert all(d.ratio < 0.5 for d in dirs if not d.exact_null)
 
 
-def test_observability_matrix_is_python_controls_obsv_bit_for_bit(paper):
-    """The stationary baseline's observability matrix is python-control's ``obsv``, to
-    the last bit, for its own pair (A, H) and for random pairs of other shapes."""
-    control = pytest.importorskip("control")
+def test_observability_matrix_is_the_stacked_powers_of_a(paper):
+    """The stationary baseline's observability matrix (python-control's ``obsv``) is
+    ``[H; H A; ...; H A^(n-1)]`` with each power of ``A`` formed independently, within a
+    relative 1e-12 of the largest entry of each block row, for its own pair (A, H) and
+    for random pairs of other shapes (a 1-D ``H`` is one row)."""
     from mcstudy.model.errormodel import continuous_matrix, measurement_matrix
     site, sd = paper.site, paper.prior.sd_si
     a = continuous_matrix(site.omega_x, site.f_x) * sd[None, :] / sd[:, None] / (
@@ -56,10 +57,15 @@ def test_observability_matrix_is_python_controls_obsv_bit_for_bit(paper):
     rng = np.random.default_rng(3)
     for aa, hh in [(a, h), (rng.normal(size=(5, 5)), rng.normal(size=(3, 5))),
                    (rng.normal(size=(4, 4)), rng.normal(size=4))]:
+        hh2 = np.atleast_2d(hh)
+        n, p = aa.shape[0], hh2.shape[0]
         got = observability_matrix(aa, hh)
-        want = control.obsv(aa, np.atleast_2d(hh))
-        assert got.shape == want.shape and got.dtype == want.dtype
-        assert got.tobytes() == want.tobytes()
+        assert got.shape == (n * p, n) and got.dtype == np.float64
+        for k in range(n):
+            want = hh2 @ np.linalg.matrix_power(aa, k)
+            block = got[k * p:(k + 1) * p]
+            np.testing.assert_allclose(block, want, rtol=0,
+                                       atol=1e-12 * max(np.abs(want).max(), 1e-300))
 
 
 def test_stationary_rank_equals_information_rank(paper):

@@ -127,19 +127,18 @@ class StationaryBaseline:
 
 def observability_matrix(a, h):
     """The observability matrix ``[H; H A; ...; H A^(n-1)]`` of the time-invariant pair
-    ``(A, H)``, shape (n p, n) for ``A`` (n, n) and ``H`` (p, n): each block row is the
-    one above times ``A``, the products python-control's ``obsv`` forms, so its bits are
-    ``obsv``'s (tests/test_observability.py). Written here because importing
-    python-control imports pyplot, scipy.signal and scipy.stats: over two seconds of the
-    ``observability`` command, for these few lines."""
+    ``(A, H)``, shape (n p, n) for ``A`` (n, n) and ``H`` (p, n) (a 1-D ``H`` is one
+    row): python-control's :func:`control.obsv`.
+
+    python-control is imported here, when the matrix is first asked for: its import
+    loads matplotlib's pyplot, scipy.signal and scipy.stats, which nothing else of the
+    ``observability`` command needs before its figures.
+    """
+    import control
+
     a = np.asarray(a, dtype=float)
     h = np.atleast_2d(np.asarray(h, dtype=float))
-    n, p = a.shape[0], h.shape[0]
-    obs = np.zeros((n * p, n))
-    obs[:p] = h
-    for k in range(1, n):
-        obs[k * p:(k + 1) * p] = np.dot(obs[(k - 1) * p:k * p], a)
-    return obs
+    return control.obsv(a, h)
 
 
 def stationary_baseline(site, prior):
