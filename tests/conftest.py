@@ -170,7 +170,7 @@ HEAVY = (
     "tests/test_design.py::test_search_respects_constraints_and_beats_the_paper",
     "tests/test_plotting.py::test_multi_panel_figures_draw_into_the_given_figure",
     "tests/test_plotting.py::test_imports_and_figures_leave_backend_rcparams_and_pyplot_alone",
-    "tests/test_plotting.py::test_titles_left_at_the_top_are_where_matplotlib_places_them",
+    "tests/test_plotting.py::test_titles_legends_and_panels_do_not_overlap",
     "tests/test_reliability.py::test_dask_cluster_gives_the_local_result",
     "tests/test_reliability.py::test_killed_run_resumes_to_identical_results",
     "tests/test_sweep.py::test_sweep_json_contract",

@@ -153,11 +153,11 @@ def _log_panels(style):
         return finish(fig)
 
 
-def _titled_panels(style, layout=None):
-    """Panels whose titles matplotlib's automatic placement moves, beside ones it leaves
-    at the top: a twin x axis at the top, x tick labels at the top, a y offset text
-    under a title, a title on a pad of 0 with descenders (its box reaches below the
-    axes' top), and plain titles on small pads."""
+def _titled_panels(style):
+    """Panels whose titles have something above the axes, beside plain ones: a twin x
+    axis at the top, x tick labels at the top, a y offset text under a title, a title on
+    a pad of 0 with descenders, left and centre titles on one axes; a suptitle and a
+    figure legend outside the panels, below them."""
     import numpy as np
 
     from mcstudy.plotting.style import finish, new_figure, theme
@@ -166,7 +166,7 @@ def _titled_panels(style, layout=None):
         axs = fig.subplots(2, 3)
         t = np.linspace(0.0, 1.0, 20)
         for ax in axs.flat:
-            ax.plot(t, t ** 2)
+            ax.plot(t, t ** 2, label="t squared")
         axs[0, 0].twiny().plot(10 * t, t)
         axs[0, 0].set_title("twin at the top")
         axs[0, 1].tick_params(axis="x", labeltop=True)
@@ -177,8 +177,8 @@ def _titled_panels(style, layout=None):
         axs[1, 1].set_title("beta_x", pad=3, fontsize="medium")
         axs[1, 2].set_title("left", loc="left")
         axs[1, 2].set_title("centre")
-        if layout is not None:
-            layout(fig)
+        fig.legend(*axs[1, 1].get_legend_handles_labels(), loc="outside lower center")
+        fig.suptitle("A suptitle above the legend and the panels")
         return finish(fig)
 
 
@@ -215,25 +215,26 @@ def test_drawing_one_inert_minor_tick_is_drawing_them_all(style):
 
 
 @pytest.mark.parametrize("style", ["whitegrid", "ticks"])
-def test_titles_left_at_the_top_are_where_matplotlib_places_them(style):
-    """png_bytes places at the top the titles that matplotlib's automatic placement
-    leaves there (style._titles_left_at_the_top) and leaves the others to it: the PNG
-    equals matplotlib's own, the figure keeps automatic placement, and exactly the two
-    plain panels are placed (a twin, top labels, an offset text and a title box below
-    the top are the placement's cases)."""
-    from matplotlib.backends.backend_agg import RendererAgg
+def test_titles_legends_and_panels_do_not_overlap(style):
+    """Laid out by matplotlib's constrained layout (:func:`mcstudy.plotting.style.
+    new_figure`) and drawn by png_bytes: the suptitle, the figure legend and every
+    panel (its title, tick labels and axis labels included) are boxes that overlap
+    none of the others, and all lie inside the figure."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    from mcstudy.plotting import style as st
     fig = _titled_panels(style)
-    renderer = RendererAgg(int(fig.bbox.width), int(fig.bbox.height), fig.dpi)
-    main = fig.axes[:6]
-    assert [st._title_stays_at_the_top(ax, renderer) for ax in main] == [
-        False, False, False, False, True, True]
-    assert png_bytes(fig) == _reference_png(_titled_panels, style)
-    assert all(ax._autotitlepos for ax in main)
-    # laid out by style.tight_layout against the figure's own tight_layout, and saved at
-    # another resolution than the figure's (as the sweep's figures are)
-    fast = _titled_panels(style, layout=st.tight_layout)
-    assert all(ax._autotitlepos for ax in fast.axes[:6])
-    assert png_bytes(fast, dpi=72) == _reference_png(
-        lambda s: _titled_panels(s, layout=lambda f: f.tight_layout()), style, dpi=72)
+    assert fig.get_layout_engine() is not None
+    assert png_bytes(fig)[:8] == b"\x89PNG\r\n\x1a\n"
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)                        # the layout of the figure's own resolution
+    main = fig.axes[:6]                       # (the twin shares its panel's box)
+    (suptitle,) = [t for t in fig.texts if t.get_text() == fig.get_suptitle()]
+    boxes = ([suptitle.get_window_extent(renderer)]
+             + [leg.get_window_extent(renderer) for leg in fig.legends]
+             + [ax.get_tightbbox(renderer, bbox_extra_artists=[]) for ax in main])
+    boxes[2] = boxes[2].union([boxes[2], fig.axes[6].get_tightbbox(renderer)])
+    assert len(boxes) == 8
+    for k, a in enumerate(boxes):
+        assert a.x0 >= 0 and a.y0 >= 0 and a.x1 <= fig.bbox.x1 and a.y1 <= fig.bbox.y1, k
+        for m, b in enumerate(boxes[:k]):
+            assert not a.overlaps(b), (m, k, a, b)

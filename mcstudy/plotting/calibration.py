@@ -17,7 +17,6 @@ from mcstudy.plotting.style import (
     new_figure,
     theme,
     tidy_log_axis,
-    tight_layout,
 )
 
 
@@ -50,10 +49,8 @@ def ratio_history_figure(tidy, boundaries_s, fig=None):
             for level in (0.5, 0.9):
                 ax.axhline(level, color="0.6", ls=":", lw=0.8)
         label_facets(fig, axs, "time [h]", "filter sigma / prior sigma [1]", 4)
-        tight_layout(fig)
         fig.suptitle("How far the calibration shrinks each parameter's uncertainty "
-                     "(dashed: segment boundaries; dotted: 0.5 and 0.9; lower is better)",
-                     y=1.02)
+                     "(dashed: segment boundaries; dotted: 0.5 and 0.9; lower is better)")
         return finish(fig)
 
 
@@ -102,7 +99,7 @@ def program_figure(path, boundaries_s, fig=None):
         ax.legend(loc="upper right", fontsize="small")
         fig.colorbar(sc, ax=ax, label="time [h]", shrink=0.85)
         fig.suptitle("The calibration program: how far the platform tilts and where gravity "
-                     "points in its axes (dashed: segment boundaries)", y=1.03)
+                     "points in its axes (dashed: segment boundaries)")
         return finish(fig)
 
 
@@ -147,8 +144,9 @@ def ratio_bars_figure(table, observability, ax=None):
         ax.set_ylim(min(table["ratio"].min(), 1.0) * 0.4, 1.6)
         ax.set(xlabel="parameter", ylabel="posterior sigma / prior sigma [1]")
         ax.tick_params(axis="x", rotation=60)
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.27), fontsize="small", ncol=8,
-                  frameon=False)
+        ax.get_legend().remove()                # (seaborn's, inside the axes)
+        fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center",
+                   fontsize="small", ncol=8, frameon=False)
         tidy_log_axis(ax)
         ax.set_title("Which parameters the program pins down: posterior/prior sigma at the "
                      "end (short bars: well estimated; log scale)")

@@ -16,7 +16,6 @@ from mcstudy.plotting.style import (
     new_figure,
     theme,
     tidy_log_axis,
-    tight_layout,
 )
 
 
@@ -82,17 +81,16 @@ def consistency_figure(frame, seeds, boundaries_h, estimator, fig=None):
             ax.set_title(label, fontsize="medium", pad=3)
         axs[0].set_yscale("log")
         tidy_log_axis(axs[0])
-        label_facets(fig, axs, "time [h]", "value / prior sigma [1]", ncols,
-                     every_bottom=False)
+        label_facets(fig, axs, "time [h]", "", ncols, every_bottom=False)
+        fig.supylabel("value / prior sigma [1]", fontsize="medium")
         handles = [Line2D([], [], color="C0", lw=1.4), Patch(color="C0", alpha=0.25),
                    Line2D([], [], color="C3", lw=1.4, ls="--")]
         fig.legend(handles, [f"empirical RMS error ({seeds} seeds)", "its 95% interval",
                              "filter sigma (mean over seeds)"],
-                   loc="lower center", ncol=3, bbox_to_anchor=(0.5, 0.925), frameon=False)
+                   loc="outside lower center", ncol=3, frameon=False)
         fig.suptitle(f"{estimator}: does the filter's own sigma (red, dashed) match its real "
                      "error (blue)? Where the band covers the dashed line it does",
-                     y=0.99, fontsize="large")
-        fig.subplots_adjust(hspace=0.35, wspace=0.12, top=0.88)
+                     fontsize="large")
         return finish(fig)
 
 
@@ -136,7 +134,7 @@ def nees_figure(nees, montecarlo, boundaries_h, fig=None):
             boundary_lines(ax, boundaries_h)
             ax.legend(loc="best", fontsize="small")
         fig.suptitle("Average NEES over time against its 95% chi-square band (inside the "
-                     "band: the filter's covariance can be trusted)", y=1.03)
+                     "band: the filter's covariance can be trusted)")
         return finish(fig)
 
 
@@ -173,7 +171,6 @@ def group_nees_figure(nees, fig=None):
         label_facets(fig, axs, "time [h]", "group ANEES [1]", ncols)
         axs[0].legend(fontsize="small")
         sns.despine(fig=fig)
-        tight_layout(fig)
         fig.suptitle("NEES of each parameter group with its marginal covariance, against the "
-                     "group's 95% band (green): which groups are inconsistent", y=1.03)
+                     "group's 95% band (green): which groups are inconsistent")
         return finish(fig)

@@ -135,5 +135,5 @@ def end_to_end_figure(flight_seeds, montecarlo, fig=None):
         a2.set(xlabel=f"fraction of seeds under {thr:g} km [1] (95% interval)",
                title="Reliability")
         fig.suptitle(f"End to end over {mc['seeds']} seeds: each seed's flight error after "
-                     "compensating its own calibration estimates", y=1.03)
+                     "compensating its own calibration estimates")
         return finish(fig)

@@ -1,5 +1,6 @@
 """What every figure shares: seaborn's theme for one figure at a time, new figures on
-matplotlib's object API (no pyplot, no backend), readable log axes, PNG bytes.
+matplotlib's object API (no pyplot, no backend) laid out by matplotlib's constrained
+layout, readable log axes, PNG bytes.
 
 A figure is built inside :func:`theme` (rcParams are restored afterwards, so a notebook's
 own settings and backend are left alone) and remembers its theme, so that
@@ -27,10 +28,16 @@ def theme(style="whitegrid", font_scale=1.0):
 
 
 def new_figure(figsize, fig=None, style="whitegrid", font_scale=1.0):
-    """A :class:`matplotlib.figure.Figure` of ``figsize`` (in), or ``fig`` resized; it
-    remembers its theme for :func:`png_bytes`."""
+    """A :class:`matplotlib.figure.Figure` of ``figsize`` (in), or ``fig``, laid out by
+    matplotlib's constrained layout (``fig`` keeps a layout engine of its own); it
+    remembers its theme for :func:`png_bytes`.
+
+    The layout runs at each draw, so titles (``ax.set_title``, ``fig.suptitle``),
+    colorbars and the legends of axes get their room from matplotlib itself."""
     if fig is None:
-        fig = Figure(figsize=figsize)
+        fig = Figure(figsize=figsize, layout="constrained")
+    elif fig.get_layout_engine() is None:
+        fig.set_layout_engine("constrained")
     setattr(fig, THEME, (style, font_scale))
     return fig
 
@@ -73,84 +80,6 @@ def _inert_minor(axis):
                                                   tick.gridline))
 
 
-def tight_layout(fig):
-    """``fig.tight_layout()``, with the titles that matplotlib's automatic placement
-    leaves at the top placed there (:func:`_titles_left_at_the_top`) where the figure is
-    laid out with Agg's text metrics, as the report's figures are."""
-    from matplotlib.backend_bases import FigureCanvasBase
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    agg = type(fig.canvas) is FigureCanvasBase or isinstance(fig.canvas, FigureCanvasAgg)
-    with _titles_left_at_the_top(fig, fig.dpi) if agg else nullcontext():
-        fig.tight_layout()
-
-
-def _title_stays_at_the_top(ax, renderer):
-    """Whether matplotlib's automatic placement leaves every title of ``ax`` at the top
-    of the axes (y = 1 in axes coordinates), decided as matplotlib decides it
-    (``Axes._update_title_position``) in the case where nothing above the axes can push
-    a title up: no inset, twin or aligned axes; no x tick label or axis label at the
-    top; no y offset text (the formatter's offset for the ticks drawn is empty); the
-    axes' top inside the figure. The title then moves only if its own box reaches below
-    the axes' top (a small pad, a descender), which is measured here as there."""
-    from matplotlib.ticker import NullLocator
-    titles = (ax.title, ax._left_title, ax._right_title)
-    if ax._autotitlepos is False or not any(t.get_text() for t in titles):
-        return False
-    if ax.child_axes or len(ax._twinned_axes.get_siblings(ax)) > 1 or len(
-            ax.figure._align_label_groups["title"].get_siblings(ax)) > 1:
-        return False
-    x = ax.xaxis
-    ticks = [t for t, loc in ((x.majorTicks[0], x.get_major_locator()),
-                              (x.minorTicks[0], x.get_minor_locator()))
-             if not isinstance(loc, NullLocator)]
-    if x.get_label_position() != "bottom" or any(t.label2.get_visible() for t in ticks):
-        return False
-    y = ax.yaxis
-    if y.offsetText.get_visible():
-        fmt = y.get_major_formatter()
-        fmt.set_locs(y.get_majorticklocs())    # as the draw does, before get_offset
-        if fmt.get_offset():
-            return False
-    top = ax.get_window_extent().ymax
-    if top < 0:
-        return False
-    for t in titles:
-        t.set_position((t.get_position()[0], 1.0))
-        if t.get_text() and t.get_window_extent(renderer).ymin < top:
-            return False        # (the placement starts again from y = 1 at the draw)
-    return True
-
-
-@contextmanager
-def _titles_left_at_the_top(fig, dpi):
-    """Inside the block, the axes whose titles matplotlib's automatic placement would
-    leave at the top (:func:`_title_stays_at_the_top`) have them placed there instead.
-
-    matplotlib searches every tick label of the axes for each title on each of the
-    three passes of a ``bbox_inches="tight"`` save; on 23-panel figures that search was
-    a quarter of the drawing time. The PNG is the same byte for byte (the golden
-    figures test; tests/test_plotting.py against the automatic placement, with the
-    cases that move a title)."""
-    from matplotlib.backends.backend_agg import RendererAgg
-    placed = []
-    own_dpi = fig.dpi
-    fig.dpi = dpi                    # measured at the resolution drawn, as savefig does
-    try:
-        renderer = RendererAgg(int(fig.bbox.width), int(fig.bbox.height), dpi)
-        for ax in fig.axes:
-            previous = ax._autotitlepos
-            if _title_stays_at_the_top(ax, renderer):
-                ax._autotitlepos = False
-                placed.append((ax, previous))
-    finally:
-        fig.dpi = own_dpi
-    try:
-        yield
-    finally:
-        for ax, previous in placed:
-            ax._autotitlepos = previous
-
-
 @contextmanager
 def _one_inert_minor_tick(fig):
     """Inside the block, an axis whose minor ticks draw nothing has one of them only.
@@ -186,8 +115,7 @@ def png_bytes(fig, dpi=DPI):
     drawn here keeps the rcParams in force)."""
     buf = io.BytesIO()
     kind = getattr(fig, THEME, None)
-    with theme(*kind) if kind else nullcontext(), _one_inert_minor_tick(fig), \
-            _titles_left_at_the_top(fig, dpi):
+    with theme(*kind) if kind else nullcontext(), _one_inert_minor_tick(fig):
         fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
     return buf.getvalue()
 

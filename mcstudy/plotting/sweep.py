@@ -12,7 +12,6 @@ from mcstudy.plotting.style import (
     label_facets,
     new_figure,
     theme,
-    tight_layout,
 )
 
 AXIS_LABELS = {"tilt_deg": "maximum tilt [deg]", "segments": "segments kept [count]"}
@@ -70,8 +69,7 @@ def ratios_lines_figure(frame, names, fig=None):
                           title="{col_var} = {col_name}")
         axs[0].set_yscale("log")
         label_facets(fig, axs, xlabel, "posterior / prior sigma [1]", 4)
-        tight_layout(fig)
-        fig.suptitle(f"Posterior/prior sigma against {xlabel} (lower is better)", y=1.02)
+        fig.suptitle(f"Posterior/prior sigma against {xlabel} (lower is better)")
         return finish(fig)
 
 
