@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 
 from mcstudy.plotting import calibration, consistency, flight, sweep
 from mcstudy.plotting.style import png_bytes
+from mcstudy.studies.flight import FlightFigures
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden"
@@ -71,10 +72,10 @@ AX_FIGURES = {
                                                            _doc("observability"), ax=ax),
     "correlation": lambda ax: calibration.correlation_figure(
         _doc("observability")["correlation"], ax=ax),
-    "flight_rms": lambda ax: flight.flight_rms_figure(_doc("flight"), _doc("montecarlo"),
-                                                      ax=ax),
-    "flight_budget": lambda ax: flight.flight_budget_figure(_doc("flight")["budget_km"],
-                                                            ax=ax),
+    "flight_rms": lambda ax: flight.flight_rms_figure(
+        FlightFigures.from_dict(_doc("flight")), _doc("montecarlo"), ax=ax),
+    "flight_budget": lambda ax: flight.flight_budget_figure(
+        FlightFigures.from_dict(_doc("flight")), ax=ax),
 }
 
 

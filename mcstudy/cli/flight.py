@@ -2,8 +2,6 @@
 
 import json
 
-import numpy as np
-
 from mcstudy.cli.common import (
     add_json,
     add_scenario,
@@ -12,6 +10,7 @@ from mcstudy.cli.common import (
 
 
 def cmd_flight(args):
+    from mcstudy.studies.flight import CASES
     from mcstudy.config import budget
     from mcstudy.config.limits import check_budget
     from mcstudy.io.scenario import load_scenario
@@ -19,27 +18,27 @@ def cmd_flight(args):
     check_budget(scenario, what="mcstudy flight", parts=[
         budget.flight(scenario), budget.validation(scenario, args.validate)])
     res = api.flight(scenario, validate=args.validate)
-    scenario, val, doc = res.scenario, res.validation, res.to_dict()
+    fl = res.figures
     if args.json:
-        print(json.dumps(doc))
+        print(json.dumps(fl.to_dict()))
         return 0
-    a = doc["assumptions"]
-    print(f"flight of {scenario.name}: {doc['duration_s'] / 3600:g} h snake, platform azimuth "
-          f"{a['platform_azimuth']} ({a['platform_azimuth_deg']:.1f} deg)"
-          + (", program slewed back to level before the flight" if a["slewed_to_level"] else ""))
-    r = doc["rms_position_km"]
-    print(f"RMS horizontal position error at the end: uncalibrated {r['uncalibrated']:.2f} km "
-          f"({a['uncalibrated_attitude']}), calibrated {r['calibrated']:.3f} km "
-          f"({a['calibrated_attitude']}); improvement {doc['improvement']:.1f}x")
-    print(f"paper: {doc['paper_km']['uncalibrated']:g} km and at most "
-          f"{doc['paper_km']['calibrated']:g} km")
-    for case in ("uncalibrated", "calibrated"):
-        b = doc["budget_km"][case]
+    a, un, ca = fl.assumptions, fl.uncalibrated, fl.calibrated
+    print(f"flight of {res.scenario.name}: {fl.duration_s / 3600:g} h snake, platform azimuth "
+          f"{a.platform_azimuth} ({a.platform_azimuth_deg:.1f} deg)"
+          + (", program slewed back to level before the flight" if a.slewed_to_level else ""))
+    print(f"RMS horizontal position error at the end: uncalibrated {un.rms_position_km:.2f} km "
+          f"({a.uncalibrated_attitude}), calibrated {ca.rms_position_km:.3f} km "
+          f"({a.calibrated_attitude}); improvement {fl.improvement:.1f}x")
+    print(f"paper: {fl.paper_km['uncalibrated']:g} km and at most "
+          f"{fl.paper_km['calibrated']:g} km")
+    for case in CASES:
+        b = fl.case(case).budget_km
         print(f"budget ({case}, each group alone, km): " +
               ", ".join(f"{k} {v:.3g}" for k, v in b.items()))
-    if val is not None:
-        print(f"linear error model vs nonlinear navigation, {len(val)} prior draws: largest "
-              f"relative difference of the position error {np.max(val):.2%}")
+    if fl.validation is not None:
+        v = fl.validation
+        print(f"linear error model vs nonlinear navigation, {v.draws} prior draws: largest "
+              f"relative difference of the position error {v.max_relative_difference:.2%}")
     return 0
 
 

@@ -15,8 +15,8 @@ def flight_rms_figure(flight, montecarlo=None, ax=None):
 
     Parameters
     ----------
-    flight : dict
-        The ``flight --json`` document (``series``, ``assumptions``).
+    flight : mcstudy.studies.flight.FlightFigures
+        The flight analysis' figures (its series and assumptions).
     montecarlo : dict, optional
         The ``run --json`` document with its ``flight`` figures per estimator.
     ax : matplotlib.axes.Axes, optional
@@ -26,15 +26,15 @@ def flight_rms_figure(flight, montecarlo=None, ax=None):
     matplotlib.figure.Figure
     """
     from mcstudy.studies.flight import PAPER_FIGURES_KM
-    s = flight["series"]
-    t = np.array(s["time_s"]) / units.HOUR
-    a = flight["assumptions"]
+    un, ca = flight.uncalibrated.rms_series_km, flight.calibrated.rms_series_km
+    t = np.array(flight.time_s) / units.HOUR
+    a = flight.assumptions
     with theme():
         fig, ax = figure_axes(ax, (10, 5))
-        ax.plot(t, s["uncalibrated_km"], color="C3", lw=2,
-                label=f"uncalibrated ({a['uncalibrated_attitude']} take-off)")
-        ax.plot(t, s["calibrated_km"], color="C0", lw=2,
-                label=f"calibrated ({a['calibrated_attitude']} take-off), covariance")
+        ax.plot(t, un, color="C3", lw=2,
+                label=f"uncalibrated ({a.uncalibrated_attitude} take-off)")
+        ax.plot(t, ca, color="C0", lw=2,
+                label=f"calibrated ({a.calibrated_attitude} take-off), covariance")
         if t[-1] >= 1.0 - 1e-9:
             ax.plot([1.0], [PAPER_FIGURES_KM["uncalibrated"]], "*", color="C3", ms=14,
                     mec="k",
@@ -50,7 +50,7 @@ def flight_rms_figure(flight, montecarlo=None, ax=None):
                         fmt="o", color=f"C{k + 4}", capsize=3,
                         label=f"end to end, {est} ({mc['seeds']} seeds, 95% interval)")
         ax.set_yscale("log")
-        ax.set_ylim(bottom=min(s["calibrated_km"][-1], s["uncalibrated_km"][-1]) / 50)
+        ax.set_ylim(bottom=min(ca[-1], un[-1]) / 50)
         tidy_log_axis(ax)
         ax.set(xlabel="flight time [h]", ylabel="RMS horizontal position error [km]")
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
@@ -60,22 +60,22 @@ def flight_rms_figure(flight, montecarlo=None, ax=None):
         return finish(fig)
 
 
-def flight_budget_figure(budget_km, ax=None):
+def flight_budget_figure(flight, ax=None):
     """Each instrument group's share of the final flight error, alone.
 
     Parameters
     ----------
-    budget_km : dict
-        ``{"uncalibrated": {group: km}, "calibrated": {group: km}}`` (the flight
-        document's ``budget_km``).
+    flight : mcstudy.studies.flight.FlightFigures
+        The flight analysis' figures (each case's ``budget_km``).
     ax : matplotlib.axes.Axes, optional
 
     Returns
     -------
     matplotlib.figure.Figure
     """
-    rows = [{"group": g, "case": case, "km": v} for case in ("uncalibrated", "calibrated")
-            for g, v in budget_km[case].items() if v > 0]
+    from mcstudy.studies.flight import CASES
+    rows = [{"group": g, "case": case, "km": v} for case in CASES
+            for g, v in flight.case(case).budget_km.items() if v > 0]
     df = pd.DataFrame(rows)
     with theme():
         fig, ax = figure_axes(ax, (10, 4.5))

@@ -141,7 +141,7 @@ def claim_tilt(scenario, steps):
     verdict = ("confirmed" if obs_worse and not flight_better else
                "confirmed for observability, not for the flight payoff" if obs_worse else
                "confirmed for the flight payoff only" if flight_worse else "not confirmed")
-    budget = steps["flight"].doc["budget_km"]["calibrated"]
+    budget = steps["flight"].result.calibrated.budget_km
     top = sorted(budget, key=budget.get, reverse=True)[:2]
     limits = " and ".join(f"{g} ({budget[g]:.3g} km alone)" for g in top)
     expl = [f"What limits the calibrated flight is {limits} (flight budget)."]
@@ -208,7 +208,7 @@ def _variant(variants, case, assumption, setting):
 
 
 def _duration_note(fl):
-    h = fl["duration_h"]
+    h = fl.duration_h
     return "" if abs(h - 1.0) < 1e-9 else (f" This scenario flies {h:g} h, the paper's figure "
                                            "is for 1 h: compare with care.")
 
@@ -217,26 +217,26 @@ def claim_flight_uncalibrated(scenario, steps):
     """The uncalibrated flight RMS at the end (the paper: 30 km at 1 h)."""
     from mcstudy.config.scenario import ATTITUDES_UNCAL
     from mcstudy.studies.flight import PAPER_FIGURES_KM
-    fl = steps["flight"].doc
+    fl = steps["flight"].result
     var = steps["flight"].frames["variants"]
     paper_km = PAPER_FIGURES_KM["uncalibrated"]
-    ours_km = fl["rms_position_km"]["uncalibrated"]
-    att = fl["assumptions"]["uncalibrated_attitude"]
+    ours_km = fl.uncalibrated.rms_position_km
+    att = fl.assumptions.uncalibrated_attitude
     alts = {a: _variant(var, "uncalibrated", "take-off attitude", a) for a in ATTITUDES_UNCAL}
     closest = min(alts, key=lambda a: abs(np.log(alts[a] / paper_km)))
     ours = (f"{ours_km:.3g} km ({att} take-off, the scenario's setting); by take-off attitude: "
             + ", ".join(f"{a} {v:.3g} km" for a, v in alts.items()))
     verdict = "agrees" if abs(np.log(ours_km / paper_km)) < np.log(1.5) else "differs"
-    budget = fl["budget_km"]["uncalibrated"]
+    budget = fl.uncalibrated.budget_km
     expl = (f"The uncalibrated figure depends on the take-off attitude, which the paper does "
             f"not state. Closest to the paper's {paper_km:g} km: '{closest}' "
             f"({alts[closest]:.3g} km). Budget of the {att} case, each group alone: "
             + ", ".join(f"{g} {v:.3g} km" for g, v in sorted(budget.items(),
                                                               key=lambda kv: -kv[1])) + "."
             + _duration_note(fl))
-    assumptions = (f"{fl['duration_h']:g}-h snake, local-level platform INS, horizontal "
+    assumptions = (f"{fl.duration_h:g}-h snake, local-level platform INS, horizontal "
                    f"channels; take-off attitude '{att}'; platform azimuth "
-                   f"{fl['assumptions']['platform_azimuth']}")
+                   f"{fl.assumptions.platform_azimuth}")
     return _claim("Flight RMS, uncalibrated", f"{paper_km:g} km at 1 h", ours, assumptions,
                   verdict, expl)
 
@@ -245,12 +245,12 @@ def claim_flight_calibrated(scenario, steps):
     """The calibrated flight RMS at the end (the paper: at most 1.2 km at 1 h)."""
     from mcstudy.config.scenario import ATTITUDES_CAL
     from mcstudy.studies.flight import PAPER_FIGURES_KM
-    fl = steps["flight"].doc
+    fl = steps["flight"].result
     var = steps["flight"].frames["variants"]
     mc = steps["montecarlo"].doc
     paper_km = PAPER_FIGURES_KM["calibrated"]
-    cal = fl["rms_position_km"]["calibrated"]
-    a = fl["assumptions"]
+    cal = fl.calibrated.rms_position_km
+    a = fl.assumptions
     e2e = []
     for est, e in mc["estimators"].items():
         f = e["flight"]
@@ -259,12 +259,12 @@ def claim_flight_calibrated(scenario, steps):
         e2e.append(f"{est} {f['rms_position_km']:.3g} km (95% {lo:.3g}-{hi:.3g} km), "
                    f"{100 * r['fraction']:.1f}% of seeds under {r['threshold_km']:g} km")
     alts = [f"{s} take-off {_variant(var, 'calibrated', 'take-off attitude', s):.3g} km"
-            for s in ATTITUDES_CAL if s != a["calibrated_attitude"]]
+            for s in ATTITUDES_CAL if s != a.calibrated_attitude]
     alts += [f"platform {s} {_variant(var, 'calibrated', 'platform azimuth', s):.3g} km"
              for s in var.loc[var["assumption"] == "platform azimuth", "setting"].unique()
-             if s != a["platform_azimuth"]]
-    ours = (f"{cal:.3g} km (covariance, {a['calibrated_attitude']} take-off, platform "
-            f"{a['platform_azimuth']}); end to end over {mc['seeds']} seeds: "
+             if s != a.platform_azimuth]
+    ours = (f"{cal:.3g} km (covariance, {a.calibrated_attitude} take-off, platform "
+            f"{a.platform_azimuth}); end to end over {mc['seeds']} seeds: "
             + "; ".join(e2e) + (f"; other assumptions: {', '.join(alts)}" if alts else ""))
     trusted = [n for n, e in mc["estimators"].items()
                if e["expected_consistent"] and e["consistent"]]
@@ -280,10 +280,10 @@ def claim_flight_calibrated(scenario, steps):
                     f"{f['rms_position_km']:.3g} km against the predicted "
                     f"{f['predicted_km']:.3g} km ({inside_ci} the 95% interval).")
     assumptions = (f"the calibration's full posterior (cross-covariances included) at take-off, "
-                   f"attitude '{a['calibrated_attitude']}', platform azimuth "
-                   f"{a['platform_azimuth']}" + ("; the program does not end level, so the "
-                                                "platform is slewed back to level" if
-                                                a["slewed_to_level"] else ""))
+                   f"attitude '{a.calibrated_attitude}', platform azimuth "
+                   f"{a.platform_azimuth}" + ("; the program does not end level, so the "
+                                              "platform is slewed back to level" if
+                                              a.slewed_to_level else ""))
     return _claim("Flight RMS, calibrated", f"at most {paper_km:g} km at 1 h", ours,
                   assumptions, verdict, " ".join(expl) + _duration_note(fl))
 
@@ -339,11 +339,11 @@ def observability_headlines(ctx):
 def flight_headlines(ctx):
     """The summary's sentence on the flight payoff, covariance and end to end."""
     mc = ctx.steps["montecarlo"].doc
-    fl = ctx.steps["flight"].doc
+    fl = ctx.steps["flight"].result
     best = min(mc["estimators"].items(), key=lambda kv: kv[1]["flight"]["rms_position_km"])
-    return [(f"Flight: calibration cuts the {fl['duration_h']:g}-h RMS position error from "
-             f"{fl['rms_position_km']['uncalibrated']:.3g} km to "
-             f"{fl['rms_position_km']['calibrated']:.3g} km ({fl['improvement']:.1f}x); end "
+    return [(f"Flight: calibration cuts the {fl.duration_h:g}-h RMS position error from "
+             f"{fl.uncalibrated.rms_position_km:.3g} km to "
+             f"{fl.calibrated.rms_position_km:.3g} km ({fl.improvement:.1f}x); end "
              f"to end the {best[0]} estimator's seeds fly to "
              f"{best[1]['flight']['rms_position_km']:.3g} km.")]
 

@@ -76,11 +76,11 @@ def fig_group_nees(steps):
 
 
 def fig_flight_rms(steps):
-    return {"flight_rms": flight_rms_figure(steps["flight"].doc, steps["montecarlo"].doc)}
+    return {"flight_rms": flight_rms_figure(steps["flight"].result, steps["montecarlo"].doc)}
 
 
 def fig_flight_budget(steps):
-    return {"flight_budget": flight_budget_figure(steps["flight"].doc["budget_km"])}
+    return {"flight_budget": flight_budget_figure(steps["flight"].result)}
 
 
 def fig_end_to_end(steps):
@@ -91,7 +91,7 @@ def fig_end_to_end(steps):
 def fig_sweep(steps):
     """The sweep's heat maps and line plots, as PNG bytes at the sweep's resolution."""
     sw = steps["sweep"]
-    frame = sw.frames["sweep"].assign(flight_duration_h=steps["flight"].doc["duration_h"])
+    frame = sw.frames["sweep"].assign(flight_duration_h=steps["flight"].result.duration_h)
     return {f"sweep_{name}": png_bytes(fig, SWEEP_DPI)
             for name, fig in sweep_figures(frame, sw.doc["axes"]).items()}
 

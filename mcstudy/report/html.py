@@ -262,14 +262,14 @@ def consistency_parts(ctx):
 def flight_parts(ctx):
     """The flight: RMS error uncalibrated and calibrated, variants, budget, end to end."""
     page, steps = ctx.page, ctx.steps
-    fl = steps["flight"].doc
-    a = fl["assumptions"]
+    fl = steps["flight"].result
+    a = fl.assumptions
     cases, budget, e2e = flight_tables(steps)
-    text = (f"A {fl['duration_h']:g}-h snake (settings from {fl['config_source']}); platform "
-            f"held level at azimuth {a['platform_azimuth']} "
-            f"({a['platform_azimuth_deg']:.1f} deg)"
+    text = (f"A {fl.duration_h:g}-h snake (settings from {fl.config_source}); platform "
+            f"held level at azimuth {a.platform_azimuth} "
+            f"({a.platform_azimuth_deg:.1f} deg)"
             + ("; the program does not end level, so the platform is assumed slewed back to "
-               "level before the flight" if a["slewed_to_level"] else "") + ".")
+               "level before the flight" if a.slewed_to_level else "") + ".")
     parts = [_p(text), page.table("flight_cases", cases, "RMS horizontal position error at the "
                                                          "end of the flight"),
              page.figure("flight_rms", "RMS horizontal position error versus flight time, "
@@ -283,11 +283,11 @@ def flight_parts(ctx):
                                            "errors", digits=3),
              page.figure("end_to_end", "Distribution of the seeds' flight errors and the "
                                        "reliability figure.")]
-    if "validation" in fl:
-        v = fl["validation"]
-        parts.append(_p(f"Error model check: against {v['draws']} nonlinear navigation runs "
+    if fl.validation is not None:
+        v = fl.validation
+        parts.append(_p(f"Error model check: against {v.draws} nonlinear navigation runs "
                         f"(prior draws), the largest relative difference of the position error "
-                        f"is {100 * v['max_relative_difference']:.2f}%."))
+                        f"is {100 * v.max_relative_difference:.2f}%."))
     return parts
 
 

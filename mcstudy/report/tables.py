@@ -24,7 +24,7 @@ def facts_frame(scenario, steps):
     cov = steps["covariance"].doc
     seg = steps["covariance"].frames["segments"]
     mc = scenario.montecarlo
-    fl = steps["flight"].doc
+    fl = steps["flight"].result
     rows = [("scenario", scenario.name), ("description", scenario.description or "-"),
             ("scenario file", scenario.source or "-"),
             ("latitude [deg]", f"{np.degrees(scenario.site.latitude_rad):g}"),
@@ -40,7 +40,7 @@ def facts_frame(scenario, steps):
                                            "open-loop")),
             ("Monte Carlo", f"{mc.seeds} seeds, master seed {mc.master_seed}, {mc.truth} "
                             f"truth, estimators {', '.join(mc.estimators)}"),
-            ("flight", f"{fl['duration_h']:g} h snake, settings from {fl['config_source']}")]
+            ("flight", f"{fl.duration_h:g} h snake, settings from {fl.config_source}")]
     return pd.DataFrame(rows, columns=["item", "value"])
 
 
@@ -145,18 +145,16 @@ def effect_frame(steps):
 
 def flight_tables(steps):
     """Flight cases, assumption variants, budget, end-to-end figures."""
-    from mcstudy.studies.flight import PAPER_FIGURES_KM
-    fl = steps["flight"].doc
-    a = fl["assumptions"]
+    from mcstudy.studies.flight import CASES, PAPER_FIGURES_KM
+    fl = steps["flight"].result
+    a = fl.assumptions
     cases = pd.DataFrame([
-        {"case": c, "take_off_attitude": a[f"{c}_attitude"],
-         "platform_azimuth": a["platform_azimuth"],
-         "rms_position_end_km": fl["rms_position_km"][c], "paper_1h_km": PAPER_FIGURES_KM[c]}
-        for c in ("uncalibrated", "calibrated")])
-    groups = list(dict.fromkeys(list(fl["budget_km"]["uncalibrated"])
-                                + list(fl["budget_km"]["calibrated"])))
-    budget = pd.DataFrame([{"source": g, **{f"{c}_km": fl["budget_km"][c].get(g)
-                                            for c in ("uncalibrated", "calibrated")}}
+        {"case": c, "take_off_attitude": a.attitude(c), "platform_azimuth": a.platform_azimuth,
+         "rms_position_end_km": fl.case(c).rms_position_km, "paper_1h_km": PAPER_FIGURES_KM[c]}
+        for c in CASES])
+    groups = list(dict.fromkeys(list(fl.uncalibrated.budget_km) + list(fl.calibrated.budget_km)))
+    budget = pd.DataFrame([{"source": g, **{f"{c}_km": fl.case(c).budget_km.get(g)
+                                            for c in CASES}}
                            for g in groups])
     mc = steps["montecarlo"].doc
     e2e = []

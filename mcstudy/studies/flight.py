@@ -10,7 +10,7 @@ navigation simulation (:func:`validate`) and evaluated seed by seed after a Mont
 calibration (:func:`scenario_end_to_end`).
 """
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -311,41 +311,224 @@ def scenario_end_to_end(scenario, mc_result):
 
 PAPER_FIGURES_KM = {"uncalibrated": 30.0, "calibrated": 1.2}  #: the paper's 1-h RMS
 
+#: the two cases of a flight analysis, in document order
+CASES = ("uncalibrated", "calibrated")
+_AXES = ("east", "north", "up")
+
+
+@dataclass(frozen=True)
+class FlightCaseFigures:
+    """One case (uncalibrated or calibrated) of :class:`FlightFigures`, in the units of
+    the ``mcstudy flight --json`` document.
+
+    Attributes
+    ----------
+    rms_position_km : float
+        RMS horizontal position error at the end of the flight, km.
+    rms_series_km : tuple of float
+        The same along the flight, at :attr:`FlightFigures.time_s`, km.
+    budget_km : dict
+        Instrument group (``attitude`` for the initial attitude) to the RMS horizontal
+        position error at the end it causes alone, km.
+    position_east_km, position_north_km : tuple of float
+        Position error sigma per axis along the flight, km.
+    velocity_east_m_per_s, velocity_north_m_per_s : tuple of float
+        Velocity error sigma per axis along the flight, m/s.
+    attitude_east_mrad, attitude_north_mrad, attitude_up_mrad : tuple of float
+        Attitude error sigma per axis along the flight, mrad.
+    """
+
+    rms_position_km: float
+    rms_series_km: tuple
+    budget_km: dict
+    position_east_km: tuple
+    position_north_km: tuple
+    velocity_east_m_per_s: tuple
+    velocity_north_m_per_s: tuple
+    attitude_east_mrad: tuple
+    attitude_north_mrad: tuple
+    attitude_up_mrad: tuple
+
+    @classmethod
+    def of(cls, case):
+        """The figures of a :class:`FlightCase` (SI) in document units."""
+        km = units.KM
+        rms = case.rms_position_m
+        att = case.attitude_sd_rad * 1e3
+        return cls(float(rms[-1] / km), tuple((rms / km).tolist()),
+                   {k: v / km for k, v in case.budget_m.items()},
+                   *(tuple((case.position_sd_m[:, i] / km).tolist()) for i in (0, 1)),
+                   *(tuple(case.velocity_sd_m_per_s[:, i].tolist()) for i in (0, 1)),
+                   *(tuple(att[:, i].tolist()) for i in (0, 1, 2)))
+
+
+@dataclass(frozen=True)
+class FlightAssumptions:
+    """The assumptions of a flight analysis (the document's ``assumptions``).
+
+    Attributes
+    ----------
+    uncalibrated_attitude, calibrated_attitude : str
+        Take-off attitude of each case (``[flight]``).
+    platform_azimuth : str
+        ``as-calibrated`` or ``north``.
+    platform_azimuth_deg : float
+        The platform azimuth in flight, deg.
+    slewed_to_level : bool
+        The program does not end level: the platform is assumed slewed back to level.
+    earth_radius_m : float
+        Radius of the spherical Earth of the flight model, m.
+    step_s : float
+        Step of the flight error model, s.
+    """
+
+    uncalibrated_attitude: str
+    calibrated_attitude: str
+    platform_azimuth: str
+    platform_azimuth_deg: float
+    slewed_to_level: bool
+    earth_radius_m: float
+    step_s: float
+
+    def attitude(self, case):
+        """The take-off attitude of ``case`` (``uncalibrated`` or ``calibrated``)."""
+        return getattr(self, f"{case}_attitude")
+
+
+@dataclass(frozen=True)
+class FlightValidation:
+    """The linear error model against the nonlinear navigation (the document's
+    ``validation``).
+
+    Attributes
+    ----------
+    per_draw : tuple of float
+        Per prior draw, the largest relative difference of the position error [1].
+    """
+
+    per_draw: tuple
+
+    @property
+    def draws(self):
+        """Number of nonlinear flights."""
+        return len(self.per_draw)
+
+    @property
+    def max_relative_difference(self):
+        """Largest relative difference of the position error over the draws [1]."""
+        return float(np.max(self.per_draw))
+
+
+@dataclass(frozen=True)
+class FlightFigures:
+    """The flight analysis' figures, typed: what ``mcstudy flight --json`` prints
+    (:meth:`to_dict`), what the report's flight step holds and reads by attribute, and
+    what :meth:`from_dict` rebuilds from that document (the report's cache): the fields
+    hold the document's values exactly, so the round trip is lossless.
+
+    Attributes
+    ----------
+    scenario : str
+        The scenario's name.
+    duration_s : float
+        Flight duration, s.
+    improvement : float
+        Uncalibrated over calibrated RMS position error at the end [1].
+    time_s : tuple of float
+        The flight's time grid, s.
+    uncalibrated, calibrated : FlightCaseFigures
+    assumptions : FlightAssumptions
+    paper_km : dict
+        The paper's 1-h RMS per case, km (:data:`PAPER_FIGURES_KM`).
+    validation : FlightValidation or None
+        The error model check, None when not run.
+    duration_h : float or None
+        Flight duration, h; ``config_source`` : str or None, where the ``[flight]``
+        settings came from. Both only in the report's flight step (None elsewhere, and
+        then absent from :meth:`to_dict`).
+    """
+
+    scenario: str
+    duration_s: float
+    improvement: float
+    time_s: tuple
+    uncalibrated: FlightCaseFigures
+    calibrated: FlightCaseFigures
+    assumptions: FlightAssumptions
+    paper_km: dict
+    validation: FlightValidation | None = None
+    duration_h: float | None = None
+    config_source: str | None = None
+
+    def case(self, name):
+        """The :class:`FlightCaseFigures` of ``name`` (``uncalibrated``, ``calibrated``)."""
+        return getattr(self, name)
+
+    @classmethod
+    def of(cls, scenario, res, validation=None):
+        """The figures of a :class:`FlightResult` of ``scenario`` and its validation (the
+        :func:`validate` array, or None)."""
+        cfg = res.config
+        assumptions = FlightAssumptions(
+            cfg.uncalibrated_attitude, cfg.calibrated_attitude, cfg.platform_azimuth,
+            float(np.degrees(res.azimuth_rad)), res.slewed_to_level, EARTH_RADIUS_M,
+            cfg.step_s)
+        val = None if validation is None else FlightValidation(tuple(validation.tolist()))
+        return cls(scenario.name, float(res.model.times_s[-1]), res.improvement,
+                   tuple(res.model.times_s.tolist()), FlightCaseFigures.of(res.uncalibrated),
+                   FlightCaseFigures.of(res.calibrated), assumptions, PAPER_FIGURES_KM, val)
+
+    def to_dict(self):
+        """The ``mcstudy flight --json`` document (km, s), plus ``duration_h`` and
+        ``config_source`` when set."""
+        cases = {c: self.case(c) for c in CASES}
+        doc = {
+            "scenario": self.scenario, "duration_s": self.duration_s,
+            "rms_position_km": {c: f.rms_position_km for c, f in cases.items()},
+            "improvement": self.improvement,
+            "series": {"time_s": list(self.time_s),
+                       **{f"{c}_km": list(f.rms_series_km) for c, f in cases.items()}},
+            "budget_km": {c: dict(f.budget_km) for c, f in cases.items()},
+            "assumptions": asdict(self.assumptions),
+            "per_axis_km": {c: {"east": list(f.position_east_km),
+                                "north": list(f.position_north_km)}
+                            for c, f in cases.items()},
+            "velocity_m_per_s": {c: {"east": list(f.velocity_east_m_per_s),
+                                     "north": list(f.velocity_north_m_per_s)}
+                                 for c, f in cases.items()},
+            "attitude_mrad": {c: {k: list(getattr(f, f"attitude_{k}_mrad")) for k in _AXES}
+                              for c, f in cases.items()},
+            "paper_km": self.paper_km,
+        }
+        if self.validation is not None:
+            v = self.validation
+            doc["validation"] = {"draws": v.draws,
+                                 "max_relative_difference": v.max_relative_difference,
+                                 "per_draw": list(v.per_draw)}
+        if self.duration_h is not None:
+            doc["duration_h"] = self.duration_h
+        if self.config_source is not None:
+            doc["config_source"] = self.config_source
+        return doc
+
+    @classmethod
+    def from_dict(cls, doc):
+        """The figures of a :meth:`to_dict` document (as parsed from its JSON)."""
+        def case(c):
+            return FlightCaseFigures(
+                doc["rms_position_km"][c], tuple(doc["series"][f"{c}_km"]),
+                dict(doc["budget_km"][c]),
+                *(tuple(doc["per_axis_km"][c][k]) for k in ("east", "north")),
+                *(tuple(doc["velocity_m_per_s"][c][k]) for k in ("east", "north")),
+                *(tuple(doc["attitude_mrad"][c][k]) for k in _AXES))
+        val = doc.get("validation")
+        return cls(doc["scenario"], doc["duration_s"], doc["improvement"],
+                   tuple(doc["series"]["time_s"]), case("uncalibrated"), case("calibrated"),
+                   FlightAssumptions(**doc["assumptions"]), dict(doc["paper_km"]),
+                   None if val is None else FlightValidation(tuple(val["per_draw"])),
+                   doc.get("duration_h"), doc.get("config_source"))
+
 
 def flight_dict(scenario, res, validation=None):
-    """The ``mcstudy flight --json`` object (km, s)."""
-    km = units.KM
-    cfg = res.config
-    un, ca = res.uncalibrated, res.calibrated
-    doc = {
-        "scenario": scenario.name, "duration_s": float(res.model.times_s[-1]),
-        "rms_position_km": {"uncalibrated": float(un.rms_position_m[-1] / km),
-                            "calibrated": float(ca.rms_position_m[-1] / km)},
-        "improvement": res.improvement,
-        "series": {"time_s": res.model.times_s.tolist(),
-                   "uncalibrated_km": (un.rms_position_m / km).tolist(),
-                   "calibrated_km": (ca.rms_position_m / km).tolist()},
-        "budget_km": {"uncalibrated": {k: v / km for k, v in un.budget_m.items()},
-                      "calibrated": {k: v / km for k, v in ca.budget_m.items()}},
-        "assumptions": {"uncalibrated_attitude": cfg.uncalibrated_attitude,
-                        "calibrated_attitude": cfg.calibrated_attitude,
-                        "platform_azimuth": cfg.platform_azimuth,
-                        "platform_azimuth_deg": float(np.degrees(res.azimuth_rad)),
-                        "slewed_to_level": res.slewed_to_level,
-                        "earth_radius_m": EARTH_RADIUS_M, "step_s": cfg.step_s},
-        "per_axis_km": {case: {"east": (c.position_sd_m[:, 0] / km).tolist(),
-                               "north": (c.position_sd_m[:, 1] / km).tolist()}
-                        for case, c in (("uncalibrated", un), ("calibrated", ca))},
-        "velocity_m_per_s": {case: {"east": c.velocity_sd_m_per_s[:, 0].tolist(),
-                                    "north": c.velocity_sd_m_per_s[:, 1].tolist()}
-                             for case, c in (("uncalibrated", un), ("calibrated", ca))},
-        "attitude_mrad": {case: {k: (c.attitude_sd_rad[:, i] * 1e3).tolist()
-                                 for i, k in enumerate(("east", "north", "up"))}
-                          for case, c in (("uncalibrated", un), ("calibrated", ca))},
-        "paper_km": PAPER_FIGURES_KM,
-    }
-    if validation is not None:
-        doc["validation"] = {"draws": len(validation),
-                             "max_relative_difference": float(np.max(validation)),
-                             "per_draw": validation.tolist()}
-    return doc
+    """The ``mcstudy flight --json`` object (km, s): :meth:`FlightFigures.to_dict`."""
+    return FlightFigures.of(scenario, res, validation).to_dict()

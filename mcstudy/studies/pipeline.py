@@ -17,6 +17,7 @@ import pandas as pd
 
 from mcstudy import __version__, units
 from mcstudy.studies.cache import NoCache, StepCache, cache_key, git_revision
+from mcstudy.studies.flight import FlightFigures
 from mcstudy.studies.settings import (
     CLOSED_LOOP_SEEDS,
     ReportSettings,
@@ -34,21 +35,35 @@ from mcstudy.studies.tables import (
 STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closedloop",
          "robustness", "detection")
 
+#: step name to the class of its typed result: ``to_dict()`` writes the step's document,
+#: ``from_dict(doc)`` gives the result back from it (the cache); the steps not named here
+#: hold their document
+STEP_RESULTS = {"flight": FlightFigures}
+
 
 @dataclass
 class StepData:
-    """Results of one step: a JSON-ready document, tables, and where they came from.
+    """Results of one step: its result, tables, and where they came from.
 
+    ``result`` is the step's typed result (a class of :data:`STEP_RESULTS`: the report
+    reads it by attribute) or, for a step without one, its JSON-ready document; ``doc``
+    is the document either way, built by the result's ``to_dict()`` when it is written.
     ``meta`` holds ``wall_time_s`` (of the computation, s), ``computed_at`` (UTC),
     ``git`` and ``version`` of the code that computed them, ``source`` (``computed`` or
     ``cache``) and ``this_run_s`` (the step's time in this run, s).
     """
 
-    doc: dict
+    result: object
     frames: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
     #: in-memory results later steps of this run may reuse (never cached)
     shared: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def doc(self):
+        """The step's JSON-ready document (the matching ``--json`` document where there
+        is one)."""
+        return self.result if isinstance(self.result, dict) else self.result.to_dict()
 
 
 @dataclass(frozen=True)
@@ -156,11 +171,10 @@ def step_flight(scenario, settings, ctx, steps):
     """Flight covariance analysis, its assumptions' variants and the model check."""
     from mcstudy.studies.api import flight
     fl = flight(scenario, validate=settings.validate_draws)
-    doc = fl.to_dict()
-    doc["duration_h"] = fl.result.config.duration_h
-    doc["config_source"] = ("the scenario's [flight]" if scenario.flight
-                            else "the defaults (the scenario has no [flight] section)")
-    return StepData(doc, {"variants": flight_variants(scenario, fl.result, fl.L_end)})
+    figures = replace(fl.figures, duration_h=fl.result.config.duration_h, config_source=(
+        "the scenario's [flight]" if scenario.flight
+        else "the defaults (the scenario has no [flight] section)"))
+    return StepData(figures, {"variants": flight_variants(scenario, fl.result, fl.L_end)})
 
 
 def step_sweep(scenario, settings, ctx, steps, grid):
@@ -233,7 +247,10 @@ def run_step(name, func, cache, *args):
         cache.save(name, data.doc, data.frames, data.meta)
         data.meta["source"] = "computed"
     else:
-        data = StepData(*cached)
+        doc, frames, meta = cached
+        result_type = STEP_RESULTS.get(name)
+        data = StepData(doc if result_type is None else result_type.from_dict(doc),
+                        frames, meta)
     data.meta["this_run_s"] = time.perf_counter() - t0
     return data
 

@@ -283,10 +283,16 @@ class FlightStudy:
     L_end: np.ndarray
     validation: np.ndarray | None = None
 
+    @property
+    def figures(self):
+        """The figures of the ``mcstudy flight --json`` document, typed
+        (:class:`mcstudy.studies.flight.FlightFigures`, document units)."""
+        from mcstudy.studies.flight import FlightFigures
+        return FlightFigures.of(self.scenario, self.result, self.validation)
+
     def to_dict(self) -> dict:
-        """The ``mcstudy flight --json`` document."""
-        from mcstudy.studies.flight import flight_dict
-        return flight_dict(self.scenario, self.result, self.validation)
+        """The ``mcstudy flight --json`` document (:attr:`figures`, as a dict)."""
+        return self.figures.to_dict()
 
     def to_frame(self):
         """One row per case and time: ``case, time_s, rms_position_km, position_east_km,
