@@ -215,3 +215,45 @@ def test_prefetched_flight_model_is_the_inline_one():
     mf.prefetch_flight_model(bad, sc.site, 0.7)
     with pytest.raises(ValueError):
         mf.flight_model(bad, sc.site, 0.7)
+
+
+def _golden_flight_doc():
+    return json.loads((ROOT / "tests" / "golden" / "data" / "flight.json").read_text())
+
+
+def test_flight_figures_round_trip_through_their_document(paper):
+    """The typed flight result and its document are one: to_dict() of from_dict() is the
+    document, to the byte once written, and from_dict() of a JSON-parsed to_dict() is the
+    result (with and without the validation and the report's fields)."""
+    from mcstudy.studies.flight import FlightFigures
+    doc = _golden_flight_doc()
+    assert "duration_h" in doc and "config_source" in doc
+    figures = FlightFigures.from_dict(doc)
+    assert json.dumps(figures.to_dict()) == json.dumps(doc)
+    res, _ = scenario_flight(paper)
+    for val in (None, np.array([0.01, 0.03])):
+        fresh = FlightFigures.of(paper, res, val)
+        back = FlightFigures.from_dict(json.loads(json.dumps(fresh.to_dict())))
+        assert back == fresh and back.to_dict() == fresh.to_dict()
+        assert ("validation" in fresh.to_dict()) == (val is not None)
+        assert "duration_h" not in fresh.to_dict() and "config_source" not in fresh.to_dict()
+    assert fresh.validation.draws == 2 and fresh.validation.max_relative_difference == 0.03
+    assert fresh.calibrated.rms_position_km == fresh.calibrated.rms_series_km[-1]
+    assert fresh.assumptions.attitude("uncalibrated") == "gyrocompass"
+
+
+def test_cached_flight_step_reloads_as_its_typed_result(tmp_path):
+    """The report's step cache writes the flight step's document (to_dict) and gives the
+    typed result back (from_dict) on reload, with the same document."""
+    from mcstudy.studies.cache import StepCache
+    from mcstudy.studies.flight import FlightFigures
+    from mcstudy.studies.pipeline import StepData, run_step
+    figures = FlightFigures.from_dict(_golden_flight_doc())
+    cache = StepCache(tmp_path, "key")
+    computed = run_step("flight", lambda: StepData(figures), cache)
+    loaded = run_step("flight", lambda: pytest.fail("computed again"), cache)
+    assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
+    assert isinstance(loaded.result, FlightFigures) and loaded.result == figures
+    assert loaded.doc == computed.doc == figures.to_dict()
+    other = run_step("closedloop", lambda: StepData({"a": 1}), cache)
+    assert run_step("closedloop", lambda: None, cache).result == other.result == {"a": 1}

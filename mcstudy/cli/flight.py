@@ -10,10 +10,10 @@ from mcstudy.cli.common import (
 
 
 def cmd_flight(args):
-    from mcstudy.studies.flight import CASES
     from mcstudy.config import budget
     from mcstudy.config.limits import check_budget
     from mcstudy.io.scenario import load_scenario
+    from mcstudy.studies.flight import CASES
     scenario = load_scenario(args.scenario)
     check_budget(scenario, what="mcstudy flight", parts=[
         budget.flight(scenario), budget.validation(scenario, args.validate)])

@@ -443,9 +443,11 @@ class FlightFigures:
     validation : FlightValidation or None
         The error model check, None when not run.
     duration_h : float or None
-        Flight duration, h; ``config_source`` : str or None, where the ``[flight]``
-        settings came from. Both only in the report's flight step (None elsewhere, and
-        then absent from :meth:`to_dict`).
+        Flight duration, h (only in the report's flight step: None elsewhere, and then
+        absent from :meth:`to_dict`).
+    config_source : str or None
+        Where the ``[flight]`` settings came from (only in the report's flight step, as
+        ``duration_h``).
     """
 
     scenario: str
