@@ -238,7 +238,7 @@ def test_flight_figures_round_trip_through_their_document(paper):
         assert ("validation" in fresh.to_dict()) == (val is not None)
         assert "duration_h" not in fresh.to_dict() and "config_source" not in fresh.to_dict()
     assert fresh.validation.draws == 2 and fresh.validation.max_relative_difference == 0.03
-    assert fresh.calibrated.rms_position_km == fresh.calibrated.rms_series_km[-1]
+    assert fresh.rms_position_km.calibrated == fresh.series.calibrated_km[-1]
     assert fresh.assumptions.attitude("uncalibrated") == "gyrocompass"
 
 

@@ -22,17 +22,17 @@ def cmd_flight(args):
     if args.json:
         print(json.dumps(fl.to_dict()))
         return 0
-    a, un, ca = fl.assumptions, fl.uncalibrated, fl.calibrated
+    a, r = fl.assumptions, fl.rms_position_km
     print(f"flight of {res.scenario.name}: {fl.duration_s / 3600:g} h snake, platform azimuth "
           f"{a.platform_azimuth} ({a.platform_azimuth_deg:.1f} deg)"
           + (", program slewed back to level before the flight" if a.slewed_to_level else ""))
-    print(f"RMS horizontal position error at the end: uncalibrated {un.rms_position_km:.2f} km "
-          f"({a.uncalibrated_attitude}), calibrated {ca.rms_position_km:.3f} km "
+    print(f"RMS horizontal position error at the end: uncalibrated {r.uncalibrated:.2f} km "
+          f"({a.uncalibrated_attitude}), calibrated {r.calibrated:.3f} km "
           f"({a.calibrated_attitude}); improvement {fl.improvement:.1f}x")
-    print(f"paper: {fl.paper_km['uncalibrated']:g} km and at most "
-          f"{fl.paper_km['calibrated']:g} km")
+    print(f"paper: {fl.paper_km.uncalibrated:g} km and at most "
+          f"{fl.paper_km.calibrated:g} km")
     for case in CASES:
-        b = fl.case(case).budget_km
+        b = fl.budget_km.case(case)
         print(f"budget ({case}, each group alone, km): " +
               ", ".join(f"{k} {v:.3g}" for k, v in b.items()))
     if fl.validation is not None:

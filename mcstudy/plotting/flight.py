@@ -26,8 +26,8 @@ def flight_rms_figure(flight, montecarlo=None, ax=None):
     matplotlib.figure.Figure
     """
     from mcstudy.studies.flight import PAPER_FIGURES_KM
-    un, ca = flight.uncalibrated.rms_series_km, flight.calibrated.rms_series_km
-    t = np.array(flight.time_s) / units.HOUR
+    un, ca = flight.series.uncalibrated_km, flight.series.calibrated_km
+    t = np.array(flight.series.time_s) / units.HOUR
     a = flight.assumptions
     with theme():
         fig, ax = figure_axes(ax, (10, 5))
@@ -75,7 +75,7 @@ def flight_budget_figure(flight, ax=None):
     """
     from mcstudy.studies.flight import CASES
     rows = [{"group": g, "case": case, "km": v} for case in CASES
-            for g, v in flight.case(case).budget_km.items() if v > 0]
+            for g, v in flight.budget_km.case(case).items() if v > 0]
     df = pd.DataFrame(rows)
     with theme():
         fig, ax = figure_axes(ax, (10, 4.5))

@@ -141,7 +141,7 @@ def claim_tilt(scenario, steps):
     verdict = ("confirmed" if obs_worse and not flight_better else
                "confirmed for observability, not for the flight payoff" if obs_worse else
                "confirmed for the flight payoff only" if flight_worse else "not confirmed")
-    budget = steps["flight"].result.calibrated.budget_km
+    budget = steps["flight"].result.budget_km.calibrated
     top = sorted(budget, key=budget.get, reverse=True)[:2]
     limits = " and ".join(f"{g} ({budget[g]:.3g} km alone)" for g in top)
     expl = [f"What limits the calibrated flight is {limits} (flight budget)."]
@@ -220,14 +220,14 @@ def claim_flight_uncalibrated(scenario, steps):
     fl = steps["flight"].result
     var = steps["flight"].frames["variants"]
     paper_km = PAPER_FIGURES_KM["uncalibrated"]
-    ours_km = fl.uncalibrated.rms_position_km
+    ours_km = fl.rms_position_km.uncalibrated
     att = fl.assumptions.uncalibrated_attitude
     alts = {a: _variant(var, "uncalibrated", "take-off attitude", a) for a in ATTITUDES_UNCAL}
     closest = min(alts, key=lambda a: abs(np.log(alts[a] / paper_km)))
     ours = (f"{ours_km:.3g} km ({att} take-off, the scenario's setting); by take-off attitude: "
             + ", ".join(f"{a} {v:.3g} km" for a, v in alts.items()))
     verdict = "agrees" if abs(np.log(ours_km / paper_km)) < np.log(1.5) else "differs"
-    budget = fl.uncalibrated.budget_km
+    budget = fl.budget_km.uncalibrated
     expl = (f"The uncalibrated figure depends on the take-off attitude, which the paper does "
             f"not state. Closest to the paper's {paper_km:g} km: '{closest}' "
             f"({alts[closest]:.3g} km). Budget of the {att} case, each group alone: "
@@ -249,7 +249,7 @@ def claim_flight_calibrated(scenario, steps):
     var = steps["flight"].frames["variants"]
     mc = steps["montecarlo"].doc
     paper_km = PAPER_FIGURES_KM["calibrated"]
-    cal = fl.calibrated.rms_position_km
+    cal = fl.rms_position_km.calibrated
     a = fl.assumptions
     e2e = []
     for est, e in mc["estimators"].items():
@@ -342,8 +342,8 @@ def flight_headlines(ctx):
     fl = ctx.steps["flight"].result
     best = min(mc["estimators"].items(), key=lambda kv: kv[1]["flight"]["rms_position_km"])
     return [(f"Flight: calibration cuts the {fl.duration_h:g}-h RMS position error from "
-             f"{fl.uncalibrated.rms_position_km:.3g} km to "
-             f"{fl.calibrated.rms_position_km:.3g} km ({fl.improvement:.1f}x); end "
+             f"{fl.rms_position_km.uncalibrated:.3g} km to "
+             f"{fl.rms_position_km.calibrated:.3g} km ({fl.improvement:.1f}x); end "
              f"to end the {best[0]} estimator's seeds fly to "
              f"{best[1]['flight']['rms_position_km']:.3g} km.")]
 

@@ -150,10 +150,10 @@ def flight_tables(steps):
     a = fl.assumptions
     cases = pd.DataFrame([
         {"case": c, "take_off_attitude": a.attitude(c), "platform_azimuth": a.platform_azimuth,
-         "rms_position_end_km": fl.case(c).rms_position_km, "paper_1h_km": PAPER_FIGURES_KM[c]}
+         "rms_position_end_km": fl.rms_position_km.case(c), "paper_1h_km": PAPER_FIGURES_KM[c]}
         for c in CASES])
-    groups = list(dict.fromkeys(list(fl.uncalibrated.budget_km) + list(fl.calibrated.budget_km)))
-    budget = pd.DataFrame([{"source": g, **{f"{c}_km": fl.case(c).budget_km.get(g)
+    groups = list(dict.fromkeys(list(fl.budget_km.uncalibrated) + list(fl.budget_km.calibrated)))
+    budget = pd.DataFrame([{"source": g, **{f"{c}_km": fl.budget_km.case(c).get(g)
                                             for c in CASES}}
                            for g in groups])
     mc = steps["montecarlo"].doc

@@ -10,7 +10,7 @@ navigation simulation (:func:`validate`) and evaluated seed by seed after a Mont
 calibration (:func:`scenario_end_to_end`).
 """
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,6 +31,7 @@ from mcstudy.model.flight import (
 )
 from mcstudy.model.program import tilt_rad
 from mcstudy.physics.earth import EARTH_RADIUS_M
+from mcstudy.studies.document import Cases, Document
 
 
 @dataclass(frozen=True)
@@ -312,58 +313,47 @@ def scenario_end_to_end(scenario, mc_result):
 PAPER_FIGURES_KM = {"uncalibrated": 30.0, "calibrated": 1.2}  #: the paper's 1-h RMS
 
 #: the two cases of a flight analysis, in document order
-CASES = ("uncalibrated", "calibrated")
-_AXES = ("east", "north", "up")
+CASES = Cases.NAMES
 
 
 @dataclass(frozen=True)
-class FlightCaseFigures:
-    """One case (uncalibrated or calibrated) of :class:`FlightFigures`, in the units of
-    the ``mcstudy flight --json`` document.
+class FlightSeries(Document):
+    """RMS horizontal position error along the flight (the document's ``series``).
 
     Attributes
     ----------
-    rms_position_km : float
-        RMS horizontal position error at the end of the flight, km.
-    rms_series_km : tuple of float
-        The same along the flight, at :attr:`FlightFigures.time_s`, km.
-    budget_km : dict
-        Instrument group (``attitude`` for the initial attitude) to the RMS horizontal
-        position error at the end it causes alone, km.
-    position_east_km, position_north_km : tuple of float
-        Position error sigma per axis along the flight, km.
-    velocity_east_m_per_s, velocity_north_m_per_s : tuple of float
-        Velocity error sigma per axis along the flight, m/s.
-    attitude_east_mrad, attitude_north_mrad, attitude_up_mrad : tuple of float
-        Attitude error sigma per axis along the flight, mrad.
+    time_s : tuple of float
+        The flight's time grid, s.
+    uncalibrated_km, calibrated_km : tuple of float
+        Each case's RMS horizontal position error at ``time_s``, km.
     """
 
-    rms_position_km: float
-    rms_series_km: tuple
-    budget_km: dict
-    position_east_km: tuple
-    position_north_km: tuple
-    velocity_east_m_per_s: tuple
-    velocity_north_m_per_s: tuple
-    attitude_east_mrad: tuple
-    attitude_north_mrad: tuple
-    attitude_up_mrad: tuple
-
-    @classmethod
-    def of(cls, case):
-        """The figures of a :class:`FlightCase` (SI) in document units."""
-        km = units.KM
-        rms = case.rms_position_m
-        att = case.attitude_sd_rad * 1e3
-        return cls(float(rms[-1] / km), tuple((rms / km).tolist()),
-                   {k: v / km for k, v in case.budget_m.items()},
-                   *(tuple((case.position_sd_m[:, i] / km).tolist()) for i in (0, 1)),
-                   *(tuple(case.velocity_sd_m_per_s[:, i].tolist()) for i in (0, 1)),
-                   *(tuple(att[:, i].tolist()) for i in (0, 1, 2)))
+    time_s: tuple
+    uncalibrated_km: tuple
+    calibrated_km: tuple
 
 
 @dataclass(frozen=True)
-class FlightAssumptions:
+class EastNorth(Document):
+    """A horizontal sigma along the flight, per axis (east, north), in the unit of the
+    field holding it."""
+
+    east: tuple
+    north: tuple
+
+
+@dataclass(frozen=True)
+class EastNorthUp(Document):
+    """An attitude sigma along the flight, per axis (east, north, up), in the unit of the
+    field holding it."""
+
+    east: tuple
+    north: tuple
+    up: tuple
+
+
+@dataclass(frozen=True)
+class FlightAssumptions(Document):
     """The assumptions of a flight analysis (the document's ``assumptions``).
 
     Attributes
@@ -392,39 +382,36 @@ class FlightAssumptions:
 
     def attitude(self, case):
         """The take-off attitude of ``case`` (``uncalibrated`` or ``calibrated``)."""
-        return getattr(self, f"{case}_attitude")
+        return Cases(self.uncalibrated_attitude, self.calibrated_attitude).case(case)
 
 
 @dataclass(frozen=True)
-class FlightValidation:
+class FlightValidation(Document):
     """The linear error model against the nonlinear navigation (the document's
     ``validation``).
 
     Attributes
     ----------
+    draws : int
+        Number of nonlinear flights (prior draws).
+    max_relative_difference : float
+        Largest relative difference of the position error over the draws [1].
     per_draw : tuple of float
-        Per prior draw, the largest relative difference of the position error [1].
+        The same per draw [1].
     """
 
+    draws: int
+    max_relative_difference: float
     per_draw: tuple
-
-    @property
-    def draws(self):
-        """Number of nonlinear flights."""
-        return len(self.per_draw)
-
-    @property
-    def max_relative_difference(self):
-        """Largest relative difference of the position error over the draws [1]."""
-        return float(np.max(self.per_draw))
 
 
 @dataclass(frozen=True)
-class FlightFigures:
-    """The flight analysis' figures, typed: what ``mcstudy flight --json`` prints
-    (:meth:`to_dict`), what the report's flight step holds and reads by attribute, and
-    what :meth:`from_dict` rebuilds from that document (the report's cache): the fields
-    hold the document's values exactly, so the round trip is lossless.
+class FlightFigures(Document):
+    """The flight analysis' figures, typed: the ``mcstudy flight --json`` document
+    (:meth:`~mcstudy.studies.document.Document.to_dict`), what the report's flight step
+    holds and reads by attribute, and what
+    :meth:`~mcstudy.studies.document.Document.from_dict` rebuilds from that document
+    (the report's cache). The fields mirror the document's keys and hold its values.
 
     Attributes
     ----------
@@ -432,19 +419,29 @@ class FlightFigures:
         The scenario's name.
     duration_s : float
         Flight duration, s.
+    rms_position_km : Cases of float
+        RMS horizontal position error at the end of the flight, km.
     improvement : float
         Uncalibrated over calibrated RMS position error at the end [1].
-    time_s : tuple of float
-        The flight's time grid, s.
-    uncalibrated, calibrated : FlightCaseFigures
+    series : FlightSeries
+        The RMS horizontal position error along the flight, km.
+    budget_km : Cases of dict
+        Instrument group (``attitude`` for the initial attitude) to the RMS horizontal
+        position error at the end it causes alone, km.
     assumptions : FlightAssumptions
-    paper_km : dict
-        The paper's 1-h RMS per case, km (:data:`PAPER_FIGURES_KM`).
+    per_axis_km : Cases of EastNorth
+        Position error sigma per axis along the flight, km.
+    velocity_m_per_s : Cases of EastNorth
+        Velocity error sigma per axis along the flight, m/s.
+    attitude_mrad : Cases of EastNorthUp
+        Attitude error sigma per axis along the flight, mrad.
+    paper_km : Cases of float
+        The paper's 1-h RMS, km (:data:`PAPER_FIGURES_KM`).
     validation : FlightValidation or None
         The error model check, None when not run.
     duration_h : float or None
         Flight duration, h (only in the report's flight step: None elsewhere, and then
-        absent from :meth:`to_dict`).
+        absent from the document).
     config_source : str or None
         Where the ``[flight]`` settings came from (only in the report's flight step, as
         ``duration_h``).
@@ -452,85 +449,54 @@ class FlightFigures:
 
     scenario: str
     duration_s: float
+    rms_position_km: Cases[float]
     improvement: float
-    time_s: tuple
-    uncalibrated: FlightCaseFigures
-    calibrated: FlightCaseFigures
+    series: FlightSeries
+    budget_km: Cases[dict]
     assumptions: FlightAssumptions
-    paper_km: dict
+    per_axis_km: Cases[EastNorth]
+    velocity_m_per_s: Cases[EastNorth]
+    attitude_mrad: Cases[EastNorthUp]
+    paper_km: Cases[float]
     validation: FlightValidation | None = None
     duration_h: float | None = None
     config_source: str | None = None
-
-    def case(self, name):
-        """The :class:`FlightCaseFigures` of ``name`` (``uncalibrated``, ``calibrated``)."""
-        return getattr(self, name)
 
     @classmethod
     def of(cls, scenario, res, validation=None):
         """The figures of a :class:`FlightResult` of ``scenario`` and its validation (the
         :func:`validate` array, or None)."""
+        km = units.KM
         cfg = res.config
+        un, ca = res.uncalibrated, res.calibrated
+
+        def per_case(func):
+            return Cases(func(un), func(ca))
+
+        def along(a):
+            return tuple(a.tolist())
+
         assumptions = FlightAssumptions(
             cfg.uncalibrated_attitude, cfg.calibrated_attitude, cfg.platform_azimuth,
             float(np.degrees(res.azimuth_rad)), res.slewed_to_level, EARTH_RADIUS_M,
             cfg.step_s)
-        val = None if validation is None else FlightValidation(tuple(validation.tolist()))
-        return cls(scenario.name, float(res.model.times_s[-1]), res.improvement,
-                   tuple(res.model.times_s.tolist()), FlightCaseFigures.of(res.uncalibrated),
-                   FlightCaseFigures.of(res.calibrated), assumptions, PAPER_FIGURES_KM, val)
-
-    def to_dict(self):
-        """The ``mcstudy flight --json`` document (km, s), plus ``duration_h`` and
-        ``config_source`` when set."""
-        cases = {c: self.case(c) for c in CASES}
-        doc = {
-            "scenario": self.scenario, "duration_s": self.duration_s,
-            "rms_position_km": {c: f.rms_position_km for c, f in cases.items()},
-            "improvement": self.improvement,
-            "series": {"time_s": list(self.time_s),
-                       **{f"{c}_km": list(f.rms_series_km) for c, f in cases.items()}},
-            "budget_km": {c: dict(f.budget_km) for c, f in cases.items()},
-            "assumptions": asdict(self.assumptions),
-            "per_axis_km": {c: {"east": list(f.position_east_km),
-                                "north": list(f.position_north_km)}
-                            for c, f in cases.items()},
-            "velocity_m_per_s": {c: {"east": list(f.velocity_east_m_per_s),
-                                     "north": list(f.velocity_north_m_per_s)}
-                                 for c, f in cases.items()},
-            "attitude_mrad": {c: {k: list(getattr(f, f"attitude_{k}_mrad")) for k in _AXES}
-                              for c, f in cases.items()},
-            "paper_km": self.paper_km,
-        }
-        if self.validation is not None:
-            v = self.validation
-            doc["validation"] = {"draws": v.draws,
-                                 "max_relative_difference": v.max_relative_difference,
-                                 "per_draw": list(v.per_draw)}
-        if self.duration_h is not None:
-            doc["duration_h"] = self.duration_h
-        if self.config_source is not None:
-            doc["config_source"] = self.config_source
-        return doc
-
-    @classmethod
-    def from_dict(cls, doc):
-        """The figures of a :meth:`to_dict` document (as parsed from its JSON)."""
-        def case(c):
-            return FlightCaseFigures(
-                doc["rms_position_km"][c], tuple(doc["series"][f"{c}_km"]),
-                dict(doc["budget_km"][c]),
-                *(tuple(doc["per_axis_km"][c][k]) for k in ("east", "north")),
-                *(tuple(doc["velocity_m_per_s"][c][k]) for k in ("east", "north")),
-                *(tuple(doc["attitude_mrad"][c][k]) for k in _AXES))
-        val = doc.get("validation")
-        return cls(doc["scenario"], doc["duration_s"], doc["improvement"],
-                   tuple(doc["series"]["time_s"]), case("uncalibrated"), case("calibrated"),
-                   FlightAssumptions(**doc["assumptions"]), dict(doc["paper_km"]),
-                   None if val is None else FlightValidation(tuple(val["per_draw"])),
-                   doc.get("duration_h"), doc.get("config_source"))
+        val = None if validation is None else FlightValidation(
+            len(validation), float(np.max(validation)), along(validation))
+        return cls(
+            scenario.name, float(res.model.times_s[-1]),
+            per_case(lambda c: float(c.rms_position_m[-1] / km)), res.improvement,
+            FlightSeries(along(res.model.times_s), along(un.rms_position_m / km),
+                         along(ca.rms_position_m / km)),
+            per_case(lambda c: {k: v / km for k, v in c.budget_m.items()}), assumptions,
+            per_case(lambda c: EastNorth(*(along(c.position_sd_m[:, i] / km)
+                                           for i in (0, 1)))),
+            per_case(lambda c: EastNorth(*(along(c.velocity_sd_m_per_s[:, i])
+                                           for i in (0, 1)))),
+            per_case(lambda c: EastNorthUp(*(along(c.attitude_sd_rad[:, i] * 1e3)
+                                             for i in (0, 1, 2)))),
+            Cases(**PAPER_FIGURES_KM), val)
 
 
 def flight_dict(scenario, res, validation=None):
-    """The ``mcstudy flight --json`` object (km, s): :meth:`FlightFigures.to_dict`."""
+    """The ``mcstudy flight --json`` object (km, s): :class:`FlightFigures`, as a dict."""
     return FlightFigures.of(scenario, res, validation).to_dict()

@@ -1,0 +1,49 @@
+"""The typed results' document layer (:mod:`mcstudy.studies.document`): to_dict() and
+from_dict() follow the fields (order, nesting, optional keys, keys that are not
+identifiers, generic cases), and the round trip through JSON is exact."""
+
+import json
+from dataclasses import dataclass, field
+
+import pytest
+
+from mcstudy.studies.document import Cases, Document
+
+
+@dataclass(frozen=True)
+class Inner(Document):
+    east: tuple
+    north: tuple
+
+
+@dataclass(frozen=True)
+class Outer(Document):
+    name: str
+    total_km: Cases[float]
+    axes_km: Cases[Inner]
+    groups_km: dict
+    open_loop: float = field(default=1.0, metadata={"key": "open-loop"})
+    check: Inner | None = None
+
+
+def test_fields_are_the_document_in_order_and_back():
+    o = Outer("x", Cases(2.5, 0.1), Cases(Inner((1.0, 2.0), (3.0,)), Inner((), (0.5,))),
+              {"nu": 0.25, "gamma": 1e-300})
+    doc = o.to_dict()
+    assert json.dumps(doc) == json.dumps({
+        "name": "x", "total_km": {"uncalibrated": 2.5, "calibrated": 0.1},
+        "axes_km": {"uncalibrated": {"east": [1.0, 2.0], "north": [3.0]},
+                    "calibrated": {"east": [], "north": [0.5]}},
+        "groups_km": {"nu": 0.25, "gamma": 1e-300}, "open-loop": 1.0})
+    back = Outer.from_dict(json.loads(json.dumps(doc)))
+    assert back == o and type(back.axes_km.calibrated) is Inner
+    checked = Outer("y", o.total_km, o.axes_km, {}, 2.0, Inner((0.1,), (0.2,)))
+    assert Outer.from_dict(json.loads(json.dumps(checked.to_dict()))) == checked
+    assert checked.to_dict()["check"] == {"east": [0.1], "north": [0.2]}
+
+
+def test_cases_name_their_figures():
+    c = Cases(3.0, 4.0)
+    assert [c.case(n) for n in Cases.NAMES] == [3.0, 4.0]
+    with pytest.raises(KeyError):
+        c.case("open-loop")
