@@ -21,11 +21,12 @@ from conftest import ROOT
 CI = ROOT / "scenarios" / "ci-consistency.toml"
 HEAVY = ("matplotlib", "seaborn", "mcstudy.report")
 
-#: what ``run``, ``check`` and ``analyze`` never load (issue 17: most of their start-up
-#: was these imports); numba, scipy.special and the engine they do use
+#: what ``run``, ``check`` and ``analyze`` never load (most of their start-up was these
+#: imports); numba, scipy.special, the engine and, for the binomial intervals of the
+#: paper scenario's flight figures, scipy.optimize's brentq (about 0.1 s) they do use
 NOT_FOR_RUN = ("scipy.stats", "pandas", "matplotlib", "seaborn", "statsmodels", "allantools",
                "mcstudy.report", "mcstudy.plotting", "mcstudy.estimation.augmented",
-               "scipy.optimize", "scipy.integrate", "joblib")
+               "scipy.integrate", "joblib")
 
 #: run each ``mcstudy ARGV`` of a list ``[key, argv, names]`` in process, one after the
 #: other, in one fresh interpreter; print each one's exit status and the modules of
@@ -120,7 +121,7 @@ def test_run_check_analyze_load_no_statistics_frames_or_plotting(case, probes):
     analyze, one after the other in one interpreter, each one's imports told apart) and
     on the paper's (whose flight section adds the end-to-end figures): none of
     scipy.stats, pandas, matplotlib, seaborn, statsmodels, allantools, the report, the
-    augmented filter, scipy.optimize, scipy.integrate or joblib is imported."""
+    augmented filter, scipy.integrate or joblib is imported."""
     got = probes[case]
     assert len(got) == len(LEAN[case][1])
     for g in got:
