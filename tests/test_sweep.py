@@ -131,3 +131,45 @@ def test_a_cached_point_that_does_not_prove_itself_is_recomputed(tmp_path, monke
         again = run_sweep(axes, points, cache_dir=tmp_path, note=notes.append)
         assert again.computed == 1 and again.points == first.points
         assert len(notes) == 1 and a.name in notes[0] and why in notes[0], notes
+
+
+def test_a_scenario_edited_in_memory_sweeps_and_runs_with_its_edits(tmp_path, monkeypatch):
+    """A shipped scenario loaded through the API and edited with ``dataclasses.replace``
+    sweeps (and runs) from its values in memory: its file is not read again, every point
+    carries the edits, and a ``set`` value is the one a file with that key would give."""
+    from dataclasses import replace
+
+    import mcstudy
+    import mcstudy.io.scenario as io_scenario
+    from mcstudy import units
+    from mcstudy.studies.sweep import evaluate_point
+
+    paper = mcstudy.load_scenario(PAPER)
+    edited = replace(paper, sensors=replace(
+        paper.sensors, accel_noise_m_per_s2_per_rthz=2.0 * units.MGAL_PER_RTHZ),
+        flight=replace(paper.flight, duration_h=0.1),
+        montecarlo=replace(paper.montecarlo, seeds=3, estimators=("linear",)))
+
+    def no_reading(path):
+        raise AssertionError(f"{path} read again")
+    monkeypatch.setattr(io_scenario, "_read_toml", no_reading)
+    sw = mcstudy.sweep(edited, segments=[1, 3], set={"prior.accel_bias_mgal": [5.0]},
+                       cache_dir=tmp_path)
+    assert sw.result.computed == 2
+    df = slice(20, 22)                            # the accelerometer biases' prior sd
+    assert [(p["segments"], p["prior.accel_bias_mgal"]) for p in sw.result.points] == [
+        (1, 5.0), (3, 5.0)]
+    _, points = sweep_grid(edited, segments=[1, 3], sets=[("prior.accel_bias_mgal", [5.0])])
+    for pt, k in zip(points, (1, 3)):
+        sc = pt.scenario
+        assert (sc.sensors, sc.flight, sc.montecarlo, sc.site) == (
+            edited.sensors, edited.flight, edited.montecarlo, edited.site)   # bit for bit
+        assert sc.prior.sd[df] == (5.0 * units.MGAL,) * 2
+        assert sc.prior.sd[:20] == edited.prior.sd[:20]
+        assert sc.program == first_segments(edited.program, k)
+    want = evaluate_point(points[1].scenario)
+    assert {k: sw.result.points[1][k] for k in want} == want
+    assert want != evaluate_point(replace(paper, prior=points[1].scenario.prior))
+    mc = mcstudy.run_montecarlo(edited, flight=True)
+    assert mc.to_dict()["scenario_hash"] == edited.hash != paper.hash
+    assert mc.to_dict()["seeds"] == 3

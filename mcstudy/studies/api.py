@@ -104,14 +104,19 @@ def _budget(scenario: Scenario, what: str, **sizes):
     return check_budget(scenario, what=f"mcstudy.{what}()", **sizes)
 
 
-def _source_document(scenario: Scenario, what: str) -> dict:
-    """The TOML document ``scenario`` was loaded from, checked to still describe it."""
-    from mcstudy.io.scenario import load_document, parse_scenario
-    doc = load_document(scenario.source)
-    if parse_scenario(doc, scenario.source).hash != scenario.hash:
-        raise ValueError(f"{what} builds on the scenario's file; {scenario.source} no longer "
-                         "describes this scenario (changed in memory?)")
-    return doc
+def _base_document(scenario: Scenario) -> dict:
+    """The TOML document a variant of ``scenario`` is written from: the document of its
+    file when the file still describes it (so a copy keeps the file's own keys), else
+    the scenario as it is in memory (:func:`mcstudy.io.scenario.scenario_document`)."""
+    from mcstudy.io.scenario import load_document, parse_scenario, scenario_document
+    if scenario.source:
+        try:
+            doc = load_document(scenario.source)
+            if parse_scenario(doc, scenario.source).hash == scenario.hash:
+                return load_document(scenario.source)
+        except ScenarioError:
+            pass
+    return scenario_document(scenario)
 
 
 def _with_progress(progress: Progress, total: int, unit: str, desc: str, run):
@@ -421,7 +426,8 @@ def sweep(scenario: ScenarioLike, *, tilt_deg: Iterable[float] | None = None,
     Parameters
     ----------
     scenario : Scenario or path
-        As loaded from its file (the grid is built from the file's document).
+        The grid is built from the scenario as it is in memory (a ``Scenario`` changed
+        with ``dataclasses.replace`` sweeps its changed values; its file is not read).
     tilt_deg : sequence of float, optional
         Maximum tilts (the tilting segments' rates scaled to reach each).
     segments : sequence of int, optional
@@ -463,11 +469,9 @@ def sweep(scenario: ScenarioLike, *, tilt_deg: Iterable[float] | None = None,
     pairs = _set_pairs(set)
     from mcstudy.studies.sweep import sweep_grid
     sc = _scenario(scenario)
-    if isinstance(scenario, Scenario):
-        _source_document(sc, "sweep")
     tilts = list(tilt_deg) if tilt_deg is not None else None
     segs = list(segments) if segments is not None else None
-    axes, points = sweep_grid(sc.source, tilts, segs, pairs)
+    axes, points = sweep_grid(sc, tilts, segs, pairs)
     return sweep_over(sc, axes, points, seeds=seeds, jobs=jobs, cache_dir=cache_dir,
                       progress=progress)
 
@@ -486,7 +490,7 @@ def sweep_over(scenario: Scenario, axes: Mapping, points: Sequence, *,
 
     Examples
     --------
-    >>> axes, points = sweep_grid(sc.source, tilts=[10, 45])           # doctest: +SKIP
+    >>> axes, points = sweep_grid(sc, tilts=[10, 45])           # doctest: +SKIP
     >>> sweep_over(sc, axes, points).to_frame()                        # doctest: +SKIP
     """
     from mcstudy.config import budget
@@ -581,7 +585,9 @@ def design(scenario: ScenarioLike, *, max_tilt_deg: float | None = None,
     Parameters
     ----------
     scenario : Scenario or path
-        As loaded from its file (the best program is written into a copy of it).
+        The best program is written into a copy of its file when the file still
+        describes it, else into the scenario as it is in memory
+        (:func:`mcstudy.io.scenario.scenario_document`).
     max_tilt_deg, duration_h, max_rate_deg_per_h : float, optional
         Constraints (default: the scenario's program's own).
     budget : int
@@ -618,7 +624,7 @@ def design(scenario: ScenarioLike, *, max_tilt_deg: float | None = None,
     c = design_constraints(sc, max_tilt_deg=max_tilt_deg, duration_h=duration_h,
                            max_rate_deg_per_h=max_rate_deg_per_h)
     if isinstance(scenario, Scenario):
-        base_doc = _source_document(sc, "design")
+        base_doc = _base_document(sc)
     else:
         from mcstudy.io.scenario import load_document
         base_doc = load_document(sc.source)

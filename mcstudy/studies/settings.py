@@ -191,10 +191,8 @@ def plan_sweep(scenario, settings):
     from mcstudy.studies.sweep import sweep_grid
     if not settings.tilts_deg and not settings.segments:
         return None, "no sweep axis applies to this program"
-    if not scenario.source:
-        return None, "the scenario was not read from a file, so it cannot be rebuilt"
     try:
-        grid = sweep_grid(scenario.source, list(settings.tilts_deg) or None,
+        grid = sweep_grid(scenario, list(settings.tilts_deg) or None,
                           list(settings.segments) or None)
     except ScenarioError as e:
         if settings.user_sweep:

@@ -20,7 +20,6 @@ from mcstudy.config.budget import workers
 from mcstudy.config.scenario import Program, ScenarioError, Segment
 from mcstudy.estimation.covariance import analyze
 from mcstudy.io.checkpoint import Unproven, note_on_stderr, read_proven_json, write_proven_json
-from mcstudy.io.scenario import load_document, parse_scenario, set_value
 from mcstudy.model.errormodel import LAYOUT
 from mcstudy.model.program import max_tilt_rad
 from mcstudy.studies.flight import scenario_flight
@@ -212,20 +211,25 @@ def sweep_frame(result):
     return pd.DataFrame(rows)
 
 
-def sweep_grid(path, tilts=None, segments=None, sets=()):
+def sweep_grid(scenario, tilts=None, segments=None, sets=()):
     """Build the grid of a sweep: every combination of the axes, as scenarios.
 
-    ``sets`` are ``(key, values)`` pairs applied to the file's document before it is
-    validated (so a bad value gets the usual one-line error); then the tilt (the tilting
-    segments' rates scaled to reach each maximum tilt) and the segment count (the first
-    k segments, then a stationary hold) are applied to the program.
+    ``scenario`` is a :class:`~mcstudy.config.scenario.Scenario` (the grid is built from
+    it as it is in memory; its file, if any, is not read) or the path of a scenario
+    file. ``sets`` are ``(key, values)`` pairs of scenario-file keys set on the scenario
+    and validated as a file with those values would be
+    (:func:`mcstudy.io.scenario.with_values`, so a bad value gets the usual one-line
+    error); then the tilt (the tilting segments' rates scaled to reach each maximum
+    tilt) and the segment count (the first k segments, then a stationary hold) are
+    applied to the program.
     """
-    import copy
     import itertools
     from dataclasses import replace as dreplace
 
-    from mcstudy.studies.sweep import SweepPoint, first_segments, with_max_tilt
-    doc = load_document(path)
+    from mcstudy.config.scenario import Scenario
+    from mcstudy.io.scenario import load_scenario, with_values
+    sc0 = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    path = sc0.source or "<scenario>"
     axes = {}
     for key, values in sets:
         if key in axes:
@@ -242,13 +246,11 @@ def sweep_grid(path, tilts=None, segments=None, sets=()):
     tilted = {}                        # (scenario hash, tilt) -> program: one root-find each
     for combo in itertools.product(*axes.values()):
         values = dict(zip(axes, combo))
-        d = copy.deepcopy(doc)
-        for key, _ in sets:
-            set_value(d, key, values[key])
-        label = str(path) if not sets else f"{path} with --set " + ",".join(
-            f"{key}={values[key]}" for key, _ in sets)
-        sc = parse_scenario(d, label)
-        sc = dreplace(sc, source=str(path))
+        sc = sc0
+        if sets:
+            label = f"{path} with --set " + ",".join(
+                f"{key}={values[key]}" for key, _ in sets)
+            sc = with_values(sc0, {key: values[key] for key, _ in sets}, label)
         prog = sc.program
         try:
             if "tilt_deg" in values:
@@ -262,4 +264,3 @@ def sweep_grid(path, tilts=None, segments=None, sets=()):
             raise ScenarioError(f"{path}: [program] sweep {values}: {e}") from None
         points.append(SweepPoint(values, dreplace(sc, program=prog)))
     return axes, points
-
