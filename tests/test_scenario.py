@@ -784,3 +784,82 @@ def test_random_invalid_mutations_raise_one_line_scenario_error(case):
     assert msg.startswith(f"random.toml: {section} "), (kind, msg)
     if key.isprintable():  # otherwise the key is shown escaped
         assert msg.startswith(f"random.toml: {section} {key}: "), (kind, msg)
+
+
+# --------------------------------------------------------------------------------------
+# one typed configuration: [report], [sweep], [design]; the canonical form and the hash
+
+#: The hash of shipped scenarios, as recorded in saved outputs, checkpoints and caches
+#: (a change here makes every saved run of them another scenario's).
+SHIPPED_HASHES = {
+    "paper.toml": "0a3cd1e562e12e95dd91224903b865ba800e953858a1bcc7e858a37cb7b20931",
+    "ci-consistency.toml": "dca1ca9e4048d99700bbb6270cf70c9b0bae751378647a3e1c22c71a5469d501",
+    "paper-closed-loop.toml":
+        "0ecd5990b1e3e4b525da239e2f8b8e06a7cd6e6db857f9410ff63a813cbe8850",
+}
+
+
+@pytest.mark.parametrize("name", list(SHIPPED_HASHES))
+def test_hash_of_a_shipped_scenario_is_the_recorded_one(name, monkeypatch):
+    from mcstudy.io.scenario import PERTURB_ENV
+    monkeypatch.delenv(PERTURB_ENV, raising=False)    # the hash of the file's own inputs
+    assert load_scenario(ROOT / "scenarios" / name).hash == SHIPPED_HASHES[name]
+
+
+def test_report_section_is_typed_once_at_load(tmp_path):
+    from mcstudy.config.sections import ReportConfig
+    s = load_text(tmp_path, PAPER_TEXT + "[report]\nsweep_tilt_deg = [10, 45]\n"
+                  "sweep_segments = [1, 2]\nrobustness_seeds = 0\n")
+    assert s.report == ReportConfig(sweep_tilt_deg=(10.0, 45.0), sweep_segments=(1, 2),
+                                    robustness_seeds=0)
+    assert isinstance(s.report.sweep_tilt_deg[0], float)
+    assert s.sections == {"report": {"sweep_tilt_deg": [10.0, 45.0], "sweep_segments": [1, 2],
+                                     "robustness_seeds": 0}}
+    with pytest.raises(AttributeError):
+        s.report.robustness_seeds = 3                     # frozen
+    assert load_text(tmp_path, PAPER_TEXT).report == ReportConfig()
+
+
+@pytest.mark.parametrize("line, key", [
+    ("robustness_seeds = -1", "robustness_seeds"),
+    ('robustness_detail = "all"', "robustness_detail"),
+    ("detection_records = 0", "detection_records"),
+    ("flight_validate_draws = 1.5", "flight_validate_draws"),
+    ("sweep_tilt_deg = [200.0]", "sweep_tilt_deg"),
+    ("sweep_segments = [0]", "sweep_segments"),
+    ("sweep_tiltdeg = [10.0]", "sweep_tiltdeg"),
+])
+def test_a_bad_report_value_is_refused_at_load(tmp_path, line, key):
+    path = write(tmp_path, PAPER_TEXT + "[report]\n" + line + "\n")
+    with pytest.raises(ScenarioError) as e:
+        load_scenario(path)
+    assert_one_line(str(e.value))
+    assert str(e.value).startswith(f"{path}: [report] {key}: ")
+
+
+def test_sections_edited_in_python_are_validated_and_frozen(paper):
+    from dataclasses import replace
+
+    from mcstudy.config.sections import Sections, Table
+    s = replace(paper, sections={"report": {"robustness_seeds": 5},
+                                 "sweep": {"a": [1, {"b": 2.5}]}})
+    assert isinstance(s.sections, Sections) and isinstance(s.sections.sweep, Table)
+    assert s.report.robustness_seeds == 5 and s.sections.sweep["a"][1]["b"] == 2.5
+    assert s.sections == {"report": {"robustness_seeds": 5}, "sweep": {"a": [1, {"b": 2.5}]}}
+    typed = replace(paper, sections=replace(paper.sections, report=replace(
+        paper.report, robustness_seeds=5, robustness_detail="full", detection_records=None),
+        sweep=Table.of({"a": [1, {"b": 2.5}]})))
+    assert typed.sections == s.sections and typed.hash == s.hash != paper.hash
+    with pytest.raises(ScenarioError, match=r"^<scenario>: \[report\] robustness_seeds: "):
+        replace(paper, source="", sections={"report": {"robustness_seeds": -5}})
+    with pytest.raises(ScenarioError, match=r"\[report\] robustness_detail: "):
+        replace(paper, sections=replace(paper.sections, report=replace(
+            paper.report, robustness_detail="some")))
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "scenarios").glob("*.toml")))
+def test_the_document_of_a_scenario_loads_back_to_it(name):
+    from mcstudy.io.scenario import scenario_document
+    sc = load_scenario(ROOT / "scenarios" / name)
+    back = parse_scenario(scenario_document(sc), sc.source)
+    assert back == sc and back.hash == sc.hash

@@ -173,3 +173,21 @@ def test_a_scenario_edited_in_memory_sweeps_and_runs_with_its_edits(tmp_path, mo
     mc = mcstudy.run_montecarlo(edited, flight=True)
     assert mc.to_dict()["scenario_hash"] == edited.hash != paper.hash
     assert mc.to_dict()["seeds"] == 3
+
+
+def test_a_set_value_is_the_one_a_file_with_it_gives(tmp_path):
+    """``with_values`` sets file keys on a scenario in memory: the values it changes are
+    those of a file with the key (gravity left out of the file follows the latitude),
+    the others stay the scenario's own."""
+    from mcstudy.io.scenario import load_scenario, with_values
+    text = PAPER.read_text().replace("gravity_m_per_s2 = 9.81\n", "")
+    (tmp_path / "a.toml").write_text(text)
+    base = load_scenario(tmp_path / "a.toml")
+    (tmp_path / "b.toml").write_text(text.replace("latitude_deg = 50.0", "latitude_deg = 10.0")
+                                     .replace("duration_h = 1.5", "duration_s = 3600.0"))
+    want = load_scenario(tmp_path / "b.toml")
+    got = with_values(base, {"site.latitude_deg": 10.0, "program.2.duration_s": 3600.0})
+    assert got.site == want.site and got.program == want.program
+    assert got.prior == base.prior and got.hash == want.hash
+    with pytest.raises(ScenarioError, match=r"^x\.toml: \[site\] latitude_deg: "):
+        with_values(base, {"site.latitude_deg": 91.0}, "x.toml")

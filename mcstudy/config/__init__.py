@@ -20,8 +20,9 @@ from mcstudy.config.scenario import (
            Sensors,
            Site,
 )
+from mcstudy.config.sections import ReportConfig, Sections, Table
 
 __all__ = ["ATTITUDES_CAL", "ATTITUDES_UNCAL", "AZIMUTH_MODES", "AZIMUTHS", "ESTIMATORS",
            "SCHEMA_VERSION", "SCHEMES", "TRUTHS", "FlightConfig", "LoopConfig",
            "MonteCarloConfig", "Prior", "Program", "Scenario", "ScenarioError", "Segment",
-           "Sensors", "Site"]
+           "Sensors", "Site", "ReportConfig", "Sections", "Table"]

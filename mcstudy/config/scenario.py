@@ -5,12 +5,13 @@ builds these objects from a TOML file and the engines read them.
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from mcstudy import units
 from mcstudy.config.mismatch import FilterConfig, TruthConfig
+from mcstudy.config.sections import Sections, parse_sections
 from mcstudy.units import EARTH_RATE
 
 
@@ -296,8 +297,10 @@ class Scenario:
         The flight check (None when the scenario has no ``[flight]`` section).
     calibration : mcstudy.loop.LoopConfig
         The calibration scheme (open loop unless ``[calibration]`` says otherwise).
-    sections : dict
-        The other sections (``montecarlo``, ``flight``, ...) as parsed, not yet validated.
+    sections : mcstudy.config.sections.Sections
+        ``[report]`` (also :attr:`report`), ``[sweep]`` and ``[design]``, validated and
+        frozen; it reads as the mapping of the present sections (plain values, file
+        keys). A plain ``dict`` of them given here is validated and frozen.
     source : str
         Path of the file it was read from ('' when built in code).
     truth : mcstudy.config.mismatch.TruthConfig
@@ -321,7 +324,7 @@ class Scenario:
     montecarlo: MonteCarloConfig = MonteCarloConfig()
     flight: FlightConfig = None
     calibration: LoopConfig = LoopConfig()
-    sections: dict = field(default_factory=dict)
+    sections: Sections = Sections()
     source: str = ""
     truth: TruthConfig = TruthConfig()
     filter: FilterConfig = FilterConfig()
@@ -331,7 +334,19 @@ class Scenario:
         built or changed with ``dataclasses.replace``
         (:func:`mcstudy.config.validate.check_scenario`)."""
         from mcstudy.config.validate import check_scenario
+        if not isinstance(self.sections, Sections):
+            src = self.source or "<scenario>"
+
+            def fail(section, key, what):
+                raise ScenarioError(f"{src}: [{section}] {key}: {what}" if section
+                                    else f"{src}: {key}: {what}")
+            object.__setattr__(self, "sections", parse_sections(self.sections, fail))
         check_scenario(self)
+
+    @property
+    def report(self):
+        """The ``[report]`` section (:class:`mcstudy.config.sections.ReportConfig`)."""
+        return self.sections.report
 
     @property
     def hash(self):
@@ -345,11 +360,10 @@ class Scenario:
             "montecarlo": repr(self.montecarlo),
             "flight": repr(self.flight),
             "calibration": repr(self.calibration),
-            "sections": self.sections,
+            "sections": self.sections.to_dict(),
         }
         if self.truth.differs(self.sensors) or self.filter != FilterConfig():
             content["truth"] = repr(self.truth)      # only then: old hashes stay valid
             content["filter"] = repr(self.filter)
         text = json.dumps(content, sort_keys=True, default=repr)
         return hashlib.sha256(text.encode()).hexdigest()
-

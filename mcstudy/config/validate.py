@@ -208,6 +208,12 @@ def check_scenario(sc):
     if both:
         _fail(s("estimate"), f"{sorted(both)[0]!r} is also in consider; a source is either "
               "considered or estimated")
+    from mcstudy.config.sections import ReportConfig, parse_report
+    if not isinstance(sc.sections.report, ReportConfig):
+        _fail(at("")("sections"), f"expected a ReportConfig as report, got "
+              f"{type(sc.sections.report).__name__}")
+    parse_report(sc.sections.report.to_dict(), lambda section, key, what: _fail(
+        at(section)(key), what))
     check_runnable(sc)
 
 

@@ -48,10 +48,10 @@ from mcstudy.config.scenario import (
     Sensors,
     Site,
 )
+from mcstudy.config.sections import SECTION_NAMES, parse_sections
 from mcstudy.config.validate import check_runnable, path_arg, scenario_name
 from mcstudy.model.errormodel import LAYOUT
 from mcstudy.physics.earth import normal_gravity
-from mcstudy.units import EARTH_RATE
 
 #: Paper defaults of the prior, in scenario-file units: key -> (value, number of axes).
 PRIOR_KEYS = {
@@ -70,13 +70,14 @@ SENSOR_KEYS = ("step_s", "accel_noise_mgal_per_rthz")
 SEGMENT_KEYS = ("axis", "rate_deg_per_h", "rate_vector_deg_per_h", "duration_h", "duration_s")
 MONTECARLO_KEYS = ("seeds", "master_seed", "estimators", "truth", "grid_every_s",
                    "chunk_size", "expect_consistent", "max_iterations")
-#: Sections that later parts of mcstudy read; accepted here and kept as given.
 FLIGHT_KEYS = ("speed_m_per_s", "heading_mean_rad", "heading_amplitude_rad",
                "heading_period_s", "duration_h", "uncalibrated_attitude",
                "calibrated_attitude", "platform_azimuth", "reliability_threshold_km", "step_s")
 CALIBRATION_KEYS = ("scheme", "leveling_period_s", "damping", "azimuth",
                     "azimuth_time_constant_s", "gain_scale")
-OTHER_SECTIONS = ("sweep", "design", "report")
+#: ``[report]``, ``[sweep]``, ``[design]``: validated and frozen by
+#: :func:`mcstudy.config.sections.parse_sections`.
+OTHER_SECTIONS = SECTION_NAMES
 AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
 
@@ -364,7 +365,6 @@ def _segment(rd, i, seg, step_s):
 def _montecarlo(rd, t, step_s):
     sec = "montecarlo"
     rd.check_keys(sec, t, MONTECARLO_KEYS)
-    d = MonteCarloConfig()
     kw = {}
     if "seeds" in t:
         kw["seeds"] = rd.integer(sec, "seeds", t["seeds"], maximum=2**63 - 1)
@@ -390,7 +390,7 @@ def _montecarlo(rd, t, step_s):
     if "max_iterations" in t:
         kw["max_iterations"] = rd.integer(sec, "max_iterations", t["max_iterations"],
                                           maximum=100)
-    return MonteCarloConfig(**{**d.__dict__, **kw})
+    return MonteCarloConfig(**kw)
 
 
 def _flight(rd, t):
@@ -531,9 +531,9 @@ def parse_scenario(doc, path="<scenario>"):
     lat_rad = lat * units.DEG
     g = (rd.number("site", "gravity_m_per_s2", site_t["gravity_m_per_s2"], positive=True)
          if "gravity_m_per_s2" in site_t else float(normal_gravity(lat_rad)))
-    u = (rd.number("site", "earth_rate_rad_per_s", site_t["earth_rate_rad_per_s"],
-                   nonnegative=True) if "earth_rate_rad_per_s" in site_t else EARTH_RATE)
-    site = Site(lat_rad, g, u)
+    site = Site(lat_rad, g, **({"earth_rate_rad_per_s": rd.number(
+        "site", "earth_rate_rad_per_s", site_t["earth_rate_rad_per_s"], nonnegative=True)}
+        if "earth_rate_rad_per_s" in site_t else {}))
 
     sens_t = rd.table(doc, "sensors")
     rd.check_keys("sensors", sens_t, SENSOR_KEYS)
@@ -573,10 +573,7 @@ def parse_scenario(doc, path="<scenario>"):
         rd.fail("calibration", "azimuth", f"\"held\" needs |latitude| <= "
                 f"{limits.HELD_AZIMUTH_MAX_LATITUDE_DEG:g} deg (its gyrocompass gain grows as "
                 f"1/cos(latitude)), the site is at {lat:g} deg; use \"free\"")
-    sections = {k: doc[k] for k in OTHER_SECTIONS if k in doc}
-    for k, v in sections.items():
-        if not isinstance(v, dict):
-            rd.fail("", k, f"expected a table [{k}], got {type(v).__name__}")
+    sections = parse_sections({k: doc[k] for k in OTHER_SECTIONS if k in doc}, rd.fail)
     truth = _truth(rd, rd.table(doc, "truth"))
     filt = _filter(rd, rd.table(doc, "filter"))
     sc = Scenario(name, description, site, sensors, prior, program, montecarlo, flight,
@@ -757,7 +754,7 @@ def scenario_document(scenario):
     filt = {k: list(getattr(sc.filter, k)) for k in FILTER_KEYS if getattr(sc.filter, k)}
     if filt:
         doc["filter"] = filt
-    doc.update(copy.deepcopy(sc.sections))
+    doc.update(sc.sections.to_dict())
     return doc
 
 

@@ -1,19 +1,20 @@
-"""The ``[report]`` section: what the end-to-end study runs beyond the scenario's own
-sections (sweep axes, the flight model check), validated before anything is computed."""
+"""The ``[report]`` section resolved against the program: what the end-to-end study runs
+beyond the scenario's own sections (sweep axes, the flight model check), checked before
+anything is computed. The section itself is validated when the scenario is loaded
+(:class:`mcstudy.config.sections.ReportConfig`, where its defaults are declared)."""
 
-import difflib
-import math
 from dataclasses import dataclass
 
-from mcstudy.config.limits import MAX_VALIDATE_DRAWS
 from mcstudy.config.scenario import ScenarioError
+from mcstudy.config.sections import (  # noqa: F401  (names of this module's API)
+    DEFAULT_MAX_SEGMENTS,
+    DEFAULT_TILTS_DEG,
+    REPORT_KEYS,
+    ROBUSTNESS_DETAILS,
+    ReportConfig,
+)
 
-REPORT_KEYS = ("sweep_tilt_deg", "sweep_segments", "flight_validate_draws", "robustness_seeds",
-               "robustness_detail", "detection_records")
-DEFAULT_TILTS_DEG = (5.0, 10.0, 20.0, 30.0, 45.0, 60.0)
-DEFAULT_MAX_SEGMENTS = 3
-DEFAULT_VALIDATE_DRAWS = 3
-ROBUSTNESS_DETAILS = ("full", "limits")  #: values of ``[report] robustness_detail``
+DEFAULT_VALIDATE_DRAWS = ReportConfig.flight_validate_draws
 CLOSED_LOOP_SEEDS = 100  #: seeds per scheme and prior case of the closed-loop comparison
 
 
@@ -37,7 +38,7 @@ class ReportSettings:
     """
 
     tilts_deg: tuple = DEFAULT_TILTS_DEG
-    segments: tuple = (1, 2, 3)
+    segments: tuple = tuple(range(1, DEFAULT_MAX_SEGMENTS + 1))
     validate_draws: int = DEFAULT_VALIDATE_DRAWS
     user_sweep: bool = False
     notes: tuple = ()
@@ -47,27 +48,14 @@ def _report_error(scenario, key, what):
     return ScenarioError(f"{scenario.source or '<scenario>'}: [report] {key}: {what}")
 
 
-def _numbers(scenario, key, value, integer=False):
-    """A list of finite numbers (whole numbers with ``integer``), booleans refused."""
-    kind = "whole numbers" if integer else "numbers"
-    if not isinstance(value, list):
-        raise _report_error(scenario, key, f"expected a list of {kind}, got "
-                                           f"{type(value).__name__} {value!r}")
-    for v in value:
-        ok = (isinstance(v, int) if integer else isinstance(v, (int, float)))
-        if isinstance(v, bool) or not ok or not math.isfinite(v):
-            raise _report_error(scenario, key, f"expected a list of {kind}, got {v!r}")
-    if len(set(value)) != len(value):
-        raise _report_error(scenario, key, "values must not repeat")
-    return tuple(value)
-
-
 def report_settings(scenario):
-    """Validate the scenario's ``[report]`` section and fill in the defaults.
+    """The scenario's ``[report]`` section (:attr:`Scenario.report
+    <mcstudy.config.scenario.Scenario.report>`) resolved against its program: the
+    default sweep axes filled in, the given ones checked against the program.
 
     Keys: ``sweep_tilt_deg`` (maximum tilts, deg, in (0, 180); ``[]`` switches the tilt
-    sweep off), ``sweep_segments`` (segment counts within 1..number of segments; ``[]``
-    switches it off), ``flight_validate_draws`` (whole number >= 0).
+    sweep off; needs a tilting segment), ``sweep_segments`` (segment counts within
+    1..number of segments; ``[]`` switches it off), ``flight_validate_draws``.
 
     Raises
     ------
@@ -75,20 +63,12 @@ def report_settings(scenario):
         One line naming the file, ``[report]`` and the key.
     """
     from mcstudy.studies.sweep import tilting
-    table = scenario.sections.get("report", {})
-    for key in table:
-        if key not in REPORT_KEYS:
-            close = difflib.get_close_matches(str(key), REPORT_KEYS, n=1)
-            hint = f" (did you mean '{close[0]}'?)" if close else ""
-            raise _report_error(scenario, key, f"unknown key{hint}")
+    rep = scenario.report
     segs = scenario.program.segments
     n, tilts_ok = len(segs), any(tilting(s) for s in segs)
     notes = []
-    if "sweep_tilt_deg" in table:
-        tilts = _numbers(scenario, "sweep_tilt_deg", table["sweep_tilt_deg"])
-        if any(not 0.0 < t < 180.0 for t in tilts):
-            raise _report_error(scenario, "sweep_tilt_deg", f"tilts must lie in (0, 180) deg, "
-                                                            f"got {list(tilts)}")
+    if rep.sweep_tilt_deg is not None:
+        tilts = rep.sweep_tilt_deg
         if tilts and not tilts_ok:
             raise _report_error(scenario, "sweep_tilt_deg", "the program has no tilting "
                                                             "segment (no x or y rate) to scale")
@@ -96,8 +76,8 @@ def report_settings(scenario):
         tilts = DEFAULT_TILTS_DEG if tilts_ok else ()
         if not tilts_ok:
             notes.append("tilt sweep left out: the program has no tilting segment")
-    if "sweep_segments" in table:
-        counts = _numbers(scenario, "sweep_segments", table["sweep_segments"], integer=True)
+    if rep.sweep_segments is not None:
+        counts = rep.sweep_segments
         if any(not 1 <= c <= n for c in counts):
             raise _report_error(scenario, "sweep_segments", f"segment counts must lie in "
                                                             f"1..{n}, got {list(counts)}")
@@ -105,36 +85,16 @@ def report_settings(scenario):
         counts = tuple(range(1, min(DEFAULT_MAX_SEGMENTS, n) + 1)) if n >= 2 else ()
         if n < 2:
             notes.append("segment sweep left out: the program has a single segment")
-    draws = table.get("flight_validate_draws", DEFAULT_VALIDATE_DRAWS)
-    if isinstance(draws, bool) or not isinstance(draws, int) or not (
-            0 <= draws <= MAX_VALIDATE_DRAWS):
-        raise _report_error(scenario, "flight_validate_draws",
-                            f"expected a whole number in 0..{MAX_VALIDATE_DRAWS} (as flight "
-                            f"--validate), got {draws!r}")
-    user = "sweep_tilt_deg" in table or "sweep_segments" in table
-    robustness_seeds(scenario)
-    robustness_detail(scenario)
-    detection_records(scenario)
+    user = rep.sweep_tilt_deg is not None or rep.sweep_segments is not None
     return ReportSettings(tuple(float(t) for t in tilts), tuple(int(c) for c in counts),
-                          int(draws), user, tuple(notes))
+                          int(rep.flight_validate_draws), user, tuple(notes))
 
 
 def robustness_seeds(scenario):
     """``[report] robustness_seeds``: seeds of the Monte Carlo run confirming each
     tolerance limit of the robustness section (0: no confirmation), or None (the key
-    absent): no robustness section (issue 15).
-
-    Raises
-    ------
-    ScenarioError
-        When it is not a whole number >= 0.
-    """
-    robust = scenario.sections.get("report", {}).get("robustness_seeds")
-    if robust is not None and (isinstance(robust, bool) or not isinstance(robust, int)
-                               or robust < 0):
-        raise _report_error(scenario, "robustness_seeds",
-                            f"expected a whole number >= 0, got {robust!r}")
-    return robust
+    absent): no robustness section."""
+    return scenario.report.robustness_seeds
 
 
 def robustness_detail(scenario):
@@ -142,36 +102,15 @@ def robustness_detail(scenario):
     considered and estimated limits, optimism, payoff curves and ignore / consider /
     estimate side by side) or ``"limits"`` (the ignoring filter's tolerance table, its
     Monte Carlo confirmation and the sentences only; see
-    :func:`mcstudy.studies.robustness.robustness_study`).
-
-    Raises
-    ------
-    ScenarioError
-        When it is neither.
-    """
-    d = scenario.sections.get("report", {}).get("robustness_detail", "full")
-    if d not in ROBUSTNESS_DETAILS:
-        raise _report_error(scenario, "robustness_detail",
-                            f"expected one of {', '.join(map(repr, ROBUSTNESS_DETAILS))}, "
-                            f"got {d!r}")
-    return d
+    :func:`mcstudy.studies.robustness.robustness_study`)."""
+    return scenario.report.robustness_detail
 
 
 def detection_records(scenario):
     """``[report] detection_records``: simulated records per source (and for the
     mismatch-free control) of the report's detection-power section, each source at its
-    payoff limit (issue 16), or None (the key absent): no detection section.
-
-    Raises
-    ------
-    ScenarioError
-        When it is not a whole number >= 1.
-    """
-    n = scenario.sections.get("report", {}).get("detection_records")
-    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-        raise _report_error(scenario, "detection_records",
-                            f"expected a whole number >= 1, got {n!r}")
-    return n
+    payoff limit, or None (the key absent): no detection section."""
+    return scenario.report.detection_records
 
 
 def plan_sweep(scenario, settings):
