@@ -857,6 +857,20 @@ def test_sections_edited_in_python_are_validated_and_frozen(paper):
             paper.report, robustness_detail="some")))
 
 
+def test_equal_settings_built_in_python_have_the_loaded_hash(paper):
+    """The canonical form takes each field in its declared type, so a whole number for
+    a float, a list for a tuple or a NumPy scalar does not make another scenario."""
+    from dataclasses import replace
+    same = replace(
+        paper, site=replace(paper.site, gravity_m_per_s2=np.float64(9.81)),
+        montecarlo=replace(paper.montecarlo, estimators=["linear", "iterated"],
+                           grid_every_s=60, seeds=np.int64(200)),
+        flight=replace(paper.flight, duration_h=1, speed_m_per_s=200),
+        calibration=replace(paper.calibration, damping=1))
+    assert same.hash == paper.hash
+    assert replace(paper, flight=replace(paper.flight, duration_h=2)).hash != paper.hash
+
+
 @pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "scenarios").glob("*.toml")))
 def test_the_document_of_a_scenario_loads_back_to_it(name):
     from mcstudy.io.scenario import scenario_document

@@ -5,7 +5,8 @@ builds these objects from a TOML file and the engines read them.
 
 import hashlib
 import json
-from dataclasses import dataclass
+import numbers
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -348,22 +349,71 @@ class Scenario:
         """The ``[report]`` section (:class:`mcstudy.config.sections.ReportConfig`)."""
         return self.sections.report
 
-    @property
-    def hash(self):
-        """SHA-256 of the physical content (not of names, comments or formatting)."""
+    def canonical(self):
+        """The physical content as plain JSON values: what :attr:`hash` hashes.
+
+        Site, sensors, prior and program as lists of floats in SI; the other sections
+        each as the ``repr`` of its dataclass with every field in the type it declares
+        (a whole number given for a float as that float, a list for a tuple as that
+        tuple, a NumPy scalar as the Python number), so that equal settings have one
+        form whether loaded or built in Python; ``sections`` as
+        :meth:`mcstudy.config.sections.Sections.to_dict`. ``truth`` and ``filter``
+        only when they change the model (so a scenario without them keeps its hash
+        from before they existed). Names, description and source are not in it.
+
+        Returns
+        -------
+        dict
+        """
         content = {
-            "site": [self.site.latitude_rad, self.site.gravity_m_per_s2,
-                     self.site.earth_rate_rad_per_s],
-            "sensors": [self.sensors.step_s, self.sensors.accel_noise_m_per_s2_per_rthz],
-            "prior": list(self.prior.sd),
-            "program": [[list(s.rate_rad_per_s), s.duration_s] for s in self.program.segments],
-            "montecarlo": repr(self.montecarlo),
-            "flight": repr(self.flight),
-            "calibration": repr(self.calibration),
+            "site": _floats([self.site.latitude_rad, self.site.gravity_m_per_s2,
+                             self.site.earth_rate_rad_per_s]),
+            "sensors": _floats([self.sensors.step_s,
+                                self.sensors.accel_noise_m_per_s2_per_rthz]),
+            "prior": _floats(self.prior.sd),
+            "program": [[_floats(s.rate_rad_per_s), float(s.duration_s)]
+                        for s in self.program.segments],
+            "montecarlo": _canonical_repr(self.montecarlo),
+            "flight": _canonical_repr(self.flight),
+            "calibration": _canonical_repr(self.calibration),
             "sections": self.sections.to_dict(),
         }
         if self.truth.differs(self.sensors) or self.filter != FilterConfig():
-            content["truth"] = repr(self.truth)      # only then: old hashes stay valid
-            content["filter"] = repr(self.filter)
-        text = json.dumps(content, sort_keys=True, default=repr)
+            content["truth"] = _canonical_repr(self.truth)
+            content["filter"] = _canonical_repr(self.filter)
+        return content
+
+    @property
+    def hash(self):
+        """SHA-256 of the physical content (not of names, comments or formatting): of
+        :meth:`canonical` as JSON with sorted keys."""
+        text = json.dumps(self.canonical(), sort_keys=True, default=repr)
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _floats(values):
+    return [float(v) for v in values]
+
+
+def _as_declared(kind, value):
+    """``value`` in the type a dataclass field declares (``float``, ``int``, ``tuple``)."""
+    if value is None or isinstance(value, bool):
+        return value
+    if kind == "float" and isinstance(value, numbers.Real):
+        return float(value)
+    if kind == "int" and isinstance(value, numbers.Integral):
+        return int(value)
+    if kind == "tuple" and isinstance(value, list | tuple):
+        return tuple(v.item() if isinstance(v, np.generic) else v for v in value)
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _canonical_repr(obj):
+    """The dataclass's ``repr`` with every field in its declared type (None as None)."""
+    if obj is None:
+        return repr(None)
+    kinds = {f.name: f.type if isinstance(f.type, str) else f.type.__name__
+             for f in fields(obj) if f.repr}
+    inner = ", ".join(f"{name}={_as_declared(kind, getattr(obj, name))!r}"
+                      for name, kind in kinds.items())
+    return f"{type(obj).__qualname__}({inner})"
