@@ -314,3 +314,17 @@ def test_scenario_text_round_trip_and_its_errors(fast):
     assert parse_text(text, "copy.toml").program == fast.program
     with pytest.raises(ScenarioError, match=r"^copy\.toml: invalid TOML: "):
         parse_text("name = ", "copy.toml")
+
+
+def test_design_of_a_scenario_edited_in_memory(fast, workdir):
+    """design() of a scenario whose file no longer describes it searches the scenario
+    in memory, and the copy it writes loads back to it with the best program."""
+    from dataclasses import replace
+
+    from mcstudy.studies.sweep import evaluate_point
+    edited = replace(fast, sensors=replace(fast.sensors, accel_noise_m_per_s2_per_rthz=(
+        2.0 * fast.sensors.accel_noise_m_per_s2_per_rthz)))
+    d = mcstudy.design(edited, budget=2, polish=0, seeds=0, out_scenario="edited-best.toml")
+    assert d.baseline_point == evaluate_point(edited) != evaluate_point(fast)
+    best = mcstudy.load_scenario(workdir / "edited-best.toml")
+    assert best.sensors == edited.sensors and best.program == d.best.program

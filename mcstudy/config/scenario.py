@@ -6,7 +6,7 @@ builds these objects from a TOML file and the engines read them.
 import hashlib
 import json
 import numbers
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -325,7 +325,7 @@ class Scenario:
     montecarlo: MonteCarloConfig = MonteCarloConfig()
     flight: FlightConfig = None
     calibration: LoopConfig = LoopConfig()
-    sections: Sections = Sections()
+    sections: Sections = field(default_factory=Sections)
     source: str = ""
     truth: TruthConfig = TruthConfig()
     filter: FilterConfig = FilterConfig()

@@ -802,11 +802,25 @@ def with_values(scenario, values, label=None):
     ScenarioError
         One line naming ``label``, the section and the key.
     """
-    label = label or scenario.source or "<scenario>"
+    return value_setter(scenario)(values, label)
+
+
+def value_setter(scenario):
+    """:func:`with_values` for one scenario and many sets of values (the document and
+    the loaded scenario it changes are built once).
+
+    Returns
+    -------
+    callable
+        ``setter(values, label=None)`` -> Scenario.
+    """
     doc = scenario_document(scenario)
-    before = parse_scenario(copy.deepcopy(doc), label)
-    for key, value in values.items():
-        set_value(doc, key, value)
-    after = parse_scenario(doc, label)
-    merged = _merge(scenario, before, after)
-    return dataclasses.replace(merged, source=scenario.source)
+    before = parse_scenario(copy.deepcopy(doc), scenario.source or "<scenario>")
+
+    def setter(values, label=None):
+        changed = copy.deepcopy(doc)
+        for key, value in values.items():
+            set_value(changed, key, value)
+        after = parse_scenario(changed, label or scenario.source or "<scenario>")
+        return dataclasses.replace(_merge(scenario, before, after), source=scenario.source)
+    return setter

@@ -227,7 +227,7 @@ def sweep_grid(scenario, tilts=None, segments=None, sets=()):
     from dataclasses import replace as dreplace
 
     from mcstudy.config.scenario import Scenario
-    from mcstudy.io.scenario import load_scenario, with_values
+    from mcstudy.io.scenario import load_scenario, value_setter
     sc0 = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     path = sc0.source or "<scenario>"
     axes = {}
@@ -242,6 +242,7 @@ def sweep_grid(scenario, tilts=None, segments=None, sets=()):
         axes["segments"] = segments
     if not axes:
         raise ScenarioError(f"{path}: sweep: give at least one of --tilt-deg, --segments, --set")
+    setter = value_setter(sc0) if sets else None
     points = []
     tilted = {}                        # (scenario hash, tilt) -> program: one root-find each
     for combo in itertools.product(*axes.values()):
@@ -250,7 +251,7 @@ def sweep_grid(scenario, tilts=None, segments=None, sets=()):
         if sets:
             label = f"{path} with --set " + ",".join(
                 f"{key}={values[key]}" for key, _ in sets)
-            sc = with_values(sc0, {key: values[key] for key, _ in sets}, label)
+            sc = setter({key: values[key] for key, _ in sets}, label)
         prog = sc.program
         try:
             if "tilt_deg" in values:
