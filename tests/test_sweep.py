@@ -145,6 +145,10 @@ def test_a_scenario_edited_in_memory_sweeps_and_runs_with_its_edits(tmp_path, mo
     from mcstudy.studies.sweep import evaluate_point
 
     paper = mcstudy.load_scenario(PAPER)
+    as_file = tmp_path / "bias.toml"                 # the value a file with the key gives
+    as_file.write_text(PAPER.read_text().replace("accel_bias_mgal = 10.0",
+                                                 "accel_bias_mgal = 5.0"))
+    file_bias = mcstudy.load_scenario(as_file).prior.sd[20:22]
     edited = replace(paper, sensors=replace(
         paper.sensors, accel_noise_m_per_s2_per_rthz=2.0 * units.MGAL_PER_RTHZ),
         flight=replace(paper.flight, duration_h=0.1),
@@ -164,7 +168,7 @@ def test_a_scenario_edited_in_memory_sweeps_and_runs_with_its_edits(tmp_path, mo
         sc = pt.scenario
         assert (sc.sensors, sc.flight, sc.montecarlo, sc.site) == (
             edited.sensors, edited.flight, edited.montecarlo, edited.site)   # bit for bit
-        assert sc.prior.sd[df] == (5.0 * units.MGAL,) * 2
+        assert sc.prior.sd[df] == file_bias != paper.prior.sd[df]
         assert sc.prior.sd[:20] == edited.prior.sd[:20]
         assert sc.program == first_segments(edited.program, k)
     want = evaluate_point(points[1].scenario)
