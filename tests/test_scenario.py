@@ -873,7 +873,8 @@ def test_equal_settings_built_in_python_have_the_loaded_hash(paper):
 
 @pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "scenarios").glob("*.toml")))
 def test_the_document_of_a_scenario_loads_back_to_it(name, monkeypatch):
-    from mcstudy.io.scenario import PERTURB_ENV, scenario_document
+    from mcstudy.io.document import scenario_document
+    from mcstudy.io.scenario import PERTURB_ENV
     monkeypatch.delenv(PERTURB_ENV, raising=False)    # it would move the values twice
     sc = load_scenario(ROOT / "scenarios" / name)
     back = parse_scenario(scenario_document(sc), sc.source)

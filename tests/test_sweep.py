@@ -183,7 +183,8 @@ def test_a_set_value_is_the_one_a_file_with_it_gives(tmp_path):
     """``with_values`` sets file keys on a scenario in memory: the values it changes are
     those of a file with the key (gravity left out of the file follows the latitude),
     the others stay the scenario's own."""
-    from mcstudy.io.scenario import load_scenario, with_values
+    from mcstudy.io.document import with_values
+    from mcstudy.io.scenario import load_scenario
     text = PAPER.read_text().replace("gravity_m_per_s2 = 9.81\n", "")
     (tmp_path / "a.toml").write_text(text)
     base = load_scenario(tmp_path / "a.toml")

@@ -22,7 +22,26 @@ from mcstudy.config.scenario import (
 )
 from mcstudy.config.sections import ReportConfig, Sections, Table
 
-__all__ = ["ATTITUDES_CAL", "ATTITUDES_UNCAL", "AZIMUTH_MODES", "AZIMUTHS", "ESTIMATORS",
-           "SCHEMA_VERSION", "SCHEMES", "TRUTHS", "FlightConfig", "LoopConfig",
-           "MonteCarloConfig", "Prior", "Program", "Scenario", "ScenarioError", "Segment",
-           "Sensors", "Site", "ReportConfig", "Sections", "Table"]
+__all__ = [
+           "ATTITUDES_CAL",
+           "ATTITUDES_UNCAL",
+           "AZIMUTHS",
+           "AZIMUTH_MODES",
+           "ESTIMATORS",
+           "SCHEMA_VERSION",
+           "SCHEMES",
+           "TRUTHS",
+           "FlightConfig",
+           "LoopConfig",
+           "MonteCarloConfig",
+           "Prior",
+           "Program",
+           "ReportConfig",
+           "Scenario",
+           "ScenarioError",
+           "Sections",
+           "Segment",
+           "Sensors",
+           "Site",
+           "Table",
+]

@@ -12,7 +12,7 @@ import numpy as np
 
 from mcstudy import units
 from mcstudy.config.mismatch import FilterConfig, TruthConfig
-from mcstudy.config.sections import Sections, parse_sections
+from mcstudy.config.sections import Sections
 from mcstudy.units import EARTH_RATE
 
 
@@ -334,7 +334,7 @@ class Scenario:
         """Refuse fields that break a loaded scenario's invariants, whether the object is
         built or changed with ``dataclasses.replace``
         (:func:`mcstudy.config.validate.check_scenario`)."""
-        from mcstudy.config.validate import check_scenario
+        from mcstudy.config.validate import check_scenario, parse_sections
         if not isinstance(self.sections, Sections):
             src = self.source or "<scenario>"
 

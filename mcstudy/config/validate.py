@@ -17,12 +17,23 @@ first, with messages in scenario-file keys; the checks here are in SI and name t
 dataclass fields.
 """
 
+import difflib
 import math
 import numbers
 import os
 import unicodedata
+from collections.abc import Mapping
 
 from mcstudy.config.scenario import ScenarioError
+from mcstudy.config.sections import (
+    REPORT_KEYS,
+    ROBUSTNESS_DETAILS,
+    SECTION_NAMES,
+    TABLE_SECTIONS,
+    ReportConfig,
+    Sections,
+    Table,
+)
 
 
 def _fail(what, text):
@@ -118,6 +129,118 @@ def scenario_name(value):
     return ""
 
 
+# --- the [report], [sweep] and [design] sections ---------------------------------------
+
+def _shown_item(value):
+    """Like :func:`_shown`, a list or table named by its type (it may be huge)."""
+    return f"a {type(value).__name__}" if isinstance(value, list | dict) else _shown(value)
+
+
+def _numbers(fail, key, value, integer=False):
+    """A tuple of finite numbers (whole numbers with ``integer``), booleans refused."""
+    kind = "whole numbers" if integer else "numbers"
+    if not isinstance(value, list | tuple):
+        fail("report", key, f"expected a list of {kind}, got {type(value).__name__} "
+             f"{_shown_item(value)}")
+    for v in value:
+        ok = isinstance(v, int) if integer else isinstance(v, int | float)
+        if isinstance(v, bool) or not ok or not math.isfinite(v):
+            fail("report", key, f"expected a list of {kind}, got {_shown_item(v)}")
+    if len(set(value)) != len(value):
+        fail("report", key, "values must not repeat")
+    return tuple(int(v) if integer else float(v) for v in value)
+
+
+def _count(fail, key, value, low, high=None, why=""):
+    if isinstance(value, bool) or not isinstance(value, int) or value < low or (
+            high is not None and value > high):
+        span = f"in {low}..{high}" if high is not None else f">= {low}"
+        fail("report", key, f"expected a whole number {span}{why}, got {_shown_item(value)}")
+    return value
+
+
+def parse_report(table, fail):
+    """Validate a ``[report]`` table and build its :class:`ReportConfig`.
+
+    Parameters
+    ----------
+    table : mapping
+        The section as parsed (or a :class:`ReportConfig`, returned as it is).
+    fail : callable
+        ``fail(section, key, what)`` raises the one-line error (it names the file).
+    """
+    from mcstudy.config.limits import MAX_VALIDATE_DRAWS
+    if isinstance(table, ReportConfig):
+        return table
+    if not isinstance(table, Mapping):
+        fail("", "report", f"expected a table [report], got {type(table).__name__}")
+    for key in table:
+        if key not in REPORT_KEYS:
+            close = difflib.get_close_matches(str(key), REPORT_KEYS, n=1)
+            fail("report", key, "unknown key" + (f" (did you mean '{close[0]}'?)"
+                                                 if close else ""))
+    kw = {}
+    if "sweep_tilt_deg" in table:
+        tilts = _numbers(fail, "sweep_tilt_deg", table["sweep_tilt_deg"])
+        if any(not 0.0 < t < 180.0 for t in tilts):
+            fail("report", "sweep_tilt_deg", f"tilts must lie in (0, 180) deg, got "
+                 f"{list(tilts)}")
+        kw["sweep_tilt_deg"] = tilts
+    if "sweep_segments" in table:
+        counts = _numbers(fail, "sweep_segments", table["sweep_segments"], integer=True)
+        if any(c < 1 for c in counts):
+            fail("report", "sweep_segments", f"segment counts must be >= 1, got "
+                 f"{list(counts)}")
+        kw["sweep_segments"] = counts
+    if "flight_validate_draws" in table:
+        kw["flight_validate_draws"] = _count(
+            fail, "flight_validate_draws", table["flight_validate_draws"], 0,
+            MAX_VALIDATE_DRAWS, " (as flight --validate)")
+    if "robustness_seeds" in table:
+        kw["robustness_seeds"] = _count(fail, "robustness_seeds", table["robustness_seeds"], 0)
+    if "robustness_detail" in table:
+        d = table["robustness_detail"]
+        if not isinstance(d, str) or d not in ROBUSTNESS_DETAILS:
+            fail("report", "robustness_detail", f"expected one of "
+                 f"{', '.join(map(repr, ROBUSTNESS_DETAILS))}, got {_shown_item(d)}")
+        kw["robustness_detail"] = d
+    if "detection_records" in table:
+        kw["detection_records"] = _count(fail, "detection_records",
+                                         table["detection_records"], 1)
+    return ReportConfig(**kw)
+
+
+def parse_sections(sections, fail):
+    """Validate the ``[report]``, ``[sweep]`` and ``[design]`` sections and freeze them.
+
+    Parameters
+    ----------
+    sections : mapping
+        Section name to its table (absent ones left out); a :class:`Sections` is
+        returned as it is.
+    fail : callable
+        ``fail(section, key, what)`` raises the one-line error.
+
+    Returns
+    -------
+    Sections
+    """
+    if isinstance(sections, Sections):
+        return sections
+    if not isinstance(sections, Mapping):
+        fail("", "sections", f"expected a mapping of sections, got "
+             f"{type(sections).__name__}")
+    for name, table in sections.items():
+        if name not in SECTION_NAMES:
+            fail("", name, f"not one of the sections {', '.join(SECTION_NAMES)}")
+        if not isinstance(table, Mapping | ReportConfig):
+            fail("", name, f"expected a table [{name}], got {type(table).__name__}")
+    kw = {name: Table.of(sections[name]) for name in TABLE_SECTIONS if name in sections}
+    if "report" in sections:
+        kw["report"] = parse_report(sections["report"], fail)
+    return Sections(**kw)
+
+
 # --- a Scenario in memory ----------------------------------------------------------------
 
 def _finite(where, key, value, *, positive=False, nonnegative=False):
@@ -208,7 +331,6 @@ def check_scenario(sc):
     if both:
         _fail(s("estimate"), f"{sorted(both)[0]!r} is also in consider; a source is either "
               "considered or estimated")
-    from mcstudy.config.sections import ReportConfig, parse_report
     if not isinstance(sc.sections.report, ReportConfig):
         _fail(at("")("sections"), f"expected a ReportConfig as report, got "
               f"{type(sc.sections.report).__name__}")

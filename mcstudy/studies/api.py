@@ -107,8 +107,9 @@ def _budget(scenario: Scenario, what: str, **sizes):
 def _base_document(scenario: Scenario) -> dict:
     """The TOML document a variant of ``scenario`` is written from: the document of its
     file when the file still describes it (so a copy keeps the file's own keys), else
-    the scenario as it is in memory (:func:`mcstudy.io.scenario.scenario_document`)."""
-    from mcstudy.io.scenario import load_document, parse_scenario, scenario_document
+    the scenario as it is in memory (:func:`mcstudy.io.document.scenario_document`)."""
+    from mcstudy.io.document import scenario_document
+    from mcstudy.io.scenario import load_document, parse_scenario
     if scenario.source:
         try:
             doc = load_document(scenario.source)
@@ -587,7 +588,7 @@ def design(scenario: ScenarioLike, *, max_tilt_deg: float | None = None,
     scenario : Scenario or path
         The best program is written into a copy of its file when the file still
         describes it, else into the scenario as it is in memory
-        (:func:`mcstudy.io.scenario.scenario_document`).
+        (:func:`mcstudy.io.document.scenario_document`).
     max_tilt_deg, duration_h, max_rate_deg_per_h : float, optional
         Constraints (default: the scenario's program's own).
     budget : int

@@ -9,6 +9,7 @@ an interrupted or extended sweep recomputes only what is missing.
 
 import math
 from dataclasses import dataclass, replace
+from itertools import product
 from pathlib import Path
 
 import numpy as np
@@ -17,9 +18,16 @@ from scipy.optimize import brentq
 
 from mcstudy import __version__, units
 from mcstudy.config.budget import workers
-from mcstudy.config.scenario import Program, ScenarioError, Segment
+from mcstudy.config.scenario import Program, Scenario, ScenarioError, Segment
 from mcstudy.estimation.covariance import analyze
-from mcstudy.io.checkpoint import Unproven, note_on_stderr, read_proven_json, write_proven_json
+from mcstudy.io.checkpoint import (
+    Unproven,
+    note_on_stderr,
+    read_proven_json,
+    write_proven_json,
+)
+from mcstudy.io.document import value_setter
+from mcstudy.io.scenario import load_scenario
 from mcstudy.model.errormodel import LAYOUT
 from mcstudy.model.program import max_tilt_rad
 from mcstudy.studies.flight import scenario_flight
@@ -218,16 +226,11 @@ def sweep_grid(scenario, tilts=None, segments=None, sets=()):
     it as it is in memory; its file, if any, is not read) or the path of a scenario
     file. ``sets`` are ``(key, values)`` pairs of scenario-file keys set on the scenario
     and validated as a file with those values would be
-    (:func:`mcstudy.io.scenario.with_values`, so a bad value gets the usual one-line
+    (:func:`mcstudy.io.document.with_values`, so a bad value gets the usual one-line
     error); then the tilt (the tilting segments' rates scaled to reach each maximum
     tilt) and the segment count (the first k segments, then a stationary hold) are
     applied to the program.
     """
-    import itertools
-    from dataclasses import replace as dreplace
-
-    from mcstudy.config.scenario import Scenario
-    from mcstudy.io.scenario import load_scenario, value_setter
     sc0 = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     path = sc0.source or "<scenario>"
     axes = {}
@@ -245,7 +248,7 @@ def sweep_grid(scenario, tilts=None, segments=None, sets=()):
     setter = value_setter(sc0) if sets else None
     points = []
     tilted = {}                        # (scenario hash, tilt) -> program: one root-find each
-    for combo in itertools.product(*axes.values()):
+    for combo in product(*axes.values()):
         values = dict(zip(axes, combo))
         sc = sc0
         if sets:
@@ -263,5 +266,5 @@ def sweep_grid(scenario, tilts=None, segments=None, sets=()):
                 prog = first_segments(prog, int(values["segments"]))
         except ValueError as e:
             raise ScenarioError(f"{path}: [program] sweep {values}: {e}") from None
-        points.append(SweepPoint(values, dreplace(sc, program=prog)))
+        points.append(SweepPoint(values, replace(sc, program=prog)))
     return axes, points
