@@ -103,9 +103,9 @@ def with_values(scenario, values, label=None):
     memory, not from its file.
 
     The scenario is written as a document (:func:`scenario_document`), the keys are set
-    (:func:`set_value`) and the document is loaded; a value the keys change comes from
-    there (so it is the value a file with that key would give), every other one is the
-    scenario's own, bit for bit.
+    (:func:`mcstudy.io.scenario.set_value`) and the document is loaded; a value the keys
+    change comes from there (so it is the value a file with that key would give), every
+    other one is the scenario's own, bit for bit.
 
     Parameters
     ----------
