@@ -223,7 +223,8 @@ FILTER_KEYS = ("consider", "estimate")
 @dataclass(frozen=True)
 class TruthConfig:
     """The ``[truth]`` section in SI (None / 0: the source is off): one field per source
-    of :data:`REGISTRY`, its level then its shapes, in its order.
+    of :data:`REGISTRY`, its level then its shapes, in its order (a shape's default is
+    the one its :class:`Shape` declares).
 
     Attributes
     ----------
@@ -255,17 +256,17 @@ class TruthConfig:
 
     accel_noise_m_per_s2_per_rthz: float = None
     accel_bias_instability_m_per_s2: float = 0.0
-    accel_bias_correlation_time_s: float = 3600.0
+    accel_bias_correlation_time_s: float = SHAPES["accel_bias_correlation_time_s"][1]
     accel_bias_random_walk_m_per_s2_per_rts: float = 0.0
     accel_bias_trend_m_per_s3: float = 0.0
     accel_scale_nonlinearity_per_m_per_s2: float = 0.0
     gyro_drift_instability_rad_per_s: float = 0.0
-    gyro_drift_correlation_time_s: float = 3600.0
+    gyro_drift_correlation_time_s: float = SHAPES["gyro_drift_correlation_time_s"][1]
     gyro_rate_random_walk_rad_per_s_per_rts: float = 0.0
     gyro_angle_random_walk_rad_per_rts: float = 0.0
     base_tilt_random_walk_rad_per_rts: float = 0.0
     base_sway_rad: float = 0.0
-    base_sway_period_s: float = 60.0
+    base_sway_period_s: float = SHAPES["base_sway_period_s"][1]
 
     def level_si(self, key):
         """The SI level of a source key (the noise level: None when not set)."""
