@@ -1,10 +1,9 @@
 """Compiled kernels (issue 17): the batched and threaded engine gives the numbers of the
-per-seed one, the 3 x 3 attitude product rounds as the BLAS one did, and the optional
+per-seed one, the 3 x 3 attitude product is numpy's sum of products, and the optional
 additive truth errors enter where they should."""
 
 from dataclasses import replace
 
-import numba
 import numpy as np
 import pytest
 from conftest import ROOT
@@ -31,23 +30,22 @@ def setup():
     return sc, m, steps, params, noise, ti
 
 
-@numba.njit
-def _blas_product(a, b, out):
-    np.dot(a, b, out)
-
-
-def test_attitude_product_rounds_as_the_blas_product():
-    """The FMA chain of rotate_into equals the OpenBLAS 3 x 3 dgemm of the engine before
-    issue 17, bit for bit (on a processor whose OpenBLAS kernel rounds otherwise this
-    fails, and says that the old results differed there)."""
+def test_attitude_product_is_the_numpy_sum_of_products():
+    """rotate_into is ``(r0 c0 + r1 c1) + r2 c2`` per entry, each operation rounded once:
+    numpy's elementwise products and sums of the same terms bit for bit (no fused
+    multiply-add anywhere), and ``rot @ ci`` within the bound of a three-term dot
+    product (Higham, 3.1: gamma_3 |rot| |ci|)."""
     rng = np.random.default_rng(17)
-    got, want = np.empty((3, 3)), np.empty((3, 3))
+    got = np.empty((3, 3))
+    gamma3 = 3 * 2.0**-53 / (1 - 3 * 2.0**-53)
     for _ in range(2000):
-        a, c = rng.standard_normal((3, 3)), rng.standard_normal((3, 3)) * 10.0 ** rng.integers(-8, 8)
-        _blas_product(a, c, want)
+        a = rng.standard_normal((3, 3))
+        c = rng.standard_normal((3, 3)) * 10.0 ** rng.integers(-8, 8)
+        want = a[:, 0:1] * c[0] + a[:, 1:2] * c[1] + a[:, 2:3] * c[2]
         got[:] = c
         rotate_into(a, got, np.empty((3, 3)))
         np.testing.assert_array_equal(got, want)
+        assert np.all(np.abs(got - a @ c) <= 2 * gamma3 * (np.abs(a) @ np.abs(c)))
 
 
 @pytest.mark.parametrize("truth", ["linear", "nonlinear"])

@@ -33,13 +33,8 @@ import numpy as np
 from mcstudy.estimation.gauss_newton import gn_step, shared_gradients
 from mcstudy.estimation.kalman import covariance_pass
 from mcstudy.model.errormodel import LAYOUT, N_DYN
-from mcstudy.sim.truth import (
-    attitude_step,
-    exp_neg_into,
-    gyro_matrix_into,
-    log_into,
-    step_workspace,
-)
+from mcstudy.sim.batched import exp_neg_into, log_into
+from mcstudy.sim.truth import attitude_step, gyro_matrix_into, step_workspace
 
 
 @dataclass(frozen=True)

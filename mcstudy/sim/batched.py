@@ -12,7 +12,41 @@ kernels agree bit for bit (tests/test_kernels.py).
 import numba
 import numpy as np
 
-from mcstudy.sim.truth import _fma, exp_neg_into, log_into
+
+@numba.njit(cache=True, nogil=True)
+def exp_neg_into(theta, out):
+    """``out = exp(-[theta x])`` (Rodrigues, as :func:`mcstudy.rotation.exp_so3`)."""
+    t2 = theta[0] * theta[0] + theta[1] * theta[1] + theta[2] * theta[2]
+    t = np.sqrt(t2)
+    if t < 1e-4:
+        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+        b = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
+    else:
+        a = np.sin(t) / t
+        b = 2.0 * (np.sin(0.5 * t) / t) ** 2
+    v0, v1, v2 = -theta[0], -theta[1], -theta[2]
+    out[0, 0] = 1.0 + b * (v0 * v0 - t2)
+    out[1, 1] = 1.0 + b * (v1 * v1 - t2)
+    out[2, 2] = 1.0 + b * (v2 * v2 - t2)
+    out[0, 1] = -a * v2 + b * v0 * v1
+    out[1, 0] = a * v2 + b * v0 * v1
+    out[0, 2] = a * v1 + b * v0 * v2
+    out[2, 0] = -a * v1 + b * v0 * v2
+    out[1, 2] = -a * v0 + b * v1 * v2
+    out[2, 1] = a * v0 + b * v1 * v2
+
+
+@numba.njit(cache=True, nogil=True)
+def log_into(m, out):
+    """``out`` = rotation vector of the rotation matrix ``m`` (as ``log_so3``)."""
+    w0 = 0.5 * (m[2, 1] - m[1, 2])
+    w1 = 0.5 * (m[0, 2] - m[2, 0])
+    w2 = 0.5 * (m[1, 0] - m[0, 1])
+    s = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    c = 0.5 * (m[0, 0] + m[1, 1] + m[2, 2] - 1.0)
+    theta = np.arctan2(s, c)
+    f = 1.0 + theta * theta / 6.0 if s < 1e-8 else theta / s
+    out[0], out[1], out[2] = f * w0, f * w1, f * w2
 
 
 @numba.njit(cache=True, nogil=True)
@@ -100,8 +134,8 @@ def attitude_step_batch(ci, ig, nu, rho, w2, g2, tau, c1, c2, u, rot, wq, fq, wo
                 tmp[i, s] = ci[i, j, s]
         for i in range(3):
             for s in range(S):
-                ci[i, j, s] = _fma(rot[i, 2, s], tmp[2, s],
-                                   _fma(rot[i, 1, s], tmp[1, s], rot[i, 0, s] * tmp[0, s]))
+                ci[i, j, s] = (rot[i, 0, s] * tmp[0, s] + rot[i, 1, s] * tmp[1, s]
+                               + rot[i, 2, s] * tmp[2, s])
 
 
 @numba.njit(cache=True, nogil=True)

@@ -26,12 +26,11 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from numba.core import types
-from numba.extending import intrinsic
 
 from mcstudy.model.errormodel import ALPHA, BETA, DELTA, DF, GAMMA, NU, RHO, step_times
 from mcstudy.model.program import commanded, earth_attitude
 from mcstudy.physics.rotation import exp_so3, log_so3
+from mcstudy.sim.batched import exp_neg_into, log_into, truth_batch_kernel
 
 _GAUSS2 = 0.5 * (1.0 + np.array([-1.0, 1.0]) / np.sqrt(3.0))  # node positions in a step
 
@@ -349,42 +348,6 @@ def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gra
 # --- compiled nonlinear truth -------------------------------------------------------
 
 @numba.njit(cache=True, nogil=True)
-def exp_neg_into(theta, out):
-    """``out = exp(-[theta x])`` (Rodrigues, as :func:`mcstudy.rotation.exp_so3`)."""
-    t2 = theta[0] * theta[0] + theta[1] * theta[1] + theta[2] * theta[2]
-    t = np.sqrt(t2)
-    if t < 1e-4:
-        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
-        b = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
-    else:
-        a = np.sin(t) / t
-        b = 2.0 * (np.sin(0.5 * t) / t) ** 2
-    v0, v1, v2 = -theta[0], -theta[1], -theta[2]
-    out[0, 0] = 1.0 + b * (v0 * v0 - t2)
-    out[1, 1] = 1.0 + b * (v1 * v1 - t2)
-    out[2, 2] = 1.0 + b * (v2 * v2 - t2)
-    out[0, 1] = -a * v2 + b * v0 * v1
-    out[1, 0] = a * v2 + b * v0 * v1
-    out[0, 2] = a * v1 + b * v0 * v2
-    out[2, 0] = -a * v1 + b * v0 * v2
-    out[1, 2] = -a * v0 + b * v1 * v2
-    out[2, 1] = a * v0 + b * v1 * v2
-
-
-@numba.njit(cache=True, nogil=True)
-def log_into(m, out):
-    """``out`` = rotation vector of the rotation matrix ``m`` (as ``log_so3``)."""
-    w0 = 0.5 * (m[2, 1] - m[1, 2])
-    w1 = 0.5 * (m[0, 2] - m[2, 0])
-    w2 = 0.5 * (m[1, 0] - m[0, 1])
-    s = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    c = 0.5 * (m[0, 0] + m[1, 1] + m[2, 2] - 1.0)
-    theta = np.arctan2(s, c)
-    f = 1.0 + theta * theta / 6.0 if s < 1e-8 else theta / s
-    out[0], out[1], out[2] = f * w0, f * w1, f * w2
-
-
-@numba.njit(cache=True, nogil=True)
 def _cross_into(a, b, out):
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
@@ -427,30 +390,18 @@ def attitude_step(ci, ig, nu, rho, w2, g2, tau, c1, c2, rot, wq, fq, work, u):
     rotate_into(rot, ci, work[1:4])
 
 
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """``a * b + c`` with one rounding (LLVM's ``fma``: the FMA instruction, or an exact
-    library fallback on processors without one)."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        return builder.fma(*args)
-    return sig, codegen
-
-
 @numba.njit(cache=True, nogil=True)
 def rotate_into(rot, ci, work):
     """``ci = rot @ ci`` for 3 x 3 matrices in place (``work``: unused).
 
-    Each entry is ``fma(r2, c2, fma(r1, c1, r0 * c0))``, the rounding of the OpenBLAS
-    3 x 3 ``dgemm`` kernel the engine used before (checked bit for bit on 20,000 random
-    pairs), so results are unchanged, without the library call per step, and the same on
-    every processor.
+    Each entry is ``(r0 c0 + r1 c1) + r2 c2``, each product and sum rounded once (no
+    fused multiply-add: numba without fast-math does not contract), the same on every
+    processor.
     """
     for j in range(3):
         a0, a1, a2 = ci[0, j], ci[1, j], ci[2, j]
         for i in range(3):
-            ci[i, j] = _fma(rot[i, 2], a2, _fma(rot[i, 1], a1, rot[i, 0] * a0))
+            ci[i, j] = rot[i, 0] * a0 + rot[i, 1] * a1 + rot[i, 2] * a2
 
 
 @numba.njit(cache=True, nogil=True)
@@ -588,7 +539,6 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None
     gains = np.zeros(3) if loop_gains is None else np.asarray(loop_gains, dtype=float)
     closed = bool(np.any(gains != 0))
     u = np.zeros((S, n, 3) if closed else (1, 1, 3))
-    from mcstudy.sim.batched import truth_batch_kernel   # (it builds on this module)
     kernel = _truth_kernel if per_seed else truth_batch_kernel
     kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
            inputs.step_s, params, np.ascontiguousarray(noise, dtype=float), mask, z, beta,
