@@ -1,6 +1,6 @@
-"""Compiled kernels (issue 17): the batched and threaded engine gives the numbers of the
-per-seed one, the 3 x 3 attitude product is numpy's sum of products, and the optional
-additive truth errors enter where they should."""
+"""Compiled kernels: the batched and threaded engine gives the numbers of the per-seed
+one and of the numpy references, the 3 x 3 attitude product is numpy's sum of products,
+and the optional additive truth errors enter where they should."""
 
 from dataclasses import replace
 
@@ -160,23 +160,35 @@ def test_a_remembered_covariance_pass_is_the_pass(setup):
 
 
 @pytest.mark.parametrize("scheme", ["open", "closed"])
-def test_batched_truth_is_the_per_seed_truth(setup, scheme):
-    """The seed-batched nonlinear truth gives the per-seed kernel's bits, with and without
-    the closed loop and the additive errors, for large errors too."""
+def test_nonlinear_truth_is_the_numpy_reference(setup, scheme):
+    """The compiled nonlinear truth is simulate_nonlinear_reference's recursion to
+    round-off, with and without the closed loop (the paper's levelling gains and an
+    azimuth gain) and the additive errors, for large errors too (30 times the prior)."""
+    from mcstudy.sim.truth import simulate_nonlinear_reference
     sc, m, steps, params, noise, ti = setup
     S, N = noise.shape[:2]
-    gains = [0.0, 0.0, 0.0] if scheme == "open" else [2e-3, 1e-6, 3e-4]
+    gains = np.zeros(3)
+    if scheme == "closed":
+        cl = load_scenario(ROOT / "scenarios" / "paper-closed-loop.toml")
+        gains = np.array(cl.calibration.gains(sc.site), dtype=float)
+        gains[2] = 1e-4
     rng = np.random.default_rng(11)
     extra = {"accel_err": rng.standard_normal((S, N, 2)) * 1e-4,
              "gyro_err": rng.standard_normal((S, N, 3)) * 1e-7}
     for p, kw in ((params, {}), (params * 30.0, extra)):
-        a = simulate_nonlinear(ti, p, noise, record_steps=steps, loop_gains=gains, **kw)
-        b = simulate_nonlinear(ti, p, noise, record_steps=steps, loop_gains=gains,
-                               per_seed=True, **kw)
-        np.testing.assert_array_equal(a.z, b.z)
-        np.testing.assert_array_equal(a.beta, b.beta)
+        a = simulate_nonlinear(ti, p, noise, loop_gains=gains, **kw)
+        b = simulate_nonlinear_reference(ti, p, noise, loop_gains=gains, **kw)
+        # the same operations in another order: round-off over 3600 steps, seen up to
+        # 1.4e-14 m/s^2 in z (of up to 4.5), 1.5e-14 rad in beta (of up to 2) and 5e-17
+        # rad/s in u (of up to 1e-2); allowed: 1e-12, 1e-13, 1e-15
+        np.testing.assert_allclose(a.z, b.z, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.beta, b.beta, rtol=0, atol=1e-13)
+        np.testing.assert_array_equal(a.steps, b.steps)
         if scheme == "closed":
-            np.testing.assert_array_equal(a.u, b.u)
+            np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-15)
+            assert np.abs(a.u).max() > 1e-4               # the loop acted
+        else:
+            assert a.u is None and b.u is None
 
 
 @pytest.mark.parametrize("max_iter", [1, 3, 8])

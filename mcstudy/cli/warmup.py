@@ -232,7 +232,6 @@ def _exercises():
         ti = truth_inputs(sc.site, sc.program, sc.sensors.step_s)
         params, noise = draw_batch(m.prior_sd, sc.sensors.noise_sd_m_per_s2, n, 7, range(2))
         simulate_linear(m.disc, params, noise, record_steps=steps)
-        z = simulate_nonlinear(ti, params, noise, record_steps=steps, per_seed=True).z
         z = simulate_nonlinear(ti, params, noise, record_steps=steps).z
         run_iterated(ti, m.prior_sd, m.r, z, steps, per_seed=True, share_first=False)
         run_iterated(ti, m.prior_sd, m.r, np.repeat(z, batch // 2 + 1, axis=0), steps,

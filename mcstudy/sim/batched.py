@@ -1,12 +1,13 @@
-"""Seed-batched building blocks of the nonlinear truth (issue 17).
+"""The compiled nonlinear truth (:mod:`mcstudy.sim.truth` states the model), batched over
+seeds.
 
-The per-seed kernels of :mod:`mcstudy.sim.truth` integrate one seed at a time; here every
-per-seed quantity carries the seeds in its innermost axis (``ci[i, j, s]``), so each
-arithmetic statement runs over a contiguous row of seeds and the loops vectorize. Each
-seed still sees exactly the operations of :func:`mcstudy.sim.truth.attitude_step`, in
-the same order (no fast-math, no reassociation; the branch of the Rodrigues formula is a
-per-seed select), so a seed's bits do not depend on the batch: the batched and per-seed
-kernels agree bit for bit (tests/test_kernels.py).
+Every per-seed quantity carries the seeds in its innermost axis (``ci[i, j, s]``), so
+each arithmetic statement runs over a contiguous row of seeds and the loops vectorize.
+Each seed sees the same operations in the same order whatever its batch (no fast-math,
+no reassociation; the branch of the Rodrigues formula is a per-seed select), so a seed's
+bits do not depend on the batch and a single seed is a batch of one. The readable numpy
+statement of the same steps is :func:`mcstudy.sim.truth.simulate_nonlinear_reference`
+(tests/test_kernels.py, tests/test_truth.py).
 """
 
 import numba
@@ -153,8 +154,7 @@ def start_batch(p, ci, ig):
 
 @numba.njit(cache=True, nogil=True)
 def misalignment_into(ci, s, m, one, out):
-    """``out = log(C_i M^T)`` of seed ``s`` (the same 3 x 3 product and logarithm as the
-    per-seed kernels; ``one``: (3, 3) scratch)."""
+    """``out = log(C_i M^T)`` of seed ``s`` (``one``: (3, 3) scratch)."""
     for i in range(3):
         for j in range(3):
             one[i, j] = ci[i, j, s]
@@ -162,10 +162,32 @@ def misalignment_into(ci, s, m, one, out):
 
 
 @numba.njit(cache=True, nogil=True)
+def loop_update_batch(z, k, integ, gains, g, step_s, u):
+    """One update of the closed loop after the measurements ``z[:, k]`` (S, N, 2) of every
+    seed (see :mod:`mcstudy.loop`): ``integ`` (2, S), the tilt integrals, rad s, and
+    ``u`` (3, S), the rate corrections, rad/s, updated in place; ``g`` gravity, m/s^2."""
+    for s in range(z.shape[0]):
+        e1 = z[s, k, 1] / g
+        e2 = -z[s, k, 0] / g
+        integ[0, s] += e1 * step_s
+        integ[1, s] += e2 * step_s
+        u[0, s] = -(gains[0] * e1 + gains[1] * integ[0, s])
+        u[1, s] = -(gains[0] * e2 + gains[1] * integ[1, s])
+        u[2, s] = gains[2] * integ[0, s]
+
+
+@numba.njit(cache=True, nogil=True)
 def truth_batch_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise, record,
                        z, beta, gains, gravity, u_out, accel_err, gyro_err):
-    """The nonlinear truth for a batch of seeds (arguments as ``_truth_kernel``), seeds in
-    the innermost axis: the numbers of ``_truth_kernel`` bit for bit."""
+    """The nonlinear truth for a batch of seeds, seeds in the innermost axis.
+
+    ``params`` (S, 23) and ``noise`` (S, N, 2), SI; ``record`` (N + 1,) the steps whose
+    beta goes to ``beta`` (S, R, 3); ``z`` (S, N, 2) out; ``gains`` (3,) of the closed
+    loop (zeros: open) whose rate corrections go to ``u_out`` (S, N, 3); ``accel_err``
+    (S, N, 2) and ``gyro_err`` (S, N, 3) optional additive accelerometer and gyro rate
+    errors (shape (0, 0, k): none). The other arguments are the fields of
+    :class:`mcstudy.sim.truth.TruthInputs`.
+    """
     n_steps = w_nodes.shape[0]
     S = params.shape[0]
     tau = np.empty(2)
@@ -221,15 +243,8 @@ def truth_batch_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, 
             for s in range(S):
                 z[s, k, 0] += accel_err[s, k, 0]
                 z[s, k, 1] += accel_err[s, k, 1]
-        if closed:                      # the loop update of mcstudy.sim.truth._loop_update
-            for s in range(S):
-                e1 = z[s, k, 1] / gravity
-                e2 = -z[s, k, 0] / gravity
-                integ[0, s] += e1 * step_s
-                integ[1, s] += e2 * step_s
-                u[0, s] = -(gains[0] * e1 + gains[1] * integ[0, s])
-                u[1, s] = -(gains[0] * e2 + gains[1] * integ[1, s])
-                u[2, s] = gains[2] * integ[0, s]
+        if closed:
+            loop_update_batch(z, k, integ, gains, gravity, step_s, u)
         if record[k + 1]:
             for s in range(S):
                 misalignment_into(ci, s, m_steps[k + 1], one, b)

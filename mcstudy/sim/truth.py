@@ -30,7 +30,7 @@ import numpy as np
 from mcstudy.model.errormodel import ALPHA, BETA, DELTA, DF, GAMMA, NU, RHO, step_times
 from mcstudy.model.program import commanded, earth_attitude
 from mcstudy.physics.rotation import exp_so3, log_so3
-from mcstudy.sim.batched import exp_neg_into, log_into, truth_batch_kernel
+from mcstudy.sim.batched import exp_neg_into, loop_update_batch, truth_batch_kernel
 
 _GAUSS2 = 0.5 * (1.0 + np.array([-1.0, 1.0]) / np.sqrt(3.0))  # node positions in a step
 
@@ -155,11 +155,12 @@ def accelerometers(f_z, params):
     return np.stack([f1, f2], axis=-1)
 
 
-def simulate_nonlinear_reference(inputs, params, noise):
+def simulate_nonlinear_reference(inputs, params, noise, loop_gains=None, accel_err=None,
+                                 gyro_err=None):
     """Readable numpy version of :func:`simulate_nonlinear` (all steps recorded).
 
     Vectorized over seeds, looping over time in Python: the reference the compiled
-    kernel is tested against, and the per-seed truth of the benchmark's baseline.
+    kernel is tested against.
 
     Parameters
     ----------
@@ -168,6 +169,8 @@ def simulate_nonlinear_reference(inputs, params, noise):
         True parameters, SI (beta is the initial misalignment, rad).
     noise : ndarray, shape (S, N, 2)
         Accelerometer noise samples at t_1..t_N, m/s^2 (zeros for a noise-free run).
+    loop_gains, accel_err, gyro_err
+        As :func:`simulate_nonlinear`.
 
     Returns
     -------
@@ -180,12 +183,20 @@ def simulate_nonlinear_reference(inputs, params, noise):
     h = inputs.step_s
     tau = (h * _GAUSS2)[None, :, None]                       # (1, 2, 1)
     c1, c2 = 0.5 * h, np.sqrt(3.0) * h * h / 12.0
+    gains = np.zeros(3) if loop_gains is None else np.asarray(loop_gains, dtype=float)
+    closed = bool(np.any(gains != 0))
+    u = np.zeros((S, 3))                                     # rate correction, rad/s
+    integ = np.zeros((S, 2))                                 # tilt integrals, rad s
+    u_rec = np.zeros((S, n, 3))
     ci = exp_so3(-params[:, BETA])                           # C_i(0) = C(0) = exp(-[b0 x])
     z = np.empty((S, n, 2))
     beta = np.empty((S, n + 1, 3))
     beta[:, 0] = params[:, BETA]
     for k in range(n):
-        base = np.einsum("sij,qj->sqi", ig, inputs.w_nodes[k]) + nu[:, None, :]
+        u_rec[:, k] = u
+        drift = nu if gyro_err is None else nu + gyro_err[:, k]
+        base = np.einsum("sij,sqj->sqi", ig, inputs.w_nodes[k][None] + u[:, None]) \
+            + drift[:, None, :]
         f_n = np.einsum("sij,qj->sqi", ci, inputs.g_nodes[k])  # f_z with C_i at t_{k-1}
         c = _cross(base, f_n)                                 # advanced to the nodes,
         f_n = f_n - tau * c + (0.5 * tau * tau) * _cross(base, c)  # to second order
@@ -194,8 +205,17 @@ def simulate_nonlinear_reference(inputs, params, noise):
         ci = exp_so3(-theta) @ ci
         f_z = ci @ inputs.g_steps[k + 1]
         z[:, k] = accelerometers(f_z, params) + noise[:, k] - inputs.f_y[k + 1, :2]
+        if accel_err is not None:
+            z[:, k] += accel_err[:, k]
         beta[:, k + 1] = -log_so3(ci @ inputs.m_steps[k + 1].T)
-    return TruthRecord(z=z, beta=beta, params=params, steps=np.arange(n + 1))
+        if closed:                      # tilt from the levelling accelerometers
+            e = np.stack([z[:, k, 1], -z[:, k, 0]], axis=-1) / inputs.gravity
+            integ += e * h
+            u = np.stack([-(gains[0] * e[:, 0] + gains[1] * integ[:, 0]),
+                          -(gains[0] * e[:, 1] + gains[1] * integ[:, 1]),
+                          gains[2] * integ[:, 0]], axis=-1)
+    return TruthRecord(z=z, beta=beta, params=params, steps=np.arange(n + 1),
+                       u=u_rec if closed else None)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -215,8 +235,6 @@ def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravi
     u = np.zeros((3, S))
     integ = np.zeros((2, S))
     rate = np.zeros((3, S))
-    uu = np.zeros(3)
-    ii = np.zeros(2)
     closed = gains[0] != 0.0 or gains[1] != 0.0 or gains[2] != 0.0
     has_acc, has_gyro = accel_err.shape[0] > 0, gyro_err.shape[0] > 0
     for i in range(n):
@@ -271,14 +289,7 @@ def _linear_kernel(phi_dyn, h, params, noise, record, z, beta, b_u, gains, gravi
                 for s in range(S):
                     z[s, k, c] += accel_err[k, c, s]
         if closed:
-            for s in range(S):
-                for i in range(3):
-                    uu[i] = u[i, s]
-                ii[0], ii[1] = integ[0, s], integ[1, s]
-                _loop_update(z[s, k, 0], z[s, k, 1], ii, gains, gravity, step_s, uu)
-                for i in range(3):
-                    u[i, s] = uu[i]
-                integ[0, s], integ[1, s] = ii[0], ii[1]
+            loop_update_batch(z, k, integ, gains, gravity, step_s, u)
         if record[k + 1]:
             for s in range(S):
                 for a in range(p_dyn):
@@ -424,71 +435,6 @@ def gyro_matrix_into(p, ig):
             ig[i, j] = (1.0 if i == j else 0.0) + p[3 + 3 * i + j]
 
 
-@numba.njit(cache=True, nogil=True)
-def _loop_update(z0, z1, integ, gains, g, step_s, u):
-    """One update of the closed loop after a measurement (see :mod:`mcstudy.loop`)."""
-    e1 = z1 / g
-    e2 = -z0 / g
-    integ[0] += e1 * step_s
-    integ[1] += e2 * step_s
-    u[0] = -(gains[0] * e1 + gains[1] * integ[0])
-    u[1] = -(gains[0] * e2 + gains[1] * integ[1])
-    u[2] = gains[2] * integ[0]
-
-
-@numba.njit(cache=True, nogil=True)
-def _truth_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, params, noise, record,
-                  z, beta, gains, gravity, u_out, accel_err, gyro_err):
-    """Per-seed nonlinear truth; ``accel_err`` (S, N, 2) and ``gyro_err`` (S, N, 3) are
-    optional additive accelerometer and gyro rate errors (shape (0, 0, k): none)."""
-    n_steps = w_nodes.shape[0]
-    tau, c1, c2, ci, rot, wq, fq, work, ig = step_workspace(step_s)
-    fz = np.empty(3)
-    b = np.empty(3)
-    u = np.zeros(3)
-    integ = np.zeros(2)
-    nu_k = np.empty(3)
-    closed = gains[0] != 0.0 or gains[1] != 0.0 or gains[2] != 0.0
-    has_acc, has_gyro = accel_err.shape[0] > 0, gyro_err.shape[0] > 0
-    for s in range(params.shape[0]):
-        p = params[s]
-        u[:] = 0.0
-        integ[:] = 0.0
-        gyro_matrix_into(p, ig)
-        nu, rho = p[12:15], p[15:18]
-        exp_neg_into(p[0:3], ci)
-        r = 0
-        if record[0]:
-            beta[s, 0] = p[0:3]
-            r = 1
-        for k in range(n_steps):
-            if closed:
-                u_out[s, k] = u
-            if has_gyro:                # an additive rate error acts as a drift
-                for i in range(3):
-                    nu_k[i] = nu[i] + gyro_err[s, k, i]
-                attitude_step(ci, ig, nu_k, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq,
-                              fq, work, u)
-            else:
-                attitude_step(ci, ig, nu, rho, w_nodes[k], g_nodes[k], tau, c1, c2, rot, wq,
-                              fq, work, u)
-            g = g_steps[k + 1]
-            for i in range(3):
-                fz[i] = ci[i, 0] * g[0] + ci[i, 1] * g[1] + ci[i, 2] * g[2]
-            z[s, k, 0] = ((1.0 + p[18]) * fz[0] + p[20]) + noise[s, k, 0] - f_y[k + 1, 0]
-            z[s, k, 1] = (((1.0 + p[19]) * fz[1] + p[22] * fz[0]) + p[21]) + noise[s, k, 1] \
-                - f_y[k + 1, 1]
-            if has_acc:
-                z[s, k, 0] += accel_err[s, k, 0]
-                z[s, k, 1] += accel_err[s, k, 1]
-            if closed:
-                _loop_update(z[s, k, 0], z[s, k, 1], integ, gains, gravity, step_s, u)
-            if record[k + 1]:
-                log_into(ci @ m_steps[k + 1].T, b)
-                beta[s, r, 0], beta[s, r, 1], beta[s, r, 2] = -b[0], -b[1], -b[2]
-                r += 1
-
-
 def _optional(a, S, n, k):
     """An optional per-seed input as a contiguous (S, n, k) array, or (0, 0, k) for none."""
     if a is None:
@@ -500,12 +446,13 @@ def _optional(a, S, n, k):
 
 
 def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None,
-                       accel_err=None, gyro_err=None, per_seed=False):
+                       accel_err=None, gyro_err=None):
     """Simulate the nonlinear truth for a batch of seeds (compiled).
 
     The seeds of the batch are integrated together, seeds in the innermost axis
-    (:mod:`mcstudy.sim.batched`), each by the operations it would see alone, so a seed's
-    result does not depend on which or how many other seeds share the batch.
+    (:func:`mcstudy.sim.batched.truth_batch_kernel`), each by the operations it would see
+    alone, so a seed's result does not depend on which or how many other seeds share the
+    batch; a single seed is a batch of one.
 
     Parameters
     ----------
@@ -523,9 +470,6 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None
         Additive accelerometer errors at t_1..t_N, m/s^2 (on top of ``noise``).
     gyro_err : ndarray, shape (S, N, 3), optional
         Additive gyro rate errors over each step (t_k to t_{k+1}), rad/s, platform axes.
-    per_seed : bool
-        Run the per-seed kernel (one seed after another, the engine before the batched
-        one; the same bits) instead of the batched one.
 
     Returns
     -------
@@ -539,8 +483,7 @@ def simulate_nonlinear(inputs, params, noise, record_steps=None, loop_gains=None
     gains = np.zeros(3) if loop_gains is None else np.asarray(loop_gains, dtype=float)
     closed = bool(np.any(gains != 0))
     u = np.zeros((S, n, 3) if closed else (1, 1, 3))
-    kernel = _truth_kernel if per_seed else truth_batch_kernel
-    kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
+    truth_batch_kernel(inputs.w_nodes, inputs.g_nodes, inputs.g_steps, inputs.m_steps, inputs.f_y,
            inputs.step_s, params, np.ascontiguousarray(noise, dtype=float), mask, z, beta,
            gains, inputs.gravity, u, _optional(accel_err, S, n, 2),
            _optional(gyro_err, S, n, 3))
