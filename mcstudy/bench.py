@@ -381,7 +381,6 @@ FLOPS = {
     "iterated pass": 300 + 324 + 432 + 700 + 35 + 185 + 1230,
 }
 # the seed-batched kernels (seeds innermost) do the per-seed kernels' arithmetic
-FLOPS["iterated, per seed"] = FLOPS["iterated pass"]
 # closed-loop linear filter, per seed-step: transition rows 108, Joseph pass (P Phi^T rows
 # 3174, Phi P Phi^T block 414, P H^T 2116, S 184, K 184, M 2116, M H^T 2116, symmetric
 # Joseph sum 276 * 19 = 5244), state update 347
@@ -433,11 +432,8 @@ def bench_kernels(scenario, seeds=20, repeats=3):
         "nonlinear truth": (lambda k: simulate_nonlinear(ti, params[:k], noise[:k],
                                                          record_steps=steps), seeds, 1.0),
         "linear filter": (lambda k: run_linear(lin, z[:k]), seeds, 1.0),
-        "iterated pass": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps,
-                                                 per_seed=False), seeds, batched_passes),
-        "iterated, per seed": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps,
-                                                      per_seed=True, share_first=False),
-                               seeds, iters),
+        "iterated pass": (lambda k: run_iterated(ti, m.prior_sd, m.r, z[:k], steps), seeds,
+                          batched_passes),
     }
     del it
     from mcstudy.estimation.loopfilter import run_linear_closed

@@ -205,9 +205,10 @@ def test_linear_truth_is_the_linear_recursion(ci, closed):
 
 
 def test_iterated_weighs_each_channel_by_its_own_noise(ci):
-    """With unequal noise on the two accelerometers the batched Gauss-Newton passes give
-    the per-seed kernel's estimates and covariances bit for bit (each channel weighted
-    by its own variance), and the posterior differs from the equal-noise one."""
+    """With unequal noise on the two accelerometers the batch (whose first pass is shared)
+    gives each seed the estimates and covariances of its own full passes alone bit for
+    bit (each channel weighted by its own variance), and the posterior differs from the
+    equal-noise one."""
     sc, m = ci
     n_steps = m.phi_dyn.shape[0]
     steps = grid_steps(n_steps, 600)
@@ -215,11 +216,12 @@ def test_iterated_weighs_each_channel_by_its_own_noise(ci):
     ti = truth_inputs(sc.site, sc.program, sc.sensors.step_s)
     z = simulate_nonlinear(ti, params, noise, record_steps=steps).z
     r = m.r * np.array([1.0, 9.0])
-    a = run_iterated(ti, m.prior_sd, r, z, steps, max_iter=3, per_seed=False)
-    b = run_iterated(ti, m.prior_sd, r, z, steps, max_iter=3, per_seed=True, share_first=False)
-    np.testing.assert_array_equal(a.x, b.x)
-    np.testing.assert_array_equal(a.cov, b.cov)
-    c = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=3, per_seed=False)
+    a = run_iterated(ti, m.prior_sd, r, z, steps, max_iter=3)
+    for s in range(z.shape[0]):
+        b = run_iterated(ti, m.prior_sd, r, z[s:s + 1], steps, max_iter=3)
+        np.testing.assert_array_equal(a.x[s], b.x[0])
+        np.testing.assert_array_equal(a.cov[s], b.cov[0])
+    c = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=3)
     assert not np.allclose(a.cov[:, -1], c.cov[:, -1])
 
 

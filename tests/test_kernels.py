@@ -1,6 +1,7 @@
-"""Compiled kernels: the batched and threaded engine gives the numbers of the per-seed
-one and of the numpy references, the 3 x 3 attitude product is numpy's sum of products,
-and the optional additive truth errors enter where they should."""
+"""Compiled kernels: a seed's numbers do not depend on its batch or on threads and
+processes, the kernels give the numbers of their numpy references, the 3 x 3 attitude
+product is numpy's sum of products, and the optional additive truth errors enter where
+they should."""
 
 from dataclasses import replace
 
@@ -13,7 +14,8 @@ from mcstudy.estimation.estimators import grid_steps, prepare_linear, run_linear
 from mcstudy.io.scenario import load_scenario
 from mcstudy.model.errormodel import NU
 from mcstudy.sim.rng import draw_batch
-from mcstudy.sim.truth import rotate_into, simulate_linear, simulate_nonlinear, truth_inputs
+from mcstudy.sim.batched import rotate_batch
+from mcstudy.sim.truth import simulate_linear, simulate_nonlinear, truth_inputs
 from mcstudy.studies.montecarlo import _workers, run_montecarlo
 
 CI = ROOT / "scenarios" / "ci-consistency.toml"
@@ -31,21 +33,22 @@ def setup():
 
 
 def test_attitude_product_is_the_numpy_sum_of_products():
-    """rotate_into is ``(r0 c0 + r1 c1) + r2 c2`` per entry, each operation rounded once:
+    """rotate_batch is ``(r0 c0 + r1 c1) + r2 c2`` per entry, each operation rounded once:
     numpy's elementwise products and sums of the same terms bit for bit (no fused
     multiply-add anywhere), and ``rot @ ci`` within the bound of a three-term dot
     product (Higham, 3.1: gamma_3 |rot| |ci|)."""
     rng = np.random.default_rng(17)
-    got = np.empty((3, 3))
+    S = 2000
+    a = rng.standard_normal((3, 3, S))
+    c = rng.standard_normal((3, 3, S)) * 10.0 ** rng.integers(-8, 8, S)
+    want = a[:, 0:1] * c[0] + a[:, 1:2] * c[1] + a[:, 2:3] * c[2]
+    got = c.copy()
+    rotate_batch(a, got, np.empty((3, S)))
+    np.testing.assert_array_equal(got, want)
     gamma3 = 3 * 2.0**-53 / (1 - 3 * 2.0**-53)
-    for _ in range(2000):
-        a = rng.standard_normal((3, 3))
-        c = rng.standard_normal((3, 3)) * 10.0 ** rng.integers(-8, 8)
-        want = a[:, 0:1] * c[0] + a[:, 1:2] * c[1] + a[:, 2:3] * c[2]
-        got[:] = c
-        rotate_into(a, got, np.empty((3, 3)))
-        np.testing.assert_array_equal(got, want)
-        assert np.all(np.abs(got - a @ c) <= 2 * gamma3 * (np.abs(a) @ np.abs(c)))
+    exact = np.einsum("ijs,jks->iks", a, c)
+    bound = np.einsum("ijs,jks->iks", np.abs(a), np.abs(c))
+    assert np.all(np.abs(got - exact) <= 2 * gamma3 * bound)
 
 
 @pytest.mark.parametrize("truth", ["linear", "nonlinear"])
@@ -192,26 +195,61 @@ def test_nonlinear_truth_is_the_numpy_reference(setup, scheme):
 
 
 @pytest.mark.parametrize("max_iter", [1, 3, 8])
-def test_batched_iterations_are_the_per_seed_iterations(setup, max_iter):
-    """The Gauss-Newton passes batched over the seeds still iterating, and the per-seed
-    kernel whose seeds share their first pass, give the per-seed kernel's estimates,
-    covariances and iteration counts with every pass in full, bit for bit; seeds stop
-    when they converge (different counts in one batch), with and without a closed loop."""
+def test_iterations_of_a_seed_do_not_depend_on_its_batch(setup, max_iter):
+    """The Gauss-Newton passes batched over the seeds still iterating give each seed the
+    estimates, covariances and iteration counts it gets alone (a batch of one, every
+    pass in full) and in another batch, bit for bit, though the open-loop batch shares
+    its first pass; seeds stop when they converge (different counts in one batch), with
+    and without a closed loop."""
     from mcstudy.estimation.estimators import run_iterated
     sc, m, steps, params, noise, ti = setup
     p = params.copy()
     p[0] *= 20.0                            # one seed far from the prior: more iterations
     z = simulate_nonlinear(ti, p, noise, record_steps=steps).z
     for u in (None, np.random.default_rng(5).standard_normal(noise.shape[:2] + (3,)) * 1e-6):
-        a = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u, per_seed=False)
-        b = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u, per_seed=True,
-                         share_first=False)      # every pass in full: the engine before
-        c = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u, per_seed=True)
-        for f in ("x", "cov", "iterations", "converged"):
-            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
-            np.testing.assert_array_equal(getattr(c, f), getattr(b, f), err_msg=f)
+        a = run_iterated(ti, m.prior_sd, m.r, z, steps, max_iter=max_iter, u=u)
+        pair = run_iterated(ti, m.prior_sd, m.r, z[2:4], steps, max_iter=max_iter,
+                            u=None if u is None else u[2:4])
+        for s in range(z.shape[0]):
+            b = run_iterated(ti, m.prior_sd, m.r, z[s:s + 1], steps, max_iter=max_iter,
+                             u=None if u is None else u[s:s + 1])
+            for f in ("x", "cov", "iterations", "converged"):
+                np.testing.assert_array_equal(getattr(a, f)[s], getattr(b, f)[0], err_msg=f)
+                if s in (2, 3):
+                    np.testing.assert_array_equal(getattr(pair, f)[s - 2], getattr(b, f)[0],
+                                                  err_msg=f)
     if max_iter == 8:
         assert len(set(a.iterations.tolist())) > 1      # the masks were exercised
+
+
+def test_one_gauss_newton_pass_is_the_normal_equations_of_the_truth(setup):
+    """The first Gauss-Newton step about the prior mean is numpy's regularized solve
+    ``(I + J^T R^-1 J)^-1 J^T R^-1 (z - h(0))``, ``J`` the central differences of the
+    compiled truth (itself the numpy reference's, test above): the estimate within 1e-4
+    posterior sigma (seen 5.0e-6), the covariance within 3e-5 in correlation units (seen
+    1.1e-6), the grid misalignment within 5e-8 rad (seen 1.1e-9 of 3e-2). The pass
+    propagates the sensitivity to first order within a step and the debalance coupling
+    by Euler; the differences of step 1e-3 sigma are exact to about 1e-6."""
+    from mcstudy.estimation.estimators import run_iterated
+    sc, m, steps, params, noise, ti = setup
+    n_steps, n = noise.shape[1], 23
+    sd, h = m.prior_sd, 1e-3
+    z = simulate_nonlinear(ti, params[:2], noise[:2], record_steps=steps).z
+    rows = np.concatenate([np.zeros((1, n)), np.eye(n) * h, -np.eye(n) * h]) * sd
+    sim = simulate_nonlinear(ti, rows, np.zeros((len(rows), n_steps, 2)), record_steps=steps)
+    jac = ((sim.z[1:n + 1] - sim.z[n + 1:]) / (2 * h)).transpose(1, 2, 0)   # (N, 2, 23)
+    w = jac / np.asarray(m.r)[:, None]
+    P = np.linalg.inv(np.eye(n) + np.einsum("kci,kcj->ij", w, jac))
+    sens = (sim.beta[1:n + 1] - sim.beta[n + 1:]) / (2 * h)                # (23, G, 3)
+    est = run_iterated(ti, sd, m.r, z, steps, max_iter=1)
+    sig = np.sqrt(np.diag(P))
+    for s in range(2):
+        x = P @ np.einsum("kci,kc->i", w, z[s] - sim.z[0])
+        np.testing.assert_array_less(np.abs(est.x[s, -1, 3:] - x[3:]), 1e-4 * sig[3:])
+        np.testing.assert_array_less(np.abs(est.cov[s, -1, 3:, 3:] - P[3:, 3:]),
+                                     3e-5 * np.outer(sig[3:], sig[3:]))
+        beta = sim.beta[0] + np.einsum("jgi,j->gi", sens, x)
+        np.testing.assert_allclose(est.x[s, :, :3] * sd[:3], beta, rtol=0, atol=5e-8)
 
 
 def test_fast_nees_is_numpy_nees():
@@ -242,8 +280,8 @@ def test_fast_nees_is_numpy_nees():
 
 
 @pytest.mark.parametrize("kb", [8, 5])
-def test_normal_equations_add_as_the_per_seed_pass(kb):
-    """The blocked normal-equation sums equal the per-seed pass's step-by-step additions
+def test_normal_equations_add_step_by_step(kb):
+    """The blocked normal-equation sums equal the plain step-by-step additions
     (a zero Jacobian entry skipped) bit for bit: on finite blocks with zero entries (the
     vectorized sums) and on blocks with a non-finite Jacobian entry or residual (the
     exact ones: a residual of inf beside a zero Jacobian entry is skipped, not 0 * inf)."""
@@ -267,7 +305,7 @@ def test_normal_equations_add_as_the_per_seed_pass(kb):
         Y0[:, :, 5], g0[:, 5] = 0.0, 0.0
         Y, g = Y0.copy(), g0.copy()
         want_Y, want_g = Y0.copy(), g0.copy()
-        for a in range(lanes):               # the per-seed pass's loop, lane by lane
+        for a in range(lanes):               # one seed's loop, lane by lane
             for k in range(kb):
                 for c in range(2):
                     for i in range(n):

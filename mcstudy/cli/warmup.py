@@ -207,7 +207,6 @@ def _exercises():
 
     from mcstudy.estimation.covariance import normalized_model
     from mcstudy.estimation.estimators import (
-        PER_SEED_UP_TO,
         grid_steps,
         prepare_linear,
         run_iterated,
@@ -223,7 +222,7 @@ def _exercises():
     closed = _scenario(_CLOSED)
     mismatch = _scenario(_TRUTH + '[filter]\nconsider = ["accel_bias_trend_mgal_per_h"]\n'
                          'estimate = ["accel_bias_instability_mgal"]\n')
-    batch = PER_SEED_UP_TO + 1                 # the seed-batched kernels' smallest batch
+    batch = 13                 # a larger batch, its lanes padded past a multiple of 4
 
     def kernels_directly():
         m = normalized_model(sc.site, sc.sensors, sc.prior, sc.program)
@@ -233,9 +232,8 @@ def _exercises():
         params, noise = draw_batch(m.prior_sd, sc.sensors.noise_sd_m_per_s2, n, 7, range(2))
         simulate_linear(m.disc, params, noise, record_steps=steps)
         z = simulate_nonlinear(ti, params, noise, record_steps=steps).z
-        run_iterated(ti, m.prior_sd, m.r, z, steps, per_seed=True, share_first=False)
-        run_iterated(ti, m.prior_sd, m.r, np.repeat(z, batch // 2 + 1, axis=0), steps,
-                     per_seed=False)
+        run_iterated(ti, m.prior_sd, m.r, z, steps)
+        run_iterated(ti, m.prior_sd, m.r, np.repeat(z, batch // 2 + 1, axis=0), steps)
         lin = prepare_linear(m, steps)
         run_linear(lin, z)
         rec = simulate_nonlinear(ti, params, noise, record_steps=steps,

@@ -1,14 +1,13 @@
-"""The iterated estimator's Gauss-Newton iterations batched over seeds (issue 17).
+"""The iterated estimator's Gauss-Newton iterations, batched over seeds.
 
-:func:`gn_batch_kernel` runs the relinearization pass of
-:func:`mcstudy.estimation.estimators._gn_pass` for every seed still iterating at once,
-seeds in the innermost axis of every per-seed array (``sig[i, j, s]``, ``Y[i, j, s]``), so
-the inner loops run over seeds and vectorize; between passes each seed solves its own
-normal equations with ``_gn_kernel``'s step (:func:`gn_step`) and leaves the batch when
-it converges or reaches the iteration limit, exactly when it does alone. Every seed sees the
-operations of the per-seed pass in the same order (no fast-math; the skip of a zero
-Jacobian entry is a per-seed select), so the results are the per-seed kernel's bit for
-bit (tests/test_kernels.py).
+:func:`gn_batch_kernel` runs the relinearization pass (:func:`gn_pass_batch`) for every
+seed still iterating at once, seeds in the innermost axis of every per-seed array
+(``sig[i, j, s]``, ``Y[i, j, s]``), so the inner loops run over seeds and vectorize;
+between passes each seed solves its own normal equations (:func:`gn_step`) and leaves
+the batch when it converges or reaches the iteration limit, exactly when it does alone.
+Every seed sees the same operations in the same order whatever its batch (no fast-math;
+the skip of a zero Jacobian entry is a per-seed select), so a seed's results do not
+depend on its batch and a single seed is a batch of one (tests/test_kernels.py).
 
 The first pass of an open-loop batch linearizes every seed about the prior mean with the
 same inputs, so its attitude, Jacobian rows and ``J^T R^-1 J`` are the same numbers for
@@ -32,8 +31,8 @@ BLOCK = 8
 
 @numba.njit(cache=True, nogil=True)
 def _sums_exact(jib, jb, rb, Y, g):
-    """The additions of the per-seed pass as written there: an entry whose Jacobian row
-    is zero is skipped (a select per seed)."""
+    """The additions step by step and measurement by measurement: an entry whose
+    Jacobian row is zero is skipped (a select per seed)."""
     n = Y.shape[0]
     A = Y.shape[2]
     for i in range(n):
@@ -139,7 +138,7 @@ def _sums_one_channel(jib, jb, rb, Y, g):
 @numba.njit(cache=True, nogil=True)
 def normal_equations(jb, rb, kb, rinv, Y, g, one_channel=False):
     """Add the first ``kb`` steps of ``jb`` (23, BLOCK, 2, A) and ``rb`` (BLOCK, 2, A) to
-    ``Y`` (lower triangle) and ``g``: for each entry the additions of the per-seed pass,
+    ``Y`` (lower triangle) and ``g``: for each entry the additions of one seed's pass,
     step by step and measurement by measurement (``J^T R^-1 J``, ``J^T R^-1 r``, a zero
     Jacobian entry skipped), in the same order. Steps ``kb..BLOCK`` are padded with zero
     rows, which add nothing. ``one_channel``: rows 18-22 are the pass's, nonzero in their
@@ -187,7 +186,9 @@ def normal_equations(jb, rb, kb, rinv, Y, g, one_channel=False):
 def gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act, x_si,
                   record, Y, g, beta_rec, sens_rec, u, closed, rows, pred, keep):
     """One relinearization pass for the seeds ``act`` (indices into ``z``, ``u`` and the
-    records) about their rows of ``x_si`` (A, 23), SI: ``_gn_pass`` for each of them.
+    records) about their rows of ``x_si`` (A, 23), SI: the normal equations
+    ``J^T R^-1 J`` and ``J^T R^-1 (z - h(x))`` in normalized coordinates, and at the
+    recorded steps the model's beta and its sensitivity to the normalized initial state.
 
     Fills ``Y`` (23, 23, L) (lower triangle) and ``g`` (23, L), ``L >= A`` lanes (the
     lanes past ``A`` stay zero), and ``beta_rec[s]``, ``sens_rec[s]`` of each seed ``s``
@@ -362,7 +363,7 @@ def shared_gradients(rows, pred, z, act, rinv, g):
     Jacobian rows ``rows`` (steps, 2, 23) and the predicted measurements ``pred`` (steps,
     2) of a pass about the same state: each residual is ``z - pred`` as the pass forms it
     and each sum adds step by step and measurement by measurement, a zero Jacobian entry
-    skipped, as the per-seed pass does (so each seed gets its own pass's bits)."""
+    skipped, as :func:`normal_equations` does (so each seed gets its own pass's bits)."""
     n_steps = rows.shape[0]
     n = rows.shape[2]
     for a in range(act.shape[0]):
@@ -384,7 +385,7 @@ def gn_step(Y, g, x, eye):
     """One seed's Gauss-Newton step from its normal equations ``Y`` (23, 23, full) and
     ``g`` about the normalized state ``x``: ``(delta, P0, worst)``, the step, the
     covariance ``(I + Y)^-1`` (Cholesky) and the step's largest component in posterior
-    sigmas. Shared by the per-seed and the batched kernels (the same bits)."""
+    sigmas."""
     L = np.linalg.cholesky(eye + Y)
     y = np.linalg.solve(L, g - x)
     d = np.linalg.solve(L.T, y)
@@ -401,8 +402,9 @@ def gn_step(Y, g, x, eye):
 @numba.njit(cache=True, nogil=True)
 def gn_batch_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, record,
                     max_iter, tol, est, cov0, sens, iters, conv, u, closed):
-    """``_gn_kernel`` (same arguments, same numbers) with the passes batched over the
-    seeds still iterating."""
+    """Gauss-Newton iterations of every seed of ``z`` (S, N, 2), the passes batched over
+    the seeds still iterating (the arguments are :func:`mcstudy.estimation.estimators.
+    run_iterated`'s; ``est``, ``cov0``, ``sens``, ``iters``, ``conv`` out)."""
     n = sd.shape[0]
     S = z.shape[0]
     G = est.shape[1]
@@ -450,8 +452,8 @@ def gn_batch_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, r
             # batch would compute the same bits): one lane computes them, and each seed
             # adds its own residuals into its gradient
             one = act[:1]
-            Y = np.empty((n, n, 24))
-            g = np.empty((n, 24))
+            Y = np.empty((n, n, 1))
+            g = np.empty((n, 1))
             gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, one,
                           x_si[:1], record, Y, g, beta_rec, sens_rec, u, closed, rows, pred,
                           True)
@@ -461,7 +463,7 @@ def gn_batch_kernel(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, r
                 beta_rec[act[a]] = beta_rec[act[0]]
                 sens_rec[act[a]] = sens_rec[act[0]]
         else:
-            lanes = (A + 3) // 4 * 4     # the sums' lanes past A stay zero
+            lanes = A if A < 4 else (A + 3) // 4 * 4     # lanes past A stay zero
             Y = np.empty((n, n, lanes))
             g = np.empty((n, lanes))
             gn_pass_batch(w_nodes, g_nodes, g_steps, m_steps, f_y, step_s, sd, r, z, act,

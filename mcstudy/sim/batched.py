@@ -60,7 +60,7 @@ def batch_workspace(S):
 
 @numba.njit(cache=True, nogil=True)
 def exp_neg_batch(theta, out):
-    """``out[:, :, s] = exp(-[theta[:, s] x])`` for every seed (as ``exp_neg_into``)."""
+    """``out[:, :, s] = exp(-[theta[:, s] x])`` for every seed (as :func:`exp_neg_into`)."""
     S = theta.shape[1]
     for s in range(S):
         t0, t1, t2_ = theta[0, s], theta[1, s], theta[2, s]
@@ -86,10 +86,16 @@ def exp_neg_batch(theta, out):
 
 @numba.njit(cache=True, nogil=True)
 def attitude_step_batch(ci, ig, nu, rho, w2, g2, tau, c1, c2, u, rot, wq, fq, work):
-    """:func:`mcstudy.sim.truth.attitude_step` for every seed of a batch at once.
+    """Advance ``C_i`` of every seed in place by one Magnus step (the model of
+    :mod:`mcstudy.sim.truth`).
 
-    ``ci, ig`` (3, 3, S); ``nu, rho, u`` (3, S); ``w2, g2`` (2, 3) shared by the seeds;
-    ``rot`` (3, 3, S), ``wq, fq`` (2, 3, S) out; ``work`` (6, 3, S) scratch.
+    ``ci`` (3, 3, S) platform attitude relative to inertial space; ``ig`` (3, 3, S)
+    ``E + Gamma``; ``nu, rho`` (3, S) drift, rad/s, and debalance, SI; ``w2, g2`` (2, 3)
+    torque command, rad/s, and inertial specific force, m/s^2, at the two nodes, shared
+    by the seeds; ``tau`` (2,) node offsets from the start of the step, s; ``c1, c2``
+    Magnus weights; ``u`` (3, S) rate correction added to the command over the step,
+    rad/s. Out: ``rot`` (3, 3, S) the step rotation ``exp(-[theta x])``, ``wq, fq`` (2,
+    3, S) platform rate and specific force at the nodes; ``work`` (6, 3, S) scratch.
     """
     S = ci.shape[2]
     base, fp, c, cc, tmp = work[0], work[1], work[2], work[3], work[4]
@@ -129,7 +135,20 @@ def attitude_step_batch(ci, ig, nu, rho, w2, g2, tau, c1, c2, u, rot, wq, fq, wo
         for s in range(S):
             base[i, s] = c1 * (wq[0, i, s] + wq[1, i, s]) + c2 * c[i, s]
     exp_neg_batch(base, rot)
-    for j in range(3):                      # ci <- rot ci, rounded as rotate_into
+    rotate_batch(rot, ci, tmp)
+
+
+@numba.njit(cache=True, nogil=True)
+def rotate_batch(rot, ci, tmp):
+    """``ci[:, :, s] = rot[:, :, s] @ ci[:, :, s]`` in place for every seed (``tmp``: (3, S)
+    scratch).
+
+    Each entry is ``(r0 c0 + r1 c1) + r2 c2``, each product and sum rounded once (no
+    fused multiply-add: numba without fast-math does not contract), the same on every
+    processor.
+    """
+    S = ci.shape[2]
+    for j in range(3):
         for i in range(3):
             for s in range(S):
                 tmp[i, s] = ci[i, j, s]

@@ -30,7 +30,7 @@ import numpy as np
 from mcstudy.model.errormodel import ALPHA, BETA, DELTA, DF, GAMMA, NU, RHO, step_times
 from mcstudy.model.program import commanded, earth_attitude
 from mcstudy.physics.rotation import exp_so3, log_so3
-from mcstudy.sim.batched import exp_neg_into, loop_update_batch, truth_batch_kernel
+from mcstudy.sim.batched import loop_update_batch, truth_batch_kernel
 
 _GAUSS2 = 0.5 * (1.0 + np.array([-1.0, 1.0]) / np.sqrt(3.0))  # node positions in a step
 
@@ -354,85 +354,6 @@ def simulate_linear(disc, params, noise, record_steps=None, loop_gains=None, gra
                        disc.times_s[1] - disc.times_s[0]), u, _seeds_last(accel_err, S, n, 2),
                    _seeds_last(gyro_err, S, n, 3))
     return TruthRecord(z=z, beta=beta, params=params, steps=steps, u=u if closed else None)
-
-
-# --- compiled nonlinear truth -------------------------------------------------------
-
-@numba.njit(cache=True, nogil=True)
-def _cross_into(a, b, out):
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-
-
-@numba.njit(cache=True, nogil=True)
-def attitude_step(ci, ig, nu, rho, w2, g2, tau, c1, c2, rot, wq, fq, work, u):
-    """Advance ``C_i`` in place by one Magnus step (see the module docstring).
-
-    Parameters
-    ----------
-    ci : (3, 3) platform attitude relative to inertial space, updated in place.
-    ig, nu, rho : ``E + Gamma`` (3, 3), drift (3,), debalance (3,), SI.
-    w2, g2 : (2, 3) torque command and inertial specific force at the two nodes.
-    tau : (2,) node offsets from the start of the step, s; ``c1, c2`` Magnus weights.
-    rot : (3, 3) out: the step rotation ``exp(-[theta x])``.
-    wq, fq : (2, 3) out: platform rate and specific force at the nodes.
-    work : (4, 3) scratch.
-    u : (3,) rate correction added to the torque command over the step (closed loop).
-    """
-    base, fp, c, cc = work[0], work[1], work[2], work[3]
-    for q in range(2):
-        for i in range(3):
-            base[i] = (ig[i, 0] * (w2[q, 0] + u[0]) + ig[i, 1] * (w2[q, 1] + u[1])
-                       + ig[i, 2] * (w2[q, 2] + u[2]) + nu[i])
-            fp[i] = ci[i, 0] * g2[q, 0] + ci[i, 1] * g2[q, 1] + ci[i, 2] * g2[q, 2]
-        _cross_into(base, fp, c)
-        _cross_into(base, c, cc)
-        t = tau[q]
-        for i in range(3):
-            fq[q, i] = fp[i] - t * c[i] + (0.5 * t * t) * cc[i]
-        _cross_into(rho, fq[q], c)
-        for i in range(3):
-            wq[q, i] = base[i] + c[i]
-    _cross_into(wq[0], wq[1], c)
-    for i in range(3):
-        base[i] = c1 * (wq[0, i] + wq[1, i]) + c2 * c[i]
-    exp_neg_into(base, rot)
-    rotate_into(rot, ci, work[1:4])
-
-
-@numba.njit(cache=True, nogil=True)
-def rotate_into(rot, ci, work):
-    """``ci = rot @ ci`` for 3 x 3 matrices in place (``work``: unused).
-
-    Each entry is ``(r0 c0 + r1 c1) + r2 c2``, each product and sum rounded once (no
-    fused multiply-add: numba without fast-math does not contract), the same on every
-    processor.
-    """
-    for j in range(3):
-        a0, a1, a2 = ci[0, j], ci[1, j], ci[2, j]
-        for i in range(3):
-            ci[i, j] = rot[i, 0] * a0 + rot[i, 1] * a1 + rot[i, 2] * a2
-
-
-@numba.njit(cache=True, nogil=True)
-def step_workspace(step_s):
-    """Magnus node offsets and weights of a step, and the buffers of
-    :func:`attitude_step`: ``tau, c1, c2, ci, rot, wq, fq, work, ig``."""
-    tau = np.empty(2)
-    tau[0] = step_s * 0.5 * (1.0 - 1.0 / np.sqrt(3.0))
-    tau[1] = step_s * 0.5 * (1.0 + 1.0 / np.sqrt(3.0))
-    c1, c2 = 0.5 * step_s, np.sqrt(3.0) * step_s * step_s / 12.0
-    return (tau, c1, c2, np.empty((3, 3)), np.empty((3, 3)), np.empty((2, 3)),
-            np.empty((2, 3)), np.empty((4, 3)), np.empty((3, 3)))
-
-
-@numba.njit(cache=True, nogil=True)
-def gyro_matrix_into(p, ig):
-    """``ig = E + Gamma`` from a 23-state parameter vector ``p`` (SI)."""
-    for i in range(3):
-        for j in range(3):
-            ig[i, j] = (1.0 if i == j else 0.0) + p[3 + 3 * i + j]
 
 
 def _optional(a, S, n, k):
