@@ -69,42 +69,38 @@ def _reference(rows, diag, q, h, p0, mask, r, given=None):
     return P, np.array(var), np.array(gains), np.array(ps)
 
 
-def _pass(rows, diag, q, h, p0, mask, r, given=None):
+def _pass(rows, diag, q, h, p0, mask, r):
     n_steps, p, n = rows.shape
     P = p0.copy()
     var, gains = np.empty((n_steps + 1, n)), np.empty((n_steps, n, 2))
     keep = np.ones(n_steps, dtype=np.bool_)
     grid = np.empty((n_steps, n, n))
     worst = np.zeros(1)
-    use = given is not None
-    _joseph_pass(rows, diag, q, h, r, P, given if use else np.zeros((1, 1, 2)), use, mask,
-                 gains, var, keep, grid, worst)
+    _joseph_pass(rows, diag, q, h, r, P, mask, gains, var, keep, grid, worst)
     return P, var, gains, grid, worst[0]
 
 
-@pytest.mark.parametrize("use_given", [False, True])
-def test_joseph_pass_with_process_noise_and_consider_states(use_given):
+def test_joseph_pass_with_process_noise_and_consider_states():
     """The compiled pass equals the dense Joseph recursion with decay, process noise,
-    considered states (gain rows 0) and unequal channel noise, optimal or given gains;
-    its recorded variances, gains and grid covariances are those of each step."""
+    considered states (gain rows 0) and unequal channel noise; its recorded variances,
+    gains and grid covariances are those of each step."""
     rng = np.random.default_rng(3)
     rows, diag, q, h, p0, mask, r = _model(rng)
-    given = 0.1 * rng.standard_normal((rows.shape[0], rows.shape[2], 2)) if use_given else None
-    P, var, gains, grid, worst = _pass(rows, diag, q, h, p0, mask, r, given)
-    Pr, var_r, gains_r, grid_r = _reference(rows, diag, q, h, p0, mask, r, given)
+    P, var, gains, grid, worst = _pass(rows, diag, q, h, p0, mask, r)
+    Pr, var_r, gains_r, grid_r = _reference(rows, diag, q, h, p0, mask, r)
     np.testing.assert_allclose(P, Pr, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(var, var_r, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(gains, gains_r, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(grid, grid_r, rtol=1e-10, atol=1e-12)
-    assert np.all(gains[:, -2:] == 0.0) or use_given
+    assert np.all(gains[:, -2:] == 0.0)
     # the largest asymmetry before symmetrizing: round-off, above 0 over 25 steps
     assert 0.0 < worst < 1e-12
 
 
-def test_given_gain_pass_is_the_joseph_pass():
-    """The structured given-gain pass of the suboptimal analysis equals the generic
-    compiled pass with the same gains to the last bit (up to the sign of a zero), with
-    ungained states, never-measured states and always-zero transition columns."""
+def test_given_gain_pass_is_the_dense_joseph_recursion():
+    """The structured given-gain pass of the suboptimal analysis equals the dense Joseph
+    recursion with the same gains (variances, gains and grid covariances of each step),
+    with ungained states, never-measured states and always-zero transition columns."""
     rng = np.random.default_rng(4)
     rows, diag, q, h, p0, mask, r = _model(rng)
     n_steps, _, n = rows.shape
@@ -113,13 +109,11 @@ def test_given_gain_pass_is_the_joseph_pass():
     sm = StateModel(rows, diag, q, h, p0, mask)
     steps = np.arange(1, n_steps + 1)
     P, var, gains, grid = run_pass(sm, r, given=given, grid_steps=steps)
-    P1, var1, gains1, grid1, _ = _pass(rows, diag, q, h, p0, mask, r, given)
-    np.testing.assert_array_equal(P, P1)
-    np.testing.assert_array_equal(var, var1)
-    np.testing.assert_array_equal(gains, gains1)
-    np.testing.assert_array_equal(grid, grid1)
-    np.testing.assert_allclose(P, _reference(rows, diag, q, h, p0, mask, r, given)[0],
-                               rtol=1e-10, atol=1e-12)
+    Pr, var_r, gains_r, grid_r = _reference(rows, diag, q, h, p0, mask, r, given)
+    np.testing.assert_allclose(P, Pr, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(var, var_r, rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(gains, given)
+    np.testing.assert_allclose(grid, grid_r, rtol=1e-10, atol=1e-12)
 
 
 def test_augmented_filter_kernel_is_the_recursion():

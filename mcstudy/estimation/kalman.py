@@ -75,13 +75,13 @@ def _check(p, k):
 
 
 @numba.njit(cache=True, nogil=True)
-def _joseph_pass(rows, diag, q, h, r, P, given, use_given, mask, gains, variances, keep,
-                 p_grid, worst):
+def _joseph_pass(rows, diag, q, h, r, P, mask, gains, variances, keep, p_grid, worst):
     """Compiled Joseph-form covariance recursion, ``P`` updated in place: the model's
     transition is the identity except its first ``p`` rows (``rows``, dense) and a
     diagonal ``diag`` elsewhere, with diagonal process noise ``q``; the update uses the
-    optimal gain (rows multiplied by ``mask``: 0 for consider states) or, with
-    ``use_given``, the ``given`` gains. ``worst[0]`` collects the largest asymmetry before
+    optimal gain (rows multiplied by ``mask``: 0 for consider states; the pass with
+    given gains is :func:`mcstudy.estimation.suboptimal._given_gain_pass`). ``worst[0]``
+    collects the largest asymmetry before
     symmetrizing. The paper's filter (:func:`covariance_pass`) is the case ``diag = 1``,
     ``q = 0``, ``mask = 1``: those factors are exact in floating point, so it is the
     plain Joseph pass to the last bit.
@@ -134,25 +134,20 @@ def _joseph_pass(rows, diag, q, h, r, P, given, use_given, mask, gains, variance
                 for j in range(n):
                     acc += P[i, j] * H[c, j]
                 pht[i, c] = acc
-        if use_given:
-            for i in range(n):
-                for c in range(m):
-                    K[i, c] = given[k, i, c]
-        else:
+        for c in range(m):
+            for d in range(m):
+                acc = 0.0
+                for j in range(n):
+                    acc += H[c, j] * pht[j, d]
+                s[c, d] = acc
+            s[c, c] += r[c]
+        sinv = np.linalg.inv(s)
+        for i in range(n):
             for c in range(m):
+                acc = 0.0
                 for d in range(m):
-                    acc = 0.0
-                    for j in range(n):
-                        acc += H[c, j] * pht[j, d]
-                    s[c, d] = acc
-                s[c, c] += r[c]
-            sinv = np.linalg.inv(s)
-            for i in range(n):
-                for c in range(m):
-                    acc = 0.0
-                    for d in range(m):
-                        acc += pht[i, d] * sinv[d, c]
-                    K[i, c] = acc * mask[i]
+                    acc += pht[i, d] * sinv[d, c]
+                K[i, c] = acc * mask[i]
         for i in range(n):
             for j in range(n):
                 acc = P[i, j]
@@ -272,8 +267,8 @@ def covariance_pass(phi_dyn, h, r, p0, grid_steps=()):
     p_grid = np.empty((steps.size, n, n))
     worst = np.zeros(1)
     ones = np.ones(n)
-    _joseph_pass(phi_dyn, ones, np.zeros(n), h, r, P, np.zeros((1, 1, m)), False, ones, gains,
-                 variances, keep, p_grid, worst)
+    _joseph_pass(phi_dyn, ones, np.zeros(n), h, r, P, ones, gains, variances, keep, p_grid,
+                 worst)
     cp = CovariancePass(P, variances, gains, p_grid, _min_eigenvalue(steps, p_grid, P, n_steps),
                         float(worst[0]))
     with _PASSES_LOCK:

@@ -71,14 +71,15 @@ class StateModel:
 @numba.njit(cache=True, nogil=True)
 def _given_gain_pass(rows, diag, q, h, r, P, given, fcols, n_fcols, hcols, n_hcols, gained,
                      gains, variances, keep, p_grid, worst):
-    """:func:`mcstudy.estimation.kalman._joseph_pass` with ``use_given`` (the gains
-    ``given``), over the model's structure: the products run over the columns of
-    ``rows`` (``fcols[a, :n_fcols[a]]``) and of ``h`` (``hcols[c, :n_hcols[c]]``) that are
-    nonzero at some step, the rows of states whose gain is zero at every step
-    (``gained[i]`` False: ignored and considered states) skip the ``K pht'`` terms, and
-    the loops run with contiguous inner loops (vectorized). Every skipped term is an
-    exact ``0 * x`` and each sum keeps its terms' order, so the covariances equal the
-    generic pass's to the last bit (up to the sign of an exact zero)."""
+    """The Joseph pass of :func:`mcstudy.estimation.kalman._joseph_pass` with the gains
+    ``given`` instead of the optimal ones, over the model's structure: the products run
+    over the columns of ``rows`` (``fcols[a, :n_fcols[a]]``) and of ``h``
+    (``hcols[c, :n_hcols[c]]``) that are nonzero at some step, the rows of states whose
+    gain is zero at every step (``gained[i]`` False: ignored and considered states) skip
+    the ``K pht'`` terms, and the loops run with contiguous inner loops (vectorized).
+    Every skipped term is an exact ``0 * x`` and each sum keeps its terms' order, so the
+    covariances are those of the pass over the full matrices, each sum in column order,
+    to the last bit (up to the sign of an exact zero)."""
     n_steps, p_dyn, n = rows.shape
     m = h.shape[1]
     top = np.empty((p_dyn, n))
@@ -203,8 +204,8 @@ def run_pass(sm, r, given=None, grid_steps=None):
     p_grid = np.empty((len(steps), sm.n, sm.n))
     rows, h = np.ascontiguousarray(sm.rows), np.ascontiguousarray(sm.h)
     if given is None:
-        _joseph_pass(rows, sm.diag, sm.q, h, np.asarray(r, dtype=float), P, np.zeros((1, 1, 2)),
-                     False, sm.mask, gains, variances, keep, p_grid, np.zeros(1))
+        _joseph_pass(rows, sm.diag, sm.q, h, np.asarray(r, dtype=float), P, sm.mask, gains,
+                     variances, keep, p_grid, np.zeros(1))
     else:                                  # the filter's gains given: exploit the structure
         given = np.ascontiguousarray(given, dtype=float)
         fcols, n_fcols = _nonzero_columns(rows)

@@ -55,7 +55,7 @@ NEES = ("tests/test_kernels.py::test_fast_nees_is_numpy_nees",
 PROCESSES = ("tests/test_mismatch.py::test_compiled_process_streams_are_numpys_to_the_bit",
              "tests/test_mismatch.py::test_compiled_normals_cover_numpys_rare_branches",
              "tests/test_mismatch.py::test_process_streams_are_their_own")
-GIVEN = ("tests/test_kernel_mutants.py::test_given_gain_pass_is_the_joseph_pass",)
+GIVEN = ("tests/test_kernel_mutants.py::test_given_gain_pass_is_the_dense_joseph_recursion",)
 AUGMENTED = ("tests/test_kernel_mutants.py::test_augmented_filter_kernel_is_the_recursion",)
 
 K, T, B = "mcstudy/estimation/kalman.py", "mcstudy/sim/truth.py", "mcstudy/sim/batched.py"
