@@ -825,8 +825,13 @@ def test_fast_nees_takes_the_compiled_kernel_for_contiguous_groups(monkeypatch):
         np.testing.assert_array_equal(full, nees(err, cov))
         np.testing.assert_array_equal(groups, group_nees(err, cov, gapped))
     calls.clear()
+    fastnees.nees_and_groups(err, cov, (slice(0, n),))        # one group: the whole state
+    assert calls == [([0, n], S), ([0, n], S)]
+    calls.clear()
     with pytest.raises(ValueError):
         fastnees.nees_and_groups(err, cov[:2], GROUP_SLICES)     # numpy's broadcast error
+    with pytest.raises(ValueError):
+        fastnees.nees_and_groups(err, cov, ())                   # no group: numpy's stack
     assert calls == []
 
 
@@ -872,7 +877,7 @@ def test_fast_nees_leaves_a_matrix_without_a_factor_to_numpy():
         a = rng.standard_normal((lead, G, n, n))
         cov = a @ np.swapaxes(a, -1, -2) + np.eye(n)
         err = rng.standard_normal((S, G, n))
-        c = lead - 1
+        c = 0 if lead == 1 else 1                     # a seed with others after it
         cov[c, 2, 4, 4] = -50.0                       # the block 3:12 and the whole state
         full, groups = fastnees.nees_and_groups(err, cov, GROUP_SLICES)
         ref_full, ref_groups = nees(err, cov), group_nees(err, cov, GROUP_SLICES)
