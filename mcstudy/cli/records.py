@@ -10,6 +10,10 @@ from mcstudy.cli.errors import bounded_float, bounded_int
 from mcstudy.io.records import RecordError, check_writable, read_record, write_record
 from mcstudy.io.scenario import load_scenario
 
+#: the names of :data:`mcstudy.studies.records.RECORD_ESTIMATORS`, in its order (a test
+#: holds them equal: the studies are imported only by the commands that use them)
+RECORD_ESTIMATORS = ("iterated", "linear")
+
 
 def _fail(e):
     print(f"mcstudy: error: {e}", file=sys.stderr)
@@ -181,7 +185,7 @@ def register(sub):
                        "judge the record by its residuals")
     add_scenario(p)
     p.add_argument("record", help="record file (.csv or .parquet) with its .json sidecar")
-    p.add_argument("--estimator", choices=("iterated", "linear"), default="iterated")
+    p.add_argument("--estimator", choices=RECORD_ESTIMATORS, default="iterated")
     add_json(p)
     p.add_argument("--report", metavar="DIR", default=None,
                    help="write a self-contained HTML page DIR/index.html")
@@ -197,7 +201,7 @@ def register(sub):
                    help="comma-separated [truth] source keys (default: all)")
     p.add_argument("--records", type=positive_int, default=40, help="records per level")
     p.add_argument("--rate-hz", type=_rate, default=None, help="record rate")
-    p.add_argument("--estimator", choices=("iterated", "linear"), default="iterated")
+    p.add_argument("--estimator", choices=RECORD_ESTIMATORS, default="iterated")
     p.add_argument("--jobs", type=positive_int, default=1, help="worker processes")
     add_json(p)
     p.add_argument("--out", default=None, metavar="DIR",

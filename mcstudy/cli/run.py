@@ -260,7 +260,8 @@ def _rate(text):
 
 
 def register(sub):
-    from mcstudy.config.scenario import ESTIMATORS, TRUTHS
+    from mcstudy.config.estimators import ESTIMATORS
+    from mcstudy.config.scenario import TRUTHS
     for name, func, text in (("run", cmd_run, "Monte Carlo run with consistency statistics"),
                              ("check", cmd_check, "exit 0 when the expected estimators are "
                                                   "consistent, 1 otherwise")):

@@ -27,6 +27,7 @@ import math
 import numbers
 from dataclasses import dataclass
 
+from mcstudy.config import estimators as _estimators
 from mcstudy.config import limits as _limits
 from mcstudy.config.limits import BYTES_PER_STEP, estimate, program_steps
 from mcstudy.config.scenario import FlightConfig, ScenarioError
@@ -35,9 +36,8 @@ from mcstudy.config.scenario import FlightConfig, ScenarioError
 
 #: s per program step of one covariance pass (measured 10 us on the paper's program; x2)
 SECONDS_PER_STEP = 20e-6
-#: s per seed and program step of a Monte Carlo, per estimator (measured 0.74 us linear,
-#: 5.3 us iterated, one thread; x2)
-SECONDS_PER_SEED_STEP = {"linear": 1.5e-6, "iterated": 11e-6}
+# s per seed and program step of a Monte Carlo: each estimator's
+# ``seconds_per_seed_step`` (mcstudy.config.estimators.REGISTRY)
 #: bytes per step of the flight error model (27 x 27 transitions at two Gauss nodes,
 #: their Magnus exponents and expm's work arrays; measured 31-36 kB peak RSS per step at
 #: 3,600 to 28,800 steps; x1.25)
@@ -173,7 +173,8 @@ def montecarlo(scenario, seeds, jobs=1, chunk_size=None, estimators=None,
     chunk = chunk_size or scenario.montecarlo.chunk_size
     b = estimate(scenario, seeds, chunk, jobs)
     est = estimators or scenario.montecarlo.estimators
-    per = sum(SECONDS_PER_SEED_STEP.get(e, max(SECONDS_PER_SEED_STEP.values())) for e in est)
+    costs = {e.name: e.seconds_per_seed_step for e in _estimators.BY_NAME.values()}
+    per = sum(costs.get(e, max(costs.values())) for e in est)
     return (Part("[montecarlo] chunk_size", min(seeds, chunk), memory=b.memory_chunks,
                  phase=phase),
             Part(key, seeds, memory=b.memory_seeds, seconds=runs * float(seeds) * b.steps * per,

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from mcstudy import units
+from mcstudy.config import estimators as _estimators
+from mcstudy.config.estimators import ESTIMATORS  # noqa: F401 (re-exported)
 from mcstudy.config.mismatch import FilterConfig, TruthConfig
 from mcstudy.config.sections import Sections
 from mcstudy.units import EARTH_RATE
@@ -210,7 +212,7 @@ class MonteCarloConfig:
         Number of seeds (indices 0..seeds-1).
     master_seed : int
     estimators : tuple of str
-        Names from :data:`mcstudy.estimators.ESTIMATORS`.
+        Names from :data:`mcstudy.config.estimators.ESTIMATORS`.
     truth : str
         ``"nonlinear"`` (the real platform) or ``"linear"`` (the filter model itself).
     grid_every_s : float
@@ -218,9 +220,10 @@ class MonteCarloConfig:
     chunk_size : int
         Seeds per unit of work.
     expect_consistent : tuple of str or None
-        Estimators ``mcstudy check`` requires to be consistent; None: the estimator whose
-        model matches the truth (``iterated`` for the nonlinear truth, ``linear`` for the
-        linear one), among those run.
+        Estimators ``mcstudy check`` requires to be consistent; None: the estimators whose
+        model matches the truth (:attr:`mcstudy.config.estimators.Estimator.model`:
+        ``iterated`` for the nonlinear truth, ``linear`` for the linear one), among those
+        run.
     max_iterations : int
         Iteration limit of the ``iterated`` estimator.
     """
@@ -238,8 +241,7 @@ class MonteCarloConfig:
         """Estimators expected to be consistent."""
         if self.expect_consistent is not None:
             return tuple(e for e in self.expect_consistent if e in self.estimators)
-        match = "iterated" if self.truth == "nonlinear" else "linear"
-        return tuple(e for e in self.estimators if e == match)
+        return _estimators.matching(self.estimators, self.truth)
 
 
 ATTITUDES_UNCAL = ("gyrocompass", "level-azimuth-prior", "prior")
@@ -269,9 +271,6 @@ class FlightConfig:
     @property
     def duration_s(self):
         return self.duration_h * units.HOUR
-
-
-ESTIMATORS = ("linear", "iterated")
 
 
 SCHEMA_VERSION = 1

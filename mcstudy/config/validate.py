@@ -263,12 +263,8 @@ def check_scenario(sc):
         ``SOURCE: [section] field: what is wrong``.
     """
     from mcstudy.config.mismatch import PROCESS_KEYS, SHAPES, SOURCES
-    from mcstudy.config.scenario import (
-        AZIMUTH_MODES,
-        ESTIMATORS,
-        SCHEMES,
-        TRUTHS,
-    )
+    from mcstudy.config.estimators import ESTIMATORS
+    from mcstudy.config.scenario import AZIMUTH_MODES, SCHEMES, TRUTHS
     src = sc.source or "<scenario>"
 
     def at(section):
@@ -341,10 +337,11 @@ def check_scenario(sc):
 
 def check_runnable(sc, estimators=()):
     """Refuse a configuration no engine can run, before any work: the ``[filter]``
-    consider/estimate lists with the closed-loop scheme (always), and gyro sources
-    considered or estimated by the ``iterated`` estimator, when it is among
-    ``estimators`` (the loader passes the ``[montecarlo] estimators`` a file lists, a
-    Monte Carlo run the estimators it runs).
+    consider/estimate lists with the closed-loop scheme (always), and a source one of
+    ``estimators`` cannot consider or estimate, or a scheme it cannot run
+    (:func:`mcstudy.config.estimators.refusal`: gyro sources for the ``iterated``
+    estimator); the loader passes the ``[montecarlo] estimators`` a file lists, a Monte
+    Carlo run the estimators it runs.
 
     Raises
     ------
@@ -359,9 +356,12 @@ def check_runnable(sc, estimators=()):
         _fail(f"{src}: [filter] {role}", f"{handled[0]!r}: the filter considers or "
               "estimates sources with the open-loop scheme only, and [calibration] scheme "
               "is \"closed-loop\"")
-    gyro = [k for k in handled if SOURCES[k][4] == "gyro"]
-    if gyro and "iterated" in tuple(estimators):
-        role = "estimate" if gyro[0] in sc.filter.estimate else "consider"
-        _fail(f"{src}: [filter] {role}", f"{gyro[0]!r}: the iterated estimator considers or "
-              "estimates accelerometer-like and base sources only, not gyro ones; run the "
-              "linear estimator ([montecarlo] estimators = [\"linear\"])")
+    from mcstudy.config.estimators import refusal
+    refused = refusal(tuple(estimators), [SOURCES[k][4] for k in handled],
+                      sc.calibration.closed)
+    if refused and refused[1] is None:
+        _fail(f"{src}: [calibration] scheme", refused[2])
+    if refused:
+        key = handled[refused[1]]
+        role = "estimate" if key in sc.filter.estimate else "consider"
+        _fail(f"{src}: [filter] {role}", f"{key!r}: {refused[2]}")

@@ -169,7 +169,8 @@ def montecarlo_config(scenario: Scenario, *, seeds: int | None = None,
     --------
     >>> cfg = montecarlo_config(sc, seeds=20, estimators=["linear"])   # doctest: +SKIP
     """
-    from mcstudy.config.scenario import ESTIMATORS, TRUTHS
+    from mcstudy.config.estimators import ESTIMATORS
+    from mcstudy.config.scenario import TRUTHS
     over = {}
     seeds = check.whole("seeds", seeds, 1, optional=True)
     chunk_size = check.whole("chunk_size", chunk_size, 1, 10**6, optional=True)

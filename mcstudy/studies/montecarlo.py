@@ -25,6 +25,7 @@ import numpy as np
 
 from mcstudy import __version__
 from mcstudy.config.budget import workers
+from mcstudy.config.estimators import estimator
 from mcstudy.config.scenario import MonteCarloConfig
 from mcstudy.estimation.consistency import (
     anees_band,
@@ -38,12 +39,8 @@ from mcstudy.estimation.consistency import (
 )
 from mcstudy.estimation.gate import ALPHA, gate
 from mcstudy.estimation.covariance import normalized_model
-from mcstudy.estimation.estimators import (
-    grid_steps,
-    prepare_linear,
-    run_iterated,
-    run_linear,
-)
+from mcstudy.estimation.estimators import grid_steps
+from mcstudy.estimation.registry import Batch, runner
 from mcstudy.io.checkpoint import (  # noqa: F401 (re-exported)
     CheckpointMismatch,
     Unproven,
@@ -80,7 +77,8 @@ class _Setup:
     model: object
     inputs: object
     steps: np.ndarray
-    linear: object
+    #: estimator name -> its runner's ``prepare(model, steps)``, for each one run so far
+    prepared: dict = field(default_factory=dict)
 
 
 _SETUPS = {}
@@ -88,8 +86,9 @@ _SETUP_LOCK = threading.Lock()
 
 
 def _setup(scenario, config):
-    """Seed-independent preparation, cached per process (workers reuse it across chunks)."""
-    key = (scenario.hash, config.grid_every_s, "linear" in config.estimators)
+    """Seed-independent preparation, cached per process (workers reuse it across chunks):
+    the model, the inputs, the grid and each of ``config.estimators``' ``prepare``."""
+    key = (scenario.hash, config.grid_every_s)
     # (the hash covers the calibration scheme: closed-loop setups are cached apart)
     with _SETUP_LOCK:                 # worker threads share it
         if key not in _SETUPS:
@@ -98,10 +97,13 @@ def _setup(scenario, config):
             n = model.phi_dyn.shape[0]
             steps = grid_steps(n, round(config.grid_every_s / scenario.sensors.step_s))
             inputs = truth_inputs(scenario.site, scenario.program, scenario.sensors.step_s)
-            linear = prepare_linear(model, steps) if "linear" in config.estimators else None
             _SETUPS.clear()
-            _SETUPS[key] = _Setup(model, inputs, steps, linear)
-        return _SETUPS[key]
+            _SETUPS[key] = _Setup(model, inputs, steps)
+        st = _SETUPS[key]
+        for name in config.estimators:
+            if name not in st.prepared:
+                st.prepared[name] = runner(name).prepare(st.model, st.steps)
+        return st
 
 
 _AUGMENTED = {}
@@ -142,21 +144,10 @@ def run_chunk(scenario, config, indices):
     out = {}
     aug = _augmented(scenario, st)       # [filter] consider/estimate: None when absent
     for name in config.estimators:
-        if aug is not None:
-            from mcstudy.estimation.augmented import (
-                run_augmented_iterated,
-                run_augmented_linear,
-            )
-            est = (run_augmented_linear(aug, rec.z) if name == "linear" else
-                   run_augmented_iterated(aug, st.inputs, rec.z, config.max_iterations))
-        elif name == "linear" and rec.u is not None:     # closed loop: seeds batched
-            from mcstudy.estimation.loopfilter import run_linear_closed
-            est = run_linear_closed(st.linear, rec.z, rec.u)
-        elif name == "linear":
-            est = run_linear(st.linear, rec.z, u=rec.u)
-        else:
-            est = run_iterated(st.inputs, m.prior_sd, m.r, rec.z, st.steps,
-                               max_iter=config.max_iterations, u=rec.u)
+        run = runner(name)
+        batch = Batch(m, st.inputs, st.steps, st.prepared[name], config.max_iterations)
+        est = (run.run(batch, rec.z, rec.u) if aug is None else
+               run.run_augmented(batch, aug, rec.z))
         err = est.x - x_true
         cov = np.broadcast_to(est.cov, err.shape + (LAYOUT.n,))
         sd = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))
@@ -316,8 +307,9 @@ def _guarded_chunk(scenario, config, indices):
 
 
 #: most chunks whose seeds one call of the estimators takes together (the local
-#: backend, with the iterated estimator): its batched kernel's seeds are the lanes of
-#: its inner loops, and more lanes run a seed in less time. Each seed's numbers do not
+#: backend, with an estimator whose batched kernel's seeds are the lanes of its inner
+#: loops, :attr:`mcstudy.config.estimators.Estimator.lanes`: the iterated one): more
+#: lanes run a seed in less time. Each seed's numbers do not
 #: depend on the seeds beside it (the identity tests across chunk sizes), so the results
 #: are the same bits.
 GROUP_CHUNKS = 2
@@ -325,10 +317,11 @@ GROUP_CHUNKS = 2
 
 def _chunk_groups(todo, config, backend, workers):
     """``todo``'s chunks in consecutive groups run by one call each: groups of up to
-    :data:`GROUP_CHUNKS` chunks for the local backend with the iterated estimator, as
-    long as every worker still gets two groups; single chunks otherwise."""
+    :data:`GROUP_CHUNKS` chunks for the local backend with an estimator that runs seeds
+    as lanes (the iterated one), as long as every worker still gets two groups; single
+    chunks otherwise."""
     size = 1
-    if backend == "local" and "iterated" in config.estimators:
+    if backend == "local" and any(estimator(n).lanes for n in config.estimators):
         size = max(1, min(GROUP_CHUNKS, len(todo) // (2 * max(1, workers))))
     return [todo[i:i + size] for i in range(0, len(todo), size)]
 

@@ -339,7 +339,8 @@ def _linear_prepare(model, red):
     return model, cp, LinearFilter(model, np.arange(n + 1), cp.gains, cp.p_final[None, None])
 
 
-def _linear(scenario, red, dt):
+def _linear(scenario, red, max_iter, dt):
+    """The linear filter on the record; ``max_iter`` unused (it does not iterate)."""
     model = normalized_model(scenario.site, scenario.sensors, scenario.prior,
                              scenario.program)
     z = red.z
@@ -461,6 +462,12 @@ def _iterated(scenario, red, max_iter, dt):
     out = Residuals(e, nis, inputs.times_s[1:][v], e * e, overall, 2 * int(v.sum()),
                     "smoother residuals")
     return x_end, cov, out, iters, conv
+
+
+#: estimator name -> its estimate from a reduced record, ``f(scenario, reduced,
+#: max_iter, sample_interval_s)`` -> (final state, its covariance, residuals, iterations,
+#: converged), normalized: the estimators ``mcstudy estimate`` and ``detection`` offer
+RECORD_ESTIMATORS = {"iterated": _iterated, "linear": _linear}
 
 
 def whitened_smoother_residuals(scenario, e, valid, x0=None):
@@ -589,7 +596,8 @@ def estimate_record(scenario, record, estimator="iterated", force=False, window_
     ----------
     scenario : Scenario
     record : mcstudy.io.records.Record
-    estimator : {"iterated", "linear"}
+    estimator : str
+        One of :data:`RECORD_ESTIMATORS` (``"iterated"``, ``"linear"``).
     force : bool
         Process a record whose sidecar names another scenario hash.
     window_s : float
@@ -601,7 +609,7 @@ def estimate_record(scenario, record, estimator="iterated", force=False, window_
     -------
     RecordEstimate
     """
-    if estimator not in ("iterated", "linear"):
+    if estimator not in RECORD_ESTIMATORS:
         raise ValueError(f"unknown estimator {estimator!r}")
     red = reduce_record(scenario, record, force)
     if red.valid.sum() < MIN_STEPS:
@@ -609,12 +617,9 @@ def estimate_record(scenario, record, estimator="iterated", force=False, window_
                           f"steps (the others have a missing or NaN row); the residual "
                           f"verdict needs at least {MIN_STEPS}")
     sd = scenario.prior.sd_si
-    if estimator == "linear":
-        xn, pn, res, it, conv = _linear(scenario, red, record.sample_interval_s)
-    else:
-        xn, pn, res, it, conv = _iterated(
-            scenario, red, scenario.montecarlo.max_iterations if max_iter is None else max_iter,
-            record.sample_interval_s)
+    xn, pn, res, it, conv = RECORD_ESTIMATORS[estimator](
+        scenario, red, scenario.montecarlo.max_iterations if max_iter is None else max_iter,
+        record.sample_interval_s)
     tests = residual_verdict(res, scenario, window_s, alpha)
     truth = record.true_state()
     value = None
