@@ -87,4 +87,5 @@ nav:
       - The developers' guide: developer.md
       - Adding a report section: developer/add-section.md
       - Adding a mismatch source: developer/add-source.md
+      - Adding an estimator: developer/add-estimator.md
   - API reference: api.md

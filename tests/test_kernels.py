@@ -369,8 +369,8 @@ def test_batched_closed_loop_filter_is_run_linear():
     params, noise = draw_batch(m.prior_sd, sc.sensors.noise_sd_m_per_s2, n, 9, range(3))
     rec = simulate_nonlinear(st.inputs, params, noise, record_steps=st.steps,
                              loop_gains=sc.calibration.gains(sc.site))
-    a = run_linear(st.linear, rec.z, u=rec.u)
-    b = run_linear_closed(st.linear, rec.z, rec.u)
+    a = run_linear(st.prepared["linear"], rec.z, u=rec.u)
+    b = run_linear_closed(st.prepared["linear"], rec.z, rec.u)
     for f in ("steps", "x", "cov", "iterations", "converged"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
 

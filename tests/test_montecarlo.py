@@ -212,7 +212,7 @@ def test_group_nees_is_computed_per_group_with_its_own_dimension(small):
     from mcstudy.studies.montecarlo import _setup
     r = run_chunk(small, small.montecarlo, np.arange(5))
     d = r.per_estimator["linear"]
-    cov = _setup(small, small.montecarlo).linear.cov[0]            # (G, 23, 23)
+    cov = _setup(small, small.montecarlo).prepared["linear"].cov[0]   # (G, 23, 23)
     assert d["group_nees"].shape == d["nees"].shape + (7,)
     for g in (1, -1):
         np.testing.assert_allclose(d["nees"][:, g], nees(d["err"][:, g], cov[g]), rtol=1e-9)

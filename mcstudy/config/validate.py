@@ -262,8 +262,8 @@ def check_scenario(sc):
     ScenarioError
         ``SOURCE: [section] field: what is wrong``.
     """
-    from mcstudy.config.mismatch import PROCESS_KEYS, SHAPES, SOURCES
     from mcstudy.config.estimators import ESTIMATORS
+    from mcstudy.config.mismatch import PROCESS_KEYS, SHAPES, SOURCES
     from mcstudy.config.scenario import AZIMUTH_MODES, SCHEMES, TRUTHS
     src = sc.source or "<scenario>"
 

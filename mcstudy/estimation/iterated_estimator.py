@@ -5,8 +5,7 @@ from mcstudy.estimation.estimators import run_iterated
 
 
 def prepare(model, steps):
-    """Nothing: the smoother linearizes about each seed's own trajectory."""
-    return None
+    """Nothing (None): the smoother linearizes about each seed's own trajectory."""
 
 
 def run(batch, z, u):
