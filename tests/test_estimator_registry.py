@@ -174,7 +174,7 @@ def twin(monkeypatch):
     for module in (scenario, loader):
         monkeypatch.setattr(module, "ESTIMATORS", declared.ESTIMATORS)
     monkeypatch.setitem(sys.modules, TWIN.runner, _twin_module())
-    monkeypatch.setattr(montecarlo, "_SETUPS", {})      # (prepared again, for twin too)
+    monkeypatch.setattr(montecarlo, "_SETUPS", {})      # (twin's setup ends with the test)
     return TWIN
 
 

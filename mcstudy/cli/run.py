@@ -12,6 +12,7 @@ from mcstudy.cli.common import (
     api,  # imported on first use
     positive_int,
 )
+from mcstudy.config import estimators as _estimators
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.io.scenario import load_scenario
 
@@ -260,7 +261,6 @@ def _rate(text):
 
 
 def register(sub):
-    from mcstudy.config.estimators import ESTIMATORS
     from mcstudy.config.scenario import TRUTHS
     for name, func, text in (("run", cmd_run, "Monte Carlo run with consistency statistics"),
                              ("check", cmd_check, "exit 0 when the expected estimators are "
@@ -269,7 +269,7 @@ def register(sub):
         add_scenario(p)
         p.add_argument("--seeds", type=positive_int, help="number of seeds (default: scenario)")
         add_jobs(p)
-        p.add_argument("--estimator", action="append", choices=ESTIMATORS,
+        p.add_argument("--estimator", action="append", choices=_estimators.ESTIMATORS,
                        help="estimator to run (repeatable; default: scenario)")
         p.add_argument("--truth", choices=TRUTHS, help="truth model (default: scenario)")
         p.add_argument("--chunk-size", type=positive_int, help="seeds per unit of work")
@@ -281,7 +281,7 @@ def register(sub):
         p.set_defaults(func=func)
         if name == "check":
             from mcstudy.config.limits import GATE_FALSE_ALARM as ALPHA
-            p.add_argument("--expect", action="append", choices=ESTIMATORS,
+            p.add_argument("--expect", action="append", choices=_estimators.ESTIMATORS,
                            help="estimator required to be consistent (repeatable; default: "
                                 "the scenario's expect_consistent); only these run unless "
                                 "--estimator is given")

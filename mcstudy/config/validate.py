@@ -24,6 +24,7 @@ import os
 import unicodedata
 from collections.abc import Mapping
 
+from mcstudy.config import estimators as _estimators
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.config.sections import (
     REPORT_KEYS,
@@ -262,7 +263,6 @@ def check_scenario(sc):
     ScenarioError
         ``SOURCE: [section] field: what is wrong``.
     """
-    from mcstudy.config.estimators import ESTIMATORS
     from mcstudy.config.mismatch import PROCESS_KEYS, SHAPES, SOURCES
     from mcstudy.config.scenario import AZIMUTH_MODES, SCHEMES, TRUTHS
     src = sc.source or "<scenario>"
@@ -300,9 +300,9 @@ def check_scenario(sc):
     for key, low in (("seeds", 1), ("master_seed", 0), ("chunk_size", 1),
                      ("max_iterations", 1)):
         whole(s(key), getattr(mc, key), low, 2**128 - 1)
-    names(s("estimators"), mc.estimators, ESTIMATORS, optional=False)
+    names(s("estimators"), mc.estimators, _estimators.ESTIMATORS, optional=False)
     if mc.expect_consistent:
-        names(s("expect_consistent"), mc.expect_consistent, ESTIMATORS)
+        names(s("expect_consistent"), mc.expect_consistent, _estimators.ESTIMATORS)
     choice(s("truth"), mc.truth, TRUTHS)
     _finite(s, "grid_every_s", mc.grid_every_s, positive=True)
     cal, s = sc.calibration, at("calibration")
@@ -356,8 +356,7 @@ def check_runnable(sc, estimators=()):
         _fail(f"{src}: [filter] {role}", f"{handled[0]!r}: the filter considers or "
               "estimates sources with the open-loop scheme only, and [calibration] scheme "
               "is \"closed-loop\"")
-    from mcstudy.config.estimators import refusal
-    refused = refusal(tuple(estimators), [SOURCES[k][4] for k in handled],
+    refused = _estimators.refusal(tuple(estimators), [SOURCES[k][4] for k in handled],
                       sc.calibration.closed)
     if refused and refused[1] is None:
         _fail(f"{src}: [calibration] scheme", refused[2])

@@ -2,6 +2,7 @@
 covariance for all seeds (a :class:`mcstudy.estimation.registry.Runner`)."""
 
 from mcstudy.estimation.estimators import prepare_linear, run_linear
+from mcstudy.estimation.loopfilter import run_linear_closed
 
 
 def prepare(model, steps):
@@ -13,7 +14,6 @@ def run(batch, z, u):
     """:func:`run_linear`; on closed-loop records the seeds batched in one loop
     (:func:`mcstudy.estimation.loopfilter.run_linear_closed`, the same bits)."""
     if u is not None:
-        from mcstudy.estimation.loopfilter import run_linear_closed
         return run_linear_closed(batch.prepared, z, u)
     return run_linear(batch.prepared, z, u=u)
 

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mcstudy.config import estimators as _estimators
 from mcstudy.config import validate as check
 from mcstudy.config.scenario import Scenario, ScenarioError
 from mcstudy.studies.results import (
@@ -169,19 +170,18 @@ def montecarlo_config(scenario: Scenario, *, seeds: int | None = None,
     --------
     >>> cfg = montecarlo_config(sc, seeds=20, estimators=["linear"])   # doctest: +SKIP
     """
-    from mcstudy.config.estimators import ESTIMATORS
     from mcstudy.config.scenario import TRUTHS
     over = {}
     seeds = check.whole("seeds", seeds, 1, optional=True)
     chunk_size = check.whole("chunk_size", chunk_size, 1, 10**6, optional=True)
     master_seed = check.whole("master_seed", master_seed, 0, 2**128 - 1, optional=True)
-    estimators = check.names("estimators", estimators, ESTIMATORS)
+    estimators = check.names("estimators", estimators, _estimators.ESTIMATORS)
     if truth is not None:
         over["truth"] = check.choice("truth", truth, TRUTHS)
     if expect_consistent is not None:
         over["expect_consistent"] = () if isinstance(expect_consistent, (list, tuple)) and (
             not expect_consistent) else check.names("expect_consistent", expect_consistent,
-                                                    ESTIMATORS)
+                                                    _estimators.ESTIMATORS)
     for key, value in (("seeds", seeds), ("chunk_size", chunk_size),
                        ("master_seed", master_seed), ("estimators", estimators)):
         if value is not None:
