@@ -572,3 +572,195 @@ def test_check_fails_when_the_truth_noise_differs_by_ten_percent(tmp_path, facto
     r = _run_cli(tmp_path, text, "check", "--jobs", "2")
     assert r.returncode == 1, r.stdout + r.stderr
     assert "check: FAILED: iterated" in r.stdout
+
+
+# The suboptimal module's models, shortcuts and documents, each field against its
+# definition (exact comparisons; round-off only where two routes sum in another order).
+
+def _joseph_reference(sm, r, given):
+    """The given-gain covariance pass of a StateModel by numpy over the full matrices:
+    ``P <- Phi P Phi' + Q`` (Phi: the dynamic rows, then ``diag`` on the others; Q: ``q``
+    on the others), then ``P <- (I - K H) P (I - K H)' + K R K'``; ``(P, variances)``."""
+    n_steps, p_dyn, n = sm.rows.shape
+    q = np.array(sm.q, dtype=float)
+    q[:p_dyn] = 0.0
+    P = np.array(sm.p0, dtype=float)
+    var = [np.diag(P).copy()]
+    for k in range(n_steps):
+        phi = np.diag(np.asarray(sm.diag, dtype=float))
+        phi[:p_dyn] = sm.rows[k]
+        P = phi @ P @ phi.T + np.diag(q)
+        K = given[k]
+        A = np.eye(n) - K @ sm.h[k]
+        P = A @ P @ A.T + K @ np.diag(r) @ K.T
+        var.append(np.diag(P).copy())
+    return P, np.array(var)
+
+
+def test_given_gain_pass_is_the_full_matrix_joseph_pass():
+    """run_pass with given gains (the structured kernel) is the Joseph pass over the full
+    matrices, on a model with a random-walk column (1.0 at every step), a column and a
+    measurement column that are zero at every step, a measurement column of ones and a
+    state whose gain is zero (an ignored state)."""
+    from mcstudy.estimation.suboptimal import StateModel, run_pass
+    rng = np.random.default_rng(11)
+    n_steps, n = 40, 6
+    rows = 0.3 * rng.standard_normal((n_steps, 3, n))
+    rows[:, 0, 0] = 1.0                               # beta_0 a random walk
+    rows[:, :, 4] = 0.0                               # state 4 drives no dynamic state
+    h = rng.standard_normal((n_steps, 2, n))
+    h[:, 0, 3] = 1.0
+    h[:, 1, 2] = 0.0
+    diag = np.array([1.0, 1.0, 1.0, 1.0, 0.9, 0.5])
+    q = np.array([0.0, 0.0, 0.0, 0.0, 0.01, 0.02])
+    L = rng.standard_normal((n, n))
+    p0 = L @ L.T + n * np.eye(n)
+    given = 0.2 * rng.standard_normal((n_steps, n, 2))
+    given[:, 5] = 0.0
+    r = np.array([0.3, 0.5])
+    sm = StateModel(rows, diag, q, h, p0, np.zeros(n))
+    P, var, gains = run_pass(sm, r, given)
+    P_ref, var_ref = _joseph_reference(sm, r, given)
+    scale = np.abs(P_ref).max()
+    np.testing.assert_allclose(P, P_ref, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(var, var_ref, rtol=0, atol=1e-12 * scale)
+    assert np.array_equal(gains, given)
+
+
+def test_filter_and_joint_models_stack_their_states_in_the_documented_order():
+    """The filter's model: the 23 parameters (the plain model's arrays), the estimated
+    states, the considered ones (equally many here), gains on the first two groups only;
+    the joint model: the filter's states then the ignored ones, measured through
+    ``[H_f, -D_i]`` (minus the columns a filter estimating them would have), no gain."""
+    from mcstudy.estimation.covariance import normalized_model
+    from mcstudy.estimation.suboptimal import filter_model, joint_model
+    from mcstudy.sim.processes import process_model
+    e, c, i = ("accel_bias_instability_mgal", "base_tilt_random_walk_arcsec_per_rth",
+               "gyro_drift_instability_deg_per_h")
+    sc = scenario(f"\n[truth]\n{e} = 10.0\n{c} = 4.0\n{i} = 0.05\n")
+    m = normalized_model(sc.site, sc.sensors, sc.prior, sc.program)
+    procs = process_model(sc.truth, sc.site, sc.program, sc.sensors.step_s)
+    est, con, ign = (procs.select([k]) for k in (e, c, i))
+    assert est.n == con.n == 2 and ign.n == 3
+    fm = filter_model(m, est, con)
+    assert fm.n == 27
+    assert np.array_equal(fm.rows[:, :, :23], m.phi_dyn) and np.array_equal(fm.h[:, :, :23],
+                                                                             m.h)
+    assert np.array_equal(fm.mask, [1.0] * 25 + [0.0] * 2)
+    assert np.array_equal(fm.diag, np.r_[np.ones(23), est.a, con.a])
+    assert np.array_equal(fm.p0, np.diag(np.r_[np.ones(23), est.p0 / est.scale ** 2,
+                                               con.p0 / con.scale ** 2]))
+    alone = filter_model(m, ign, procs.select([]))      # a filter estimating them
+    jm = joint_model(m, fm, ign)
+    assert jm.n == 30 and np.array_equal(jm.mask, np.zeros(30))
+    assert np.array_equal(jm.rows[:, :, :27], fm.rows) and np.array_equal(jm.h[:, :, :27], fm.h)
+    assert np.array_equal(jm.rows[:, :, 27:], -alone.rows[:, :, 23:])
+    assert np.array_equal(jm.h[:, :, 27:], -alone.h[:, :, 23:])
+    assert np.any(jm.h[:, :, 27:] != 0.0) or np.any(jm.rows[:, :, 27:] != 0.0)
+    assert np.array_equal(jm.diag, np.r_[fm.diag, ign.a])
+    assert np.array_equal(jm.q, np.r_[fm.q, ign.q / ign.scale ** 2])
+    want_p0 = np.zeros((30, 30))
+    want_p0[:27, :27] = fm.p0
+    want_p0[27:, 27:] = alone.p0[23:, 23:]
+    assert np.array_equal(jm.p0, want_p0)
+
+
+def test_the_augmented_filters_covariance_result_is_its_own_pass():
+    """A filter estimating one source and considering another: its CovarianceResult is
+    its own pass's (sigmas, ratios, gains of the 23 parameters, the smallest eigenvalue
+    of its whole normalized covariance) on the plain analysis' times, segments and tilt."""
+    from mcstudy.estimation.covariance import analyze, normalized_model
+    from mcstudy.estimation.suboptimal import analyze_mismatch, filter_model, run_pass
+    from mcstudy.sim.processes import process_model
+    e, c = "accel_bias_instability_mgal", "base_tilt_random_walk_arcsec_per_rth"
+    sc = scenario(f"\n[truth]\n{e} = 10.0\n{c} = 4.0\n[filter]\nestimate = [\"{e}\"]\n"
+                  f"consider = [\"{c}\"]\n")
+    res = analyze_mismatch(sc)
+    assert res.roles == {e: "estimate", c: "consider"}
+    m = normalized_model(sc.site, sc.sensors, sc.prior, sc.program)
+    procs = process_model(sc.truth, sc.site, sc.program, sc.sensors.step_s)
+    P, var, gains = run_pass(filter_model(m, procs.select([e]), procs.select([c])), m.r)
+    sd = m.prior_sd
+    cov = res.covariance
+    plain = analyze(sc.site, sc.sensors, sc.prior, sc.program)
+    assert np.array_equal(cov.times_s, plain.times_s) and len(cov.times_s) == len(var)
+    assert np.array_equal(cov.segment_boundaries_s, plain.segment_boundaries_s)
+    assert cov.max_tilt_rad == plain.max_tilt_rad
+    assert np.array_equal(cov.prior_sd, sd)
+    assert np.array_equal(cov.ratio_history, np.sqrt(var[:, :23]))
+    assert np.array_equal(cov.sd_history, np.sqrt(var[:, :23]) * sd)
+    assert np.array_equal(cov.gains_normalized, gains[:, :23])
+    assert np.array_equal(cov.p_final, P[:23, :23] * np.outer(sd, sd))
+    assert cov.min_eigenvalue == float(np.linalg.eigvalsh(P)[0])
+
+
+def test_the_filters_own_model_is_the_plain_pass_itself():
+    """Without [truth] the suboptimal analysis is the plain pass: the same arrays, no
+    roles, the expected ANEES exactly 23 (the document's figure)."""
+    from mcstudy.estimation.suboptimal import analyze_mismatch
+    res = analyze_mismatch(scenario())
+    assert res.p_true is res.covariance.p_final
+    assert res.true_sd_history is res.covariance.sd_history
+    assert type(res.roles) is dict and res.roles == {}
+    assert type(res.expected_anees) is float and res.expected_anees == 23.0
+
+
+def test_a_truth_noise_twice_the_filters_is_the_pass_at_four_times_r():
+    """The truth's noise at twice the filter's, nothing ignored: the real covariance is the
+    filter's gains' Joseph pass with four times the noise variance (numpy reference; the
+    two routes differ by round-off, 7e-10 in normalized coordinates: the gains reach
+    1.6e3, against covariances of order 1)."""
+    from mcstudy.estimation.covariance import normalized_model
+    from mcstudy.estimation.suboptimal import StateModel, analyze_mismatch
+    sc = scenario("\n[truth]\naccel_noise_mgal_per_rthz = 20.0\n")
+    res = analyze_mismatch(sc)
+    assert res.truth_noise_ratio == 2.0 and res.roles == {}
+    m = normalized_model(sc.site, sc.sensors, sc.prior, sc.program)
+    sm = StateModel(m.phi_dyn, np.ones(23), np.zeros(23), m.h, np.eye(23), np.zeros(23))
+    P, var = _joseph_reference(sm, 4.0 * m.r, res.covariance.gains_normalized)
+    sd = m.prior_sd
+    np.testing.assert_allclose(res.p_true / np.outer(sd, sd), P, rtol=0, atol=1e-8)
+    np.testing.assert_allclose((res.true_sd_history / sd) ** 2, var, rtol=0, atol=1e-8)
+    assert res.expected_anees > 30
+
+
+def test_ignore_decomposition_takes_the_truth_it_is_given():
+    """ignore_decomposition with a ``truth`` argument uses its shapes (here a 60 s bias
+    correlation time, the scenario's is the default): at a level it is the suboptimal
+    analysis under that truth, which differs from the scenario's own."""
+    from mcstudy.estimation.suboptimal import analyze_mismatch, ignore_decomposition
+    a = "accel_bias_instability_mgal"
+    sc = scenario(f"\n[truth]\n{a} = 1.0\n")
+    other = scenario(f"\n[truth]\n{a} = 1.0\naccel_bias_correlation_time_s = 60.0\n").truth
+    dec = ignore_decomposition(sc, [a], truth=other)
+    s2 = np.outer(dec.covariance.prior_sd, dec.covariance.prior_sd)
+    want = analyze_mismatch(sc, truth=other.with_level(a, 10.0)).p_true
+    np.testing.assert_allclose(dec.p_true({a: 10.0}) / s2, want / s2, rtol=0, atol=1e-8)
+    own = analyze_mismatch(sc, truth=sc.truth.with_level(a, 10.0)).p_true
+    assert np.abs(own / s2 - want / s2).max() > 1e-3
+
+
+def test_ignore_decomposition_refuses_the_noise_level():
+    """The noise level is no process: it enters through the noise ratio, not p_unit."""
+    from mcstudy.estimation.suboptimal import ignore_decomposition
+    with pytest.raises(AssertionError):
+        ignore_decomposition(scenario(), ["accel_noise_mgal_per_rthz"])
+
+
+def test_mismatch_dict_has_a_labelled_row_per_parameter():
+    """mismatch_dict: exactly its four keys; per parameter its label, the true sd in
+    scenario-file units and the optimism."""
+    from mcstudy.estimation.suboptimal import analyze_mismatch, mismatch_dict
+    from mcstudy.model.errormodel import LAYOUT
+    a = "accel_bias_instability_mgal"
+    sc = scenario(f"\n[truth]\n{a} = 10.0\n")
+    res = analyze_mismatch(sc)
+    d = mismatch_dict(sc, res)
+    assert set(d) == {"parameters", "expected_anees", "roles", "truth_noise_ratio"}
+    assert d["roles"] == {a: "ignore"} and d["truth_noise_ratio"] == res.truth_noise_ratio
+    assert d["expected_anees"] == res.expected_anees
+    assert [p["label"] for p in d["parameters"]] == list(LAYOUT.labels)
+    for i, p in enumerate(d["parameters"]):
+        assert set(p) == {"label", "true_sd", "optimism"}
+        assert p["true_sd"] == float(res.true_sd[i] / LAYOUT.to_si[i])
+        assert p["optimism"] == float(res.optimism[i])
