@@ -47,3 +47,32 @@ def test_cases_name_their_figures():
     assert [c.case(n) for n in Cases.NAMES] == [3.0, 4.0]
     with pytest.raises(KeyError):
         c.case("open-loop")
+
+
+@dataclass(frozen=True)
+class Row(Document):
+    label: str
+    extra: float | None = field(default=None, kw_only=True)
+    value: float | None
+
+
+@dataclass(frozen=True)
+class Table(Document):
+    rows: tuple[Row, ...]
+    grid: tuple[tuple[float, ...], ...]
+    by_name: dict[str, Inner]
+
+
+def test_typed_tuples_and_dicts_hold_documents_and_nulls_stay_when_required():
+    """``tuple[X, ...]`` and ``dict[str, X]`` load each item as ``X``; a field without a
+    default is written as null, a keyword-only optional one keeps its place in the
+    document's order."""
+    t = Table((Row("a", value=None), Row("b", extra=2.0, value=1.5)), ((1.0, 2.0), (3.0,)),
+              {"x": Inner((1.0,), ())})
+    doc = t.to_dict()
+    assert json.dumps(doc) == json.dumps({
+        "rows": [{"label": "a", "value": None}, {"label": "b", "extra": 2.0, "value": 1.5}],
+        "grid": [[1.0, 2.0], [3.0]], "by_name": {"x": {"east": [1.0], "north": []}}})
+    back = Table.from_dict(json.loads(json.dumps(doc)))
+    assert back == t and type(back.rows[1]) is Row and type(back.grid[0]) is tuple
+    assert type(back.by_name["x"]) is Inner

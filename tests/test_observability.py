@@ -190,3 +190,54 @@ def test_observability_json_contract(tmp_path):
                               "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["parameters"][0]["mc_ratio"] is None
+
+
+def _golden_observability_text():
+    return (ROOT / "tests" / "golden" / "data" / "observability.json").read_text()
+
+
+def test_observability_figures_round_trip_through_their_document(paper):
+    """The typed observability result and its document are one: to_dict() of from_dict()
+    is the golden document to the byte once written, and from_dict() of a JSON-parsed
+    to_dict() is the result (with and without the Monte Carlo view, the structural case
+    and the scheme); observability_dict is the same document without the last three
+    keys."""
+    from mcstudy.studies.observability import ObservabilityFigures, observability_dict
+    text = _golden_observability_text()
+    figures = ObservabilityFigures.from_dict(json.loads(text))
+    assert json.dumps(figures.to_dict(), indent=1) + "\n" == text
+    assert figures.noise_sensitivity["0.1x"].verdicts[0] in ("estimated", "partly",
+                                                              "not estimated")
+    assert figures.weak_directions[0].exact_null and figures.weak_directions[0].eigenvalue is None
+    res = analyze_observability(paper, np.full(LAYOUT.n, 0.5), 20, noise_factors=(0.1,))
+    structural = analyze_observability(earth_rate_off(paper), noise_factors=())
+    for args, kw in (((res,), {}), ((res, structural, "iterated", 20), {"scheme": "open-loop"})):
+        fresh = ObservabilityFigures.of(paper, *args, **kw)
+        doc = fresh.to_dict()
+        back = ObservabilityFigures.from_dict(json.loads(json.dumps(doc)))
+        assert back == fresh and back.to_dict() == doc
+        assert ("earth_rate_off" in doc) == (len(args) > 1) and ("scheme" in doc) == bool(kw)
+        assert list(doc)[-2:] == ["mc_estimator", "mc_seeds"]
+        views = observability_dict(paper, *args[:2])
+        assert json.dumps(views) == json.dumps({k: v for k, v in doc.items()
+                                                if k not in ("scheme", "mc_estimator",
+                                                             "mc_seeds")})
+    assert fresh.parameters[0].mc_ratio == 0.5 and fresh.parameters[0].verdict_montecarlo
+    assert len(fresh.parameters[0].mc_ratio_ci) == 2 and fresh.mc_seeds == 20
+    assert fresh.correlation[3][3] == pytest.approx(1.0, abs=1e-12)
+    assert fresh.earth_rate_off.stationary.n_states == LAYOUT.n
+
+
+def test_cached_observability_step_reloads_as_its_typed_result(tmp_path):
+    """The report's step cache writes the observability step's document (to_dict) and
+    gives the typed result back (from_dict) on reload, with the same document."""
+    from mcstudy.studies.cache import StepCache
+    from mcstudy.studies.observability import ObservabilityFigures
+    from mcstudy.studies.pipeline import StepData, run_step
+    figures = ObservabilityFigures.from_dict(json.loads(_golden_observability_text()))
+    cache = StepCache(tmp_path, "key")
+    computed = run_step("observability", lambda: StepData(figures), cache)
+    loaded = run_step("observability", lambda: pytest.fail("computed again"), cache)
+    assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
+    assert isinstance(loaded.result, ObservabilityFigures) and loaded.result == figures
+    assert loaded.doc == computed.doc == figures.to_dict()

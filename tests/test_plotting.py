@@ -18,6 +18,7 @@ from matplotlib.figure import Figure
 from mcstudy.plotting import calibration, consistency, flight, sweep
 from mcstudy.plotting.style import png_bytes
 from mcstudy.studies.flight import FlightFigures
+from mcstudy.studies.observability import ObservabilityFigures
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden"
@@ -68,10 +69,11 @@ def sweep_frame():
 
 
 AX_FIGURES = {
-    "ratio_bars": lambda ax: calibration.ratio_bars_figure(_frame("covariance", "parameters"),
-                                                           _doc("observability"), ax=ax),
+    "ratio_bars": lambda ax: calibration.ratio_bars_figure(
+        _frame("covariance", "parameters"),
+        ObservabilityFigures.from_dict(_doc("observability")), ax=ax),
     "correlation": lambda ax: calibration.correlation_figure(
-        _doc("observability")["correlation"], ax=ax),
+        ObservabilityFigures.from_dict(_doc("observability")).correlation, ax=ax),
     "flight_rms": lambda ax: flight.flight_rms_figure(
         FlightFigures.from_dict(_doc("flight")), _doc("montecarlo"), ax=ax),
     "flight_budget": lambda ax: flight.flight_budget_figure(

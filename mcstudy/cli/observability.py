@@ -28,9 +28,9 @@ def cmd_observability(args):
                             montecarlo_required=args.montecarlo is not None)
     for note in obs.notes:
         print(f"mcstudy: note: {note}", file=sys.stderr)
-    seeds, mc_name, doc = obs.mc_seeds, obs.mc_estimator, obs.to_dict()
+    seeds, mc_name, figures = obs.mc_seeds, obs.mc_estimator, obs.figures
     if args.json:
-        print(json.dumps(doc))
+        print(json.dumps(figures.to_dict()))
         return 0
     print(f"observability of {scenario.name}: verdicts by posterior/prior sigma "
           f"(estimated < {res_thr(0)}, partly < {res_thr(1)}, else not estimated)")
@@ -40,27 +40,26 @@ def cmd_observability(args):
 
     def hours(x):
         return "-" if x is None else f"{x / 3600:.2f}"
-    for p in doc["parameters"]:
-        mc = "-" if p["mc_ratio"] is None else f"{p['mc_ratio']:.3f} {p['verdict_montecarlo']}"
-        print(f"{p['label']:<10} {p['ratio']:>7.3f} {p['verdict']:<14} "
-              f"{p['verdict_information']:<14} {mc:<25} {'yes' if p['views_agree'] else 'NO ':<5}"
-              f"  {hours(p['below_half_prior_s']):>9} {hours(p['below_tenth_prior_s']):>9}")
+    for p in figures.parameters:
+        mc = "-" if p.mc_ratio is None else f"{p.mc_ratio:.3f} {p.verdict_montecarlo}"
+        print(f"{p.label:<10} {p.ratio:>7.3f} {p.verdict:<14} "
+              f"{p.verdict_information:<14} {mc:<25} {'yes' if p.views_agree else 'NO ':<5}"
+              f"  {hours(p.below_half_prior_s):>9} {hours(p.below_tenth_prior_s):>9}")
     print("weakest directions of the information matrix (prior-normalized states):")
-    for d in doc["weak_directions"]:
-        tag = "exact null" if d["exact_null"] else f"ratio {d['ratio']:.3f}"
-        print(f"  {tag:>12}: {d['combination']}")
-    st = doc["stationary"]
-    n_null = sum(d["exact_null"] for d in doc["weak_directions"])
-    print(f"stationary platform: observability rank {st['rank']} of {st['n_states']} "
-          f"({st['n_states'] - st['rank']} unobservable directions); this program: "
+    for d in figures.weak_directions:
+        tag = "exact null" if d.exact_null else f"ratio {d.ratio:.3f}"
+        print(f"  {tag:>12}: {d.combination}")
+    st = figures.stationary
+    n_null = sum(d.exact_null for d in figures.weak_directions)
+    print(f"stationary platform: observability rank {st.rank} of {st.n_states} "
+          f"({st.n_states - st.rank} unobservable directions); this program: "
           f"{n_null} exact null directions")
     print("strongest posterior correlations: " + ", ".join(
-        f"{c['a']}~{c['b']} {c['correlation']:+.3f}" for c in doc["strongest_correlations"][:5]))
-    for f, v in doc["noise_sensitivity"].items():
-        print(f"noise {f}: verdicts change for {', '.join(v['changed']) or 'none'}")
-    off = doc["earth_rate_off"]
+        f"{c.a}~{c.b} {c.correlation:+.3f}" for c in figures.strongest_correlations[:5]))
+    for f, v in figures.noise_sensitivity.items():
+        print(f"noise {f}: verdicts change for {', '.join(v.changed) or 'none'}")
     print("Earth rate off, exact null directions: " + "; ".join(
-        d["combination"] for d in off["exact_null_directions"]))
+        d.combination for d in figures.earth_rate_off.exact_null_directions))
     return 0
 
 

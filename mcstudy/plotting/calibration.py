@@ -111,9 +111,9 @@ def ratio_bars_figure(table, observability, ax=None):
     ----------
     table : pandas.DataFrame
         :func:`mcstudy.studies.analysis.parameter_frame`.
-    observability : dict
-        The ``observability --json`` document (``parameters`` with ``mc_ratio`` and
-        ``mc_ratio_ci``, ``mc_estimator``, ``mc_seeds``).
+    observability : mcstudy.studies.observability.ObservabilityFigures
+        The observability figures (each parameter's ``mc_ratio`` and ``mc_ratio_ci``,
+        ``mc_estimator``, ``mc_seeds``).
     ax : matplotlib.axes.Axes, optional
 
     Returns
@@ -125,15 +125,15 @@ def ratio_bars_figure(table, observability, ax=None):
         fig, ax = figure_axes(ax, (14, 5))
         sns.barplot(data=table, x="label", y="ratio", hue="group", dodge=False, ax=ax,
                     palette="tab10")
-        mc = [p["mc_ratio"] for p in obs["parameters"]]
-        if obs.get("mc_estimator") and None not in mc:
-            lo = np.array([p["mc_ratio_ci"][0] for p in obs["parameters"]])
-            hi = np.array([p["mc_ratio_ci"][1] for p in obs["parameters"]])
+        mc = [p.mc_ratio for p in obs.parameters]
+        if obs.mc_estimator and None not in mc:
+            lo = np.array([p.mc_ratio_ci[0] for p in obs.parameters])
+            hi = np.array([p.mc_ratio_ci[1] for p in obs.parameters])
             mc = np.array(mc)
             ax.errorbar(np.arange(len(mc)), mc, yerr=[mc - lo, hi - mc], fmt="o",
                         color="black", ms=4, capsize=2,
-                        label=f"Monte Carlo RMS error / prior sigma ({obs['mc_estimator']}, "
-                              f"{obs['mc_seeds']} seeds, 95% interval)")
+                        label=f"Monte Carlo RMS error / prior sigma ({obs.mc_estimator}, "
+                              f"{obs.mc_seeds} seeds, 95% interval)")
         trans = mpl.transforms.blended_transform_factory(ax.transAxes, ax.transData)
         for level, text, va in ((0.5, "0.5: estimated below", "top"),
                                 (0.9, "0.9: not estimated above", "bottom")):

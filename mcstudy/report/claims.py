@@ -42,10 +42,10 @@ def _claim(topic, paper, ours, assumptions, verdict, explanation):
 def claim_estimated(scenario, steps):
     """Which parameters are estimated: the paper's sentence against our verdicts."""
     from mcstudy.studies.observability import VERDICTS
-    obs = steps["observability"].doc
-    params = obs["parameters"]
-    ratio = {p["label"]: p["ratio"] for p in params}
-    by = {v: [p["label"] for p in params if p["verdict"] == v] for v in VERDICTS}
+    obs = steps["observability"].result
+    params = obs.parameters
+    ratio = {p.label: p.ratio for p in params}
+    by = {v: [p.label for p in params if p.verdict == v] for v in VERDICTS}
     ranked = sorted(ratio, key=ratio.get, reverse=True)
     offsets = {"df_1", "df_2"}
     least = set(ranked[:2]) == offsets
@@ -55,7 +55,7 @@ def claim_estimated(scenario, steps):
         verdict = "partly agrees"
     else:
         verdict = "differs"
-    thr = obs["rules"]["thresholds"]
+    thr = obs.rules.thresholds
     ours = (f"estimated: {labels_text(by['estimated'])}; partly: {labels_text(by['partly'])}; "
             f"not estimated: {labels_text(by['not estimated'])}")
     nxt = ", ".join(f"{lbl} {ratio[lbl]:.2f}" for lbl in ranked[2:5] if lbl not in offsets)
@@ -66,16 +66,16 @@ def claim_estimated(scenario, steps):
         expl.append(f"By posterior/prior sigma, {labels_text(by['partly'])} are only partly "
                     f"estimated at {noise_mgal(scenario):g} mGal/sqrt(Hz).")
     expl.append("The paper gives no noise level and no threshold for 'estimated'.")
-    low = obs["noise_sensitivity"].get("0.1x")
+    low = obs.noise_sensitivity.get("0.1x")
     if low:
-        lv = dict(zip(LAYOUT.labels, low["verdicts"]))
-        expl.append(f"At 0.1x the noise the verdicts change for {labels_text(low['changed'])}: "
+        lv = dict(zip(LAYOUT.labels, low.verdicts))
+        expl.append(f"At 0.1x the noise the verdicts change for {labels_text(low.changed)}: "
                     "not estimated "
                     f"{labels_text([k for k, v in lv.items() if v == 'not estimated'])}, partly "
                     f"{labels_text([k for k, v in lv.items() if v == 'partly'])}.")
-    agree = [p["label"] for p in params if p["views_agree"]]
-    views = "covariance, information" + (f" and Monte Carlo ({obs['mc_estimator']}, "
-                                          f"{obs['mc_seeds']} seeds)" if obs["mc_estimator"]
+    agree = [p.label for p in params if p.views_agree]
+    views = "covariance, information" + (f" and Monte Carlo ({obs.mc_estimator}, "
+                                          f"{obs.mc_seeds} seeds)" if obs.mc_estimator
                                           else "")
     expl.append(f"The {views} views agree for {len(agree)} of {LAYOUT.n} parameters"
                 + (f" (not for {labels_text(set(LAYOUT.labels) - set(agree))})."
@@ -174,7 +174,7 @@ def claim_segments(scenario, steps):
     where = {}
     if "tilt_deg" in axes:
         where["tilt_deg"] = _reference_tilt(steps, [float(t) for t in axes["tilt_deg"]])
-    thr = steps["observability"].doc["rules"]["thresholds"][1]
+    thr = steps["observability"].result.rules.thresholds[1]
     parts, gm, fl = [], {}, {}
     for c in counts:
         r, sub = _ratios_at(frame, segments=c, **where)
@@ -329,8 +329,8 @@ def consistency_headlines(ctx):
 def observability_headlines(ctx):
     """The summary's sentence on how many parameters are estimated."""
     from mcstudy.studies.observability import VERDICTS
-    obs = ctx.steps["observability"].doc["parameters"]
-    by = {v: [p["label"] for p in obs if p["verdict"] == v] for v in VERDICTS}
+    obs = ctx.steps["observability"].result.parameters
+    by = {v: [p.label for p in obs if p.verdict == v] for v in VERDICTS}
     return [(f"Observability: {len(by['estimated'])} of {LAYOUT.n} parameters estimated, "
              f"{len(by['partly'])} partly, {len(by['not estimated'])} not estimated "
              f"({labels_text(by['not estimated'])}).")]

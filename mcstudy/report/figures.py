@@ -42,7 +42,7 @@ def fig_program(steps):
 
 def fig_ratio_bars(steps):
     return {"ratio_bars": ratio_bars_figure(steps["covariance"].frames["parameters"],
-                                            steps["observability"].doc)}
+                                            steps["observability"].result)}
 
 
 def fig_ratio_history(steps):
@@ -52,7 +52,7 @@ def fig_ratio_history(steps):
 
 
 def fig_correlation(steps):
-    return {"correlation": correlation_figure(steps["observability"].doc["correlation"])}
+    return {"correlation": correlation_figure(steps["observability"].result.correlation)}
 
 
 def fig_consistency(steps, estimators=None):

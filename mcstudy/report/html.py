@@ -150,12 +150,12 @@ def claims_parts(ctx):
 def observability_parts(ctx):
     """The three views per parameter, the weak and null directions, the correlations and
     the variance budget."""
-    page, obs = ctx.page, ctx.steps["observability"].doc
-    thr = obs["rules"]["thresholds"]
-    mc = (f"the Monte Carlo RMS error over prior sigma of {obs['mc_estimator']} "
-          f"({obs['mc_seeds']} seeds, 95% interval)" if obs["mc_estimator"] else
+    page, obs = ctx.page, ctx.steps["observability"].result
+    thr = obs.rules.thresholds
+    mc = (f"the Monte Carlo RMS error over prior sigma of {obs.mc_estimator} "
+          f"({obs.mc_seeds} seeds, 95% interval)" if obs.mc_estimator else
           "no Monte Carlo view (no estimator is expected to be consistent)")
-    st = obs["stationary"]
+    st = obs.stationary
     parts = [_p(f"Three views per parameter: the covariance (posterior/prior sigma), the "
                 f"information matrix's eigen-directions, and {mc}. Verdicts: estimated below "
                 f"{thr[0]:g}, partly from {thr[0]:g} to {thr[1]:g}, not estimated from "
@@ -172,15 +172,16 @@ def observability_parts(ctx):
                                              "panel per group; dashed: segment boundaries."),
              page.table("weak_directions", weak_directions_frame(obs),
                  f"Weak directions of the information matrix (posterior/prior sigma >= "
-                 f"{obs['rules']['weak_direction_ratio']:g} along them)", digits=3),
-             _p(f"Stationary platform (no motion): observability rank {st['rank']} of "
-                f"{st['n_states']}. With Earth rate off (the structural case) the program has "
-                f"{len(obs['earth_rate_off']['exact_null_directions'])} exact null directions:"),
+                 f"{obs.rules.weak_direction_ratio:g} along them)", digits=3),
+             _p(f"Stationary platform (no motion): observability rank {st.rank} of "
+                f"{st.n_states}. With Earth rate off (the structural case) the program has "
+                f"{len(obs.earth_rate_off.exact_null_directions)} exact null directions:"),
              page.table("earth_rate_off_nulls", earth_rate_off_frame(obs),
                  "Exact null directions with Earth rate off"),
              page.figure("correlation", "Posterior correlation matrix at the end of the "
                                         "calibration."),
-             page.table("strongest_correlations", pd.DataFrame(obs["strongest_correlations"]),
+             page.table("strongest_correlations",
+                        pd.DataFrame([c.to_dict() for c in obs.strongest_correlations]),
                         "Strongest posterior correlations", digits=3),
              page.table("observability_budget", observability_budget_frame(obs),
                  "Posterior variance budget: share from each group's prior and from the noise "

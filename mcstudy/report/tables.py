@@ -47,19 +47,19 @@ def facts_frame(scenario, steps):
 def observability_table(obs):
     """Per parameter: the three views, their verdicts and the noise sensitivity."""
     rows = []
-    sens = obs["noise_sensitivity"]
-    for i, p in enumerate(obs["parameters"]):
-        ci = p["mc_ratio_ci"] or [None, None]
-        row = {"label": p["label"], "unit": LAYOUT.units[i], "ratio_cov": p["ratio"],
-               "verdict_cov": p["verdict"], "verdict_info": p["verdict_information"],
-               "ratio_mc": p["mc_ratio"], "ratio_mc_ci_low": ci[0], "ratio_mc_ci_high": ci[1],
-               "verdict_mc": p["verdict_montecarlo"], "views_agree": p["views_agree"],
-               "t_half_prior_h": None if p["below_half_prior_s"] is None
-               else p["below_half_prior_s"] / units.HOUR,
-               "t_tenth_prior_h": None if p["below_tenth_prior_s"] is None
-               else p["below_tenth_prior_s"] / units.HOUR}
+    sens = obs.noise_sensitivity
+    for i, p in enumerate(obs.parameters):
+        ci = p.mc_ratio_ci or [None, None]
+        row = {"label": p.label, "unit": LAYOUT.units[i], "ratio_cov": p.ratio,
+               "verdict_cov": p.verdict, "verdict_info": p.verdict_information,
+               "ratio_mc": p.mc_ratio, "ratio_mc_ci_low": ci[0], "ratio_mc_ci_high": ci[1],
+               "verdict_mc": p.verdict_montecarlo, "views_agree": p.views_agree,
+               "t_half_prior_h": None if p.below_half_prior_s is None
+               else p.below_half_prior_s / units.HOUR,
+               "t_tenth_prior_h": None if p.below_tenth_prior_s is None
+               else p.below_tenth_prior_s / units.HOUR}
         for f, v in sens.items():
-            row[f"verdict_noise_{f}"] = v["verdicts"][i]
+            row[f"verdict_noise_{f}"] = v.verdicts[i]
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -212,24 +212,24 @@ def closed_loop_frame(doc):
 def weak_directions_frame(obs):
     """The information matrix's weak directions (``ratio, exact_null, combination``)."""
     return pd.DataFrame(
-        [{"ratio": d["ratio"], "exact_null": d["exact_null"],
-          "combination_of_prior_normalized_parameters": d["combination"]}
-         for d in obs["weak_directions"]],
+        [{"ratio": d.ratio, "exact_null": d.exact_null,
+          "combination_of_prior_normalized_parameters": d.combination}
+         for d in obs.weak_directions],
         columns=["ratio", "exact_null", "combination_of_prior_normalized_parameters"])
 
 
 def earth_rate_off_frame(obs):
     """The exact null directions with Earth rate off."""
     return pd.DataFrame({"exact_null_direction": [
-        d["combination"] for d in obs["earth_rate_off"]["exact_null_directions"]]})
+        d.combination for d in obs.earth_rate_off.exact_null_directions]})
 
 
 def observability_budget_frame(obs):
     """Per parameter, the share of its posterior variance from each group's prior and
     from the noise [1]."""
-    return pd.DataFrame([{"label": p["label"], **{f"share_{k}": v for k, v in
-                                                   p["budget"].items()}}
-                         for p in obs["parameters"]])
+    return pd.DataFrame([{"label": p.label, **{f"share_{k}": v for k, v in
+                                               p.budget.items()}}
+                         for p in obs.parameters])
 
 
 def sweep_ratios_frame(steps):

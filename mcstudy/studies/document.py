@@ -9,9 +9,11 @@ written or printed, and :meth:`Document.from_dict` rebuilds the result from it (
 report's cache), losslessly: ``from_dict(json.loads(json.dumps(r.to_dict()))) == r``.
 
 Field types say how a value is stored: a :class:`Document` (a nested object), ``tuple``
-(a JSON array, a tuple in the result), ``dict`` (an object with free keys, e.g. group
-names), or a plain JSON scalar. A field whose default is None is an optional key: absent
-from the document while None. :class:`Cases` holds the two cases of a comparison
+(a JSON array, a tuple in the result; ``tuple[X, ...]`` holds each item as ``X``, e.g. a
+tuple of documents or of tuples), ``dict`` (an object with free keys, e.g. group names;
+``dict[str, X]`` holds each value as ``X``), or a plain JSON scalar. A field whose default
+is None is an optional key: absent from the document while None (a field without a default
+is always written, as null when None). :class:`Cases` holds the two cases of a comparison
 (uncalibrated and calibrated).
 """
 
@@ -50,8 +52,12 @@ def _load(hint, value, typevars):
     if isinstance(origin, type) and issubclass(origin, Document):
         return origin._from_dict(value, dict(zip(origin.__parameters__, args)))
     if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:         # tuple[X, ...]
+            return tuple(_load(args[0], v, typevars) for v in value)
         return tuple(value)
     if origin is dict:
+        if args:                                           # dict[str, X]
+            return {k: _load(args[1], v, typevars) for k, v in value.items()}
         return dict(value)
     return value
 

@@ -23,7 +23,7 @@ of its squared coefficients fall in directions of ratio 0.9 or more, ``partly`` 
 least half fall in directions of ratio 0.5 or more, else ``estimated``.
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.linalg
@@ -36,6 +36,7 @@ from mcstudy.estimation.kalman import (
     information_matrix,
 )
 from mcstudy.model.errormodel import LAYOUT, continuous_matrix, measurement_matrix
+from mcstudy.studies.document import Document
 
 THRESHOLDS = (0.5, 0.9)          #: ratio limits of "estimated" and "partly"
 VERDICTS = ("estimated", "partly", "not estimated")
@@ -287,68 +288,277 @@ def null_space_basis(directions):
     return sparse_basis(np.array(null).T)
 
 
-def _null_dicts(directions):
-    return [{"ratio": 1.0, "exact_null": True,
-             "terms": [{"label": lbl, "coef": c} for lbl, c in named_terms(v, k=23, min_coef=1e-6)],
-             "combination": format_terms(named_terms(v, k=23, min_coef=1e-3))}
-            for v in null_space_basis(directions).T]
+@dataclass(frozen=True)
+class DirectionTerm(Document):
+    """One parameter's coefficient in a direction (prior-normalized states) [1]."""
+
+    label: str
+    coef: float
 
 
-def _direction_dict(d):
-    return {"ratio": d.ratio, "eigenvalue": d.eigenvalue, "exact_null": False,
-            "terms": [{"label": lbl, "coef": c} for lbl, c in d.terms],
-            "combination": format_terms(d.terms)}
+@dataclass(frozen=True)
+class InformationDirection(Document):
+    """A weak or exact null direction of the information matrix (a document's
+    ``weak_directions`` item).
+
+    Attributes
+    ----------
+    ratio : float
+        Posterior/prior sigma along the direction [1] (1 for an exact null).
+    eigenvalue : float or None
+        Its eigenvalue of the prior-normalized information matrix [1]; None (and absent
+        from the document) for the interpretable basis of the exact null directions.
+    exact_null : bool
+    terms : tuple of DirectionTerm
+        The largest coefficients, largest first.
+    combination : str
+        The terms as text (``0.6 df_1 - 0.5 gamma_13``).
+    """
+
+    ratio: float
+    eigenvalue: float | None = field(default=None, kw_only=True)
+    exact_null: bool
+    terms: tuple[DirectionTerm, ...]
+    combination: str
 
 
-def _stationary_dict(st):
-    return {"rank": st.rank, "n_states": st.n_states,
-            "unobservable": [[f"{c:.3g} {lbl}" for lbl, c in named_terms(v, k=23, min_coef=1e-6)]
-                             for v in st.unobservable.T]}
+@dataclass(frozen=True)
+class StationaryFigures(Document):
+    """The stationary platform's observability (:class:`StationaryBaseline`): matrix
+    rank, states, and the sparse basis of its unobservable subspace, each vector as its
+    terms (``"0.71 df_1"``)."""
+
+    rank: int
+    n_states: int
+    unobservable: tuple[tuple[str, ...], ...]
+
+
+@dataclass(frozen=True)
+class ParameterViews(Document):
+    """The three views of one parameter (a document's ``parameters`` item).
+
+    Attributes
+    ----------
+    label : str
+    ratio : float
+        Posterior/prior sigma at the end [1].
+    mc_ratio : float or None
+        Monte Carlo RMS error over prior sigma [1] (None without a Monte Carlo view, and
+        so are the other Monte Carlo fields).
+    verdict : str
+        Of the covariance view.
+    views_agree : bool
+    verdict_information, verdict_montecarlo : str
+    mc_ratio_ci : tuple of float or None
+        95 % interval of ``mc_ratio`` (low, high) [1].
+    below_half_prior_s, below_tenth_prior_s : float or None
+        When the filter sigma first falls below a half and a tenth of the prior, s (None:
+        never).
+    budget : dict
+        Group (then ``noise``) to its share of the posterior variance [1].
+    """
+
+    label: str
+    ratio: float
+    mc_ratio: float | None
+    verdict: str
+    views_agree: bool
+    verdict_information: str
+    verdict_montecarlo: str | None
+    mc_ratio_ci: tuple | None
+    below_half_prior_s: float | None
+    below_tenth_prior_s: float | None
+    budget: dict
+
+
+@dataclass(frozen=True)
+class VerdictRules(Document):
+    """The verdict rules of the module (:data:`THRESHOLDS`, :data:`VERDICTS`,
+    :data:`PARTICIPATION`, :data:`WEAK`), and the exact null rule as text."""
+
+    thresholds: tuple
+    verdicts: tuple
+    participation: float
+    weak_direction_ratio: float
+    exact_null: str
+
+
+@dataclass(frozen=True)
+class NoiseVerdicts(Document):
+    """The covariance verdicts at another accelerometer noise, in :data:`LAYOUT` order,
+    and the labels whose verdict changes."""
+
+    verdicts: tuple
+    changed: tuple
+
+
+@dataclass(frozen=True)
+class CorrelatedPair(Document):
+    """A pair of parameters and their posterior correlation coefficient [1]."""
+
+    a: str
+    b: str
+    correlation: float
+
+
+@dataclass(frozen=True)
+class StructuralParameter(Document):
+    """One parameter with Earth rate off: posterior/prior sigma [1] and its verdict."""
+
+    label: str
+    ratio: float
+    verdict: str
+
+
+@dataclass(frozen=True)
+class EarthRateOff(Document):
+    """The structural case, Earth rotation switched off (a document's
+    ``earth_rate_off``)."""
+
+    parameters: tuple[StructuralParameter, ...]
+    exact_null_directions: tuple[InformationDirection, ...]
+    weak_directions: tuple[InformationDirection, ...]
+    stationary: StationaryFigures
+
+
+def _null_directions(directions):
+    return tuple(InformationDirection(
+        1.0, exact_null=True,
+        terms=tuple(DirectionTerm(lbl, c) for lbl, c in named_terms(v, k=23, min_coef=1e-6)),
+        combination=format_terms(named_terms(v, k=23, min_coef=1e-3)))
+        for v in null_space_basis(directions).T)
+
+
+def _weak_directions(directions):
+    return tuple(InformationDirection(
+        d.ratio, eigenvalue=d.eigenvalue, exact_null=False,
+        terms=tuple(DirectionTerm(lbl, c) for lbl, c in d.terms),
+        combination=format_terms(d.terms))
+        for d in directions if not d.exact_null and d.ratio >= WEAK)
+
+
+def _stationary(st):
+    return StationaryFigures(st.rank, st.n_states, tuple(
+        tuple(f"{c:.3g} {lbl}" for lbl, c in named_terms(v, k=23, min_coef=1e-6))
+        for v in st.unobservable.T))
+
+
+def _views(scenario, res, structural):
+    """The fields of :class:`ObservabilityViews` of ``res`` (and ``structural``)."""
+    params = []
+    for i, label in enumerate(LAYOUT.labels):
+        params.append(ParameterViews(
+            label, float(res.ratio[i]),
+            None if res.mc_ratio is None else float(res.mc_ratio[i]),
+            res.cov_verdicts[i], res.views_agree[i], res.info_verdicts[i],
+            None if res.mc_verdicts is None else res.mc_verdicts[i],
+            None if res.mc_interval is None else
+            (float(res.mc_interval[0][i]), float(res.mc_interval[1][i])),
+            _nan_none(res.below_half_s[i]), _nan_none(res.below_tenth_s[i]),
+            {g: float(res.budget[i, j]) for j, g in enumerate(list(LAYOUT.groups) + ["noise"])}))
+    off = None
+    if structural is not None:
+        off = EarthRateOff(
+            tuple(StructuralParameter(lbl, float(structural.ratio[i]),
+                                      structural.cov_verdicts[i])
+                  for i, lbl in enumerate(LAYOUT.labels)),
+            _null_directions(structural.directions), _weak_directions(structural.directions),
+            _stationary(structural.stationary))
+    return {
+        "scenario": scenario.name, "parameters": tuple(params),
+        "weak_directions": _null_directions(res.directions) + _weak_directions(res.directions),
+        "stationary": _stationary(res.stationary),
+        "rules": VerdictRules(THRESHOLDS, VERDICTS, PARTICIPATION, WEAK,
+                              "eigenvalue <= n * eps * largest eigenvalue"),
+        "noise_sensitivity": {f"{f:g}x": NoiseVerdicts(
+            tuple(v), tuple(LAYOUT.labels[i] for i in range(LAYOUT.n)
+                            if v[i] != res.cov_verdicts[i]))
+            for f, v in res.noise_verdicts.items()},
+        "strongest_correlations": tuple(CorrelatedPair(a, b, c) for a, b, c in res.pairs),
+        "correlation": tuple(tuple(row) for row in res.correlation.tolist()),
+        "earth_rate_off": off}
+
+
+@dataclass(frozen=True)
+class ObservabilityViews(Document):
+    """The views of an :class:`ObservabilityResult` as a document
+    (:func:`observability_dict`): the fields of :class:`ObservabilityFigures` without the
+    Monte Carlo view's name and seeds.
+
+    Attributes
+    ----------
+    scenario : str
+    parameters : tuple of ParameterViews
+        In :data:`LAYOUT` order.
+    weak_directions : tuple of InformationDirection
+        The basis of the exact null directions, then the weak directions.
+    stationary : StationaryFigures
+    rules : VerdictRules
+    noise_sensitivity : dict
+        ``"0.1x"``-style noise factor to its :class:`NoiseVerdicts`.
+    strongest_correlations : tuple of CorrelatedPair
+        Largest absolute posterior correlations first.
+    correlation : tuple of tuple of float
+        Posterior correlation matrix at the end, state order [1].
+    earth_rate_off : EarthRateOff or None
+        The structural case, when analysed (else absent from the document).
+    """
+
+    scenario: str
+    parameters: tuple[ParameterViews, ...]
+    weak_directions: tuple[InformationDirection, ...]
+    stationary: StationaryFigures
+    rules: VerdictRules
+    noise_sensitivity: dict[str, NoiseVerdicts]
+    strongest_correlations: tuple[CorrelatedPair, ...]
+    correlation: tuple[tuple[float, ...], ...]
+    earth_rate_off: EarthRateOff | None = field(default=None, kw_only=True)
+
+    @classmethod
+    def of(cls, scenario, res, structural=None):
+        """The views of ``res`` (an :class:`ObservabilityResult` of ``scenario``) and of
+        the structural case ``structural`` (or None)."""
+        return cls(**_views(scenario, res, structural))
+
+
+@dataclass(frozen=True)
+class ObservabilityFigures(ObservabilityViews):
+    """The observability study's figures, typed: the ``mcstudy observability --json``
+    document (:meth:`~mcstudy.studies.document.Document.to_dict`), what the report's
+    observability step holds and reads by attribute, and what
+    :meth:`~mcstudy.studies.document.Document.from_dict` rebuilds from that document
+    (the report's cache). The fields of :class:`ObservabilityViews`, then:
+
+    Attributes
+    ----------
+    scheme : str or None
+        The scenario's calibration scheme (None in the report's step, and then absent
+        from the document).
+    mc_estimator : str or None
+        The estimator of the Monte Carlo view (None without one).
+    mc_seeds : int or None
+        Its seed count.
+    """
+
+    scheme: str | None = field(default=None, kw_only=True)
+    mc_estimator: str | None
+    mc_seeds: int | None
+
+    @classmethod
+    def of(cls, scenario, res, structural=None, mc_estimator=None, mc_seeds=None,
+           scheme=None):
+        """The figures of ``res`` and ``structural`` (as :meth:`ObservabilityViews.of`),
+        of the Monte Carlo view of ``mc_estimator`` with ``mc_seeds`` seeds, and of the
+        calibration ``scheme``."""
+        return cls(**_views(scenario, res, structural), scheme=scheme,
+                   mc_estimator=mc_estimator, mc_seeds=mc_seeds)
 
 
 def observability_dict(scenario, res, structural=None):
-    """The ``mcstudy observability --json`` object."""
-    params = []
-    for i, label in enumerate(LAYOUT.labels):
-        params.append({
-            "label": label, "ratio": float(res.ratio[i]),
-            "mc_ratio": None if res.mc_ratio is None else float(res.mc_ratio[i]),
-            "verdict": res.cov_verdicts[i], "views_agree": res.views_agree[i],
-            "verdict_information": res.info_verdicts[i],
-            "verdict_montecarlo": None if res.mc_verdicts is None else res.mc_verdicts[i],
-            "mc_ratio_ci": None if res.mc_interval is None else
-            [float(res.mc_interval[0][i]), float(res.mc_interval[1][i])],
-            "below_half_prior_s": _nan_none(res.below_half_s[i]),
-            "below_tenth_prior_s": _nan_none(res.below_tenth_s[i]),
-            "budget": {g: float(res.budget[i, j]) for j, g in
-                       enumerate(list(LAYOUT.groups) + ["noise"])},
-        })
-    weak = [d for d in res.directions if not d.exact_null and d.ratio >= WEAK]
-    doc = {
-        "scenario": scenario.name, "parameters": params,
-        "weak_directions": _null_dicts(res.directions) + [_direction_dict(d) for d in weak],
-        "stationary": _stationary_dict(res.stationary),
-        "rules": {"thresholds": list(THRESHOLDS), "verdicts": list(VERDICTS),
-                  "participation": PARTICIPATION, "weak_direction_ratio": WEAK,
-                  "exact_null": "eigenvalue <= n * eps * largest eigenvalue"},
-        "noise_sensitivity": {f"{f:g}x": {
-            "verdicts": list(v),
-            "changed": [LAYOUT.labels[i] for i in range(LAYOUT.n) if v[i] != res.cov_verdicts[i]]}
-            for f, v in res.noise_verdicts.items()},
-        "strongest_correlations": [{"a": a, "b": b, "correlation": c} for a, b, c in res.pairs],
-        "correlation": res.correlation.tolist(),
-    }
-    if structural is not None:
-        doc["earth_rate_off"] = {
-            "parameters": [{"label": lbl, "ratio": float(structural.ratio[i]),
-                            "verdict": structural.cov_verdicts[i]}
-                           for i, lbl in enumerate(LAYOUT.labels)],
-            "exact_null_directions": _null_dicts(structural.directions),
-            "weak_directions": [_direction_dict(d) for d in structural.directions
-                                if not d.exact_null and d.ratio >= WEAK],
-            "stationary": _stationary_dict(structural.stationary),
-        }
-    return doc
+    """The views of ``res`` (and of the structural case) as a dict:
+    :class:`ObservabilityViews`, the ``mcstudy observability --json`` object without
+    ``scheme``, ``mc_estimator`` and ``mc_seeds``."""
+    return ObservabilityViews.of(scenario, res, structural).to_dict()
 
 
 def montecarlo_ratios(scenario, summary):

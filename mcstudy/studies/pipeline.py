@@ -18,6 +18,7 @@ import pandas as pd
 from mcstudy import __version__, units
 from mcstudy.studies.cache import NoCache, StepCache, cache_key, git_revision
 from mcstudy.studies.flight import FlightFigures
+from mcstudy.studies.observability import ObservabilityFigures
 from mcstudy.studies.settings import (
     CLOSED_LOOP_SEEDS,
     ReportSettings,
@@ -38,7 +39,7 @@ STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closed
 #: step name to the class of its typed result: ``to_dict()`` writes the step's document,
 #: ``from_dict(doc)`` gives the result back from it (the cache); the steps not named here
 #: hold their document
-STEP_RESULTS = {"flight": FlightFigures}
+STEP_RESULTS = {"flight": FlightFigures, "observability": ObservabilityFigures}
 
 
 @dataclass
@@ -128,9 +129,9 @@ def step_observability(scenario, settings, ctx, steps):
     """The three observability views (the Monte Carlo one from this study's run) and
     the structural case with Earth rate off."""
     from mcstudy.studies.api import observability
-    doc = observability(scenario, montecarlo=steps["montecarlo"].doc).to_dict()
-    del doc["scheme"]            # the report's document predates the key
-    return StepData(doc)
+    obs = observability(scenario, montecarlo=steps["montecarlo"].doc)
+    # the report's document predates the scheme key: None leaves it out
+    return StepData(replace(obs.figures, scheme=None))
 
 
 def flight_variants(scenario, res, L_end):

@@ -199,14 +199,18 @@ class ObservabilityStudy:
     mc_seeds: int | None = None
     notes: tuple = ()
 
+    @property
+    def figures(self):
+        """The figures of the ``mcstudy observability --json`` document, typed
+        (:class:`mcstudy.studies.observability.ObservabilityFigures`)."""
+        from mcstudy.studies.observability import ObservabilityFigures
+        return ObservabilityFigures.of(self.scenario, self.result, self.structural,
+                                       self.mc_estimator, self.mc_seeds,
+                                       scheme=self.scenario.calibration.scheme)
+
     def to_dict(self) -> dict:
         """The ``mcstudy observability --json`` document."""
-        from mcstudy.studies.observability import observability_dict
-        doc = observability_dict(self.scenario, self.result, self.structural)
-        doc["scheme"] = self.scenario.calibration.scheme
-        doc["mc_estimator"] = self.mc_estimator
-        doc["mc_seeds"] = self.mc_seeds
-        return doc
+        return self.figures.to_dict()
 
     def to_frame(self):
         """One row per parameter: ``label, group, ratio, verdict, verdict_information,
@@ -215,23 +219,23 @@ class ObservabilityStudy:
         earth_rate_off_verdict`` (times in s, NaN/None where absent)."""
         import pandas as pd
         rows = []
-        doc = self.to_dict()
-        off = {p["label"]: p for p in doc["earth_rate_off"]["parameters"]}
-        for p in doc["parameters"]:
-            ci = p["mc_ratio_ci"] or (np.nan, np.nan)
+        figures = self.figures
+        off = {p.label: p for p in figures.earth_rate_off.parameters}
+        for p in figures.parameters:
+            ci = p.mc_ratio_ci or (np.nan, np.nan)
             rows.append({
-                "label": p["label"], "group": LAYOUT.group_of(p["label"]),
-                "ratio": p["ratio"], "verdict": p["verdict"],
-                "verdict_information": p["verdict_information"],
-                "mc_ratio": np.nan if p["mc_ratio"] is None else p["mc_ratio"],
+                "label": p.label, "group": LAYOUT.group_of(p.label),
+                "ratio": p.ratio, "verdict": p.verdict,
+                "verdict_information": p.verdict_information,
+                "mc_ratio": np.nan if p.mc_ratio is None else p.mc_ratio,
                 "mc_ratio_ci_low": ci[0], "mc_ratio_ci_high": ci[1],
-                "verdict_montecarlo": p["verdict_montecarlo"], "views_agree": p["views_agree"],
-                "below_half_prior_s": np.nan if p["below_half_prior_s"] is None
-                else p["below_half_prior_s"],
-                "below_tenth_prior_s": np.nan if p["below_tenth_prior_s"] is None
-                else p["below_tenth_prior_s"],
-                "earth_rate_off_ratio": off[p["label"]]["ratio"],
-                "earth_rate_off_verdict": off[p["label"]]["verdict"]})
+                "verdict_montecarlo": p.verdict_montecarlo, "views_agree": p.views_agree,
+                "below_half_prior_s": np.nan if p.below_half_prior_s is None
+                else p.below_half_prior_s,
+                "below_tenth_prior_s": np.nan if p.below_tenth_prior_s is None
+                else p.below_tenth_prior_s,
+                "earth_rate_off_ratio": off[p.label].ratio,
+                "earth_rate_off_verdict": off[p.label].verdict})
         return pd.DataFrame(rows)
 
     def plot(self, ax=None):
