@@ -8,6 +8,7 @@ from conftest import ROOT, mcstudy_in_process
 
 import mcstudy.studies.sweep as sweep_mod
 from mcstudy.config.scenario import ScenarioError
+from mcstudy.model.errormodel import LAYOUT
 from mcstudy.model.program import max_tilt_rad
 from mcstudy.studies.sweep import (
     first_segments,
@@ -196,3 +197,52 @@ def test_a_set_value_is_the_one_a_file_with_it_gives(tmp_path):
     assert got.prior == base.prior and got.hash == want.hash
     with pytest.raises(ScenarioError, match=r"^x\.toml: \[site\] latitude_deg: "):
         with_values(base, {"site.latitude_deg": 91.0}, "x.toml")
+
+
+def _golden_sweep_text():
+    return (ROOT / "tests" / "golden" / "data" / "sweep.json").read_text()
+
+
+def test_sweep_figures_round_trip_through_their_document():
+    """The typed sweep result and its document are one: to_dict() of from_dict() is the
+    golden document to the byte once written, from_dict() of a JSON-parsed to_dict() is
+    the result (with a point's mismatch and Monte Carlo figures and a --set axis), and
+    sweep_dict and sweep_frame read the same figures from a SweepResult."""
+    from mcstudy.studies.sweep import SweepFigures, SweepResult, sweep_dict
+    text = _golden_sweep_text()
+    figures = SweepFigures.from_dict(json.loads(text))
+    assert json.dumps(figures.to_dict(), indent=1) + "\n" == text
+    p = figures.points[0]
+    assert list(figures.axes) == list(p.values) and p.flight_km.calibrated > 0
+    assert p.mismatch is None and p.montecarlo is None
+    point = {"sensors.accel_noise_mgal_per_rthz": 1.0, "max_tilt_deg": 45.0,
+             "duration_s": 600.0, "ratios": {lbl: 0.5 for lbl in LAYOUT.labels},
+             "flight_km": {"uncalibrated": 2.0, "calibrated": 0.25},
+             "slewed_to_level": False, "end_tilt_deg": 0.0,
+             "mismatch": {"expected_anees": 1.5, "optimism": {"df_1": 1.2}},
+             "montecarlo": {"iterated": {"anees": 1.1, "consistent": True}}}
+    res = SweepResult({"sensors.accel_noise_mgal_per_rthz": [1.0]}, [point], 1)
+    fresh = SweepFigures.of("made", res)
+    doc = fresh.to_dict()
+    assert json.dumps(doc) == json.dumps(sweep_dict("made", res)) == json.dumps(
+        {"scenario": "made", "axes": res.axes, "points": [point], "computed": 1})
+    back = SweepFigures.from_dict(json.loads(json.dumps(doc)))
+    assert back == fresh and back.to_dict() == doc
+    assert back.points[0].mismatch.optimism == {"df_1": 1.2}
+    assert back.points[0].values == {"sensors.accel_noise_mgal_per_rthz": 1.0}
+    assert sweep_frame(res).equals(sweep_frame(fresh))
+
+
+def test_cached_sweep_step_reloads_as_its_typed_result(tmp_path):
+    """The report's step cache writes the sweep step's document (to_dict) and gives the
+    typed result back (from_dict) on reload, with the same document."""
+    from mcstudy.studies.cache import StepCache
+    from mcstudy.studies.pipeline import StepData, run_step
+    from mcstudy.studies.sweep import SweepFigures
+    figures = SweepFigures.from_dict(json.loads(_golden_sweep_text()))
+    cache = StepCache(tmp_path, "key")
+    computed = run_step("sweep", lambda: StepData(figures), cache)
+    loaded = run_step("sweep", lambda: pytest.fail("computed again"), cache)
+    assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
+    assert isinstance(loaded.result, SweepFigures) and loaded.result == figures
+    assert loaded.doc == computed.doc == figures.to_dict()

@@ -46,7 +46,8 @@ def cmd_sweep(args):
     writable_parent(cache)
     sw = api.sweep_over(scenario, axes, points, seeds=args.seeds, jobs=args.jobs,
                         cache_dir=cache, progress=not args.quiet and sys.stderr.isatty())
-    res, doc = sw.result, sw.to_dict()
+    res, figures = sw.result, sw.figures
+    doc = figures.to_dict()
     folder.commit(lambda tmp: write_sweep(sw.to_frame(), doc, axes, tmp))
     if args.json:
         print(json.dumps(doc))
@@ -56,11 +57,11 @@ def cmd_sweep(args):
     names = list(axes)
     print("  ".join(f"{n:>12}" for n in names) + f"  {'max tilt':>8}  {'uncal km':>8}  "
           f"{'cal km':>8}  worst ratios")
-    for p in doc["points"]:
-        worst = sorted(p["ratios"].items(), key=lambda kv: -kv[1])[:3]
-        note = "  (slewed to level)" if p["slewed_to_level"] else ""
-        print("  ".join(f"{p[n]:>12}" for n in names) + f"  {p['max_tilt_deg']:>8.2f}  "
-              f"{p['flight_km']['uncalibrated']:>8.2f}  {p['flight_km']['calibrated']:>8.3f}  "
+    for p in figures.points:
+        worst = sorted(p.ratios.items(), key=lambda kv: -kv[1])[:3]
+        note = "  (slewed to level)" if p.slewed_to_level else ""
+        print("  ".join(f"{p.values[n]:>12}" for n in names) + f"  {p.max_tilt_deg:>8.2f}  "
+              f"{p.flight_km.uncalibrated:>8.2f}  {p.flight_km.calibrated:>8.3f}  "
               + ", ".join(f"{k} {v:.2f}" for k, v in worst) + note)
     return 0
 

@@ -116,7 +116,7 @@ def _flight_km(sub):
 def claim_tilt(scenario, steps):
     """Effect of tilt on observability and on the flight payoff (from the sweep)."""
     topic, paper = "Effect of tilt", PAPER_CLAIMS["tilt"]
-    if "sweep" not in steps or "tilt_deg" not in steps["sweep"].doc["axes"]:
+    if "sweep" not in steps or "tilt_deg" not in steps["sweep"].result.axes:
         return _not_checked(topic, paper, "no tilt sweep for this program")
     frame, axes = sweep_points(steps)
     where = {"segments": max(axes["segments"])} if "segments" in axes else {}
@@ -165,7 +165,7 @@ def claim_tilt(scenario, steps):
 def claim_segments(scenario, steps):
     """Effect of the number of segments (rotations), from the sweep."""
     topic, paper = "Effect of segment count", PAPER_CLAIMS["segments"]
-    if "sweep" not in steps or "segments" not in steps["sweep"].doc["axes"]:
+    if "sweep" not in steps or "segments" not in steps["sweep"].result.axes:
         return _not_checked(topic, paper, "no segment sweep for this program")
     frame, axes = sweep_points(steps)
     counts = sorted(int(c) for c in axes["segments"])

@@ -93,7 +93,7 @@ def fig_sweep(steps):
     sw = steps["sweep"]
     frame = sw.frames["sweep"].assign(flight_duration_h=steps["flight"].result.duration_h)
     return {f"sweep_{name}": png_bytes(fig, SWEEP_DPI)
-            for name, fig in sweep_figures(frame, sw.doc["axes"]).items()}
+            for name, fig in sweep_figures(frame, sw.result.axes).items()}
 
 
 def fig_robustness(steps):

@@ -297,7 +297,7 @@ def sensitivity_parts(ctx):
     page, steps = ctx.page, ctx.steps
     if "sweep" not in steps:
         return [note(f"Sweeps left out: {ctx.sweep_note}.")]
-    axes = steps["sweep"].doc["axes"]
+    axes = steps["sweep"].result.axes
     frame = steps["sweep"].frames["sweep"]
     names = list(axes)
     page.tables["sweep_ratios"] = sweep_ratios_frame(steps)

@@ -16,7 +16,7 @@ def noise_mgal(scenario):
 def sweep_points(steps):
     """The sweep's tidy table and its axes (name to values)."""
     sw = steps["sweep"]
-    return sw.frames["sweep"], dict(sw.doc["axes"])
+    return sw.frames["sweep"], dict(sw.result.axes)
 
 
 def facts_frame(scenario, steps):

@@ -26,6 +26,7 @@ from mcstudy.studies.settings import (
     plan_sweep,
     report_settings,
 )
+from mcstudy.studies.sweep import SweepFigures, sweep_frame
 from mcstudy.studies.tables import (
     flight_seeds_frame,
     montecarlo_tables,
@@ -39,7 +40,8 @@ STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closed
 #: step name to the class of its typed result: ``to_dict()`` writes the step's document,
 #: ``from_dict(doc)`` gives the result back from it (the cache); the steps not named here
 #: hold their document
-STEP_RESULTS = {"flight": FlightFigures, "observability": ObservabilityFigures}
+STEP_RESULTS = {"flight": FlightFigures, "observability": ObservabilityFigures,
+                "sweep": SweepFigures}
 
 
 @dataclass
@@ -185,7 +187,8 @@ def step_sweep(scenario, settings, ctx, steps, grid):
     with progress_bar(ctx, len(points), "point", f"sweep {scenario.name}") as bar:
         sw = sweep_over(scenario, axes, points, jobs=ctx.jobs, cache_dir=ctx.sweep_cache,
                         progress=bar.update)
-    return StepData(sw.to_dict(), {"sweep": sw.to_frame()})
+    figures = sw.figures
+    return StepData(figures, {"sweep": sweep_frame(figures)})
 
 
 def step_closed_loop(scenario, settings, ctx, steps):

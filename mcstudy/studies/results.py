@@ -360,17 +360,23 @@ class SweepStudy:
         """Axis name to its values."""
         return self.result.axes
 
+    @property
+    def figures(self):
+        """The figures of the ``mcstudy sweep --json`` document, typed
+        (:class:`mcstudy.studies.sweep.SweepFigures`)."""
+        from mcstudy.studies.sweep import SweepFigures
+        return SweepFigures.of(self.scenario.name, self.result)
+
     def to_dict(self) -> dict:
         """The ``mcstudy sweep --json`` document."""
-        from mcstudy.studies.sweep import sweep_dict
-        return sweep_dict(self.scenario.name, self.result)
+        return self.figures.to_dict()
 
     def to_frame(self):
         """One row per grid point and parameter: the axes, ``max_tilt_deg, duration_s,
         end_tilt_deg, slewed_to_level, flight_uncalibrated_km, flight_calibrated_km``
         (Monte Carlo columns when run), ``label, group, ratio``."""
         from mcstudy.studies.sweep import sweep_frame
-        return sweep_frame(self.result)
+        return sweep_frame(self.figures)
 
     def plot(self, ax=None):
         """Flight RMS, uncalibrated and calibrated, against the first axis (one line per
@@ -379,14 +385,14 @@ class SweepStudy:
         names = list(self.axes)
         first = names[0]
         groups = {}
-        for p in self.result.points:
-            key = tuple(p[n] for n in names[1:])
+        for p in self.figures.points:
+            key = tuple(p.values[n] for n in names[1:])
             groups.setdefault(key, []).append(p)
         for key, pts in groups.items():
             tag = ", ".join(f"{n}={v}" for n, v in zip(names[1:], key))
-            x = [p[first] for p in pts]
+            x = [p.values[first] for p in pts]
             for case, style in zip(_CASES, ("--", "-")):
-                ax.plot(x, [p["flight_km"][case] for p in pts], style, marker="o",
+                ax.plot(x, [p.flight_km.case(case) for p in pts], style, marker="o",
                         label=f"{case} {tag}".strip())
         ax.set_yscale("log")
         ax.set_xlabel(first)

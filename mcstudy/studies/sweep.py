@@ -7,6 +7,7 @@ its scenario (and the package version and Monte Carlo settings), written atomica
 an interrupted or extended sweep recomputes only what is missing.
 """
 
+import dataclasses
 import math
 from dataclasses import dataclass, replace
 from itertools import product
@@ -30,6 +31,7 @@ from mcstudy.io.document import value_setter
 from mcstudy.io.scenario import load_scenario
 from mcstudy.model.errormodel import LAYOUT
 from mcstudy.model.program import max_tilt_rad
+from mcstudy.studies.document import Cases, Document
 from mcstudy.studies.flight import scenario_flight
 
 
@@ -194,28 +196,128 @@ def run_sweep(axes, points, seeds=None, jobs=1, cache_dir=None, progress=None, n
     return SweepResult(axes, out, len(todo))
 
 
+@dataclass(frozen=True)
+class SweepMismatch(Document):
+    """The suboptimal-filter analysis of a point whose truth differs from the filter's
+    model (:func:`mcstudy.estimation.suboptimal.analyze_mismatch`).
+
+    Attributes
+    ----------
+    expected_anees : float
+        The ANEES the mismatch leads one to expect [1].
+    optimism : dict
+        Parameter label to the filter's optimism [1].
+    """
+
+    expected_anees: float
+    optimism: dict
+
+
+@dataclass(frozen=True)
+class SweepPointFigures(Document):
+    """One grid point's figures (a ``points`` item of the sweep document: the axis
+    values, then :func:`evaluate_point`'s figures).
+
+    Attributes
+    ----------
+    values : dict
+        Axis name to the point's value; in the document, the point's first keys (not
+        nested under a key of their own).
+    max_tilt_deg : float
+        Maximum tilt of the program, deg.
+    duration_s : float
+        Program duration, s.
+    ratios : dict
+        Parameter label to its posterior/prior sigma at the end [1].
+    flight_km : Cases of float
+        RMS horizontal position error at the end of the flight, km.
+    slewed_to_level : bool
+        The program does not end level: the platform is assumed slewed back to level.
+    end_tilt_deg : float
+        Tilt at the end of the program, deg.
+    mismatch : SweepMismatch or None
+        When the scenario's truth differs from the filter's model.
+    montecarlo : dict or None
+        Estimator to its Monte Carlo consistency figures, when the sweep ran seeds.
+    """
+
+    values: dict
+    max_tilt_deg: float
+    duration_s: float
+    ratios: dict
+    flight_km: Cases[float]
+    slewed_to_level: bool
+    end_tilt_deg: float
+    mismatch: SweepMismatch | None = None
+    montecarlo: dict | None = None
+
+    def to_dict(self) -> dict:
+        """The point's document: the axis values, then the figures."""
+        doc = super().to_dict()
+        return {**doc.pop("values"), **doc}
+
+    @classmethod
+    def _from_dict(cls, doc, typevars):
+        keys = {f.name for f in dataclasses.fields(cls)}
+        values = {k: v for k, v in doc.items() if k not in keys}
+        return super()._from_dict({"values": values, **doc}, typevars)
+
+
+@dataclass(frozen=True)
+class SweepFigures(Document):
+    """The sweep's figures, typed: the ``mcstudy sweep --json`` document
+    (:meth:`~mcstudy.studies.document.Document.to_dict`), what the report's sweep step
+    holds and reads by attribute, and what
+    :meth:`~mcstudy.studies.document.Document.from_dict` rebuilds from that document
+    (the report's cache).
+
+    Attributes
+    ----------
+    scenario : str
+        Name of the scenario the grid was built from.
+    axes : dict
+        Axis name to its values (a tuple), in grid order.
+    points : tuple of SweepPointFigures
+        Every grid point, the last axis varying fastest.
+    computed : int
+        Points evaluated in this run (the rest came from the cache).
+    """
+
+    scenario: str
+    axes: dict[str, tuple]
+    points: tuple[SweepPointFigures, ...]
+    computed: int
+
+    @classmethod
+    def of(cls, scenario_name, result):
+        """The figures of a :class:`SweepResult` of the scenario ``scenario_name``."""
+        return cls.from_dict({"scenario": scenario_name, "axes": result.axes,
+                              "points": result.points, "computed": result.computed})
+
+
 def sweep_dict(scenario_name, result):
-    """The ``mcstudy sweep --json`` object."""
-    return {"scenario": scenario_name, "axes": result.axes, "points": result.points,
-            "computed": result.computed}
+    """The ``mcstudy sweep --json`` object: :class:`SweepFigures`, as a dict."""
+    return SweepFigures.of(scenario_name, result).to_dict()
 
 
 def sweep_frame(result):
-    """Tidy table: one row per grid point and parameter."""
+    """Tidy table: one row per grid point and parameter (``result``: a
+    :class:`SweepResult` or its :class:`SweepFigures`)."""
     import pandas as pd
+    figures = result if isinstance(result, SweepFigures) else SweepFigures.of("", result)
     rows = []
-    for p in result.points:
-        base = {k: p[k] for k in result.axes}
-        base.update({"max_tilt_deg": p["max_tilt_deg"], "duration_s": p["duration_s"],
-                     "end_tilt_deg": p["end_tilt_deg"], "slewed_to_level": p["slewed_to_level"],
-                     "flight_uncalibrated_km": p["flight_km"]["uncalibrated"],
-                     "flight_calibrated_km": p["flight_km"]["calibrated"]})
-        for name, mc in p.get("montecarlo", {}).items():
+    for p in figures.points:
+        base = dict(p.values)
+        base.update({"max_tilt_deg": p.max_tilt_deg, "duration_s": p.duration_s,
+                     "end_tilt_deg": p.end_tilt_deg, "slewed_to_level": p.slewed_to_level,
+                     "flight_uncalibrated_km": p.flight_km.uncalibrated,
+                     "flight_calibrated_km": p.flight_km.calibrated})
+        for name, mc in (p.montecarlo or {}).items():
             base[f"{name}_anees"] = mc["anees"]
             base[f"{name}_consistent"] = mc["consistent"]
         for lbl in LAYOUT.labels:
             rows.append({**base, "label": lbl, "group": LAYOUT.group_of(lbl),
-                         "ratio": p["ratios"][lbl]})
+                         "ratio": p.ratios[lbl]})
     return pd.DataFrame(rows)
 
 
