@@ -309,6 +309,21 @@ def test_binomial_mass_is_the_sum_of_the_pmf_over_any_counts(n, p):
                                                             abs=1e-15)
 
 
+@pytest.mark.parametrize("n,p,first,last", [(200, 0.1, 60, 80), (200, 0.1, 60, 200),
+                                              (200, 0.5, 20, 40), (200, 0.5, 140, 155),
+                                              (200, 0.5, 0, 40), (200, 0.5, 170, 200)])
+def test_binomial_mass_of_a_far_tail_run_keeps_its_digits(n, p, first, last):
+    """A run of counts far in a tail (probability 1e-25 to 1e-8) is the difference of the
+    tails on its own side of the mean, never of two tails near 1: the sum of scipy.stats'
+    pmf to 1e-10 relative, with no absolute allowance."""
+    from mcstudy.estimation.consistency import _binomial_mass
+    k = np.arange(n + 1)
+    mask = (k >= first) & (k <= last)
+    want = stats.binom.pmf(k[mask], n, p).sum()
+    assert want < 1e-7
+    assert _binomial_mass(mask, n, p) == pytest.approx(want, rel=1e-10, abs=0.0)
+
+
 @pytest.mark.parametrize("distinct", [3, 10])
 def test_weighted_chi2_sf_counts_equal_weights(distinct):
     """``sum_i w_i chi2_i(1)`` with every weight twice is ``sum_i w_i chi2_i(2)`` over the
