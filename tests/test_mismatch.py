@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from conftest import mcstudy_in_process, small_scenario_text
 
+from mcstudy.estimation.kalman import NumericalHealthError
 from mcstudy.io.scenario import parse_scenario
 from mcstudy.studies.montecarlo import run_chunk
 
@@ -625,6 +626,16 @@ def test_given_gain_pass_is_the_full_matrix_joseph_pass():
     np.testing.assert_allclose(P, P_ref, rtol=0, atol=1e-12 * scale)
     np.testing.assert_allclose(var, var_ref, rtol=0, atol=1e-12 * scale)
     assert np.array_equal(gains, given)
+    for g in (None, given):                           # the kept grid: after step k
+        Pg, _, _, grid = run_pass(sm, r, g, grid_steps=[n_steps // 2, n_steps])
+        assert grid.shape == (2, n, n) and np.array_equal(grid[-1], Pg)
+        half = StateModel(rows[:n_steps // 2], diag, q, h[:n_steps // 2], p0, np.zeros(n))
+        Ph = run_pass(half, r, None if g is None else g[:n_steps // 2])[0]
+        np.testing.assert_allclose(grid[0], Ph, rtol=0, atol=1e-12 * scale)
+    bad = StateModel(rows, diag, q, h, p0 * np.inf, np.zeros(n))
+    with pytest.raises(NumericalHealthError, match="^suboptimal covariance pass became "
+                                                    "non-finite$"):
+        run_pass(bad, r, given)
 
 
 def test_filter_and_joint_models_stack_their_states_in_the_documented_order():
