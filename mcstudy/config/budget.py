@@ -11,6 +11,9 @@ same exception from the API) when the estimated peak memory or wall time is abov
 limits of :func:`mcstudy.config.limits.limits`, naming the key that drives it, the limit,
 the environment variable that raises it and the largest (or smallest) value of the key
 that fits. It costs microseconds: nothing is imported or computed but arithmetic.
+:class:`Part`, :func:`program`, :func:`montecarlo`, :func:`check`, :func:`workers` and
+:class:`BudgetError` are defined in :mod:`mcstudy.config.limits` (below the scenario,
+which needs the limits) and re-exported here.
 
 Every pool, thread or process, takes its size from :func:`workers`: ``jobs`` capped at
 the tasks and at the cores this process may use.
@@ -23,21 +26,25 @@ forecast. Measured with ``resource.getrusage`` (peak RSS) and ``time.perf_counte
 ``docs/guide/input-ranges.md`` for the figures.
 """
 
-import math
-import numbers
-from dataclasses import dataclass
-
-from mcstudy.config import estimators as _estimators
-from mcstudy.config import limits as _limits
-from mcstudy.config.limits import BYTES_PER_STEP, estimate, program_steps
-from mcstudy.config.scenario import FlightConfig, ScenarioError
+from mcstudy.config.limits import (  # noqa: F401 (re-exported)
+    BYTES_PER_STEP,
+    CHECKED,
+    SECONDS_PER_STEP,
+    BudgetError,
+    Estimate,
+    Part,
+    _up,
+    check,
+    forget,
+    montecarlo,
+    program,
+    program_steps,
+    workers,
+)
+from mcstudy.config.scenario import FlightConfig
 
 # --- cost coefficients (one core), measured x safety factor ---------------------------
 
-#: s per program step of one covariance pass (measured 10 us on the paper's program; x2)
-SECONDS_PER_STEP = 20e-6
-# s per seed and program step of a Monte Carlo: each estimator's
-# ``seconds_per_seed_step`` (mcstudy.config.estimators.REGISTRY)
 #: bytes per step of the flight error model (27 x 27 transitions at two Gauss nodes,
 #: their Magnus exponents and expm's work arrays; measured 31-36 kB peak RSS per step at
 #: 3,600 to 28,800 steps; x1.25)
@@ -78,107 +85,6 @@ TOLERANCE_SECONDS_PER_STEP = {"limits": 40e-6, "full": 2.5e-3}
 
 #: Default wall-time budget, h (``MCSTUDY_MAX_HOURS``).
 DEFAULT_MAX_HOURS = 24.0
-
-
-class BudgetError(ScenarioError):
-    """The work asked for does not fit the budget (input: exit status 2)."""
-
-
-#: The estimates :func:`check` passed in this process since :func:`forget` (what the
-#: out-of-memory message of the command line may refer to).
-CHECKED = []
-
-
-def forget():
-    """Clear :data:`CHECKED` (the command line calls it before each command)."""
-    CHECKED.clear()
-
-
-def workers(jobs, tasks=None):
-    """Workers of a pool: ``jobs`` capped at ``tasks`` (when given) and at the cores.
-
-    Every thread or process pool of mcstudy takes its size from here.
-
-    Parameters
-    ----------
-    jobs : int
-        Workers asked for (a whole number >= 1).
-    tasks : int, optional
-        Independent tasks the pool will run.
-
-    Raises
-    ------
-    BudgetError
-        ``jobs`` is not a whole number >= 1.
-    """
-    if isinstance(jobs, bool) or not isinstance(jobs, numbers.Real) or \
-            not math.isfinite(jobs) or not float(jobs).is_integer() or jobs < 1:
-        raise BudgetError(f"jobs: expected a whole number >= 1, got {jobs!r}")
-    n = min(int(jobs), _limits.cores())
-    if tasks is not None:
-        n = min(n, int(tasks))
-    return max(1, n)
-
-
-@dataclass(frozen=True)
-class Part:
-    """One piece of a command's work, tied to the key that sets its size.
-
-    Its memory is ``memory`` bytes held at once while its phase runs; its time is
-    ``seconds`` on one core, divided among ``parallel`` workers. Both grow in
-    proportion to the key's value (or to its inverse, ``inverse``: a step), which lets
-    :func:`check` say which value would fit.
-    """
-
-    key: str
-    value: float
-    memory: float = 0.0
-    seconds: float = 0.0
-    parallel: int = 1
-    phase: str = ""
-    inverse: bool = False
-    unit: str = ""
-    alternative: str = ""
-    hint: str = ""
-
-    @property
-    def wall_s(self):
-        return self.seconds / max(1, self.parallel)
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """What :func:`check` found: peak memory, bytes, and wall time, s, with the parts."""
-
-    memory_bytes: float
-    wall_s: float
-    workers: int
-    parts: tuple
-
-
-def program(scenario, key="[sensors] step_s", passes=1, phase=""):
-    """``passes`` covariance passes of the scenario's program."""
-    n = program_steps(scenario)
-    return Part(key, scenario.sensors.step_s, memory=float(n) * BYTES_PER_STEP,
-                seconds=passes * n * SECONDS_PER_STEP, phase=phase, inverse=True, unit="s",
-                alternative="the program's duration")
-
-
-def montecarlo(scenario, seeds, jobs=1, chunk_size=None, estimators=None,
-               key="[montecarlo] seeds", phase="", runs=1):
-    """``runs`` Monte Carlo runs of ``seeds`` seeds (memory of one at a time): the
-    parts of the running chunks (memory) and of the seeds (results kept, time)."""
-    if not seeds:
-        return ()
-    chunk = chunk_size or scenario.montecarlo.chunk_size
-    b = estimate(scenario, seeds, chunk, jobs)
-    est = estimators or scenario.montecarlo.estimators
-    costs = {e.name: e.seconds_per_seed_step for e in _estimators.BY_NAME.values()}
-    per = sum(costs.get(e, max(costs.values())) for e in est)
-    return (Part("[montecarlo] chunk_size", min(seeds, chunk), memory=b.memory_chunks,
-                 phase=phase),
-            Part(key, seeds, memory=b.memory_seeds, seconds=runs * float(seeds) * b.steps * per,
-                 parallel=b.workers, phase=phase))
 
 
 def flight(scenario, cfg=None, key="[flight] step_s", models=FLIGHT_MODELS, phase="flight",
@@ -295,112 +201,3 @@ def points(scenario, count, jobs=1, seeds=0, key="grid points", seeds_key="--see
     return parts
 
 
-def _up(x):
-    """``x`` rounded up to two significant digits."""
-    if x <= 0 or not math.isfinite(x):
-        return x
-    p = 10.0 ** (math.floor(math.log10(x)) - 1)
-    return math.ceil(x / p) * p
-
-
-def _down(x):
-    """``x`` rounded down to two significant digits."""
-    if x <= 0 or not math.isfinite(x):
-        return x
-    p = 10.0 ** (math.floor(math.log10(x)) - 1)
-    return math.floor(x / p) * p
-
-
-def _fitting(part, share):
-    """The value of ``part``'s key at which it costs ``share`` (< 1) of its cost now."""
-    if share <= 0:
-        return None
-    if part.inverse:
-        return _up(part.value / share)
-    v = part.value * share
-    return max(1, math.floor(v)) if float(part.value).is_integer() else _down(v)
-
-
-def _advice(part, share):
-    if part.hint:
-        return f"; what fits: {part.hint}"
-    fit = _fitting(part, share)
-    if fit is None or (not part.inverse and fit >= part.value):
-        return ""
-    unit = f" {part.unit}" if part.unit else ""
-    alt = f" (or a shorter {part.alternative})" if part.alternative else ""
-    text = str(fit) if isinstance(fit, int) else f"{fit:g}"
-    return f"; what fits: {part.key} {'>=' if part.inverse else '<='} {text}{unit}{alt}"
-
-
-def check(scenario, parts, what="this command"):
-    """Refuse, before any work, what does not fit the memory and time budgets.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        Names the file in the message.
-    parts : iterable of Part (None and nested sequences allowed)
-    what : str
-        The command or function, for the message.
-
-    Returns
-    -------
-    Estimate
-
-    Raises
-    ------
-    BudgetError
-        Naming the key of the largest part, the limit, its environment variable and the
-        value of the key that fits.
-    """
-    flat = []
-
-    def add(p):
-        if p is None:
-            return
-        if isinstance(p, Part):
-            flat.append(p)
-        else:
-            for q in p:
-                add(q)
-    add(parts)
-    lim = _limits.limits()
-    src = scenario.source or "<scenario>"
-    phases = {}
-    for p in flat:
-        phases.setdefault(p.phase, []).append(p)
-    mem, worst = 0.0, []
-    for group in phases.values():
-        total = sum(p.memory for p in group)
-        if total > mem:
-            mem, worst = total, group
-    if mem > lim.max_memory_bytes:
-        top = max(worst, key=lambda p: p.memory)
-        rest = mem - top.memory
-        share = (lim.max_memory_bytes - rest) / top.memory
-        raise BudgetError(
-            f"{src}: {top.key}: {what} would need about {mem / 2**30:.3g} GiB, above the "
-            f"limit of {lim.max_memory_bytes / 2**30:.3g} GiB (raise it with "
-            f"MCSTUDY_MAX_MEMORY_GB){_advice(top, share)}")
-    wall = sum(p.wall_s for p in flat)
-    max_s = lim.max_hours * 3600.0
-    if wall > max_s:
-        top = max(flat, key=lambda p: p.wall_s)
-        share = (max_s - (wall - top.wall_s)) / top.wall_s
-        raise BudgetError(
-            f"{src}: {top.key}: {what} would take about {_duration(wall)}, above the limit "
-            f"of {_duration(max_s)} (raise it with MCSTUDY_MAX_HOURS)"
-            f"{_advice(top, share)}")
-    found = Estimate(mem, wall, max((p.parallel for p in flat), default=1), tuple(flat))
-    CHECKED.append(found)
-    del CHECKED[:-8]
-    return found
-
-
-def _duration(seconds):
-    if seconds < 120:
-        return f"{seconds:.3g} s"
-    if seconds < 7200:
-        return f"{seconds / 60:.3g} min"
-    return f"{seconds / 3600:.3g} h"

@@ -8,16 +8,32 @@ budgets can be raised through environment variables (``MCSTUDY_MAX_STEPS``,
 ``MCSTUDY_MAX_MEMORY_GB``, ``MCSTUDY_MAX_SEED_STEPS``, ``MCSTUDY_MAX_HOURS``) when a
 machine really has the resources; the input ranges cannot, since outside them the results
 are not meaningful. :func:`check_budget` is the one check every command and API call
-makes before it starts; the estimates of each kind of work are in
-:mod:`mcstudy.config.budget`.
+makes before it starts: it describes the program and the Monte Carlo as :class:`Part`
+objects (:func:`program`, :func:`montecarlo`) and hands them, with the command's other
+parts (the estimates of each kind of work in :mod:`mcstudy.config.budget`), to
+:func:`check`.
+
+This module is the lowest of the configuration (it imports only the estimator and
+mismatch registries): the scenario, its validation and the budget estimates import it,
+so :class:`ScenarioError` and :class:`BudgetError` are defined here and re-exported by
+:mod:`mcstudy.config.scenario` and :mod:`mcstudy.config.budget`.
 """
 
 import math
+import numbers
 import os
 from dataclasses import dataclass
 
+from mcstudy.config import estimators as _estimators
 from mcstudy.config import mismatch
-from mcstudy.config.scenario import ScenarioError
+
+
+class ScenarioError(ValueError):
+    """A scenario file is invalid; the message is one line naming file, section and key."""
+
+
+class BudgetError(ScenarioError):
+    """The work asked for does not fit the budget (input: exit status 2)."""
 
 #: default family-wise false-alarm rate of the CI gate (:mod:`mcstudy.estimation.gate`)
 GATE_FALSE_ALARM = 0.01
@@ -78,6 +94,10 @@ BYTES_PER_STEP = 5_000
 #: Bytes per seed and step held while a chunk runs (measurements, truth inputs;
 #: measured: about 270 B), with margin.
 BYTES_PER_SEED_STEP = 400
+#: s per program step of one covariance pass (measured 10 us on the paper's program; x2)
+SECONDS_PER_STEP = 20e-6
+# s per seed and program step of a Monte Carlo: each estimator's
+# ``seconds_per_seed_step`` (mcstudy.config.estimators.REGISTRY)
 
 
 @dataclass(frozen=True)
@@ -185,10 +205,218 @@ def estimate(scenario, seeds=0, chunk_size=None, jobs=1, passes=1):
 
 def capped_jobs(jobs, seeds, chunk_size):
     """``jobs`` capped at the number of chunks and at the cores
-    (:func:`mcstudy.config.budget.workers`)."""
-    from mcstudy.config.budget import workers
+    (:func:`workers`)."""
     n_chunks = max(1, math.ceil(seeds / max(1, chunk_size))) if seeds else 1
     return workers(jobs, n_chunks)
+
+
+#: The estimates :func:`check` passed in this process since :func:`forget` (what the
+#: out-of-memory message of the command line may refer to).
+CHECKED = []
+
+
+def forget():
+    """Clear :data:`CHECKED` (the command line calls it before each command)."""
+    CHECKED.clear()
+
+
+def workers(jobs, tasks=None):
+    """Workers of a pool: ``jobs`` capped at ``tasks`` (when given) and at the cores.
+
+    Every thread or process pool of mcstudy takes its size from here.
+
+    Parameters
+    ----------
+    jobs : int
+        Workers asked for (a whole number >= 1).
+    tasks : int, optional
+        Independent tasks the pool will run.
+
+    Raises
+    ------
+    BudgetError
+        ``jobs`` is not a whole number >= 1.
+    """
+    if isinstance(jobs, bool) or not isinstance(jobs, numbers.Real) or \
+            not math.isfinite(jobs) or not float(jobs).is_integer() or jobs < 1:
+        raise BudgetError(f"jobs: expected a whole number >= 1, got {jobs!r}")
+    n = min(int(jobs), cores())
+    if tasks is not None:
+        n = min(n, int(tasks))
+    return max(1, n)
+
+
+@dataclass(frozen=True)
+class Part:
+    """One piece of a command's work, tied to the key that sets its size.
+
+    Its memory is ``memory`` bytes held at once while its phase runs; its time is
+    ``seconds`` on one core, divided among ``parallel`` workers. Both grow in
+    proportion to the key's value (or to its inverse, ``inverse``: a step), which lets
+    :func:`check` say which value would fit.
+    """
+
+    key: str
+    value: float
+    memory: float = 0.0
+    seconds: float = 0.0
+    parallel: int = 1
+    phase: str = ""
+    inverse: bool = False
+    unit: str = ""
+    alternative: str = ""
+    hint: str = ""
+
+    @property
+    def wall_s(self):
+        return self.seconds / max(1, self.parallel)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What :func:`check` found: peak memory, bytes, and wall time, s, with the parts."""
+
+    memory_bytes: float
+    wall_s: float
+    workers: int
+    parts: tuple
+
+
+def program(scenario, key="[sensors] step_s", passes=1, phase=""):
+    """``passes`` covariance passes of the scenario's program."""
+    n = program_steps(scenario)
+    return Part(key, scenario.sensors.step_s, memory=float(n) * BYTES_PER_STEP,
+                seconds=passes * n * SECONDS_PER_STEP, phase=phase, inverse=True, unit="s",
+                alternative="the program's duration")
+
+
+def montecarlo(scenario, seeds, jobs=1, chunk_size=None, estimators=None,
+               key="[montecarlo] seeds", phase="", runs=1):
+    """``runs`` Monte Carlo runs of ``seeds`` seeds (memory of one at a time): the
+    parts of the running chunks (memory) and of the seeds (results kept, time)."""
+    if not seeds:
+        return ()
+    chunk = chunk_size or scenario.montecarlo.chunk_size
+    b = estimate(scenario, seeds, chunk, jobs)
+    est = estimators or scenario.montecarlo.estimators
+    costs = {e.name: e.seconds_per_seed_step for e in _estimators.BY_NAME.values()}
+    per = sum(costs.get(e, max(costs.values())) for e in est)
+    return (Part("[montecarlo] chunk_size", min(seeds, chunk), memory=b.memory_chunks,
+                 phase=phase),
+            Part(key, seeds, memory=b.memory_seeds, seconds=runs * float(seeds) * b.steps * per,
+                 parallel=b.workers, phase=phase))
+
+
+
+def _up(x):
+    """``x`` rounded up to two significant digits."""
+    if x <= 0 or not math.isfinite(x):
+        return x
+    p = 10.0 ** (math.floor(math.log10(x)) - 1)
+    return math.ceil(x / p) * p
+
+
+def _down(x):
+    """``x`` rounded down to two significant digits."""
+    if x <= 0 or not math.isfinite(x):
+        return x
+    p = 10.0 ** (math.floor(math.log10(x)) - 1)
+    return math.floor(x / p) * p
+
+
+def _fitting(part, share):
+    """The value of ``part``'s key at which it costs ``share`` (< 1) of its cost now."""
+    if share <= 0:
+        return None
+    if part.inverse:
+        return _up(part.value / share)
+    v = part.value * share
+    return max(1, math.floor(v)) if float(part.value).is_integer() else _down(v)
+
+
+def _advice(part, share):
+    if part.hint:
+        return f"; what fits: {part.hint}"
+    fit = _fitting(part, share)
+    if fit is None or (not part.inverse and fit >= part.value):
+        return ""
+    unit = f" {part.unit}" if part.unit else ""
+    alt = f" (or a shorter {part.alternative})" if part.alternative else ""
+    text = str(fit) if isinstance(fit, int) else f"{fit:g}"
+    return f"; what fits: {part.key} {'>=' if part.inverse else '<='} {text}{unit}{alt}"
+
+
+def check(scenario, parts, what="this command"):
+    """Refuse, before any work, what does not fit the memory and time budgets.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Names the file in the message.
+    parts : iterable of Part (None and nested sequences allowed)
+    what : str
+        The command or function, for the message.
+
+    Returns
+    -------
+    Estimate
+
+    Raises
+    ------
+    BudgetError
+        Naming the key of the largest part, the limit, its environment variable and the
+        value of the key that fits.
+    """
+    flat = []
+
+    def add(p):
+        if p is None:
+            return
+        if isinstance(p, Part):
+            flat.append(p)
+        else:
+            for q in p:
+                add(q)
+    add(parts)
+    lim = limits()
+    src = scenario.source or "<scenario>"
+    phases = {}
+    for p in flat:
+        phases.setdefault(p.phase, []).append(p)
+    mem, worst = 0.0, []
+    for group in phases.values():
+        total = sum(p.memory for p in group)
+        if total > mem:
+            mem, worst = total, group
+    if mem > lim.max_memory_bytes:
+        top = max(worst, key=lambda p: p.memory)
+        rest = mem - top.memory
+        share = (lim.max_memory_bytes - rest) / top.memory
+        raise BudgetError(
+            f"{src}: {top.key}: {what} would need about {mem / 2**30:.3g} GiB, above the "
+            f"limit of {lim.max_memory_bytes / 2**30:.3g} GiB (raise it with "
+            f"MCSTUDY_MAX_MEMORY_GB){_advice(top, share)}")
+    wall = sum(p.wall_s for p in flat)
+    max_s = lim.max_hours * 3600.0
+    if wall > max_s:
+        top = max(flat, key=lambda p: p.wall_s)
+        share = (max_s - (wall - top.wall_s)) / top.wall_s
+        raise BudgetError(
+            f"{src}: {top.key}: {what} would take about {_duration(wall)}, above the limit "
+            f"of {_duration(max_s)} (raise it with MCSTUDY_MAX_HOURS)"
+            f"{_advice(top, share)}")
+    found = Estimate(mem, wall, max((p.parallel for p in flat), default=1), tuple(flat))
+    CHECKED.append(found)
+    del CHECKED[:-8]
+    return found
+
+
+def _duration(seconds):
+    if seconds < 120:
+        return f"{seconds:.3g} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.3g} min"
+    return f"{seconds / 3600:.3g} h"
 
 
 def check_budget(scenario, seeds=0, chunk_size=None, jobs=1, passes=1, what="this command",
@@ -205,7 +433,7 @@ def check_budget(scenario, seeds=0, chunk_size=None, jobs=1, passes=1, what="thi
         at once.
     what : str
         The command or function, for the message.
-    parts : iterable of mcstudy.config.budget.Part
+    parts : iterable of Part
         The command's other work (flight, records, tolerance, grid points, ...).
     seeds_key : str
         The key or flag that sets ``seeds``.
@@ -216,29 +444,28 @@ def check_budget(scenario, seeds=0, chunk_size=None, jobs=1, passes=1, what="thi
 
     Raises
     ------
-    mcstudy.config.budget.BudgetError
+    BudgetError
         A :class:`ScenarioError` (exit status 2).
     """
-    from mcstudy.config import budget
     lim = limits()
     b = estimate(scenario, seeds, chunk_size, jobs, passes)
     src = scenario.source or "<scenario>"
     if b.steps > lim.max_steps:
-        raise budget.BudgetError(
+        raise BudgetError(
             f"{src}: [sensors] step_s: a program of {scenario.program.duration_s:g} s in steps "
             f"of {scenario.sensors.step_s:g} s is {b.steps:.3g} steps, above the limit of "
             f"{lim.max_steps:.3g} (raise it with MCSTUDY_MAX_STEPS)")
     if b.seed_steps > lim.max_seed_steps:
-        raise budget.BudgetError(
+        raise BudgetError(
             f"{src}: {seeds_key}: {seeds:.6g} seeds of {b.steps} steps is "
             f"{b.seed_steps:.3g} seed-steps, above the limit of {lim.max_seed_steps:.3g} "
             "(raise it with MCSTUDY_MAX_SEED_STEPS)")
-    prog = budget.program(scenario, passes=max(1, passes))
-    prog = budget.Part(prog.key, prog.value, memory=b.memory_steps, seconds=prog.seconds,
-                       parallel=b.workers if passes > 1 else 1, inverse=True, unit="s",
-                       alternative=prog.alternative)
-    budget.check(scenario, [prog, budget.montecarlo(scenario, seeds, jobs, chunk_size,
-                                                    estimators, key=seeds_key), parts], what)
+    prog = program(scenario, passes=max(1, passes))
+    prog = Part(prog.key, prog.value, memory=b.memory_steps, seconds=prog.seconds,
+                parallel=b.workers if passes > 1 else 1, inverse=True, unit="s",
+                alternative=prog.alternative)
+    check(scenario, [prog, montecarlo(scenario, seeds, jobs, chunk_size, estimators,
+                                      key=seeds_key), parts], what)
     return b
 
 

@@ -13,8 +13,16 @@ import numpy as np
 from mcstudy import units
 from mcstudy.config import estimators as _estimators
 from mcstudy.config.estimators import ESTIMATORS  # noqa: F401 (re-exported)
+from mcstudy.config.limits import ScenarioError
 from mcstudy.config.mismatch import FilterConfig, TruthConfig
 from mcstudy.config.sections import Sections
+from mcstudy.config.validate import (  # noqa: F401 (re-exported)
+    AZIMUTH_MODES,
+    SCHEMES,
+    TRUTHS,
+    check_scenario,
+    parse_sections,
+)
 from mcstudy.units import EARTH_RATE
 
 
@@ -130,12 +138,6 @@ class Sensors:
         return np.full(2, self.noise_sd_m_per_s2**2)
 
 
-SCHEMES = ("open-loop", "closed-loop")
-
-
-AZIMUTH_MODES = ("free", "held")
-
-
 @dataclass(frozen=True)
 class LoopConfig:
     """The ``[calibration]`` section.
@@ -197,9 +199,6 @@ class LoopConfig:
         c = k2 / (self.azimuth_time_constant_s * ucos) if (
             self.azimuth == "held" and ucos > 0) else 0.0
         return self.gain_scale * np.array([k1, k2, c])
-
-
-TRUTHS = ("nonlinear", "linear")
 
 
 @dataclass(frozen=True)
@@ -276,10 +275,6 @@ class FlightConfig:
 SCHEMA_VERSION = 1
 
 
-class ScenarioError(ValueError):
-    """A scenario file is invalid; the message is one line naming file, section and key."""
-
-
 @dataclass(frozen=True)
 class Scenario:
     """A loaded scenario, in SI.
@@ -333,7 +328,6 @@ class Scenario:
         """Refuse fields that break a loaded scenario's invariants, whether the object is
         built or changed with ``dataclasses.replace``
         (:func:`mcstudy.config.validate.check_scenario`)."""
-        from mcstudy.config.validate import check_scenario, parse_sections
         if not isinstance(self.sections, Sections):
             src = self.source or "<scenario>"
 

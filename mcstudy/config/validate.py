@@ -25,7 +25,8 @@ import unicodedata
 from collections.abc import Mapping
 
 from mcstudy.config import estimators as _estimators
-from mcstudy.config.scenario import ScenarioError
+from mcstudy.config import mismatch
+from mcstudy.config.limits import MAX_VALIDATE_DRAWS, NAME_MAX_CHARS, ScenarioError
 from mcstudy.config.sections import (
     REPORT_KEYS,
     ROBUSTNESS_DETAILS,
@@ -35,6 +36,12 @@ from mcstudy.config.sections import (
     Sections,
     Table,
 )
+
+#: The calibration schemes, the azimuth modes of the loop and the Monte Carlo truths
+#: (``[calibration] scheme``, ``[calibration] azimuth``, ``[montecarlo] truth``).
+SCHEMES = ("open-loop", "closed-loop")
+AZIMUTH_MODES = ("free", "held")
+TRUTHS = ("nonlinear", "linear")
 
 
 def _fail(what, text):
@@ -115,7 +122,6 @@ def path_arg(what, value, *, optional=False):
 
 def scenario_name(value):
     """Why ``value`` cannot name a scenario (it names folders and files), or ''."""
-    from mcstudy.config.limits import NAME_MAX_CHARS
     if isinstance(value, str) and len(value) > NAME_MAX_CHARS or (
             isinstance(value, str) and len(value.encode("utf-8", "replace")) > 200):
         return f"at most {NAME_MAX_CHARS} characters (200 bytes in UTF-8), got {len(value)}"
@@ -170,7 +176,6 @@ def parse_report(table, fail):
     fail : callable
         ``fail(section, key, what)`` raises the one-line error (it names the file).
     """
-    from mcstudy.config.limits import MAX_VALIDATE_DRAWS
     if isinstance(table, ReportConfig):
         return table
     if not isinstance(table, Mapping):
@@ -263,8 +268,6 @@ def check_scenario(sc):
     ScenarioError
         ``SOURCE: [section] field: what is wrong``.
     """
-    from mcstudy.config.mismatch import PROCESS_KEYS, SHAPES, SOURCES
-    from mcstudy.config.scenario import AZIMUTH_MODES, SCHEMES, TRUTHS
     src = sc.source or "<scenario>"
 
     def at(section):
@@ -312,17 +315,17 @@ def check_scenario(sc):
         _finite(s, key, getattr(cal, key), positive=True)
     _finite(s, "gain_scale", cal.gain_scale, nonnegative=True)
     s = at("truth")
-    for key, (name, *_, kind) in SOURCES.items():
+    for key, (name, *_, kind) in mismatch.SOURCES.items():
         v = getattr(sc.truth, name)
         if v is not None or kind != "noise":
             _finite(s, name, v, positive=kind == "noise", nonnegative=True)
-    for name, _ in SHAPES.values():
+    for name, _ in mismatch.SHAPES.values():
         _finite(s, name, getattr(sc.truth, name), positive=True)
     s = at("filter")
     for key in ("consider", "estimate"):
         listed = getattr(sc.filter, key)
         if listed:
-            names(s(key), listed, PROCESS_KEYS)
+            names(s(key), listed, mismatch.PROCESS_KEYS)
     both = set(sc.filter.consider) & set(sc.filter.estimate)
     if both:
         _fail(s("estimate"), f"{sorted(both)[0]!r} is also in consider; a source is either "
@@ -347,7 +350,6 @@ def check_runnable(sc, estimators=()):
     ------
     ScenarioError
     """
-    from mcstudy.config.mismatch import SOURCES
     src = sc.source or "<scenario>"
     active = set(sc.truth.active_processes)
     handled = [k for k in sc.filter.consider + sc.filter.estimate if k in active]
@@ -356,7 +358,7 @@ def check_runnable(sc, estimators=()):
         _fail(f"{src}: [filter] {role}", f"{handled[0]!r}: the filter considers or "
               "estimates sources with the open-loop scheme only, and [calibration] scheme "
               "is \"closed-loop\"")
-    refused = _estimators.refusal(tuple(estimators), [SOURCES[k][4] for k in handled],
+    refused = _estimators.refusal(tuple(estimators), [mismatch.SOURCES[k][4] for k in handled],
                       sc.calibration.closed)
     if refused and refused[1] is None:
         _fail(f"{src}: [calibration] scheme", refused[2])
