@@ -22,6 +22,9 @@ so :class:`ScenarioError` and :class:`BudgetError` are defined here and re-expor
 import math
 import numbers
 import os
+import signal
+import threading
+import time
 from dataclasses import dataclass
 
 from mcstudy.config import estimators as _estimators
@@ -487,9 +490,6 @@ def die_with_parent(parent=None):
     (pid ``parent``, default the current parent) ends, even by SIGKILL (Linux:
     ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; everywhere: a watcher thread that polls the
     parent's pid twice a second)."""
-    import signal
-    import threading
-    import time
     parent = os.getppid() if parent is None else parent
     try:
         import ctypes

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from mcstudy.config.scenario import ScenarioError
 from mcstudy.estimation.estimators import Estimates
 from mcstudy.estimation.suboptimal import StateModel, filter_model, run_pass
 from mcstudy.model.errormodel import LAYOUT, N_DYN
@@ -78,7 +79,6 @@ def prepare_augmented(scenario, model, steps):
     if est.n == 0 and con.n == 0:
         return None
     if scenario.calibration.closed:
-        from mcstudy.config.scenario import ScenarioError
         raise ScenarioError(f"{scenario.source or scenario.name}: [filter] consider/estimate "
                             "is not supported with the closed-loop scheme")
     sm = with_initial_copy(filter_model(model, est, con))

@@ -8,6 +8,8 @@ Navigation", sec. 5.4). The same holds per parameter group with the group's marg
 covariance, and per parameter for the normalized error ``e_i / sigma_i``.
 """
 
+import math
+
 import numpy as np
 
 LEVEL = 0.95  #: two-sided probability of the bands and intervals
@@ -56,8 +58,6 @@ def weighted_chi2_sf(x, weights, dof):
     ``u^-4`` only). Far in the upper tail the oscillation outruns ``quad`` (three weights
     of 2 dof: 1e-9 at ``x`` = 70 times the largest weight, 2e-3 at 15,000 times, where
     the tail is below 1e-100), so the result is clipped to ``[0, 1]``."""
-    import math
-
     from scipy.integrate import quad
     w = np.asarray(weights, dtype=float)
     w = w[w > 0]

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from mcstudy.config import mismatch
 from mcstudy.estimation.covariance import (
     CovarianceResult,
     analyze,
@@ -397,7 +398,6 @@ class IgnoreDecomposition:
 def ignore_decomposition(scenario, sources, truth=None, covariance=None):
     """:class:`IgnoreDecomposition` of the ignoring filter for each of ``sources``
     (process keys; their shape parameters from ``truth`` or the scenario's)."""
-    from mcstudy.config.mismatch import SOURCES
     truth = scenario.truth if truth is None else truth
     sensors = scenario.sensors
     model = normalized_model(scenario.site, sensors, scenario.prior, scenario.program)
@@ -420,7 +420,7 @@ def ignore_decomposition(scenario, sources, truth=None, covariance=None):
         given[:, :N] = gains
         pj, _, _ = run_pass(jm, np.zeros(2), given)
         units[k] = pj[:N, :N] * s2
-        assert SOURCES[k][4] != "noise"
+        assert mismatch.SOURCES[k][4] != "noise"
     return IgnoreDecomposition(cov, p_prior, p_noise, units)
 
 

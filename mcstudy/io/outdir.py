@@ -45,6 +45,7 @@ import shutil
 import stat
 import tempfile
 from dataclasses import dataclass, field
+from fnmatch import fnmatchcase
 from pathlib import Path
 
 from mcstudy.config.scenario import ScenarioError
@@ -482,7 +483,6 @@ def checkpoint_foreign(folder):
     """Names of the entries of the checkpoint folder ``folder`` that mcstudy did not
     write (anything but :data:`CHECKPOINT_NAMES` as regular files), sorted; [] when the
     folder does not exist."""
-    from fnmatch import fnmatchcase
     p = Path(folder)
     if not p.exists() and not p.is_symlink():
         return []

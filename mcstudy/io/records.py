@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mcstudy.config.scenario import ScenarioError
 from mcstudy.config.validate import path_arg
 from mcstudy.io.scenario import file_kind
 from mcstudy.model.errormodel import LAYOUT
@@ -170,7 +171,6 @@ def check_writable(path, force=False):
     folder missing or not writable, or a record or sidecar there already (unless
     ``force``; even then a file mcstudy did not write is never replaced:
     :func:`written_by_mcstudy`)."""
-    from mcstudy.config.scenario import ScenarioError
     from mcstudy.io.outdir import check_writable as check_folder
     record_format(path)
     path = Path(path)

@@ -13,7 +13,10 @@ import stat
 import tomllib
 import unicodedata
 import zlib
+from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
 
 from mcstudy import units
 from mcstudy.config import limits
@@ -53,6 +56,7 @@ from mcstudy.config.validate import (
     path_arg,
     scenario_name,
 )
+from mcstudy.io.atomic import atomic_path
 from mcstudy.model.errormodel import LAYOUT
 from mcstudy.physics.earth import normal_gravity
 
@@ -425,8 +429,6 @@ def _flight(rd, t):
 def flight_latitudes_deg(cfg, site):
     """Smallest and largest latitude along the flight's track, deg (the snake's north
     velocity integrated in steps of 1 s)."""
-    import numpy as np
-
     from mcstudy.model.flight import snake
     t = np.arange(0.0, cfg.duration_s + 1.0, 1.0)
     v, _ = snake(cfg, t)
@@ -684,7 +686,6 @@ def write_variant(path, base_doc, name, description, program, header=""):
     Scenario
         The scenario as loaded from the written file.
     """
-    from mcstudy.io.atomic import atomic_path
     text = variant_text(base_doc, name, description, program, header)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
@@ -694,7 +695,6 @@ def write_variant(path, base_doc, name, description, program, header=""):
 
 
 def replace_source(scenario, source):
-    from dataclasses import replace
     return replace(scenario, source=source)
 
 
