@@ -12,7 +12,7 @@ from conftest import ROOT
 from mcstudy.estimation.covariance import normalized_model
 from mcstudy.estimation.estimators import grid_steps, prepare_linear, run_linear
 from mcstudy.io.scenario import load_scenario
-from mcstudy.model.errormodel import NU
+from mcstudy.model.errormodel import NU, RHO
 from mcstudy.sim.rng import draw_batch
 from mcstudy.sim.batched import rotate_batch
 from mcstudy.sim.truth import simulate_linear, simulate_nonlinear, truth_inputs
@@ -250,6 +250,35 @@ def test_one_gauss_newton_pass_is_the_normal_equations_of_the_truth(setup):
                                      3e-5 * np.outer(sig[3:], sig[3:]))
         beta = sim.beta[0] + np.einsum("jgi,j->gi", sens, x)
         np.testing.assert_allclose(est.x[s, :, :3] * sd[:3], beta, rtol=0, atol=5e-8)
+
+
+def test_a_second_gauss_newton_pass_linearizes_about_the_first_estimate(setup):
+    """The second pass's covariance is numpy's ``(I + J^T R^-1 J)^-1`` with ``J`` the
+    central differences of the compiled truth about the first step's estimate (initial
+    attitude error and parameters), for a seed with a debalance of 30 prior sigmas and
+    errors all along the state, where the terms that vanish about the prior mean (the
+    debalance's and the misalignment's coupling into the sensitivity) count: within 3e-5
+    in correlation units (seen 1e-6; about the prior mean instead, 2e-2)."""
+    from mcstudy.estimation.estimators import run_iterated
+    sc, m, steps, params, noise, ti = setup
+    n_steps, n = noise.shape[1], 23
+    sd, h = m.prior_sd, 1e-3
+    assert steps[0] == 0
+    p = params[:1].copy()
+    p[0, RHO] = 30.0 * sd[RHO]
+    z = simulate_nonlinear(ti, p, noise[:1], record_steps=steps).z
+    first = run_iterated(ti, sd, m.r, z, steps, max_iter=1)
+    x1 = np.r_[first.x[0, 0, :3], first.x[0, -1, 3:]]      # beta at t = 0, parameters
+    est = run_iterated(ti, sd, m.r, z, steps, max_iter=2)
+    assert est.iterations[0] == 2
+    rows = (x1 + np.concatenate([np.eye(n) * h, -np.eye(n) * h])) * sd
+    sim = simulate_nonlinear(ti, rows, np.zeros((len(rows), n_steps, 2)), record_steps=steps)
+    jac = ((sim.z[:n] - sim.z[n:]) / (2 * h)).transpose(1, 2, 0)          # (N, 2, 23)
+    P = np.linalg.inv(np.eye(n) + np.einsum("kci,kcj->ij", jac / np.asarray(m.r)[:, None],
+                                            jac))
+    sig = np.sqrt(np.diag(P))
+    np.testing.assert_array_less(np.abs(est.cov[0, -1, 3:, 3:] - P[3:, 3:]),
+                                 3e-5 * np.outer(sig[3:], sig[3:]))
 
 
 def test_fast_nees_is_numpy_nees():

@@ -44,6 +44,7 @@ GN = ("tests/test_kernel_mutants.py::test_gauss_newton_step_is_the_regularized_s
       "tests/test_kernels.py::test_normal_equations_of_one_channel_rows_are_the_full_sums",
       "tests/test_kernels.py::test_iterations_of_a_seed_do_not_depend_on_its_batch",
       "tests/test_kernels.py::test_one_gauss_newton_pass_is_the_normal_equations_of_the_truth",
+      "tests/test_kernels.py::test_a_second_gauss_newton_pass_linearizes_about_the_first_estimate",
       "tests/test_estimators.py::test_iterated_on_noise_free_data_converges_to_the_truth",
       "tests/test_estimators.py::test_iterated_reaches_the_covariance_analysis_sigmas")
 LINEAR_FILTER = ("tests/test_estimators.py::test_batched_linear_filter_equals_filterpy_per_seed",
