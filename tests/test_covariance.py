@@ -85,3 +85,76 @@ def test_the_kept_grid_is_every_interval_and_the_result_is_the_pass(
     assert r.min_eigenvalue == cp.min_eigenvalue and r.max_asymmetry == cp.max_asymmetry
     assert r.gains_normalized is cp.gains
     np.testing.assert_array_equal(r.segment_boundaries_s, short_program.boundaries_s)
+
+
+def _golden_analysis_text():
+    from conftest import ROOT
+    return (ROOT / "tests" / "golden" / "data" / "analyze.json").read_text()
+
+
+def _small_scenario(extra=""):
+    import tomllib
+
+    from conftest import small_scenario_text
+
+    from mcstudy.io.scenario import parse_scenario
+    return parse_scenario(tomllib.loads(small_scenario_text("small-analysis", extra)),
+                          "small.toml")
+
+
+def test_analysis_figures_round_trip_through_their_document():
+    """The typed covariance analysis and its document are one: to_dict() of from_dict()
+    is the report's golden document to the byte once written, and from_dict() of a
+    JSON-parsed to_dict() is the result, for a closed loop (its note) and for a truth
+    that differs from the filter's model (true_sd, optimism, expected ANEES, mismatch);
+    analysis_dict and AnalysisStudy.to_dict() are that document, and so is the document
+    the suboptimal-filter analysis adds to the plain one (with_truth)."""
+    import json
+
+    from mcstudy.estimation.suboptimal import analyze_mismatch, with_truth
+    from mcstudy.studies.analysis import (
+        CLOSED_LOOP_NOTE,
+        AnalysisFigures,
+        analysis_dict,
+    )
+    from mcstudy.studies.api import analyze as analyze_study
+    text = _golden_analysis_text()
+    golden = AnalysisFigures.from_dict(json.loads(text))
+    assert json.dumps(golden.to_dict(), indent=1) + "\n" == text
+    assert golden.scheme is None and golden.health is None and golden.mismatch is None
+    assert golden.parameters[0].true_sd is None and len(golden.parameters) == LAYOUT.n
+    assert golden.segment_boundaries_s[0] == 0.0
+    assert golden.segment_boundaries_s[-1] == golden.duration_s
+    closed = _small_scenario('\n[calibration]\nscheme = "closed-loop"\n')
+    noisy = _small_scenario("\n[truth]\naccel_noise_mgal_per_rthz = 16.0\n")
+    for sc in (closed, noisy):
+        res = analyze_study(sc)
+        fig = res.figures
+        doc = fig.to_dict()
+        assert json.dumps(doc) == json.dumps(res.to_dict()) == json.dumps(with_truth(
+            analysis_dict(sc, res.covariance), sc, analyze_mismatch(sc)))
+        assert json.dumps(doc) == json.dumps(analysis_dict(sc, res.covariance, res.mismatch))
+        back = AnalysisFigures.from_dict(json.loads(json.dumps(doc)))
+        assert back == fig and back.to_dict() == doc
+        assert [p.label for p in back.parameters] == list(LAYOUT.labels)
+        assert back.parameters[0].true_sd > 0 and back.expected_anees > 0
+    assert AnalysisFigures.of(closed, analyze_study(closed).covariance).note == CLOSED_LOOP_NOTE
+    assert back.mismatch.roles == {} and back.mismatch.truth == noisy.truth.to_dict()
+    assert back.note is None and back.health.checked_every_s == 60.0
+
+
+def test_cached_covariance_step_reloads_as_its_typed_result(tmp_path):
+    """The report's step cache writes the covariance step's document (to_dict) and gives
+    the typed result back (from_dict) on reload, with the same document."""
+    import json
+
+    from mcstudy.studies.analysis import AnalysisFigures
+    from mcstudy.studies.cache import StepCache
+    from mcstudy.studies.pipeline import StepData, run_step
+    figures = AnalysisFigures.from_dict(json.loads(_golden_analysis_text()))
+    cache = StepCache(tmp_path, "key")
+    computed = run_step("covariance", lambda: StepData(figures), cache)
+    loaded = run_step("covariance", lambda: pytest.fail("computed again"), cache)
+    assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
+    assert isinstance(loaded.result, AnalysisFigures) and loaded.result == figures
+    assert loaded.doc == computed.doc == figures.to_dict()

@@ -15,39 +15,39 @@ def cmd_analyze(args):
     scenario = load_scenario(args.scenario)
     check_budget(scenario, what="mcstudy analyze")
     res = api.analyze(scenario)       # with [truth]: true_sd, optimism (issue 15)
-    scenario, result, doc = res.scenario, res.covariance, res.to_dict()
+    scenario, result, fig = res.scenario, res.covariance, res.figures
     if args.json:
-        print(json.dumps(doc))
+        print(json.dumps(fig.to_dict()))
         return 0
     print(f"scenario {scenario.name}: {scenario.description}")
     print(f"program: {len(scenario.program.segments)} segments, {result.duration_s:g} s, "
           f"{result.steps} steps of {scenario.sensors.step_s:g} s, "
-          f"maximum tilt {doc['max_tilt_deg']:.2f} deg")
-    if "note" in doc:
-        print(f"scheme: {doc['scheme']}; {doc['note']}")
-    h = doc["health"]
-    pd_words = ("positive definite throughout" if h["min_eigenvalue_normalized"] > 0 else
+          f"maximum tilt {fig.max_tilt_deg:.2f} deg")
+    if fig.note is not None:
+        print(f"scheme: {fig.scheme}; {fig.note}")
+    h = fig.health
+    pd_words = ("positive definite throughout" if h.min_eigenvalue_normalized > 0 else
                 "positive semidefinite to working precision (an eigenvalue within round-off "
                 "of zero)")
     print(f"numerical health: covariance {pd_words} (smallest eigenvalue "
-          f"{h['min_eigenvalue_normalized']:.2e} in prior-normalized units), worst asymmetry "
-          f"before symmetrizing {h['max_asymmetry_normalized']:.1e}")
-    if "mismatch" not in doc:
+          f"{h.min_eigenvalue_normalized:.2e} in prior-normalized units), worst asymmetry "
+          f"before symmetrizing {h.max_asymmetry_normalized:.1e}")
+    if fig.mismatch is None:
         print(f"{'label':<10} {'unit':<16} {'prior':>11} {'posterior':>11} {'ratio':>8}")
-        for p in doc["parameters"]:
-            print(f"{p['label']:<10} {p['unit']:<16} {p['prior_sd']:>11.4g} "
-                  f"{p['posterior_sd']:>11.4g} {p['ratio']:>8.4f}")
+        for p in fig.parameters:
+            print(f"{p.label:<10} {p.unit:<16} {p.prior_sd:>11.4g} "
+                  f"{p.posterior_sd:>11.4g} {p.ratio:>8.4f}")
         return 0
-    roles = ", ".join(f"{k} ({v})" for k, v in doc["mismatch"]["roles"].items()) or "none"
+    roles = ", ".join(f"{k} ({v})" for k, v in fig.mismatch.roles.items()) or "none"
     print(f"truth differs from the filter's model: processes {roles}; truth noise "
-          f"{doc['mismatch']['truth_noise_ratio']:.3g} x the filter's; expected ANEES "
-          f"{doc['expected_anees']:.4g} (23 if the sigmas were honest)")
+          f"{fig.mismatch.truth_noise_ratio:.3g} x the filter's; expected ANEES "
+          f"{fig.expected_anees:.4g} (23 if the sigmas were honest)")
     print(f"{'label':<10} {'unit':<16} {'prior':>11} {'posterior':>11} {'ratio':>8} "
           f"{'true sd':>11} {'optimism':>9}")
-    for p in doc["parameters"]:
-        print(f"{p['label']:<10} {p['unit']:<16} {p['prior_sd']:>11.4g} "
-              f"{p['posterior_sd']:>11.4g} {p['ratio']:>8.4f} {p['true_sd']:>11.4g} "
-              f"{p['optimism']:>9.3f}")
+    for p in fig.parameters:
+        print(f"{p.label:<10} {p.unit:<16} {p.prior_sd:>11.4g} "
+              f"{p.posterior_sd:>11.4g} {p.ratio:>8.4f} {p.true_sd:>11.4g} "
+              f"{p.optimism:>9.3f}")
     return 0
 
 

@@ -95,7 +95,7 @@ def write_outputs(folder, scenario, steps, page, figures, html_text, extra):
     (folder / "data" / "report.json").write_text(json.dumps(extra, indent=1, default=str))
     cov = steps["covariance"]
     write_legacy_files(scenario, cov.frames["parameters"], cov.frames["ratio_history"],
-                       cov.doc, folder, figures.get("sigma_over_prior"))
+                       cov.result, folder, figures.get("sigma_over_prior"))
     (folder / "index.html").write_text(html_text, encoding="utf-8")
 
 

@@ -96,7 +96,7 @@ def _ratios_at(frame, **where):
 
 def _reference_tilt(steps, tilts):
     """The grid tilt closest to the scenario's own maximum tilt."""
-    own = steps["covariance"].doc["max_tilt_deg"]
+    own = steps["covariance"].result.max_tilt_deg
     return min(tilts, key=lambda t: abs(t - own))
 
 

@@ -31,13 +31,13 @@ from mcstudy.studies.pipeline import RunContext, progress_bar
 
 def boundaries_h(steps):
     """The program's inner segment boundaries, h."""
-    return [b / units.HOUR for b in steps["covariance"].doc["segment_boundaries_s"][1:-1]]
+    return [b / units.HOUR for b in steps["covariance"].result.segment_boundaries_s[1:-1]]
 
 
 def fig_program(steps):
     cov = steps["covariance"]
     return {"program": program_figure(cov.frames["program_path"],
-                                      cov.doc["segment_boundaries_s"])}
+                                      cov.result.segment_boundaries_s)}
 
 
 def fig_ratio_bars(steps):
@@ -48,7 +48,7 @@ def fig_ratio_bars(steps):
 def fig_ratio_history(steps):
     cov = steps["covariance"]
     return {"sigma_over_prior": ratio_history_figure(cov.frames["ratio_history"],
-                                                     cov.doc["segment_boundaries_s"])}
+                                                     cov.result.segment_boundaries_s)}
 
 
 def fig_correlation(steps):

@@ -28,7 +28,7 @@ def markdown_table(df, floatfmt=".4g"):
     return "\n".join(lines) + "\n"
 
 
-def write_legacy_files(scenario, table, tidy, doc, folder, png=None):
+def write_legacy_files(scenario, table, tidy, figures, folder, png=None):
     """``covariance.csv``, ``covariance.md`` and ``sigma_over_prior.png`` into ``folder``.
 
     Parameters
@@ -37,23 +37,23 @@ def write_legacy_files(scenario, table, tidy, doc, folder, png=None):
         :func:`mcstudy.studies.analysis.parameter_frame`.
     tidy : pandas.DataFrame
         :func:`mcstudy.studies.analysis.ratio_history_frame`.
-    doc : dict
-        :func:`mcstudy.studies.pipeline.step_covariance`.
+    figures : mcstudy.studies.analysis.AnalysisFigures
+        The result of :func:`mcstudy.studies.pipeline.step_covariance`.
     png : bytes, optional
         The ratio-history figure, when it is already drawn.
     """
     folder = Path(folder)
     table.to_csv(folder / "covariance.csv", index=False)
     head = (f"# Covariance analysis: {scenario.name}\n\n{scenario.description}\n\n"
-            f"- duration: {doc['duration_s']:g} s ({doc['steps']} steps)\n"
-            f"- maximum tilt: {doc['max_tilt_deg']:.2f} deg\n"
+            f"- duration: {figures.duration_s:g} s ({figures.steps} steps)\n"
+            f"- maximum tilt: {figures.max_tilt_deg:.2f} deg\n"
             f"- scenario hash: `{scenario.hash}`\n\n"
             "Sigmas in scenario-file units; ratio = posterior / prior sigma.\n\n")
     (folder / "covariance.md").write_text(head + markdown_table(table))
     if png is None:
         from mcstudy.plotting.calibration import ratio_history_figure
         from mcstudy.plotting.style import png_bytes
-        png = png_bytes(ratio_history_figure(tidy, doc["segment_boundaries_s"]), dpi=110)
+        png = png_bytes(ratio_history_figure(tidy, figures.segment_boundaries_s), dpi=110)
     (folder / "sigma_over_prior.png").write_bytes(png)
 
 

@@ -21,7 +21,7 @@ def sweep_points(steps):
 
 def facts_frame(scenario, steps):
     """Key facts of the scenario (item, value)."""
-    cov = steps["covariance"].doc
+    cov = steps["covariance"].result
     seg = steps["covariance"].frames["segments"]
     mc = scenario.montecarlo
     fl = steps["flight"].result
@@ -32,9 +32,9 @@ def facts_frame(scenario, steps):
             ("Earth rate [rad/s]", f"{scenario.site.earth_rate_rad_per_s:.7g}"),
             ("accelerometer noise [mGal/sqrt(Hz)]", f"{noise_mgal(scenario):g}"),
             ("filter step [s]", f"{scenario.sensors.step_s:g}"),
-            ("program", f"{len(seg)} segments, {cov['duration_s'] / units.HOUR:g} h, "
-                        f"{cov['steps']} steps"),
-            ("maximum tilt [deg]", f"{cov['max_tilt_deg']:.2f}"),
+            ("program", (f"{len(seg)} segments, {cov.duration_s / units.HOUR:g} h, "
+                         f"{cov.steps} steps")),
+            ("maximum tilt [deg]", f"{cov.max_tilt_deg:.2f}"),
             ("tilt at the end [deg]", f"{seg['end_tilt_deg'].iloc[-1]:.2f}"),
             ("calibration scheme", getattr(getattr(scenario, "calibration", None), "scheme",
                                            "open-loop")),

@@ -4,10 +4,13 @@ One place for what ``mcstudy analyze --json`` prints and for the per-parameter t
 the command line, the Python API (:func:`mcstudy.analyze`) and the report share it.
 """
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from mcstudy import units
 from mcstudy.model.errormodel import LAYOUT
+from mcstudy.studies.document import Document
 
 CLOSED_LOOP_NOTE = ("closed loop: the covariance shown is the expected one (loop corrections "
                     "of zero mean); each seed's own depends on its corrections through Gamma, "
@@ -15,8 +18,160 @@ CLOSED_LOOP_NOTE = ("closed loop: the covariance shown is the expected one (loop
 HEALTH_CHECK_EVERY_S = 60.0   #: the covariance pass checks positive definiteness this often
 
 
+@dataclass(frozen=True)
+class ParameterFigures(Document):
+    """One parameter's figures (a ``parameters`` item of the ``analyze --json``
+    document), in scenario-file units.
+
+    Attributes
+    ----------
+    label : str
+        The parameter's label (:data:`mcstudy.model.errormodel.LAYOUT`).
+    unit : str
+        Its scenario-file unit, the unit of the sigmas below.
+    prior_sd : float
+        Prior sigma, file units.
+    posterior_sd : float
+        The filter's posterior sigma at the end, file units.
+    ratio : float
+        Posterior over prior sigma [1].
+    true_sd : float or None
+        The real error sigma under the scenario's ``[truth]``, file units (with the
+        suboptimal-filter analysis; None otherwise, and then absent from the document).
+    optimism : float or None
+        The real error sigma over the filter's posterior sigma [1] (as ``true_sd``).
+    """
+
+    label: str
+    unit: str
+    prior_sd: float
+    posterior_sd: float
+    ratio: float
+    true_sd: float | None = None
+    optimism: float | None = None
+
+
+@dataclass(frozen=True)
+class CovarianceHealth(Document):
+    """Numerical health of the covariance pass (the ``health`` of ``analyze --json``).
+
+    Attributes
+    ----------
+    min_eigenvalue_normalized : float
+        Smallest eigenvalue of the covariance met, prior-normalized units [1].
+    max_asymmetry_normalized : float
+        Worst asymmetry before symmetrizing, prior-normalized units [1].
+    checked_every_s : float
+        How often the pass checked, s.
+    """
+
+    min_eigenvalue_normalized: float
+    max_asymmetry_normalized: float
+    checked_every_s: float
+
+
+@dataclass(frozen=True)
+class AnalysisMismatch(Document):
+    """How the scenario's truth differs from the filter's model (the ``mismatch`` of
+    ``analyze --json``).
+
+    Attributes
+    ----------
+    roles : dict
+        Truth process key to the filter's role for it (``estimate``, ``consider`` or
+        ``ignore``).
+    truth_noise_ratio : float
+        The truth's accelerometer noise over the filter's [1].
+    truth : dict
+        The ``[truth]`` settings, scenario-file keys and values.
+    """
+
+    roles: dict
+    truth_noise_ratio: float
+    truth: dict
+
+
+@dataclass(frozen=True)
+class AnalysisFigures(Document):
+    """The covariance analysis' figures, typed: the ``mcstudy analyze --json`` document
+    (:meth:`~mcstudy.studies.document.Document.to_dict`), what the report's covariance
+    step holds and reads by attribute, and what
+    :meth:`~mcstudy.studies.document.Document.from_dict` rebuilds from that document
+    (the report's cache). The fields mirror the document's keys and hold its values.
+
+    Attributes
+    ----------
+    scenario : str
+        The scenario's name.
+    duration_s : float
+        Program duration, s.
+    steps : int
+        Filter steps of the program.
+    max_tilt_deg : float
+        Maximum tilt of the program, deg.
+    parameters : tuple of ParameterFigures
+        The 23 parameters, in state order.
+    scheme : str or None
+        The calibration scheme (None in the report's covariance step, and then absent
+        from the document; so are the fields below but ``segment_boundaries_s``).
+    note : str or None
+        :data:`CLOSED_LOOP_NOTE` for a closed loop, None otherwise.
+    health : CovarianceHealth or None
+        Numerical health of the covariance pass.
+    expected_anees : float or None
+        The ANEES the scenario's truth leads one to expect [1], with the
+        suboptimal-filter analysis.
+    mismatch : AnalysisMismatch or None
+        When the truth differs from the filter's model.
+    segment_boundaries_s : tuple of float or None
+        Times of the program's segment boundaries, first and last included, s (only in
+        the report's covariance step).
+    """
+
+    scenario: str
+    duration_s: float
+    steps: int
+    max_tilt_deg: float
+    parameters: tuple[ParameterFigures, ...]
+    scheme: str | None = None
+    note: str | None = None
+    health: CovarianceHealth | None = None
+    expected_anees: float | None = None
+    mismatch: AnalysisMismatch | None = None
+    segment_boundaries_s: tuple | None = None
+
+    @classmethod
+    def of(cls, scenario, result, mismatch=None):
+        """The figures of the covariance analysis ``result`` of ``scenario`` (a
+        :class:`~mcstudy.estimation.covariance.CovarianceResult`) and, when given, of its
+        suboptimal-filter analysis ``mismatch`` (a
+        :class:`~mcstudy.estimation.suboptimal.MismatchResult`)."""
+        to = LAYOUT.to_si
+        params = []
+        for i, lbl in enumerate(LAYOUT.labels):
+            extra = {} if mismatch is None else {
+                "true_sd": float(mismatch.true_sd[i] / to[i]),
+                "optimism": float(mismatch.optimism[i])}
+            params.append(ParameterFigures(
+                lbl, LAYOUT.units[i], float(result.prior_sd[i] / to[i]),
+                float(result.posterior_sd[i] / to[i]), float(result.ratio[i]), **extra))
+        differs = mismatch is not None and (scenario.truth.differs(scenario.sensors)
+                                            or bool(mismatch.roles))
+        return cls(
+            scenario.name, result.duration_s, result.steps,
+            float(np.degrees(result.max_tilt_rad)), tuple(params),
+            scenario.calibration.scheme,
+            CLOSED_LOOP_NOTE if scenario.calibration.closed else None,
+            CovarianceHealth(result.min_eigenvalue, result.max_asymmetry,
+                             HEALTH_CHECK_EVERY_S),
+            None if mismatch is None else mismatch.expected_anees,
+            AnalysisMismatch(mismatch.roles, mismatch.truth_noise_ratio,
+                             scenario.truth.to_dict()) if differs else None)
+
+
 def parameter_dicts(result):
-    """Per parameter: label, unit, prior and posterior sigma (file units) and their ratio.
+    """Per parameter: label, unit, prior and posterior sigma (file units) and their ratio
+    (:class:`ParameterFigures` without the mismatch figures, as dicts).
 
     Parameters
     ----------
@@ -32,20 +187,25 @@ def parameter_dicts(result):
     >>> parameter_dicts(ca)[0]["label"]                                  # doctest: +SKIP
     'beta_1'
     """
-    return [{"label": lbl, "unit": LAYOUT.units[i],
-             "prior_sd": float(result.prior_sd[i] / LAYOUT.to_si[i]),
-             "posterior_sd": float(result.posterior_sd[i] / LAYOUT.to_si[i]),
-             "ratio": float(result.ratio[i])} for i, lbl in enumerate(LAYOUT.labels)]
+    to = LAYOUT.to_si
+    return [ParameterFigures(lbl, LAYOUT.units[i], float(result.prior_sd[i] / to[i]),
+                             float(result.posterior_sd[i] / to[i]),
+                             float(result.ratio[i])).to_dict()
+            for i, lbl in enumerate(LAYOUT.labels)]
 
 
-def analysis_dict(scenario, result):
-    """The ``mcstudy analyze --json`` object (sigmas in scenario-file units).
+def analysis_dict(scenario, result, mismatch=None):
+    """The ``mcstudy analyze --json`` object (sigmas in scenario-file units):
+    :class:`AnalysisFigures`, as a dict.
 
     Parameters
     ----------
     scenario : mcstudy.config.scenario.Scenario
     result : mcstudy.estimation.covariance.CovarianceResult
         Its covariance analysis.
+    mismatch : mcstudy.estimation.suboptimal.MismatchResult, optional
+        Its suboptimal-filter analysis (adds ``true_sd``, ``optimism``,
+        ``expected_anees`` and, when the truth differs, ``mismatch``).
 
     Returns
     -------
@@ -59,13 +219,7 @@ def analysis_dict(scenario, result):
     >>> sc = load_scenario("scenarios/paper.toml")                  # doctest: +SKIP
     >>> doc = analysis_dict(sc, analyze(sc.site, sc.sensors, sc.prior, sc.program))
     """
-    return {"scenario": scenario.name, "duration_s": result.duration_s,
-            "steps": result.steps, "max_tilt_deg": float(np.degrees(result.max_tilt_rad)),
-            "parameters": parameter_dicts(result), "scheme": scenario.calibration.scheme,
-            **({"note": CLOSED_LOOP_NOTE} if scenario.calibration.closed else {}),
-            "health": {"min_eigenvalue_normalized": result.min_eigenvalue,
-                       "max_asymmetry_normalized": result.max_asymmetry,
-                       "checked_every_s": HEALTH_CHECK_EVERY_S}}
+    return AnalysisFigures.of(scenario, result, mismatch).to_dict()
 
 
 def parameter_frame(result):

@@ -16,6 +16,7 @@ from pathlib import Path
 import pandas as pd
 
 from mcstudy import __version__, units
+from mcstudy.studies.analysis import AnalysisFigures
 from mcstudy.studies.cache import NoCache, StepCache, cache_key, git_revision
 from mcstudy.studies.flight import FlightFigures
 from mcstudy.studies.observability import ObservabilityFigures
@@ -40,8 +41,8 @@ STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closed
 #: step name to the class of its typed result: ``to_dict()`` writes the step's document,
 #: ``from_dict(doc)`` gives the result back from it (the cache); the steps not named here
 #: hold their document
-STEP_RESULTS = {"flight": FlightFigures, "observability": ObservabilityFigures,
-                "sweep": SweepFigures}
+STEP_RESULTS = {"covariance": AnalysisFigures, "flight": FlightFigures,
+                "observability": ObservabilityFigures, "sweep": SweepFigures}
 
 
 @dataclass
@@ -84,22 +85,18 @@ def progress_bar(ctx, total, unit, desc):
     return tqdm(total=total, unit=unit, desc=desc, file=sys.stderr, disable=not ctx.progress)
 
 
-#: keys of the ``analyze --json`` document that the covariance step's document keeps
-ANALYSIS_KEYS = ("scenario", "duration_s", "steps", "max_tilt_deg", "parameters")
-#: keys of each parameter that document keeps (the mismatch figures live in the
-#: robustness section)
-PARAMETER_KEYS = ("label", "unit", "prior_sd", "posterior_sd", "ratio")
-
-
 def step_covariance(scenario, settings, ctx, steps):
     """Covariance analysis of the program (the paper's filter), and the program's path."""
     from mcstudy.studies.api import analyze
     res = analyze(scenario)
-    full = res.to_dict()
-    doc = {k: full[k] for k in ANALYSIS_KEYS}
-    doc["parameters"] = [{k: p[k] for k in PARAMETER_KEYS} for p in doc["parameters"]]
-    doc["segment_boundaries_s"] = [float(b) for b in res.covariance.segment_boundaries_s]
-    return StepData(doc, {
+    figures = res.figures
+    # the report's document keeps the analysis without its scheme, health and mismatch
+    # figures (those live in the robustness section), with the segment boundaries
+    figures = replace(
+        figures, scheme=None, note=None, health=None, expected_anees=None, mismatch=None,
+        parameters=tuple(replace(p, true_sd=None, optimism=None) for p in figures.parameters),
+        segment_boundaries_s=tuple(float(b) for b in res.covariance.segment_boundaries_s))
+    return StepData(figures, {
         "parameters": res.to_frame(), "ratio_history": res.history_frame(),
         "program_path": program_path_frame(scenario.program),
         "segments": segment_frame(scenario.program)})

@@ -19,7 +19,11 @@ from mcstudy import units
 from mcstudy.config.scenario import Scenario
 from mcstudy.estimation.covariance import CovarianceResult
 from mcstudy.model.errormodel import LAYOUT
-from mcstudy.studies.analysis import analysis_dict, parameter_frame, ratio_history_frame
+from mcstudy.studies.analysis import (
+    AnalysisFigures,
+    parameter_frame,
+    ratio_history_frame,
+)
 
 __all__ = ["AnalysisStudy", "DesignStudy", "FlightStudy", "MonteCarloStudy",
            "ObservabilityStudy", "SchemesStudy", "SweepStudy"]
@@ -55,13 +59,15 @@ class AnalysisStudy:
     covariance: CovarianceResult
     mismatch: object = None     # issue 15: MismatchResult (true_sd, optimism, ANEES)
 
+    @property
+    def figures(self):
+        """The figures of the ``mcstudy analyze --json`` document, typed
+        (:class:`mcstudy.studies.analysis.AnalysisFigures`)."""
+        return AnalysisFigures.of(self.scenario, self.covariance, self.mismatch)
+
     def to_dict(self) -> dict:
         """The ``mcstudy analyze --json`` document."""
-        doc = analysis_dict(self.scenario, self.covariance)
-        if self.mismatch is None:
-            return doc
-        from mcstudy.estimation.suboptimal import with_truth
-        return with_truth(doc, self.scenario, self.mismatch)
+        return self.figures.to_dict()
 
     def to_frame(self):
         """23 rows: ``label, group, unit, prior_sd, posterior_sd, ratio`` (file units)."""
