@@ -162,3 +162,46 @@ def test_compare_schemes_with_a_shared_open_loop_is_the_same(ci):
     assert compare_schemes(ci, seeds=5, jobs=2, residual_seeds=3, open_loop=shared) == own
     other = run_montecarlo(ci, replace(cfg, seeds=5, master_seed=cfg.master_seed + 1))
     assert compare_schemes(ci, seeds=5, residual_seeds=3, open_loop=other) == own
+
+
+def _golden_closedloop_text():
+    return (ROOT / "tests" / "golden" / "data" / "closedloop.json").read_text()
+
+
+def test_schemes_figures_round_trip_through_their_document():
+    """The typed comparison and its document are one: to_dict() of from_dict() is the
+    golden document to the byte once written, from_dict() of a JSON-parsed to_dict() is
+    the result, and the schemes are read by attribute in the document's order."""
+    from mcstudy.studies.results import SchemesStudy
+    from mcstudy.studies.schemes import SchemeAnees, SchemesFigures
+    text = _golden_closedloop_text()
+    doc = json.loads(text)
+    figures = SchemesFigures.from_dict(doc)
+    assert json.dumps(figures.to_dict(), indent=1) + "\n" == text
+    assert SchemesFigures.from_dict(json.loads(json.dumps(figures.to_dict()))) == figures
+    assert [name for name, _ in figures.schemes.items()] == ["open-loop", "closed-loop"]
+    o = figures.schemes.open_loop
+    assert o.ratios == doc["schemes"]["open-loop"]["ratios"]
+    lin = o.small_tilts.anees["linear"]
+    assert isinstance(lin, SchemeAnees) and isinstance(lin.anees_band, tuple)
+    assert lin.anees == doc["schemes"]["open-loop"]["small_tilts"]["anees"]["linear"]["anees"]
+    assert figures.schemes.closed_loop.residual_rms_mgal == (
+        doc["schemes"]["closed-loop"]["residual_rms_mgal"])
+    assert figures.loop.gains_k1_k2_c == tuple(doc["loop"]["gains_k1_k2_c"])
+    study = SchemesStudy(None, doc)
+    assert study.figures == figures and json.dumps(study.to_dict()) == json.dumps(doc)
+
+
+def test_cached_closedloop_step_reloads_as_its_typed_result(tmp_path):
+    """The report's step cache writes the closed-loop step's document (to_dict) and gives
+    the typed result back (from_dict) on reload, with the same document."""
+    from mcstudy.studies.cache import StepCache
+    from mcstudy.studies.pipeline import StepData, run_step
+    from mcstudy.studies.schemes import SchemesFigures
+    figures = SchemesFigures.from_dict(json.loads(_golden_closedloop_text()))
+    cache = StepCache(tmp_path, "key")
+    computed = run_step("closedloop", lambda: StepData(figures), cache)
+    loaded = run_step("closedloop", lambda: pytest.fail("computed again"), cache)
+    assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
+    assert isinstance(loaded.result, SchemesFigures) and loaded.result == figures
+    assert loaded.doc == computed.doc == figures.to_dict()

@@ -20,22 +20,22 @@ def cmd_compare_schemes(args):
                  seeds_key="--seeds")
     cap_jobs(args, 4 * args.seeds, scenario.montecarlo.chunk_size)
     res = api.compare_schemes(scenario, seeds=args.seeds, jobs=args.jobs)
-    scenario, doc = res.scenario, res.to_dict()
+    scenario, fig = res.scenario, res.figures
     if args.json:
-        print(json.dumps(doc))
+        print(json.dumps(fig.to_dict()))
         return 0
     print(f"open loop against closed loop, {scenario.name}, {args.seeds} seeds, leveling "
-          f"period {doc['loop']['leveling_period_s']:g} s, azimuth {doc['loop']['azimuth']}")
-    info = doc["information"]
+          f"period {fig.loop.leveling_period_s:g} s, azimuth {fig.loop.azimuth}")
+    info = fig.information
     print(f"information: largest relative difference of the linear filter's sigmas "
-          f"{info['max_relative_difference']:.2%} ({info['worst_parameter']})")
-    for scheme, d in doc["schemes"].items():
-        print(f"{scheme}: linearization residual {d['residual_rms_mgal']:.1f} mGal RMS "
-              f"(small initial tilts {d['small_tilts']['residual_rms_mgal']:.1f})")
-        for case, an in (("paper priors", d["anees"]), ("small tilts", d["small_tilts"]["anees"])):
+          f"{info.max_relative_difference:.2%} ({info.worst_parameter})")
+    for scheme, d in fig.schemes.items():
+        print(f"{scheme}: linearization residual {d.residual_rms_mgal:.1f} mGal RMS "
+              f"(small initial tilts {d.small_tilts.residual_rms_mgal:.1f})")
+        for case, an in (("paper priors", d.anees), ("small tilts", d.small_tilts.anees)):
             print(f"  {case}: " + "; ".join(
-                f"{n} ANEES {a['anees']:.4g} in [{a['anees_band'][0]:.2f}, "
-                f"{a['anees_band'][1]:.2f}] {'consistent' if a['consistent'] else 'INCONSISTENT'}"
+                f"{n} ANEES {a.anees:.4g} in [{a.anees_band[0]:.2f}, "
+                f"{a.anees_band[1]:.2f}] {'consistent' if a.consistent else 'INCONSISTENT'}"
                 for n, a in an.items()))
     return 0
 

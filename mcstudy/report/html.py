@@ -324,38 +324,38 @@ def closed_loop_parts(ctx):
     page, steps = ctx.page, ctx.steps
     if "closedloop" not in steps:
         return [note(CLOSED_LOOP_NOTE)]
-    doc = steps["closedloop"].doc
-    o, c = doc["schemes"]["open-loop"], doc["schemes"]["closed-loop"]
-    info = doc["information"]
-    lin_o, lin_c = o["anees"]["linear"]["anees"], c["anees"]["linear"]["anees"]
-    it_ok = all(an["iterated"]["consistent"] for d in doc["schemes"].values()
-                for an in (d["anees"], d["small_tilts"]["anees"]))
-    loop = doc["loop"]
-    better = c["residual_rms_mgal"] < o["residual_rms_mgal"]
-    rec = (f"Closed loop costs at most {info['max_relative_difference']:.1%} of any sigma "
-           f"({info['worst_parameter']}) and {'reduces' if better else 'raises'} the "
-           f"linearization residual from {o['residual_rms_mgal']:.1f} to "
-           f"{c['residual_rms_mgal']:.1f} mGal RMS; the paper's linear filter stays "
-           f"{'inconsistent' if not c['anees']['linear']['consistent'] else 'consistent'} "
+    cl = steps["closedloop"].result
+    o, c = cl.schemes.open_loop, cl.schemes.closed_loop
+    info = cl.information
+    lin_o, lin_c = o.anees["linear"].anees, c.anees["linear"].anees
+    it_ok = all(an["iterated"].consistent for _, d in cl.schemes.items()
+                for an in (d.anees, d.small_tilts.anees))
+    loop = cl.loop
+    better = c.residual_rms_mgal < o.residual_rms_mgal
+    rec = (f"Closed loop costs at most {info.max_relative_difference:.1%} of any sigma "
+           f"({info.worst_parameter}) and {'reduces' if better else 'raises'} the "
+           f"linearization residual from {o.residual_rms_mgal:.1f} to "
+           f"{c.residual_rms_mgal:.1f} mGal RMS; the paper's linear filter stays "
+           f"{'inconsistent' if not c.anees['linear'].consistent else 'consistent'} "
            f"(ANEES {lin_o:.3g} open, {lin_c:.3g} closed), while the iterated estimator is "
            f"{'consistent in every case' if it_ok else 'not consistent in every case'}. "
            + ("Recommendation: the closed loop is a sound way to calibrate an INS that keeps "
-              "its loops closed (azimuth " + loop["azimuth"] + "), but it does not cure the "
+              "its loops closed (azimuth " + loop.azimuth + "), but it does not cure the "
               "linearization problem: use the relinearizing estimator in either scheme."
-              if better and info["max_relative_difference"] < 0.1 else
+              if better and info.max_relative_difference < 0.1 else
               "Recommendation: prefer the open-loop scheme with these loop settings."))
     return [
         _p(f"The paper calls its closed-loop variant informationally equivalent. Here both "
-           f"schemes ran on the same program, noise and {doc['seeds']} seeds, with a "
-           f"leveling loop of period {loop['leveling_period_s']:g} s (damping "
-           f"{loop['damping']:g}) and the azimuth {loop['azimuth']}. In the linear model the "
+           f"schemes ran on the same program, noise and {cl.seeds} seeds, with a "
+           f"leveling loop of period {loop.leveling_period_s:g} s (damping "
+           f"{loop.damping:g}) and the azimuth {loop.azimuth}. In the linear model the "
            f"loop's correction is a known input: it leaves the covariance recursion alone, "
            f"except through Gamma (the correction reaches the platform through the gyros), "
            f"so the schemes are equivalent to first order and differ by what Gamma u adds."),
-        page.table("closed_loop", closed_loop_frame(doc),
+        page.table("closed_loop", closed_loop_frame(cl),
                    "Linearization residual (noise-free truth minus the linear model) and "
                    "ANEES per estimator, per scheme, on the paper's priors and on small "
-                   f"initial tilts (sigma {doc['small_tilt_rad']:g} rad)", digits=4),
+                   f"initial tilts (sigma {cl.small_tilt_rad:g} rad)", digits=4),
         page.table("closed_loop_ratios", steps["closedloop"].frames["ratios"],
                    "Posterior/prior sigma of the linear filter at the end, open against "
                    "closed loop", digits=4),

@@ -191,18 +191,19 @@ def sweep_points_frame(steps):
     return pd.DataFrame(rows)
 
 
-def closed_loop_frame(doc):
-    """One row per scheme and prior case: residual and ANEES of each estimator."""
+def closed_loop_frame(figures):
+    """One row per scheme and prior case: residual and ANEES of each estimator
+    (``figures``: :class:`mcstudy.studies.schemes.SchemesFigures`)."""
     rows = []
-    for scheme, d in doc["schemes"].items():
-        for case, res, an in (("paper priors", d["residual_rms_mgal"], d["anees"]),
-                              ("small initial tilts", d["small_tilts"]["residual_rms_mgal"],
-                               d["small_tilts"]["anees"])):
+    for scheme, d in figures.schemes.items():
+        for case, res, an in (("paper priors", d.residual_rms_mgal, d.anees),
+                              ("small initial tilts", d.small_tilts.residual_rms_mgal,
+                               d.small_tilts.anees)):
             row = {"scheme": scheme, "priors": case, "residual_rms_mgal": res}
             for name, a in an.items():
-                row[f"{name}_anees"] = a["anees"]
-                row[f"{name}_consistent"] = a["consistent"]
-            row["band_low"], row["band_high"] = next(iter(an.values()))["anees_band"]
+                row[f"{name}_anees"] = a.anees
+                row[f"{name}_consistent"] = a.consistent
+            row["band_low"], row["band_high"] = next(iter(an.values())).anees_band
             rows.append(row)
     return pd.DataFrame(rows)
 

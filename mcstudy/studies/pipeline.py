@@ -20,6 +20,7 @@ from mcstudy.studies.analysis import AnalysisFigures
 from mcstudy.studies.cache import NoCache, StepCache, cache_key, git_revision
 from mcstudy.studies.flight import FlightFigures
 from mcstudy.studies.observability import ObservabilityFigures
+from mcstudy.studies.schemes import SchemesFigures
 from mcstudy.studies.settings import (
     CLOSED_LOOP_SEEDS,
     ReportSettings,
@@ -42,7 +43,8 @@ STEPS = ("covariance", "montecarlo", "observability", "flight", "sweep", "closed
 #: ``from_dict(doc)`` gives the result back from it (the cache); the steps not named here
 #: hold their document
 STEP_RESULTS = {"covariance": AnalysisFigures, "flight": FlightFigures,
-                "observability": ObservabilityFigures, "sweep": SweepFigures}
+                "observability": ObservabilityFigures, "sweep": SweepFigures,
+                "closedloop": SchemesFigures}
 
 
 @dataclass
@@ -198,7 +200,7 @@ def step_closed_loop(scenario, settings, ctx, steps):
                                                 open_loop=mc.get("open_loop")))
     ratios = cs.to_frame()[["label", "open_loop_ratio", "closed_loop_ratio",
                             "relative_difference"]]
-    return StepData(cs.to_dict(), {"ratios": ratios})
+    return StepData(cs.figures, {"ratios": ratios})
 
 
 def step_robustness(scenario, settings, ctx, steps):

@@ -511,23 +511,31 @@ class SchemesStudy:
     scenario: Scenario
     doc: dict
 
+    @property
+    def figures(self):
+        """The figures of the ``mcstudy compare-schemes --json`` document, typed
+        (:class:`mcstudy.studies.schemes.SchemesFigures`)."""
+        from mcstudy.studies.schemes import SchemesFigures
+        return SchemesFigures.of(self.doc)
+
     def to_dict(self) -> dict:
         """The ``mcstudy compare-schemes --json`` document."""
-        return copy.deepcopy(self.doc)
+        return self.figures.to_dict()
 
     def to_frame(self):
         """23 rows: ``label, open_loop_ratio, closed_loop_ratio, relative_difference,
         open_loop_ratio_iterated, closed_loop_ratio_iterated,
         covariance_analysis_ratio``."""
         import pandas as pd
-        o, c = self.doc["schemes"]["open-loop"], self.doc["schemes"]["closed-loop"]
-        cov = self.doc["information"]["covariance_analysis_ratios"]
+        fig = self.figures
+        o, c = fig.schemes.open_loop, fig.schemes.closed_loop
+        cov = fig.information.covariance_analysis_ratios
         df = pd.DataFrame({"label": list(LAYOUT.labels),
-                           "open_loop_ratio": [o["ratios"][k] for k in LAYOUT.labels],
-                           "closed_loop_ratio": [c["ratios"][k] for k in LAYOUT.labels]})
+                           "open_loop_ratio": [o.ratios[k] for k in LAYOUT.labels],
+                           "closed_loop_ratio": [c.ratios[k] for k in LAYOUT.labels]})
         df["relative_difference"] = df["closed_loop_ratio"] / df["open_loop_ratio"] - 1
-        df["open_loop_ratio_iterated"] = [o["ratios_iterated"][k] for k in LAYOUT.labels]
-        df["closed_loop_ratio_iterated"] = [c["ratios_iterated"][k] for k in LAYOUT.labels]
+        df["open_loop_ratio_iterated"] = [o.ratios_iterated[k] for k in LAYOUT.labels]
+        df["closed_loop_ratio_iterated"] = [c.ratios_iterated[k] for k in LAYOUT.labels]
         df["covariance_analysis_ratio"] = [cov[k] for k in LAYOUT.labels]
         return df
 
@@ -543,6 +551,6 @@ class SchemesStudy:
         ax.set_yscale("log")
         ax.set_ylabel("posterior / prior sigma [1]")
         ax.set_title(f"Open against closed loop, {self.scenario.name}, "
-                     f"{self.doc['seeds']} seeds")
+                     f"{self.figures.seeds} seeds")
         ax.legend()
         return ax

@@ -11,7 +11,8 @@ what ``Gamma u`` adds. What the loop does change is the trajectory: it holds the
 near the program, which shrinks the terms the linear filter neglects.
 """
 
-from dataclasses import replace
+import dataclasses
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -20,6 +21,7 @@ from mcstudy.estimation.covariance import analyze, normalized_model
 from mcstudy.model.errormodel import LAYOUT, N_DYN
 from mcstudy.sim.rng import draw_batch
 from mcstudy.sim.truth import simulate_nonlinear, truth_inputs
+from mcstudy.studies.document import Document
 from mcstudy.studies.montecarlo import run_montecarlo, summary_dict
 
 SMALL_TILT_RAD = 1e-4  #: prior sigma of the initial tilts in the "small initial tilts" case
@@ -140,3 +142,182 @@ def compare_schemes(scenario, seeds=100, jobs=1, residual_seeds=20, open_loop=No
                                   scenario.program).ratio)}}
     return out
 
+
+
+@dataclass(frozen=True)
+class SchemeAnees(Document):
+    """One estimator's consistency on one scheme and prior case (an ``anees`` item of
+    the ``compare-schemes --json`` document).
+
+    Attributes
+    ----------
+    anees : float
+        Average NEES over seeds and the time grid [1].
+    anees_band : tuple of float
+        Its consistency band (low, high) [1].
+    consistent : bool
+        The ANEES is inside the band.
+    diverged : int
+        Seeds on which the estimator diverged.
+    false_alarm : float
+        The band's false-alarm rate [1].
+    power : dict
+        ``inflation_<f>`` to the band's power against a NEES inflated by ``f`` [1].
+    inflation : float
+        The NEES inflation factor [1].
+    inflation_ci : tuple of float
+        Its 95 % interval [1].
+    equivalent : bool
+        The equivalence verdict on the inflation.
+    """
+
+    anees: float
+    anees_band: tuple
+    consistent: bool
+    diverged: int
+    false_alarm: float
+    power: dict
+    inflation: float
+    inflation_ci: tuple
+    equivalent: bool
+
+
+@dataclass(frozen=True)
+class SmallTilts(Document):
+    """One scheme's figures on small initial tilts (:data:`SMALL_TILT_RAD`).
+
+    Attributes
+    ----------
+    residual_rms_mgal : float
+        Linearization residual RMS, mGal.
+    anees : dict of SchemeAnees
+        Estimator name to its consistency.
+    """
+
+    residual_rms_mgal: float
+    anees: dict[str, SchemeAnees]
+
+
+@dataclass(frozen=True)
+class SchemeFigures(Document):
+    """One scheme's figures (a ``schemes`` item of the ``compare-schemes --json``
+    document).
+
+    Attributes
+    ----------
+    ratios : dict
+        Parameter label to the ``linear`` filter's mean sigma over prior at the end [1].
+    ratios_iterated : dict
+        The same of the ``iterated`` estimator [1].
+    residual_rms_mgal : float
+        Linearization residual RMS on the paper's priors, mGal.
+    anees : dict of SchemeAnees
+        Estimator name to its consistency on the paper's priors.
+    small_tilts : SmallTilts
+        The residual and consistency on small initial tilts.
+    """
+
+    ratios: dict
+    ratios_iterated: dict
+    residual_rms_mgal: float
+    anees: dict[str, SchemeAnees]
+    small_tilts: SmallTilts
+
+
+@dataclass(frozen=True)
+class SchemePair(Document):
+    """The figures of both schemes (``schemes`` of the ``compare-schemes --json``
+    document, keyed ``open-loop`` and ``closed-loop``).
+
+    Attributes
+    ----------
+    open_loop : SchemeFigures
+    closed_loop : SchemeFigures
+    """
+
+    open_loop: SchemeFigures = field(metadata={"key": "open-loop"})
+    closed_loop: SchemeFigures = field(metadata={"key": "closed-loop"})
+
+    def items(self):
+        """``(scheme name, SchemeFigures)`` of both schemes, open loop first."""
+        return [(f.metadata["key"], getattr(self, f.name)) for f in dataclasses.fields(self)]
+
+
+@dataclass(frozen=True)
+class SchemeLoop(Document):
+    """The closed loop's settings (``loop`` of the ``compare-schemes --json`` document).
+
+    Attributes
+    ----------
+    leveling_period_s : float
+        Period of the leveling loop, s.
+    damping : float
+        Its damping [1].
+    azimuth : str
+        ``free`` or ``held``.
+    azimuth_time_constant_s : float
+        Time constant of the azimuth loop, s.
+    gains_k1_k2_c : tuple of float
+        The loop gains k1 (1/s), k2 (1/s^2) and c (1/s).
+    """
+
+    leveling_period_s: float
+    damping: float
+    azimuth: str
+    azimuth_time_constant_s: float
+    gains_k1_k2_c: tuple
+
+
+@dataclass(frozen=True)
+class SchemesInformation(Document):
+    """How far the closed loop's sigmas are from the open loop's (``information``).
+
+    Attributes
+    ----------
+    max_relative_difference : float
+        Largest ``|closed / open - 1|`` of the linear filter's ratios [1].
+    worst_parameter : str
+        The parameter where it is.
+    covariance_analysis_ratios : dict
+        Parameter label to the covariance analysis' posterior/prior sigma [1].
+    """
+
+    max_relative_difference: float
+    worst_parameter: str
+    covariance_analysis_ratios: dict
+
+
+@dataclass(frozen=True)
+class SchemesFigures(Document):
+    """The comparison of the two schemes, typed: the ``mcstudy compare-schemes --json``
+    document (:meth:`~mcstudy.studies.document.Document.to_dict`), what the report's
+    closed-loop step holds and reads by attribute, and what
+    :meth:`~mcstudy.studies.document.Document.from_dict` rebuilds from that document
+    (the report's cache). The fields mirror the document's keys and hold its values.
+
+    Attributes
+    ----------
+    scenario : str
+        The scenario's name.
+    seeds : int
+        Monte Carlo seeds of each run.
+    schemes : SchemePair
+        Each scheme's figures.
+    loop : SchemeLoop
+        The closed loop's settings.
+    small_tilt_rad : float
+        Prior sigma of the initial tilts in the small-tilts case, rad.
+    information : SchemesInformation
+    """
+
+    scenario: str
+    seeds: int
+    schemes: SchemePair
+    loop: SchemeLoop
+    small_tilt_rad: float
+    information: SchemesInformation
+
+    @classmethod
+    def of(cls, comparison):
+        """The figures of a :func:`compare_schemes` comparison."""
+        return cls.from_dict(comparison)
