@@ -21,7 +21,7 @@ def sweep_points(steps):
 
 def facts_frame(scenario, steps):
     """Key facts of the scenario (item, value)."""
-    cov = steps["covariance"].doc
+    cov = steps["covariance"].result
     seg = steps["covariance"].frames["segments"]
     mc = scenario.montecarlo
     fl = steps["flight"].result
@@ -32,9 +32,9 @@ def facts_frame(scenario, steps):
             ("Earth rate [rad/s]", f"{scenario.site.earth_rate_rad_per_s:.7g}"),
             ("accelerometer noise [mGal/sqrt(Hz)]", f"{noise_mgal(scenario):g}"),
             ("filter step [s]", f"{scenario.sensors.step_s:g}"),
-            ("program", f"{len(seg)} segments, {cov['duration_s'] / units.HOUR:g} h, "
-                        f"{cov['steps']} steps"),
-            ("maximum tilt [deg]", f"{cov['max_tilt_deg']:.2f}"),
+            ("program", (f"{len(seg)} segments, {cov.duration_s / units.HOUR:g} h, "
+                         f"{cov.steps} steps")),
+            ("maximum tilt [deg]", f"{cov.max_tilt_deg:.2f}"),
             ("tilt at the end [deg]", f"{seg['end_tilt_deg'].iloc[-1]:.2f}"),
             ("calibration scheme", getattr(getattr(scenario, "calibration", None), "scheme",
                                            "open-loop")),
@@ -191,18 +191,19 @@ def sweep_points_frame(steps):
     return pd.DataFrame(rows)
 
 
-def closed_loop_frame(doc):
-    """One row per scheme and prior case: residual and ANEES of each estimator."""
+def closed_loop_frame(figures):
+    """One row per scheme and prior case: residual and ANEES of each estimator
+    (``figures``: :class:`mcstudy.studies.schemes.SchemesFigures`)."""
     rows = []
-    for scheme, d in doc["schemes"].items():
-        for case, res, an in (("paper priors", d["residual_rms_mgal"], d["anees"]),
-                              ("small initial tilts", d["small_tilts"]["residual_rms_mgal"],
-                               d["small_tilts"]["anees"])):
+    for scheme, d in figures.schemes.items():
+        for case, res, an in (("paper priors", d.residual_rms_mgal, d.anees),
+                              ("small initial tilts", d.small_tilts.residual_rms_mgal,
+                               d.small_tilts.anees)):
             row = {"scheme": scheme, "priors": case, "residual_rms_mgal": res}
             for name, a in an.items():
-                row[f"{name}_anees"] = a["anees"]
-                row[f"{name}_consistent"] = a["consistent"]
-            row["band_low"], row["band_high"] = next(iter(an.values()))["anees_band"]
+                row[f"{name}_anees"] = a.anees
+                row[f"{name}_consistent"] = a.consistent
+            row["band_low"], row["band_high"] = next(iter(an.values())).anees_band
             rows.append(row)
     return pd.DataFrame(rows)
 
