@@ -258,7 +258,10 @@ def test_a_second_gauss_newton_pass_linearizes_about_the_first_estimate(setup):
     attitude error and parameters), for a seed with a debalance of 30 prior sigmas and
     errors all along the state, where the terms that vanish about the prior mean (the
     debalance's and the misalignment's coupling into the sensitivity) count: within 3e-5
-    in correlation units (seen 1e-6; about the prior mean instead, 2e-2)."""
+    in correlation units (seen 1e-6; about the prior mean instead, 2e-2); the attitude
+    error's covariance on the grid, through the finite-difference sensitivities, within
+    1e-3 (seen 8.3e-5: first order within a step; a sign error in the grid
+    sensitivity's misalignment term gives 0.38)."""
     from mcstudy.estimation.estimators import run_iterated
     sc, m, steps, params, noise, ti = setup
     n_steps, n = noise.shape[1], 23
@@ -279,6 +282,11 @@ def test_a_second_gauss_newton_pass_linearizes_about_the_first_estimate(setup):
     sig = np.sqrt(np.diag(P))
     np.testing.assert_array_less(np.abs(est.cov[0, -1, 3:, 3:] - P[3:, 3:]),
                                  3e-5 * np.outer(sig[3:], sig[3:]))
+    sens = (sim.beta[:n] - sim.beta[n:]) / (2 * h) / sd[:3]                # (23, G, 3)
+    cb = np.einsum("jgi,jk,kgl->gil", sens, P, sens)
+    sb = np.sqrt(np.einsum("gii->gi", cb))
+    np.testing.assert_array_less(np.abs(est.cov[0, :, :3, :3] - cb),
+                                 1e-3 * sb[:, :, None] * sb[:, None, :])
 
 
 def test_fast_nees_is_numpy_nees():
