@@ -255,5 +255,5 @@ def test_cached_flight_step_reloads_as_its_typed_result(tmp_path):
     assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
     assert isinstance(loaded.result, FlightFigures) and loaded.result == figures
     assert loaded.doc == computed.doc == figures.to_dict()
-    other = run_step("closedloop", lambda: StepData({"a": 1}), cache)
-    assert run_step("closedloop", lambda: None, cache).result == other.result == {"a": 1}
+    other = run_step("robustness", lambda: StepData({"a": 1}), cache)
+    assert run_step("robustness", lambda: None, cache).result == other.result == {"a": 1}
