@@ -94,10 +94,7 @@ class AnalysisMismatch(Document):
 @dataclass(frozen=True)
 class AnalysisFigures(Document):
     """The covariance analysis' figures, typed: the ``mcstudy analyze --json`` document
-    (:meth:`~mcstudy.studies.document.Document.to_dict`), what the report's covariance
-    step holds and reads by attribute, and what
-    :meth:`~mcstudy.studies.document.Document.from_dict` rebuilds from that document
-    (the report's cache). The fields mirror the document's keys and hold its values.
+    and the report's covariance step (a :class:`~mcstudy.studies.document.Document`).
 
     Attributes
     ----------

@@ -7,6 +7,8 @@ document's values (document units, in the field names). The report, the plots an
 command line read the fields; :meth:`Document.to_dict` builds the document where it is
 written or printed, and :meth:`Document.from_dict` rebuilds the result from it (the
 report's cache), losslessly: ``from_dict(json.loads(json.dumps(r.to_dict()))) == r``.
+A study's figures class is what the report's step holds and reads by attribute, what
+``--json`` prints and what the report's cache rebuilds.
 
 Field types say how a value is stored: a :class:`Document` (a nested object), ``tuple``
 (a JSON array, a tuple in the result; ``tuple[X, ...]`` holds each item as ``X``, e.g. a

@@ -407,11 +407,8 @@ class FlightValidation(Document):
 
 @dataclass(frozen=True)
 class FlightFigures(Document):
-    """The flight analysis' figures, typed: the ``mcstudy flight --json`` document
-    (:meth:`~mcstudy.studies.document.Document.to_dict`), what the report's flight step
-    holds and reads by attribute, and what
-    :meth:`~mcstudy.studies.document.Document.from_dict` rebuilds from that document
-    (the report's cache). The fields mirror the document's keys and hold its values.
+    """The flight analysis' figures, typed: the ``mcstudy flight --json`` document and
+    the report's flight step (a :class:`~mcstudy.studies.document.Document`).
 
     Attributes
     ----------

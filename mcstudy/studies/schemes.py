@@ -290,10 +290,8 @@ class SchemesInformation(Document):
 @dataclass(frozen=True)
 class SchemesFigures(Document):
     """The comparison of the two schemes, typed: the ``mcstudy compare-schemes --json``
-    document (:meth:`~mcstudy.studies.document.Document.to_dict`), what the report's
-    closed-loop step holds and reads by attribute, and what
-    :meth:`~mcstudy.studies.document.Document.from_dict` rebuilds from that document
-    (the report's cache). The fields mirror the document's keys and hold its values.
+    document and the report's closed-loop step (a
+    :class:`~mcstudy.studies.document.Document`).
 
     Attributes
     ----------
