@@ -157,7 +157,7 @@ def test_a_scenario_edited_in_memory_sweeps_and_runs_with_its_edits(tmp_path, mo
 
     def no_reading(path):
         raise AssertionError(f"{path} read again")
-    monkeypatch.setattr(io_scenario, "_read_toml", no_reading)
+    monkeypatch.setattr(io_scenario, "read_toml", no_reading)
     sw = mcstudy.sweep(edited, segments=[1, 3], set={"prior.accel_bias_mgal": [5.0]},
                        cache_dir=tmp_path)
     assert sw.result.computed == 2

@@ -24,7 +24,7 @@ import numpy as np
 
 from mcstudy.config.scenario import ScenarioError
 from mcstudy.config.validate import path_arg
-from mcstudy.io.scenario import file_kind
+from mcstudy.io.tomlfile import file_kind
 from mcstudy.model.errormodel import LAYOUT
 
 FORMAT = "mcstudy-record"

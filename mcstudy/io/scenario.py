@@ -6,12 +6,9 @@ naming the file, the section and the key (see :func:`load_scenario`).
 """
 
 import difflib
-import errno
 import math
 import os
-import stat
 import tomllib
-import unicodedata
 import zlib
 from dataclasses import replace
 from pathlib import Path
@@ -53,10 +50,10 @@ from mcstudy.config.sections import SECTION_NAMES
 from mcstudy.config.validate import (
     check_runnable,
     parse_sections,
-    path_arg,
     scenario_name,
 )
 from mcstudy.io.atomic import atomic_path
+from mcstudy.io.tomlfile import nesting, one_line, read_toml, short
 from mcstudy.model.errormodel import LAYOUT
 from mcstudy.physics.earth import normal_gravity
 
@@ -120,12 +117,6 @@ def _hint(key, allowed):
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
-def _one_line(text):
-    """Escape line breaks and control characters (quoted TOML keys may contain them)."""
-    return "".join(repr(c)[1:-1] if unicodedata.category(c) in ("Cc", "Zl", "Zp") else c
-                   for c in text)
-
-
 class _Reader:
     """Validation helpers bound to one file, so every error names it."""
 
@@ -134,7 +125,7 @@ class _Reader:
 
     def fail(self, section, key, what):
         where = f"[{section}]" if section else "(top level)"
-        raise ScenarioError(_one_line(f"{self.path}: {where} {key}: {what}"))
+        raise ScenarioError(one_line(f"{self.path}: {where} {key}: {what}"))
 
     def check_keys(self, section, table, allowed):
         for key in table:
@@ -145,11 +136,11 @@ class _Reader:
                ranged=True):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(section, key, f"expected a number, got {type(value).__name__} "
-                      f"{_short(value)}")
+                      f"{short(value)}")
         try:
             value = float(value)
         except OverflowError:                       # an integer beyond the float range
-            self.fail(section, key, f"must be finite, got {_short(value)}")
+            self.fail(section, key, f"must be finite, got {short(value)}")
         if not math.isfinite(value):
             self.fail(section, key, f"must be finite, got {value!r}")
         if positive and value <= 0.0:
@@ -178,11 +169,11 @@ class _Reader:
     def integer(self, section, key, value, *, minimum=1, maximum=2**63 - 1):
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(section, key, f"expected a whole number, got {type(value).__name__} "
-                      f"{_short(value)}")
+                      f"{short(value)}")
         if value < minimum:
-            self.fail(section, key, f"must be >= {minimum}, got {_short(value)}")
+            self.fail(section, key, f"must be >= {minimum}, got {short(value)}")
         if value > maximum:
-            self.fail(section, key, f"must be <= {maximum}, got {_short(value)}")
+            self.fail(section, key, f"must be <= {maximum}, got {short(value)}")
         return value
 
     def names(self, section, key, value, allowed):
@@ -190,7 +181,7 @@ class _Reader:
             self.fail(section, key, f"expected a non-empty list of names from {list(allowed)}")
         for v in value:
             if not isinstance(v, str) or v not in allowed:
-                self.fail(section, key, f"unknown name {_short(v)}{_hint(v, allowed)}; "
+                self.fail(section, key, f"unknown name {short(v)}{_hint(v, allowed)}; "
                           f"choose from {list(allowed)}")
         if len(set(value)) != len(value):
             self.fail(section, key, "names must not repeat")
@@ -198,7 +189,7 @@ class _Reader:
 
     def choice(self, section, key, value, allowed):
         if not isinstance(value, str) or value not in allowed:
-            self.fail(section, key, f"expected one of {list(allowed)}, got {_short(value)}")
+            self.fail(section, key, f"expected one of {list(allowed)}, got {short(value)}")
         return value
 
     def table(self, doc, key):
@@ -206,114 +197,6 @@ class _Reader:
         if not isinstance(value, dict):
             self.fail("", key, f"expected a table [{key}], got {type(value).__name__}")
         return value
-
-
-def _short(value, limit=60):
-    """``repr`` of a value, cut to ``limit`` characters (a value may be huge)."""
-    if isinstance(value, (list, dict)):
-        return f"a {type(value).__name__}"
-    try:
-        text = repr(value)
-    except ValueError:                  # an int too long to print
-        return "a very large number"
-    return text if len(text) <= limit else text[:limit] + "..."
-
-
-def _open_regular(path):
-    """Open ``path`` for reading only if it is a regular file; refuse anything else
-    (FIFO, device, folder, socket) before reading from it, with a message that says
-    what it is."""
-    path_arg("scenario", path)
-    shown = _one_line(str(path))
-    if str(path) == "":
-        raise ScenarioError("(empty path): no scenario file given")
-    if "\0" in str(path):
-        raise ScenarioError(f"{shown}: the path contains a NUL character")
-    try:
-        st = os.stat(path)
-    except OSError as e:
-        if e.errno == errno.ELOOP:
-            raise ScenarioError(f"{shown}: symbolic link loop") from None
-        if e.errno == errno.ENOENT:
-            if os.path.islink(path):
-                raise ScenarioError(f"{shown}: broken symbolic link (its target "
-                                    "does not exist)") from None
-            raise ScenarioError(f"{shown}: no such file") from None
-        if e.errno == errno.ENOTDIR:
-            raise ScenarioError(f"{shown}: no such file (a part of the path is not a "
-                                "folder)") from None
-        if e.errno == errno.ENAMETOOLONG:
-            raise ScenarioError(f"{_short(shown)}: file name too long") from None
-        raise ScenarioError(f"{shown}: cannot read ({e.strerror})") from None
-    kind = file_kind(st.st_mode)
-    if kind:
-        raise ScenarioError(f"{shown}: is {kind}, not a scenario file")
-    try:                                # O_NONBLOCK: a FIFO swapped in meanwhile won't block
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
-    except OSError as e:
-        raise ScenarioError(f"{shown}: cannot read ({e.strerror})") from None
-    kind = file_kind(os.fstat(fd).st_mode)
-    if kind:
-        os.close(fd)
-        raise ScenarioError(f"{shown}: is {kind}, not a scenario file")
-    return fd
-
-
-def file_kind(mode):
-    """'' for a regular file, else what it is (``st_mode`` of :func:`os.stat`)."""
-    if stat.S_ISREG(mode):
-        return ""
-    return ("a directory" if stat.S_ISDIR(mode) else "a FIFO (named pipe)"
-            if stat.S_ISFIFO(mode) else "a character device" if stat.S_ISCHR(mode)
-            else "a block device" if stat.S_ISBLK(mode) else "a socket"
-            if stat.S_ISSOCK(mode) else "not a regular file")
-
-
-def _nesting(doc):
-    """Deepest nesting of tables and arrays in a parsed document (iteratively)."""
-    deepest, todo = 0, [(doc, 1)]
-    while todo:
-        value, depth = todo.pop()
-        deepest = max(deepest, depth)
-        if depth > limits.MAX_NESTING:
-            return depth
-        items = value.values() if isinstance(value, dict) else value
-        todo.extend((v, depth + 1) for v in items if isinstance(v, (dict, list)))
-    return deepest
-
-
-def _read_toml(path):
-    shown = _one_line(str(path))
-    fd = _open_regular(path)
-    with os.fdopen(fd, "rb") as f:
-        try:
-            data = f.read(limits.FILE_MAX_BYTES + 1)
-        except OSError as e:
-            raise ScenarioError(f"{shown}: cannot read ({e.strerror})") from None
-    if len(data) > limits.FILE_MAX_BYTES:
-        raise ScenarioError(f"{shown}: larger than {limits.FILE_MAX_BYTES} bytes, "
-                            "not a scenario file")
-    if data.startswith(b"\xef\xbb\xbf"):
-        raise ScenarioError(f"{shown}: starts with a UTF-8 byte-order mark (BOM); save it "
-                            "as UTF-8 without BOM")
-    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
-        raise ScenarioError(f"{shown}: is UTF-16 text (byte-order mark); save it as UTF-8")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ScenarioError(f"{shown}: not UTF-8 text (byte {e.start})") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        msg = str(e).splitlines()[0]
-        raise ScenarioError(_one_line(f"{shown}: invalid TOML: {msg}")) from None
-    except RecursionError:
-        raise ScenarioError(f"{shown}: arrays or tables nested too deeply (at most "
-                            f"{limits.MAX_NESTING} levels)") from None
-    if _nesting(doc) > limits.MAX_NESTING:
-        raise ScenarioError(f"{shown}: arrays or tables nested too deeply (at most "
-                            f"{limits.MAX_NESTING} levels)")
-    return doc
 
 
 def _segment(rd, i, seg, step_s):
@@ -448,7 +331,7 @@ def check_flight_latitude(cfg, site, path):
     worst = max(abs(lo), abs(hi))
     limit = limits.FLIGHT_MAX_LATITUDE_DEG
     if worst > limit:
-        raise ScenarioError(_one_line(
+        raise ScenarioError(one_line(
             f"{path}: [site] latitude_deg: the flight reaches latitude {worst:.1f} deg; the "
             f"flight error model (latitude and longitude, ENU frame) holds up to |latitude| "
             f"{limit:g} deg (see docs/guide/input-ranges.md)"))
@@ -508,7 +391,7 @@ def parse_scenario(doc, path="<scenario>"):
     rd = _Reader(path)
     if not isinstance(doc, dict):
         rd.fail("", "(document)", f"expected a table of sections, got {type(doc).__name__}")
-    if _nesting(doc) > limits.MAX_NESTING:
+    if nesting(doc) > limits.MAX_NESTING:
         rd.fail("", "(document)", f"arrays or tables nested too deeply (at most "
                 f"{limits.MAX_NESTING} levels)")
     for key, value in doc.items():
@@ -517,7 +400,7 @@ def parse_scenario(doc, path="<scenario>"):
     version = doc.get("schema_version", SCHEMA_VERSION)
     if type(version) is not int or version != SCHEMA_VERSION:
         rd.fail("", "schema_version", f"this mcstudy reads schema_version = {SCHEMA_VERSION} "
-                f"(a whole number), got {_short(version)}")
+                f"(a whole number), got {short(version)}")
     name = doc.get("name", Path(path).stem)
     why = scenario_name(name)
     if why:
@@ -604,12 +487,12 @@ def load_scenario(path):
     ScenarioError
         One line: ``FILE: [section] key: what is wrong``.
     """
-    return parse_scenario(_read_toml(path), str(path))
+    return parse_scenario(read_toml(path), str(path))
 
 
 def load_document(path):
     """The raw TOML document of a scenario file (for building variants of it)."""
-    return _read_toml(path)
+    return read_toml(path)
 
 
 def set_value(doc, key, value):
@@ -671,7 +554,7 @@ def parse_text(text, source):
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(_one_line(f"{source}: invalid TOML: {str(e).splitlines()[0]}")) \
+        raise ScenarioError(one_line(f"{source}: invalid TOML: {str(e).splitlines()[0]}")) \
             from None
     return parse_scenario(doc, str(source))
 
