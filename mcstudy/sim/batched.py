@@ -15,29 +15,6 @@ import numpy as np
 
 
 @numba.njit(cache=True, nogil=True)
-def exp_neg_into(theta, out):
-    """``out = exp(-[theta x])`` (Rodrigues, as :func:`mcstudy.rotation.exp_so3`)."""
-    t2 = theta[0] * theta[0] + theta[1] * theta[1] + theta[2] * theta[2]
-    t = np.sqrt(t2)
-    if t < 1e-4:
-        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
-        b = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
-    else:
-        a = np.sin(t) / t
-        b = 2.0 * (np.sin(0.5 * t) / t) ** 2
-    v0, v1, v2 = -theta[0], -theta[1], -theta[2]
-    out[0, 0] = 1.0 + b * (v0 * v0 - t2)
-    out[1, 1] = 1.0 + b * (v1 * v1 - t2)
-    out[2, 2] = 1.0 + b * (v2 * v2 - t2)
-    out[0, 1] = -a * v2 + b * v0 * v1
-    out[1, 0] = a * v2 + b * v0 * v1
-    out[0, 2] = a * v1 + b * v0 * v2
-    out[2, 0] = -a * v1 + b * v0 * v2
-    out[1, 2] = -a * v0 + b * v1 * v2
-    out[2, 1] = a * v0 + b * v1 * v2
-
-
-@numba.njit(cache=True, nogil=True)
 def log_into(m, out):
     """``out`` = rotation vector of the rotation matrix ``m`` (as ``log_so3``)."""
     w0 = 0.5 * (m[2, 1] - m[1, 2])
@@ -60,7 +37,8 @@ def batch_workspace(S):
 
 @numba.njit(cache=True, nogil=True)
 def exp_neg_batch(theta, out):
-    """``out[:, :, s] = exp(-[theta[:, s] x])`` for every seed (as :func:`exp_neg_into`)."""
+    """``out[:, :, s] = exp(-[theta[:, s] x])`` for every seed (Rodrigues, as
+    :func:`mcstudy.rotation.exp_so3`)."""
     S = theta.shape[1]
     for s in range(S):
         t0, t1, t2_ = theta[0, s], theta[1, s], theta[2, s]
@@ -162,12 +140,15 @@ def rotate_batch(rot, ci, tmp):
 def start_batch(p, ci, ig):
     """Initial ``C_i = exp(-[beta_0 x])`` and ``E + Gamma`` of each seed from its
     parameter rows ``p`` (S, 23), SI, into ``ci, ig`` (3, 3, S)."""
-    one = np.empty((3, 3))
-    for s in range(p.shape[0]):
-        exp_neg_into(p[s, 0:3], one)
+    S = p.shape[0]
+    beta0 = np.empty((3, S))
+    for s in range(S):
+        for i in range(3):
+            beta0[i, s] = p[s, i]
+    exp_neg_batch(beta0, ci)
+    for s in range(S):
         for i in range(3):
             for j in range(3):
-                ci[i, j, s] = one[i, j]
                 ig[i, j, s] = (1.0 if i == j else 0.0) + p[s, 3 + 3 * i + j]
 
 

@@ -84,8 +84,8 @@ MUTANTS = [
     Mutant("kalman-worst-asymmetry-comparison", K, "_joseph_pass", "if d > worst[0]:",
            "if d < worst[0]:", KALMAN, "sign"),
     # the Rodrigues formula and the logarithm
-    Mutant("truth-exp-sign", B, "exp_neg_into", "out[0, 1] = -a * v2 + b * v0 * v1",
-           "out[0, 1] = a * v2 + b * v0 * v1", TRUTH, "sign"),
+    Mutant("truth-exp-sign", B, "exp_neg_batch", "out[0, 1, s] = -a * v2 + b * v0 * v1",
+           "out[0, 1, s] = a * v2 + b * v0 * v1", TRUTH, "sign"),
     Mutant("truth-log-sign", B, "log_into", "w1 = 0.5 * (m[0, 2] - m[2, 0])",
            "w1 = 0.5 * (m[2, 0] - m[0, 2])", TRUTH, "sign"),
     Mutant("truth-log-series-term", B, "log_into",
