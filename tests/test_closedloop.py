@@ -190,18 +190,3 @@ def test_schemes_figures_round_trip_through_their_document():
     assert figures.loop.gains_k1_k2_c == tuple(doc["loop"]["gains_k1_k2_c"])
     study = SchemesStudy(None, doc)
     assert study.figures == figures and json.dumps(study.to_dict()) == json.dumps(doc)
-
-
-def test_cached_closedloop_step_reloads_as_its_typed_result(tmp_path):
-    """The report's step cache writes the closed-loop step's document (to_dict) and gives
-    the typed result back (from_dict) on reload, with the same document."""
-    from mcstudy.studies.cache import StepCache
-    from mcstudy.studies.pipeline import StepData, run_step
-    from mcstudy.studies.schemes import SchemesFigures
-    figures = SchemesFigures.from_dict(json.loads(_golden_closedloop_text()))
-    cache = StepCache(tmp_path, "key")
-    computed = run_step("closedloop", lambda: StepData(figures), cache)
-    loaded = run_step("closedloop", lambda: pytest.fail("computed again"), cache)
-    assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
-    assert isinstance(loaded.result, SchemesFigures) and loaded.result == figures
-    assert loaded.doc == computed.doc == figures.to_dict()

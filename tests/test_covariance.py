@@ -141,20 +141,3 @@ def test_analysis_figures_round_trip_through_their_document():
     assert AnalysisFigures.of(closed, analyze_study(closed).covariance).note == CLOSED_LOOP_NOTE
     assert back.mismatch.roles == {} and back.mismatch.truth == noisy.truth.to_dict()
     assert back.note is None and back.health.checked_every_s == 60.0
-
-
-def test_cached_covariance_step_reloads_as_its_typed_result(tmp_path):
-    """The report's step cache writes the covariance step's document (to_dict) and gives
-    the typed result back (from_dict) on reload, with the same document."""
-    import json
-
-    from mcstudy.studies.analysis import AnalysisFigures
-    from mcstudy.studies.cache import StepCache
-    from mcstudy.studies.pipeline import StepData, run_step
-    figures = AnalysisFigures.from_dict(json.loads(_golden_analysis_text()))
-    cache = StepCache(tmp_path, "key")
-    computed = run_step("covariance", lambda: StepData(figures), cache)
-    loaded = run_step("covariance", lambda: pytest.fail("computed again"), cache)
-    assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
-    assert isinstance(loaded.result, AnalysisFigures) and loaded.result == figures
-    assert loaded.doc == computed.doc == figures.to_dict()

@@ -76,3 +76,32 @@ def test_typed_tuples_and_dicts_hold_documents_and_nulls_stay_when_required():
     back = Table.from_dict(json.loads(json.dumps(doc)))
     assert back == t and type(back.rows[1]) is Row and type(back.grid[0]) is tuple
     assert type(back.by_name["x"]) is Inner
+
+
+#: the golden report's data file of each step that has a typed result
+GOLDEN_FILES = {"covariance": "analyze.json"}
+
+
+def test_every_typed_step_reloads_from_the_cache_as_its_typed_result(tmp_path):
+    """The report's step cache writes each typed step's document (to_dict) and gives the
+    typed result back (from_dict) on reload, with the same document, for every step of
+    ``STEP_RESULTS`` (the golden report's documents); a step without a typed result
+    reloads its plain document."""
+    from conftest import ROOT
+
+    from mcstudy.studies.cache import StepCache
+    from mcstudy.studies.pipeline import STEP_RESULTS, StepData, run_step
+    cache = StepCache(tmp_path, "key")
+    for step, cls in STEP_RESULTS.items():
+        path = ROOT / "tests" / "golden" / "data" / GOLDEN_FILES.get(step, f"{step}.json")
+        figures = cls.from_dict(json.loads(path.read_text()))
+        computed = run_step(step, lambda f=figures: StepData(f), cache)
+        loaded = run_step(step, lambda: pytest.fail("computed again"), cache)
+        assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
+        assert isinstance(loaded.result, cls) and loaded.result == figures, step
+        assert loaded.doc == computed.doc == figures.to_dict()
+    assert set(STEP_RESULTS) == {"covariance", "flight", "observability", "sweep",
+                                 "closedloop"}
+    assert "robustness" not in STEP_RESULTS
+    other = run_step("robustness", lambda: StepData({"a": 1}), cache)
+    assert run_step("robustness", lambda: None, cache).result == other.result == {"a": 1}

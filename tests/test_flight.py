@@ -240,20 +240,3 @@ def test_flight_figures_round_trip_through_their_document(paper):
     assert fresh.validation.draws == 2 and fresh.validation.max_relative_difference == 0.03
     assert fresh.rms_position_km.calibrated == fresh.series.calibrated_km[-1]
     assert fresh.assumptions.attitude("uncalibrated") == "gyrocompass"
-
-
-def test_cached_flight_step_reloads_as_its_typed_result(tmp_path):
-    """The report's step cache writes the flight step's document (to_dict) and gives the
-    typed result back (from_dict) on reload, with the same document."""
-    from mcstudy.studies.cache import StepCache
-    from mcstudy.studies.flight import FlightFigures
-    from mcstudy.studies.pipeline import StepData, run_step
-    figures = FlightFigures.from_dict(_golden_flight_doc())
-    cache = StepCache(tmp_path, "key")
-    computed = run_step("flight", lambda: StepData(figures), cache)
-    loaded = run_step("flight", lambda: pytest.fail("computed again"), cache)
-    assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
-    assert isinstance(loaded.result, FlightFigures) and loaded.result == figures
-    assert loaded.doc == computed.doc == figures.to_dict()
-    other = run_step("robustness", lambda: StepData({"a": 1}), cache)
-    assert run_step("robustness", lambda: None, cache).result == other.result == {"a": 1}

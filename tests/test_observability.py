@@ -226,18 +226,3 @@ def test_observability_figures_round_trip_through_their_document(paper):
     assert len(fresh.parameters[0].mc_ratio_ci) == 2 and fresh.mc_seeds == 20
     assert fresh.correlation[3][3] == pytest.approx(1.0, abs=1e-12)
     assert fresh.earth_rate_off.stationary.n_states == LAYOUT.n
-
-
-def test_cached_observability_step_reloads_as_its_typed_result(tmp_path):
-    """The report's step cache writes the observability step's document (to_dict) and
-    gives the typed result back (from_dict) on reload, with the same document."""
-    from mcstudy.studies.cache import StepCache
-    from mcstudy.studies.observability import ObservabilityFigures
-    from mcstudy.studies.pipeline import StepData, run_step
-    figures = ObservabilityFigures.from_dict(json.loads(_golden_observability_text()))
-    cache = StepCache(tmp_path, "key")
-    computed = run_step("observability", lambda: StepData(figures), cache)
-    loaded = run_step("observability", lambda: pytest.fail("computed again"), cache)
-    assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
-    assert isinstance(loaded.result, ObservabilityFigures) and loaded.result == figures
-    assert loaded.doc == computed.doc == figures.to_dict()

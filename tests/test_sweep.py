@@ -231,18 +231,3 @@ def test_sweep_figures_round_trip_through_their_document():
     assert back.points[0].mismatch.optimism == {"df_1": 1.2}
     assert back.points[0].values == {"sensors.accel_noise_mgal_per_rthz": 1.0}
     assert sweep_frame(res).equals(sweep_frame(fresh))
-
-
-def test_cached_sweep_step_reloads_as_its_typed_result(tmp_path):
-    """The report's step cache writes the sweep step's document (to_dict) and gives the
-    typed result back (from_dict) on reload, with the same document."""
-    from mcstudy.studies.cache import StepCache
-    from mcstudy.studies.pipeline import StepData, run_step
-    from mcstudy.studies.sweep import SweepFigures
-    figures = SweepFigures.from_dict(json.loads(_golden_sweep_text()))
-    cache = StepCache(tmp_path, "key")
-    computed = run_step("sweep", lambda: StepData(figures), cache)
-    loaded = run_step("sweep", lambda: pytest.fail("computed again"), cache)
-    assert computed.meta["source"] == "computed" and loaded.meta["source"] == "cache"
-    assert isinstance(loaded.result, SweepFigures) and loaded.result == figures
-    assert loaded.doc == computed.doc == figures.to_dict()
