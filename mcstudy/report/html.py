@@ -67,11 +67,6 @@ def note(text):
     return {"kind": "note", "text": text}
 
 
-def render_parts(parts):
-    """Parts as HTML, one a line."""
-    return _macros().parts(parts)
-
-
 def section(sid, title, parts):
     """A section of the page (its id, title and parts) as HTML."""
     return _macros().section(sid, title, parts)
