@@ -40,6 +40,7 @@ from mcstudy.estimation.consistency import (
 from mcstudy.estimation.gate import ALPHA, gate
 from mcstudy.estimation.covariance import normalized_model
 from mcstudy.estimation.estimators import grid_steps
+from mcstudy.estimation.fastnees import nees_and_groups
 from mcstudy.estimation.registry import Batch, runner
 from mcstudy.io.checkpoint import (  # noqa: F401 (re-exported)
     CheckpointMismatch,
@@ -152,7 +153,6 @@ def run_chunk(scenario, config, indices):
         cov = np.broadcast_to(est.cov, err.shape + (LAYOUT.n,))
         sd = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))
         finite = np.all(np.isfinite(err), axis=(1, 2)) & np.all(np.isfinite(sd), axis=(1, 2))
-        from mcstudy.estimation.fastnees import nees_and_groups   # nees and group_nees, faster
         e_nees, e_group = nees_and_groups(err, est.cov, GROUP_SLICES)
         out[name] = {
             "err": err, "sd": sd, "nees": e_nees, "group_nees": e_group,
